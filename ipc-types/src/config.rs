@@ -1,0 +1,479 @@
+//! The one TOML configuration file: a section per part, defaults equal to NOTES.md, checked
+//! before anything runs.
+//!
+//! Every key is optional; a missing key takes its default, an unknown key is an error. Values are
+//! SI. [`Config::validate`] names the key, the value and the limit of the first bad value.
+
+use crate::params::*;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Why a configuration was refused.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ConfigError {
+    #[error("cannot read configuration {path}: {message}")]
+    Io { path: String, message: String },
+    #[error("configuration is not valid TOML or has an unknown key: {message}")]
+    Parse { message: String },
+    #[error("invalid `{key}` = {value}: must be {limit}")]
+    OutOfRange {
+        key: &'static str,
+        value: String,
+        limit: String,
+    },
+}
+
+fn out_of_range(key: &'static str, value: impl ToString, limit: impl ToString) -> ConfigError {
+    ConfigError::OutOfRange {
+        key,
+        value: value.to_string(),
+        limit: limit.to_string(),
+    }
+}
+
+fn positive(key: &'static str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(out_of_range(key, v, "finite and > 0"))
+    }
+}
+
+fn non_negative(key: &'static str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(out_of_range(key, v, "finite and >= 0"))
+    }
+}
+
+fn finite(key: &'static str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(out_of_range(key, v, "finite"))
+    }
+}
+
+/// `[plant]`: the two-mass-spring model (Eq. 1-3, 7).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlantSection {
+    /// Motor-side modal mass, kg. Default 350.
+    pub m1: f64,
+    /// Load-side modal mass, kg. Default 46.
+    pub m2: f64,
+    /// Stiffness at x2 = 0, N/m. Default 1.27e5.
+    pub k0: f64,
+    /// Stiffness slope s, N/m^2. Default -1.56e5.
+    pub stiffness_slope: f64,
+    /// y2/x2 of the diagonal move. Default 0.444.
+    pub alpha: f64,
+    /// Damping ratio at k0 with these masses; sets the constant damping c. Default 0.02.
+    pub zeta0: f64,
+    /// Drive force limit, N. Default 1e4.
+    pub force_limit: f64,
+    /// Stroke lower end, m. Default 0.
+    pub stroke_min: f64,
+    /// Stroke upper end, m. Default 1.0 (the X axis of the paper's robot).
+    pub stroke_max: f64,
+}
+
+impl Default for PlantSection {
+    fn default() -> Self {
+        let p = PlantParams::default();
+        Self {
+            m1: p.m1,
+            m2: p.m2,
+            k0: p.k0,
+            stiffness_slope: p.stiffness_slope,
+            alpha: p.alpha,
+            zeta0: NOMINAL_ZETA0,
+            force_limit: p.force_limit,
+            stroke_min: p.stroke_min,
+            stroke_max: p.stroke_max,
+        }
+    }
+}
+
+impl PlantSection {
+    pub fn params(&self) -> PlantParams {
+        let meq = equivalent_mass(self.m1, self.m2);
+        PlantParams {
+            m1: self.m1,
+            m2: self.m2,
+            k0: self.k0,
+            stiffness_slope: self.stiffness_slope,
+            alpha: self.alpha,
+            c: 2.0 * self.zeta0 * (self.k0 * meq).sqrt(),
+            force_limit: self.force_limit,
+            stroke_min: self.stroke_min,
+            stroke_max: self.stroke_max,
+        }
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        positive("plant.m1", self.m1)?;
+        positive("plant.m2", self.m2)?;
+        positive("plant.k0", self.k0)?;
+        finite("plant.stiffness_slope", self.stiffness_slope)?;
+        finite("plant.alpha", self.alpha)?;
+        non_negative("plant.zeta0", self.zeta0)?;
+        positive("plant.force_limit", self.force_limit)?;
+        finite("plant.stroke_min", self.stroke_min)?;
+        finite("plant.stroke_max", self.stroke_max)?;
+        if self.stroke_max <= self.stroke_min {
+            return Err(out_of_range(
+                "plant.stroke_max",
+                self.stroke_max,
+                format!("> plant.stroke_min = {}", self.stroke_min),
+            ));
+        }
+        let p = self.params();
+        for x2 in [self.stroke_min, self.stroke_max] {
+            let k = p.stiffness(x2);
+            if !(k > 0.0) {
+                return Err(out_of_range(
+                    "plant.stiffness_slope",
+                    self.stiffness_slope,
+                    format!(
+                        "such that k(x2) > 0 over the stroke (k({x2} m) = {k:.6e} N/m with \
+                         k0 = {:e}, alpha = {})",
+                        self.k0, self.alpha
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// `[sensors]`: sensor models of NOTES.md.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SensorsSection {
+    /// `ideal` or `realistic`. Default ideal.
+    pub model: SensorModel,
+    /// Encoder quantum, m. Default 1e-6.
+    pub encoder_resolution: f64,
+    /// Velocity low-pass cut-off, Hz. Default 200.
+    pub velocity_cutoff_hz: f64,
+    /// Accelerometer white noise, m/s^2 rms. Default 0.05.
+    pub accel_noise_rms: f64,
+    /// Accelerometer delay, samples. Default 1.
+    pub accel_delay_samples: u32,
+    /// Accelerometer bias, m/s^2. Default 0.
+    pub accel_bias: f64,
+    /// Laser measuring window around the target, m. Default 0.02.
+    pub laser_window: f64,
+    /// Noise seed. Default 1.
+    pub seed: u64,
+}
+
+impl Default for SensorsSection {
+    fn default() -> Self {
+        let s = SensorParams::default();
+        Self {
+            model: s.model,
+            encoder_resolution: s.encoder_resolution,
+            velocity_cutoff_hz: s.velocity_cutoff_hz,
+            accel_noise_rms: s.accel_noise_rms,
+            accel_delay_samples: s.accel_delay_samples,
+            accel_bias: s.accel_bias,
+            laser_window: s.laser_window,
+            seed: s.seed,
+        }
+    }
+}
+
+impl SensorsSection {
+    pub fn params(&self) -> SensorParams {
+        SensorParams {
+            model: self.model,
+            encoder_resolution: self.encoder_resolution,
+            velocity_cutoff_hz: self.velocity_cutoff_hz,
+            accel_noise_rms: self.accel_noise_rms,
+            accel_delay_samples: self.accel_delay_samples,
+            accel_bias: self.accel_bias,
+            laser_window: self.laser_window,
+            seed: self.seed,
+        }
+    }
+
+    fn validate(&self, rate_hz: f64) -> Result<(), ConfigError> {
+        positive("sensors.encoder_resolution", self.encoder_resolution)?;
+        positive("sensors.velocity_cutoff_hz", self.velocity_cutoff_hz)?;
+        if self.velocity_cutoff_hz >= rate_hz / 2.0 {
+            return Err(out_of_range(
+                "sensors.velocity_cutoff_hz",
+                self.velocity_cutoff_hz,
+                format!("below the Nyquist frequency {} Hz", rate_hz / 2.0),
+            ));
+        }
+        non_negative("sensors.accel_noise_rms", self.accel_noise_rms)?;
+        if self.accel_delay_samples > 100 {
+            return Err(out_of_range(
+                "sensors.accel_delay_samples",
+                self.accel_delay_samples,
+                "<= 100",
+            ));
+        }
+        finite("sensors.accel_bias", self.accel_bias)?;
+        positive("sensors.laser_window", self.laser_window)?;
+        Ok(())
+    }
+}
+
+/// `[controller]`: law and gains.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ControllerSection {
+    /// `accfb` or `industrial`. Default accfb.
+    pub law: LawKind,
+    /// Sample rate, Hz. Default 1000.
+    pub rate_hz: f64,
+    /// Controller's m1h, kg. Default 350.
+    pub m1: f64,
+    /// Controller's m2h, kg. Default 46.
+    pub m2: f64,
+    /// Velocity gain of Eq. 5, N s/m. Default 2 m1h w, w = 2 pi 20.
+    pub k1: f64,
+    /// Position gain of Eq. 5, N/m. Default m1h w^2.
+    pub k2: f64,
+    /// Industrial position gain, N/m. Default 5.4e5.
+    pub kp: f64,
+    /// Industrial velocity gain, N s/m. Default 1.1e4.
+    pub kd: f64,
+    /// Industrial integral gain, N/(m s). Default 0.
+    pub ki: f64,
+}
+
+impl Default for ControllerSection {
+    fn default() -> Self {
+        let c = ControllerParams::default();
+        Self {
+            law: c.law,
+            rate_hz: c.rate_hz,
+            m1: c.m1,
+            m2: c.m2,
+            k1: c.k1,
+            k2: c.k2,
+            kp: c.kp,
+            kd: c.kd,
+            ki: c.ki,
+        }
+    }
+}
+
+impl ControllerSection {
+    pub fn params(&self) -> ControllerParams {
+        ControllerParams {
+            law: self.law,
+            rate_hz: self.rate_hz,
+            m1: self.m1,
+            m2: self.m2,
+            k1: self.k1,
+            k2: self.k2,
+            kp: self.kp,
+            kd: self.kd,
+            ki: self.ki,
+        }
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        positive("controller.rate_hz", self.rate_hz)?;
+        if self.rate_hz > 20_000.0 {
+            return Err(out_of_range("controller.rate_hz", self.rate_hz, "<= 20000"));
+        }
+        positive("controller.m1", self.m1)?;
+        non_negative("controller.m2", self.m2)?;
+        positive("controller.k1", self.k1)?;
+        positive("controller.k2", self.k2)?;
+        positive("controller.kp", self.kp)?;
+        positive("controller.kd", self.kd)?;
+        non_negative("controller.ki", self.ki)?;
+        Ok(())
+    }
+}
+
+/// `[move]`: the move to plan.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MoveSection {
+    /// `motor` or `load`. Default motor.
+    pub mode: MoveMode,
+    /// `scurve` or `smooth`. Default scurve.
+    pub profile: ProfileKind,
+    /// Start, m. Default 0.
+    pub start: f64,
+    /// Target, m. Default 0.9.
+    pub target: f64,
+    /// Speed limit, m/s. Default 2.
+    pub v_max: f64,
+    /// Acceleration limit, m/s^2. Default 4.
+    pub a_max: f64,
+    /// Jerk limit, m/s^3. Default 500.
+    pub j_max: f64,
+    /// Moving-average length of the smooth profile, ms. Default 20.
+    pub smooth_ms: f64,
+}
+
+impl Default for MoveSection {
+    fn default() -> Self {
+        let m = MoveParams::default();
+        Self {
+            mode: m.mode,
+            profile: m.profile,
+            start: m.start,
+            target: m.target,
+            v_max: m.v_max,
+            a_max: m.a_max,
+            j_max: m.j_max,
+            smooth_ms: m.smooth_ms,
+        }
+    }
+}
+
+impl MoveSection {
+    pub fn params(&self) -> MoveParams {
+        MoveParams {
+            mode: self.mode,
+            profile: self.profile,
+            start: self.start,
+            target: self.target,
+            v_max: self.v_max,
+            a_max: self.a_max,
+            j_max: self.j_max,
+            smooth_ms: self.smooth_ms,
+        }
+    }
+}
+
+/// Checks a move against the stroke and its limits; used for the configured move and for every
+/// move request the runtime receives.
+pub fn validate_move(m: &MoveParams, plant: &PlantParams) -> Result<(), ConfigError> {
+    let stroke = format!("inside the stroke [{}, {}] m", plant.stroke_min, plant.stroke_max);
+    for (key, x) in [("move.start", m.start), ("move.target", m.target)] {
+        if !(x.is_finite() && x >= plant.stroke_min && x <= plant.stroke_max) {
+            return Err(out_of_range(key, x, &stroke));
+        }
+    }
+    positive("move.v_max", m.v_max)?;
+    positive("move.a_max", m.a_max)?;
+    positive("move.j_max", m.j_max)?;
+    if m.profile == ProfileKind::Smooth {
+        positive("move.smooth_ms", m.smooth_ms)?;
+        if m.smooth_ms > 1000.0 {
+            return Err(out_of_range("move.smooth_ms", m.smooth_ms, "<= 1000"));
+        }
+    } else {
+        non_negative("move.smooth_ms", m.smooth_ms)?;
+    }
+    Ok(())
+}
+
+/// The whole configuration file.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    pub plant: PlantSection,
+    pub sensors: SensorsSection,
+    pub controller: ControllerSection,
+    #[serde(rename = "move")]
+    pub motion: MoveSection,
+}
+
+impl Config {
+    /// Parses TOML text; does not validate.
+    pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::Parse {
+            message: e.to_string(),
+        })
+    }
+
+    /// Reads, parses and validates a file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        let cfg = Self::from_toml_str(&text)?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Refuses the first value outside its limits, naming key, value and limit.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.plant.validate()?;
+        self.controller.validate()?;
+        self.sensors.validate(self.controller.rate_hz)?;
+        validate_move(&self.motion.params(), &self.plant.params())
+    }
+
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string_pretty(self).expect("config serialises")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_validate_and_match_notes() {
+        let c = Config::default();
+        c.validate().unwrap();
+        let p = c.plant.params();
+        assert!((p.c - 90.89).abs() < 0.01, "c = {}", p.c);
+        assert!((p.natural_frequency_hz(0.0) - 8.89).abs() < 0.02);
+        assert!((p.natural_frequency_hz(0.9) - 6.4).abs() < 0.05);
+        let k = c.controller.params();
+        let w = 2.0 * std::f64::consts::PI * 20.0;
+        assert!((k.k2 - 350.0 * w * w).abs() < 1e-6);
+        assert!((k.k1 - 700.0 * w).abs() < 1e-9);
+    }
+
+    #[test]
+    fn empty_file_is_the_default_and_round_trips() {
+        assert_eq!(Config::from_toml_str("").unwrap(), Config::default());
+        let text = Config::default().to_toml_string();
+        assert_eq!(Config::from_toml_str(&text).unwrap(), Config::default());
+    }
+
+    #[test]
+    fn unknown_key_is_refused_with_its_name() {
+        let e = Config::from_toml_str("[plant]\nmass1 = 3\n").unwrap_err();
+        assert!(e.to_string().contains("mass1"), "{e}");
+        let e = Config::from_toml_str("[plants]\n").unwrap_err();
+        assert!(e.to_string().contains("plants"), "{e}");
+    }
+
+    fn refused(toml_text: &str, key: &str) {
+        let c = Config::from_toml_str(toml_text).unwrap();
+        match c.validate() {
+            Err(ConfigError::OutOfRange { key: k, .. }) => assert_eq!(k, key, "{toml_text}"),
+            other => panic!("{toml_text}: expected {key} refused, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn bad_values_are_refused_naming_the_key() {
+        refused("[plant]\nm1 = -350.0\n", "plant.m1");
+        refused("[plant]\nm2 = nan\n", "plant.m2");
+        refused("[plant]\nstiffness_slope = -3.0e5\n", "plant.stiffness_slope");
+        refused("[move]\ntarget = 1.5\n", "move.target");
+        refused("[move]\nj_max = 0.0\n", "move.j_max");
+        refused("[move]\na_max = -1.0\n", "move.a_max");
+        refused("[move]\nv_max = nan\n", "move.v_max");
+        refused("[controller]\nrate_hz = 0.0\n", "controller.rate_hz");
+        refused("[sensors]\nvelocity_cutoff_hz = 600.0\n", "sensors.velocity_cutoff_hz");
+        refused("[move]\nprofile = \"smooth\"\nsmooth_ms = 0.0\n", "move.smooth_ms");
+    }
+
+    #[test]
+    fn message_names_key_value_and_limit() {
+        let c = Config::from_toml_str("[plant]\nm1 = -2.5\n").unwrap();
+        let msg = c.validate().unwrap_err().to_string();
+        assert!(msg.contains("plant.m1") && msg.contains("-2.5") && msg.contains("> 0"), "{msg}");
+    }
+}

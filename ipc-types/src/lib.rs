@@ -1,0 +1,12 @@
+//! The leaf of the flexaxis workspace: plain data every other crate shares.
+//!
+//! Owns the physical parameter types (SI units throughout), the TOML configuration with its
+//! validation, and the shared-memory message types of the runtime. It must not contain
+//! behaviour beyond construction, validation and unit conversion: the plant, the laws and the
+//! planner live in the service crates that run them.
+
+pub mod config;
+pub mod params;
+
+pub use config::{Config, ConfigError};
+pub use params::*;

@@ -1,0 +1,331 @@
+//! Command-line interface: options, configuration overrides, and the `sim` and `margin` commands.
+
+use crate::sim::{simulate, SimSpec};
+use crate::{sim_output, table};
+use anyhow::Context;
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use flexaxis_controller::margin::{self, MarginQuery};
+use ipc_types::{Config, LawKind, MoveMode, ProfileKind, SensorModel};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser, Debug)]
+#[command(name = "flexaxis", version, about = "Acceleration-feedback control runtime for a flexible robot axis")]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Offline deterministic simulation of one move (or the paper's table with --table).
+    Sim(SimArgs),
+    /// Stability analysis: largest sensor-to-actuation latency each law tolerates.
+    Margin(MarginArgs),
+}
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+pub enum LawArg {
+    Accfb,
+    Industrial,
+}
+
+impl From<LawArg> for LawKind {
+    fn from(v: LawArg) -> Self {
+        match v {
+            LawArg::Accfb => LawKind::Accfb,
+            LawArg::Industrial => LawKind::Industrial,
+        }
+    }
+}
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ModeArg {
+    Motor,
+    Load,
+}
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ProfileArg {
+    Scurve,
+    Smooth,
+}
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+pub enum SensorsArg {
+    Ideal,
+    Realistic,
+}
+
+impl From<SensorsArg> for SensorModel {
+    fn from(v: SensorsArg) -> Self {
+        match v {
+            SensorsArg::Ideal => SensorModel::Ideal,
+            SensorsArg::Realistic => SensorModel::Realistic,
+        }
+    }
+}
+
+/// Options shared by every command that reads the configuration; each overrides its file key.
+#[derive(Args, Debug, Clone, Default)]
+pub struct ConfigArgs {
+    /// TOML configuration file (defaults are NOTES.md's).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Control law (`controller.law`).
+    #[arg(long, value_enum)]
+    pub controller: Option<LawArg>,
+    /// Reference mode (`move.mode`).
+    #[arg(long, value_enum)]
+    pub mode: Option<ModeArg>,
+    /// Jerk limit, m/s^3 (`move.j_max`).
+    #[arg(long, value_name = "J")]
+    pub jerk: Option<f64>,
+    /// Profile shape (`move.profile`).
+    #[arg(long, value_enum)]
+    pub profile: Option<ProfileArg>,
+    /// Moving-average length of the smooth profile, ms (`move.smooth_ms`).
+    #[arg(long = "smooth-ms", value_name = "TM")]
+    pub smooth_ms: Option<f64>,
+    /// Sensor model (`sensors.model`).
+    #[arg(long, value_enum)]
+    pub sensors: Option<SensorsArg>,
+    /// Noise seed (`sensors.seed`).
+    #[arg(long, value_name = "N")]
+    pub seed: Option<u64>,
+}
+
+impl ConfigArgs {
+    /// The file (or defaults) with the command-line overrides applied, validated.
+    pub fn load(&self) -> anyhow::Result<Config> {
+        let mut cfg = match &self.config {
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("reading configuration {}", path.display()))?;
+                Config::from_toml_str(&text)
+                    .with_context(|| format!("in configuration {}", path.display()))?
+            }
+            None => Config::default(),
+        };
+        if let Some(v) = self.controller {
+            cfg.controller.law = v.into();
+        }
+        if let Some(v) = self.mode {
+            cfg.motion.mode = match v {
+                ModeArg::Motor => MoveMode::Motor,
+                ModeArg::Load => MoveMode::Load,
+            };
+        }
+        if let Some(v) = self.jerk {
+            cfg.motion.j_max = v;
+        }
+        if let Some(v) = self.profile {
+            cfg.motion.profile = match v {
+                ProfileArg::Scurve => ProfileKind::Scurve,
+                ProfileArg::Smooth => ProfileKind::Smooth,
+            };
+        }
+        if let Some(v) = self.smooth_ms {
+            cfg.motion.smooth_ms = v;
+        }
+        if let Some(v) = self.sensors {
+            cfg.sensors.model = v.into();
+        }
+        if let Some(v) = self.seed {
+            cfg.sensors.seed = v;
+        }
+        cfg.validate().context("configuration refused")?;
+        Ok(cfg)
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct SimArgs {
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Sensor-to-actuation latency, us.
+    #[arg(long = "latency-us", value_name = "L", default_value_t = 0.0)]
+    pub latency_us: f64,
+    /// Length of the record from the move start, s.
+    #[arg(long, value_name = "S", default_value_t = 4.5)]
+    pub duration: f64,
+    /// Output folder.
+    #[arg(long, value_name = "DIR", default_value = "runs/sim")]
+    pub out: PathBuf,
+    /// Run the paper's experiment matrix and robustness set instead of one move.
+    #[arg(long)]
+    pub table: bool,
+    /// Do not also simulate the other law for the comparison overlay.
+    #[arg(long = "no-compare")]
+    pub no_compare: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct MarginArgs {
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Largest latency examined, us.
+    #[arg(long = "max-latency-us", default_value_t = 5000.0)]
+    pub max_latency_us: f64,
+    /// Linearisation points along the stroke.
+    #[arg(long = "stroke-points", default_value_t = 10)]
+    pub stroke_points: usize,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        Command::Sim(args) => run_sim(args),
+        Command::Margin(args) => run_margin(args),
+    }
+}
+
+fn spec_from(args: &SimArgs) -> anyhow::Result<SimSpec> {
+    let cfg = args.config.load()?;
+    let mut spec = SimSpec::from_config(&cfg);
+    spec.latency_s = args.latency_us * 1e-6;
+    spec.duration_s = args.duration;
+    Ok(spec)
+}
+
+fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
+    let spec = spec_from(&args)?;
+    if args.table {
+        let started = std::time::Instant::now();
+        let rows = table::run(&spec);
+        let md = table::markdown(&rows);
+        std::fs::create_dir_all(&args.out)
+            .with_context(|| format!("creating {}", args.out.display()))?;
+        let header = format!(
+            "# The paper's experiments, simulated\n\nDiagonal move {} -> {} m, v_max {} m/s, a_max {} m/s^2, \
+             {} s records, latency {} us. Load-reference rows use the jerk-continuous profile \
+             (Tm = {} ms); the plain 7-segment load profile is shown refused by the force check.\n\
+             The paper's rise time is read as m_settle_0.2, its near-steady load as l_settle_0.5.\n\n",
+            spec.motion.start,
+            spec.motion.target,
+            spec.motion.v_max,
+            spec.motion.a_max,
+            spec.duration_s,
+            spec.latency_s * 1e6,
+            spec.motion.smooth_ms,
+        );
+        let text = header + &md;
+        std::fs::write(args.out.join("table.md"), &text)?;
+        std::fs::write(
+            args.out.join("table.json"),
+            serde_json::to_string_pretty(&table::json(&rows))? + "\n",
+        )?;
+        println!("{text}");
+        println!(
+            "{} runs in {:.2} s; wrote {}/table.md and table.json",
+            rows.len(),
+            started.elapsed().as_secs_f64(),
+            args.out.display()
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    let main = simulate(&spec)?;
+    let compare = if args.no_compare {
+        None
+    } else {
+        let other = match spec.controller.law {
+            LawKind::Accfb => LawKind::Industrial,
+            LawKind::Industrial => LawKind::Accfb,
+        };
+        Some(simulate(&spec.with_law(other))?)
+    };
+    sim_output::write_run(&args.out, &main, compare.as_ref())?;
+    let m = main.metrics();
+    println!(
+        "{} / {} reference / {} / J = {} m/s^3: m_settle_0.2 = {} s, l_settle_0.5 = {} s, res_amp = {} mm, u_max = {:.0} N{}",
+        spec.controller.law.name(),
+        spec.motion.mode.name(),
+        spec.motion.profile.name(),
+        spec.motion.j_max,
+        fmt_opt(m.m_settle_0_2, 1.0),
+        fmt_opt(m.l_settle_0_5, 1.0),
+        fmt_opt(m.res_amp, 1e3),
+        m.u_max.unwrap_or(f64::NAN),
+        if main.saturated_samples > 0 {
+            format!(" ({} samples saturated at the drive limit)", main.saturated_samples)
+        } else {
+            String::new()
+        }
+    );
+    println!(
+        "wrote {0}/trace.csv, {0}/metrics.json, {0}/positions.png, {0}/zoom.png, {0}/force.png",
+        args.out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn fmt_opt(v: Option<f64>, scale: f64) -> String {
+    v.map_or("never".into(), |x| format!("{:.3}", x * scale))
+}
+
+fn run_margin(args: MarginArgs) -> anyhow::Result<ExitCode> {
+    let cfg = args.config.load()?;
+    if !(args.max_latency_us.is_finite() && args.max_latency_us > 0.0) {
+        anyhow::bail!("invalid --max-latency-us = {}: must be > 0", args.max_latency_us);
+    }
+    if args.stroke_points == 0 {
+        anyhow::bail!("invalid --stroke-points = 0: must be >= 1");
+    }
+    let plant = cfg.plant.params();
+    let scenarios = margin::scenarios(&plant, args.stroke_points);
+    let mut results = Vec::new();
+    for law in [LawKind::Accfb, LawKind::Industrial] {
+        let q = MarginQuery {
+            plant,
+            controller: cfg.controller.params(),
+            sensors: cfg.sensors.params(),
+            law,
+        };
+        results.push(margin::latency_limit(&q, &scenarios, args.max_latency_us * 1e-6));
+    }
+    if args.json {
+        let v = serde_json::json!({
+            "sensors": cfg.sensors.model,
+            "rate_hz": cfg.controller.rate_hz,
+            "scenarios": scenarios.len(),
+            "laws": results,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!(
+        "Sampled closed loop at {} Hz, {:?} sensors, {} scenarios ({} stroke points x masses +-25 % x stiffness +-15 %).",
+        cfg.controller.rate_hz,
+        cfg.sensors.model,
+        scenarios.len(),
+        args.stroke_points
+    );
+    for r in &results {
+        match r.latency_limit_s {
+            Some(l) => println!(
+                "  {:<10} stable for every scenario up to a latency of {:.1} us (worst scenario: {})",
+                r.law.name(),
+                l * 1e6,
+                r.worst_scenario
+            ),
+            None => println!(
+                "  {:<10} UNSTABLE already at zero latency (worst scenario: {})",
+                r.law.name(),
+                r.worst_scenario
+            ),
+        }
+    }
+    println!("\nWorst-case spectral radius against latency:");
+    println!("| latency [us] | {} |", results.iter().map(|r| r.law.name()).collect::<Vec<_>>().join(" | "));
+    println!("|---|{}", "---|".repeat(results.len()));
+    let rows = results.iter().map(|r| r.table.len()).min().unwrap_or(0);
+    let stride = (rows / 20).max(1);
+    for i in (0..rows).step_by(stride) {
+        let lat = results[0].table[i].0;
+        let cells: Vec<String> = results.iter().map(|r| format!("{:.5}", r.table[i].1)).collect();
+        println!("| {:.0} | {} |", lat * 1e6, cells.join(" | "));
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,342 @@
+//! The deterministic offline simulator: plant, sensors, velocity estimator, control law and plan
+//! in one sampled loop, with no clock and no I/O.
+//!
+//! Timing convention (NOTES.md): at t_k the sensors are read and u_k is computed; u_k acts over
+//! [t_k + L, t_(k+1) + L). Row k of the trace is the state at t_k, and `u` is u_k (saturated), the
+//! force the drive applies after t_k (+ L). Same inputs, same trace, bit for bit: the only
+//! randomness is the sensors' seeded generator.
+
+use flexaxis_controller::laws::{Law, Measurement, Reference};
+use flexaxis_controller::velocity::VelocityEstimator;
+use flexaxis_io::plant::{Drive, Plant, PlantState};
+use flexaxis_io::sensors::Sensors;
+use flexaxis_trajectory::plan::{Plan, PlanError};
+use ipc_types::{ControllerParams, LawKind, MoveParams, PlantParams, SensorParams};
+use std::collections::VecDeque;
+
+/// Everything one simulated move needs.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct SimSpec {
+    pub plant: PlantParams,
+    pub sensors: SensorParams,
+    pub controller: ControllerParams,
+    pub motion: MoveParams,
+    /// Sensor-to-actuation latency L, s.
+    pub latency_s: f64,
+    /// Length of the record from the move start, s.
+    pub duration_s: f64,
+}
+
+impl SimSpec {
+    pub fn from_config(cfg: &ipc_types::Config) -> Self {
+        Self {
+            plant: cfg.plant.params(),
+            sensors: cfg.sensors.params(),
+            controller: cfg.controller.params(),
+            motion: cfg.motion.params(),
+            latency_s: 0.0,
+            duration_s: 4.5,
+        }
+    }
+
+    /// The same run with another law.
+    pub fn with_law(&self, law: LawKind) -> Self {
+        let mut s = *self;
+        s.controller.law = law;
+        s
+    }
+}
+
+/// Why a simulation did not run.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("the move cannot be planned: {0}")]
+    Plan(#[from] PlanError),
+    #[error("invalid `{key}` = {value}: must be {limit}")]
+    Invalid {
+        key: &'static str,
+        value: f64,
+        limit: &'static str,
+    },
+}
+
+/// Column-wise record of a run, in SI units; one entry per sample.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Trace {
+    pub t: Vec<f64>,
+    pub x1: Vec<f64>,
+    pub v1: Vec<f64>,
+    pub a1: Vec<f64>,
+    pub x2: Vec<f64>,
+    pub v2: Vec<f64>,
+    pub a2: Vec<f64>,
+    pub u: Vec<f64>,
+    pub x1_ref: Vec<f64>,
+    pub v1_ref: Vec<f64>,
+    pub a1_ref: Vec<f64>,
+    pub x2_ref: Vec<f64>,
+}
+
+/// Header of `trace.csv`; users' scripts depend on it.
+pub const TRACE_HEADER: &str = "t,x1,v1,a1,x2,v2,a2,u,x1_ref,v1_ref,a1_ref,x2_ref";
+
+impl Trace {
+    fn with_capacity(n: usize) -> Self {
+        let v = || Vec::with_capacity(n);
+        Self {
+            t: v(),
+            x1: v(),
+            v1: v(),
+            a1: v(),
+            x2: v(),
+            v2: v(),
+            a2: v(),
+            u: v(),
+            x1_ref: v(),
+            v1_ref: v(),
+            a1_ref: v(),
+            x2_ref: v(),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.t.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.t.is_empty()
+    }
+
+    /// Row `k` in the column order of [`TRACE_HEADER`].
+    pub fn row(&self, k: usize) -> [f64; 12] {
+        [
+            self.t[k],
+            self.x1[k],
+            self.v1[k],
+            self.a1[k],
+            self.x2[k],
+            self.v2[k],
+            self.a2[k],
+            self.u[k],
+            self.x1_ref[k],
+            self.v1_ref[k],
+            self.a1_ref[k],
+            self.x2_ref[k],
+        ]
+    }
+
+    /// CSV text with [`TRACE_HEADER`]; `{:e}`-free shortest round-trip formatting of f64.
+    pub fn to_csv(&self) -> String {
+        use std::fmt::Write;
+        let mut s = String::with_capacity(self.len() * 200);
+        s.push_str(TRACE_HEADER);
+        s.push('\n');
+        for k in 0..self.len() {
+            let row = self.row(k);
+            for (i, v) in row.iter().enumerate() {
+                if i > 0 {
+                    s.push(',');
+                }
+                write!(s, "{v}").expect("write to String");
+            }
+            s.push('\n');
+        }
+        s
+    }
+
+    pub fn metrics_view(&self) -> flexaxis_trajectory::metrics::TraceView<'_> {
+        flexaxis_trajectory::metrics::TraceView {
+            t: &self.t,
+            x1: &self.x1,
+            x2: &self.x2,
+            x1_ref: &self.x1_ref,
+            x2_ref: &self.x2_ref,
+            u: &self.u,
+            a1_ref: &self.a1_ref,
+        }
+    }
+}
+
+/// Outcome of one simulated move.
+#[derive(Debug, Clone)]
+pub struct SimResult {
+    pub spec: SimSpec,
+    pub trace: Trace,
+    pub plan_duration_s: f64,
+    pub plan_peak_force: f64,
+    /// Samples at which the command exceeded the drive's force limit and was saturated.
+    pub saturated_samples: usize,
+}
+
+impl SimResult {
+    pub fn metrics(&self) -> flexaxis_trajectory::metrics::MoveMetrics {
+        flexaxis_trajectory::metrics::compute(
+            &self.trace.metrics_view(),
+            self.spec.motion.target,
+            0.0,
+        )
+    }
+}
+
+/// The closed loop, advanced one sample at a time; also used by tests that perturb the plant.
+pub struct ClosedLoop {
+    pub plant: Plant,
+    sensors: Sensors,
+    velocity: VelocityEstimator,
+    law: Law,
+    drive: Drive,
+    dt: f64,
+    latency: f64,
+    /// Commands waiting to take effect: (time they start to act, force).
+    pending: VecDeque<(f64, f64)>,
+    /// Force acting on the plant now.
+    acting: f64,
+    k: u64,
+    pub saturated_samples: usize,
+}
+
+/// One sample of the loop: what the trace records.
+#[derive(Debug, Clone, Copy)]
+pub struct Sample {
+    pub t: f64,
+    pub state: PlantState,
+    pub a1: f64,
+    pub a2: f64,
+    pub u: f64,
+}
+
+impl ClosedLoop {
+    pub fn new(spec: &SimSpec, initial: PlantState) -> Result<Self, SimError> {
+        if !(spec.latency_s.is_finite() && spec.latency_s >= 0.0 && spec.latency_s <= 0.1) {
+            return Err(SimError::Invalid {
+                key: "latency",
+                value: spec.latency_s,
+                limit: "finite, >= 0 and <= 100 ms",
+            });
+        }
+        let dt = spec.controller.period();
+        let capacity = (spec.latency_s / dt).ceil() as usize + 2;
+        let mut velocity = VelocityEstimator::new(
+            spec.sensors.model,
+            spec.sensors.velocity_cutoff_hz,
+            dt,
+        );
+        velocity.reset(initial.x1);
+        Ok(Self {
+            plant: Plant::new(spec.plant, initial),
+            sensors: Sensors::new(spec.sensors, spec.motion.target),
+            velocity,
+            law: Law::new(spec.controller.law, &spec.controller),
+            drive: Drive::new(spec.plant.force_limit),
+            dt,
+            latency: spec.latency_s,
+            pending: VecDeque::with_capacity(capacity),
+            acting: 0.0,
+            k: 0,
+            saturated_samples: 0,
+        })
+    }
+
+    /// Samples at t_k, computes u_k from `reference`, and integrates the plant to t_(k+1).
+    pub fn step(&mut self, reference: &Reference) -> Sample {
+        let t = self.k as f64 * self.dt;
+        let state = self.plant.state();
+        let p = *self.plant.params();
+        let (_, a2_true) = Plant::accelerations(&p, &state, self.acting);
+        let reading = self.sensors.sample(&state, a2_true);
+        let v1 = self
+            .velocity
+            .update(reading.x1, reading.v1, reading.v1_valid);
+        let measurement = Measurement {
+            x1: reading.x1,
+            v1,
+            a2: reading.a2,
+        };
+        let command = self.law.step(reference, &measurement);
+        let applied = self.drive.saturate(command);
+        if applied.saturated {
+            self.saturated_samples += 1;
+        }
+        let t_next = t + self.dt;
+        self.pending.push_back((t + self.latency, applied.applied));
+
+        // Integrate [t, t_next) piecewise between the instants pending commands take effect.
+        let mut t_now = t;
+        let mut a_at_tk = None;
+        loop {
+            while let Some(&(t_apply, force)) = self.pending.front() {
+                if t_apply <= t_now + 1e-12 {
+                    self.acting = force;
+                    self.pending.pop_front();
+                } else {
+                    break;
+                }
+            }
+            if a_at_tk.is_none() {
+                a_at_tk = Some(Plant::accelerations(&p, &state, self.acting));
+            }
+            let t_stop = match self.pending.front() {
+                Some(&(t_apply, _)) if t_apply < t_next - 1e-12 => t_apply,
+                _ => t_next,
+            };
+            self.plant.advance(self.acting, t_stop - t_now);
+            t_now = t_stop;
+            if t_now >= t_next - 1e-12 {
+                break;
+            }
+        }
+        self.k += 1;
+        let (a1, a2) = a_at_tk.expect("set in the first pass");
+        Sample {
+            t,
+            state,
+            a1,
+            a2,
+            u: applied.applied,
+        }
+    }
+}
+
+/// Runs one move from rest at its start and records the trace.
+pub fn simulate(spec: &SimSpec) -> Result<SimResult, SimError> {
+    if !(spec.duration_s.is_finite() && spec.duration_s > 0.0 && spec.duration_s <= 3600.0) {
+        return Err(SimError::Invalid {
+            key: "duration",
+            value: spec.duration_s,
+            limit: "finite, > 0 and <= 3600 s",
+        });
+    }
+    let dt = spec.controller.period();
+    let plan = Plan::build(&spec.motion, &spec.plant, dt)?;
+    let samples = (spec.duration_s / dt).round() as usize + 1;
+    let mut trace = Trace::with_capacity(samples);
+    let mut closed_loop = ClosedLoop::new(spec, PlantState::at_rest(spec.motion.start))?;
+    for k in 0..samples {
+        let r = plan.at(k);
+        let reference = Reference {
+            x1: r.x1,
+            v1: r.v1,
+            a1: r.a1,
+        };
+        let s = closed_loop.step(&reference);
+        trace.t.push(s.t);
+        trace.x1.push(s.state.x1);
+        trace.v1.push(s.state.v1);
+        trace.a1.push(s.a1);
+        trace.x2.push(s.state.x2);
+        trace.v2.push(s.state.v2);
+        trace.a2.push(s.a2);
+        trace.u.push(s.u);
+        trace.x1_ref.push(r.x1);
+        trace.v1_ref.push(r.v1);
+        trace.a1_ref.push(r.a1);
+        trace.x2_ref.push(r.x2);
+    }
+    Ok(SimResult {
+        spec: *spec,
+        trace,
+        plan_duration_s: plan.t_end,
+        plan_peak_force: plan.peak_force,
+        saturated_samples: closed_loop.saturated_samples,
+    })
+}
