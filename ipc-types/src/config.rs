@@ -352,7 +352,10 @@ impl MoveSection {
 /// Checks a move against the stroke and its limits; used for the configured move and for every
 /// move request the runtime receives.
 pub fn validate_move(m: &MoveParams, plant: &PlantParams) -> Result<(), ConfigError> {
-    let stroke = format!("inside the stroke [{}, {}] m", plant.stroke_min, plant.stroke_max);
+    let stroke = format!(
+        "inside the stroke [{}, {}] m",
+        plant.stroke_min, plant.stroke_max
+    );
     for (key, x) in [("move.start", m.start), ("move.target", m.target)] {
         if !(x.is_finite() && x >= plant.stroke_min && x <= plant.stroke_max) {
             return Err(out_of_range(key, x, &stroke));
@@ -372,6 +375,206 @@ pub fn validate_move(m: &MoveParams, plant: &PlantParams) -> Result<(), ConfigEr
     Ok(())
 }
 
+/// Placement and priority of one real-time process.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ProcessSection {
+    /// CPU to pin the process's loop to; absent: not pinned.
+    pub cpu: Option<usize>,
+    /// SCHED_FIFO priority 1..=99; 0 keeps the normal scheduler.
+    pub priority: i32,
+}
+
+impl Default for ProcessSection {
+    fn default() -> Self {
+        Self {
+            cpu: None,
+            priority: 0,
+        }
+    }
+}
+
+impl ProcessSection {
+    fn validate(
+        &self,
+        key_priority: &'static str,
+        key_cpu: &'static str,
+    ) -> Result<(), ConfigError> {
+        if !(0..=99).contains(&self.priority) {
+            return Err(out_of_range(
+                key_priority,
+                self.priority,
+                "in 0..=99 (0: not real-time)",
+            ));
+        }
+        if let Some(cpu) = self.cpu {
+            if cpu >= 1024 {
+                return Err(out_of_range(key_cpu, cpu, "< 1024"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// `[runtime]`: the multi-process runtime (`flexaxis run`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RuntimeSection {
+    /// Work cycles to run when neither `--cycles` nor `--duration` is given. Default 2.
+    pub cycles: u32,
+    /// Period of a work cycle (out to `move.target` and back to `move.start`), s. Default 3.
+    pub cycle_period_s: f64,
+    /// The drive's command watchdog: no valid command for this long and it quick-stops, ms. Default 5.
+    pub watchdog_ms: f64,
+    /// Deceleration of the drive's own quick stop, m/s^2. Default 4.
+    pub quick_stop_decel: f64,
+    /// Rate at which the drive polls for commands (its own cycle), Hz; a multiple of the
+    /// controller rate. Default 4000.
+    pub drive_rate_hz: f64,
+    /// Phase of the controller's cycle after the sensor sample instant, us. Default 100.
+    pub controller_phase_us: f64,
+    /// Deceleration of the controller's controlled stop, m/s^2. Default 4.
+    pub stop_decel: f64,
+    /// Sensor frames older than this at use are stale and not acted on, us. Default 2000.
+    pub sensor_stale_us: f64,
+    /// The I/O process.
+    pub io: ProcessSection,
+    /// The 1 kHz controller.
+    pub controller: ProcessSection,
+    /// The trajectory / supervisor process (not real-time).
+    pub trajectory: ProcessSection,
+}
+
+impl Default for RuntimeSection {
+    fn default() -> Self {
+        Self {
+            cycles: 2,
+            cycle_period_s: 3.0,
+            watchdog_ms: 5.0,
+            quick_stop_decel: 4.0,
+            drive_rate_hz: 4000.0,
+            controller_phase_us: 100.0,
+            stop_decel: 4.0,
+            sensor_stale_us: 2000.0,
+            io: ProcessSection {
+                cpu: Some(0),
+                priority: 80,
+            },
+            controller: ProcessSection {
+                cpu: Some(1),
+                priority: 90,
+            },
+            trajectory: ProcessSection {
+                cpu: Some(0),
+                priority: 0,
+            },
+        }
+    }
+}
+
+impl RuntimeSection {
+    fn validate(&self, rate_hz: f64) -> Result<(), ConfigError> {
+        positive("runtime.cycle_period_s", self.cycle_period_s)?;
+        positive("runtime.watchdog_ms", self.watchdog_ms)?;
+        if self.watchdog_ms < 2.0 * 1e3 / rate_hz {
+            return Err(out_of_range(
+                "runtime.watchdog_ms",
+                self.watchdog_ms,
+                format!(">= two controller periods ({} ms)", 2.0 * 1e3 / rate_hz),
+            ));
+        }
+        positive("runtime.quick_stop_decel", self.quick_stop_decel)?;
+        positive("runtime.drive_rate_hz", self.drive_rate_hz)?;
+        let ratio = self.drive_rate_hz / rate_hz;
+        if ratio < 1.0 || (ratio - ratio.round()).abs() > 1e-9 || ratio > 64.0 {
+            return Err(out_of_range(
+                "runtime.drive_rate_hz",
+                self.drive_rate_hz,
+                format!("a multiple (1..=64) of controller.rate_hz = {rate_hz}"),
+            ));
+        }
+        non_negative("runtime.controller_phase_us", self.controller_phase_us)?;
+        if self.controller_phase_us >= 1e6 / rate_hz {
+            return Err(out_of_range(
+                "runtime.controller_phase_us",
+                self.controller_phase_us,
+                format!("< one controller period ({} us)", 1e6 / rate_hz),
+            ));
+        }
+        positive("runtime.stop_decel", self.stop_decel)?;
+        positive("runtime.sensor_stale_us", self.sensor_stale_us)?;
+        self.io.validate("runtime.io.priority", "runtime.io.cpu")?;
+        self.controller
+            .validate("runtime.controller.priority", "runtime.controller.cpu")?;
+        self.trajectory
+            .validate("runtime.trajectory.priority", "runtime.trajectory.cpu")?;
+        Ok(())
+    }
+}
+
+/// `[budget]`: the jitter budget, derived from the stability margin unless overridden.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BudgetSection {
+    /// Budget maximum = margin / safety_factor. Default 2.
+    pub safety_factor: f64,
+    /// Override of acceleration feedback's maximum latency, us.
+    pub accfb_max_us: Option<f64>,
+    /// Override of the industrial loop's maximum latency, us.
+    pub industrial_max_us: Option<f64>,
+    /// Percentile checked over the sliding window. Default 0.99.
+    pub percentile: f64,
+    /// Sliding window, cycles. Default 1000.
+    pub window: u32,
+    /// Deadline misses in a row that stop the axis. Default 3.
+    pub max_consecutive_misses: u32,
+}
+
+impl Default for BudgetSection {
+    fn default() -> Self {
+        Self {
+            safety_factor: 2.0,
+            accfb_max_us: None,
+            industrial_max_us: None,
+            percentile: 0.99,
+            window: 1000,
+            max_consecutive_misses: 3,
+        }
+    }
+}
+
+impl BudgetSection {
+    fn validate(&self) -> Result<(), ConfigError> {
+        if !(self.safety_factor.is_finite() && self.safety_factor >= 1.0) {
+            return Err(out_of_range(
+                "budget.safety_factor",
+                self.safety_factor,
+                "finite and >= 1",
+            ));
+        }
+        if let Some(v) = self.accfb_max_us {
+            positive("budget.accfb_max_us", v)?;
+        }
+        if let Some(v) = self.industrial_max_us {
+            positive("budget.industrial_max_us", v)?;
+        }
+        if !(self.percentile > 0.5 && self.percentile < 1.0) {
+            return Err(out_of_range(
+                "budget.percentile",
+                self.percentile,
+                "in (0.5, 1)",
+            ));
+        }
+        if !(10..=100_000).contains(&self.window) {
+            return Err(out_of_range("budget.window", self.window, "in 10..=100000"));
+        }
+        if self.max_consecutive_misses == 0 {
+            return Err(out_of_range("budget.max_consecutive_misses", 0, ">= 1"));
+        }
+        Ok(())
+    }
+}
+
 /// The whole configuration file.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
@@ -381,6 +584,8 @@ pub struct Config {
     pub controller: ControllerSection,
     #[serde(rename = "move")]
     pub motion: MoveSection,
+    pub runtime: RuntimeSection,
+    pub budget: BudgetSection,
 }
 
 impl Config {
@@ -407,7 +612,9 @@ impl Config {
         self.plant.validate()?;
         self.controller.validate()?;
         self.sensors.validate(self.controller.rate_hz)?;
-        validate_move(&self.motion.params(), &self.plant.params())
+        validate_move(&self.motion.params(), &self.plant.params())?;
+        self.runtime.validate(self.controller.rate_hz)?;
+        self.budget.validate()
     }
 
     pub fn to_toml_string(&self) -> String {
@@ -460,20 +667,42 @@ mod tests {
     fn bad_values_are_refused_naming_the_key() {
         refused("[plant]\nm1 = -350.0\n", "plant.m1");
         refused("[plant]\nm2 = nan\n", "plant.m2");
-        refused("[plant]\nstiffness_slope = -3.0e5\n", "plant.stiffness_slope");
+        refused(
+            "[plant]\nstiffness_slope = -3.0e5\n",
+            "plant.stiffness_slope",
+        );
         refused("[move]\ntarget = 1.5\n", "move.target");
         refused("[move]\nj_max = 0.0\n", "move.j_max");
         refused("[move]\na_max = -1.0\n", "move.a_max");
         refused("[move]\nv_max = nan\n", "move.v_max");
         refused("[controller]\nrate_hz = 0.0\n", "controller.rate_hz");
-        refused("[sensors]\nvelocity_cutoff_hz = 600.0\n", "sensors.velocity_cutoff_hz");
-        refused("[move]\nprofile = \"smooth\"\nsmooth_ms = 0.0\n", "move.smooth_ms");
+        refused(
+            "[sensors]\nvelocity_cutoff_hz = 600.0\n",
+            "sensors.velocity_cutoff_hz",
+        );
+        refused(
+            "[move]\nprofile = \"smooth\"\nsmooth_ms = 0.0\n",
+            "move.smooth_ms",
+        );
+        refused(
+            "[runtime]\ndrive_rate_hz = 1500.0\n",
+            "runtime.drive_rate_hz",
+        );
+        refused(
+            "[runtime.controller]\npriority = 120\n",
+            "runtime.controller.priority",
+        );
+        refused("[budget]\nsafety_factor = 0.5\n", "budget.safety_factor");
+        refused("[runtime]\nwatchdog_ms = 0.5\n", "runtime.watchdog_ms");
     }
 
     #[test]
     fn message_names_key_value_and_limit() {
         let c = Config::from_toml_str("[plant]\nm1 = -2.5\n").unwrap();
         let msg = c.validate().unwrap_err().to_string();
-        assert!(msg.contains("plant.m1") && msg.contains("-2.5") && msg.contains("> 0"), "{msg}");
+        assert!(
+            msg.contains("plant.m1") && msg.contains("-2.5") && msg.contains("> 0"),
+            "{msg}"
+        );
     }
 }

@@ -6,7 +6,9 @@
 //! planner live in the service crates that run them.
 
 pub mod config;
+pub mod messages;
 pub mod params;
+pub mod services;
 
 pub use config::{Config, ConfigError};
 pub use params::*;

@@ -76,7 +76,8 @@ impl PlantParams {
 
     /// Smallest stiffness over the stroke, N/m (k is affine in x2).
     pub fn min_stiffness_over_stroke(&self) -> f64 {
-        self.stiffness(self.stroke_min).min(self.stiffness(self.stroke_max))
+        self.stiffness(self.stroke_min)
+            .min(self.stiffness(self.stroke_max))
     }
 
     /// The same plant with masses and stiffness scaled (robustness studies); damping kept.

@@ -10,7 +10,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser, Debug)]
-#[command(name = "flexaxis", version, about = "Acceleration-feedback control runtime for a flexible robot axis")]
+#[command(
+    name = "flexaxis",
+    version,
+    about = "Acceleration-feedback control runtime for a flexible robot axis"
+)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
@@ -165,7 +169,7 @@ pub struct MarginArgs {
     #[command(flatten)]
     pub config: ConfigArgs,
     /// Largest latency examined, us.
-    #[arg(long = "max-latency-us", default_value_t = 5000.0)]
+    #[arg(long = "max-latency-us", default_value_t = 20000.0)]
     pub max_latency_us: f64,
     /// Linearisation points along the stroke.
     #[arg(long = "stroke-points", default_value_t = 10)]
@@ -268,7 +272,10 @@ fn fmt_opt(v: Option<f64>, scale: f64) -> String {
 fn run_margin(args: MarginArgs) -> anyhow::Result<ExitCode> {
     let cfg = args.config.load()?;
     if !(args.max_latency_us.is_finite() && args.max_latency_us > 0.0) {
-        anyhow::bail!("invalid --max-latency-us = {}: must be > 0", args.max_latency_us);
+        anyhow::bail!(
+            "invalid --max-latency-us = {}: must be > 0",
+            args.max_latency_us
+        );
     }
     if args.stroke_points == 0 {
         anyhow::bail!("invalid --stroke-points = 0: must be >= 1");
@@ -283,7 +290,11 @@ fn run_margin(args: MarginArgs) -> anyhow::Result<ExitCode> {
             sensors: cfg.sensors.params(),
             law,
         };
-        results.push(margin::latency_limit(&q, &scenarios, args.max_latency_us * 1e-6));
+        results.push(margin::latency_limit(
+            &q,
+            &scenarios,
+            args.max_latency_us * 1e-6,
+        ));
     }
     if args.json {
         let v = serde_json::json!({
@@ -318,13 +329,23 @@ fn run_margin(args: MarginArgs) -> anyhow::Result<ExitCode> {
         }
     }
     println!("\nWorst-case spectral radius against latency:");
-    println!("| latency [us] | {} |", results.iter().map(|r| r.law.name()).collect::<Vec<_>>().join(" | "));
+    println!(
+        "| latency [us] | {} |",
+        results
+            .iter()
+            .map(|r| r.law.name())
+            .collect::<Vec<_>>()
+            .join(" | ")
+    );
     println!("|---|{}", "---|".repeat(results.len()));
     let rows = results.iter().map(|r| r.table.len()).min().unwrap_or(0);
     let stride = (rows / 20).max(1);
     for i in (0..rows).step_by(stride) {
         let lat = results[0].table[i].0;
-        let cells: Vec<String> = results.iter().map(|r| format!("{:.5}", r.table[i].1)).collect();
+        let cells: Vec<String> = results
+            .iter()
+            .map(|r| format!("{:.5}", r.table[i].1))
+            .collect();
         println!("| {:.0} | {} |", lat * 1e6, cells.join(" | "));
     }
     Ok(ExitCode::SUCCESS)

@@ -28,7 +28,12 @@ pub struct Series {
 }
 
 impl Series {
-    pub fn new(label: impl Into<String>, points: Vec<(f64, f64)>, color: RGBColor, width: u32) -> Self {
+    pub fn new(
+        label: impl Into<String>,
+        points: Vec<(f64, f64)>,
+        color: RGBColor,
+        width: u32,
+    ) -> Self {
         Self {
             label: label.into(),
             points,
@@ -46,6 +51,8 @@ pub struct Panel {
     pub series: Vec<Series>,
     /// Log-scale x axis (latency distributions).
     pub log_x: bool,
+    /// Fixed y range; None fits the data.
+    pub y_range: Option<(f64, f64)>,
 }
 
 /// Colour of the reference trajectory.
@@ -81,7 +88,12 @@ fn bounds(panel: &Panel) -> ((f64, f64), (f64, f64)) {
 }
 
 /// Writes the panels stacked vertically into one PNG.
-pub fn write_png(path: &Path, width: u32, panel_height: u32, panels: &[Panel]) -> anyhow::Result<()> {
+pub fn write_png(
+    path: &Path,
+    width: u32,
+    panel_height: u32,
+    panels: &[Panel],
+) -> anyhow::Result<()> {
     register_font();
     let height = panel_height * panels.len().max(1) as u32;
     let root = BitMapBackend::new(path, (width, height)).into_drawing_area();
@@ -98,7 +110,10 @@ fn draw_panel(
     area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
     panel: &Panel,
 ) -> anyhow::Result<()> {
-    let ((x0, x1), (y0, y1)) = bounds(panel);
+    let ((x0, x1), (mut y0, mut y1)) = bounds(panel);
+    if let Some((lo, hi)) = panel.y_range {
+        (y0, y1) = (lo, hi);
+    }
     let mut builder = ChartBuilder::on(area);
     builder
         .caption(&panel.title, ("sans-serif", 20))

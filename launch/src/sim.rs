@@ -10,7 +10,7 @@ use flexaxis_controller::laws::{Law, Measurement, Reference};
 use flexaxis_controller::velocity::VelocityEstimator;
 use flexaxis_io::plant::{Drive, Plant, PlantState};
 use flexaxis_io::sensors::Sensors;
-use flexaxis_trajectory::plan::{Plan, PlanError};
+use flexaxis_trajectory::{Plan, PlanError};
 use ipc_types::{ControllerParams, LawKind, MoveParams, PlantParams, SensorParams};
 use std::collections::VecDeque;
 
@@ -216,11 +216,8 @@ impl ClosedLoop {
         }
         let dt = spec.controller.period();
         let capacity = (spec.latency_s / dt).ceil() as usize + 2;
-        let mut velocity = VelocityEstimator::new(
-            spec.sensors.model,
-            spec.sensors.velocity_cutoff_hz,
-            dt,
-        );
+        let mut velocity =
+            VelocityEstimator::new(spec.sensors.model, spec.sensors.velocity_cutoff_hz, dt);
         velocity.reset(initial.x1);
         Ok(Self {
             plant: Plant::new(spec.plant, initial),
@@ -310,7 +307,14 @@ pub fn simulate(spec: &SimSpec) -> Result<SimResult, SimError> {
     let plan = Plan::build(&spec.motion, &spec.plant, dt)?;
     let samples = (spec.duration_s / dt).round() as usize + 1;
     let mut trace = Trace::with_capacity(samples);
-    let mut closed_loop = ClosedLoop::new(spec, PlantState::at_rest(spec.motion.start))?;
+    let start = spec.motion.start;
+    let initial = PlantState {
+        x1: start,
+        v1: 0.0,
+        x2: start,
+        v2: 0.0,
+    };
+    let mut closed_loop = ClosedLoop::new(spec, initial)?;
     for k in 0..samples {
         let r = plan.at(k);
         let reference = Reference {

@@ -66,7 +66,10 @@ pub fn write_run(dir: &Path, main: &SimResult, compare: Option<&SimResult>) -> a
 }
 
 fn points(t: &[f64], y: &[f64], scale: f64, offset: f64) -> Vec<(f64, f64)> {
-    t.iter().zip(y).map(|(&t, &y)| (t, (y - offset) * scale)).collect()
+    t.iter()
+        .zip(y)
+        .map(|(&t, &y)| (t, (y - offset) * scale))
+        .collect()
 }
 
 fn points_in(t: &[f64], y: &[f64], scale: f64, offset: f64, t0: f64) -> Vec<(f64, f64)> {
@@ -99,13 +102,33 @@ pub fn write_figures(dir: &Path, runs: &[&SimResult]) -> anyhow::Result<()> {
     let target = first.spec.motion.target;
     let what = describe(first);
 
-    let mut motor = vec![Series::new("reference x1_ref", points(&tr.t, &tr.x1_ref, 1.0, 0.0), plots::REFERENCE, 3)];
-    let mut load = vec![Series::new("reference x2_ref", points(&tr.t, &tr.x2_ref, 1.0, 0.0), plots::REFERENCE, 3)];
+    let mut motor = vec![Series::new(
+        "reference x1_ref",
+        points(&tr.t, &tr.x1_ref, 1.0, 0.0),
+        plots::REFERENCE,
+        3,
+    )];
+    let mut load = vec![Series::new(
+        "reference x2_ref",
+        points(&tr.t, &tr.x2_ref, 1.0, 0.0),
+        plots::REFERENCE,
+        3,
+    )];
     for r in runs {
         let law = r.spec.controller.law;
         let c = plots::law_color(law);
-        motor.push(Series::new(format!("{} x1", law.name()), points(&r.trace.t, &r.trace.x1, 1.0, 0.0), c, 1));
-        load.push(Series::new(format!("{} x2", law.name()), points(&r.trace.t, &r.trace.x2, 1.0, 0.0), c, 1));
+        motor.push(Series::new(
+            format!("{} x1", law.name()),
+            points(&r.trace.t, &r.trace.x1, 1.0, 0.0),
+            c,
+            1,
+        ));
+        load.push(Series::new(
+            format!("{} x2", law.name()),
+            points(&r.trace.t, &r.trace.x2, 1.0, 0.0),
+            c,
+            1,
+        ));
     }
     plots::write_png(
         &dir.join("positions.png"),
@@ -118,6 +141,7 @@ pub fn write_figures(dir: &Path, runs: &[&SimResult]) -> anyhow::Result<()> {
                 y_label: "x1 [m]".into(),
                 series: motor,
                 log_x: false,
+                y_range: None,
             },
             Panel {
                 title: "Load position".into(),
@@ -125,20 +149,55 @@ pub fn write_figures(dir: &Path, runs: &[&SimResult]) -> anyhow::Result<()> {
                 y_label: "x2 [m]".into(),
                 series: load,
                 log_x: false,
+                y_range: None,
             },
         ],
     )?;
 
     // Zoom on the residual vibration: from shortly before the reference ends to the record's end.
     let t_ref_end = first.metrics().t_ref_end.unwrap_or(first.plan_duration_s);
-    let t0 = (t_ref_end - 0.3).max(0.0);
-    let mut zoom_load = vec![Series::new("x2_ref - D", points_in(&tr.t, &tr.x2_ref, 1e3, target, t0), plots::REFERENCE, 3)];
-    let mut zoom_motor = vec![Series::new("x1_ref - D", points_in(&tr.t, &tr.x1_ref, 1e3, target, t0), plots::REFERENCE, 3)];
+    let t0 = (t_ref_end - 0.1).max(0.0);
+    // Scale the zoom to the residual after the reference has ended, not to the approach.
+    let residual_mm = runs
+        .iter()
+        .flat_map(|r| {
+            r.trace
+                .t
+                .iter()
+                .zip(r.trace.x2.iter().zip(&r.trace.x1))
+                .filter(|(&t, _)| t >= t_ref_end)
+                .map(|(_, (&x2, &x1))| ((x2 - target).abs().max((x1 - target).abs())) * 1e3)
+        })
+        .fold(0.0f64, f64::max);
+    let half = (residual_mm * 1.5).max(0.05);
+    let zoom_range = Some((-half, half));
+    let mut zoom_load = vec![Series::new(
+        "x2_ref - D",
+        points_in(&tr.t, &tr.x2_ref, 1e3, target, t0),
+        plots::REFERENCE,
+        3,
+    )];
+    let mut zoom_motor = vec![Series::new(
+        "x1_ref - D",
+        points_in(&tr.t, &tr.x1_ref, 1e3, target, t0),
+        plots::REFERENCE,
+        3,
+    )];
     for r in runs {
         let law = r.spec.controller.law;
         let c = plots::law_color(law);
-        zoom_load.push(Series::new(format!("{} x2 - D", law.name()), points_in(&r.trace.t, &r.trace.x2, 1e3, target, t0), c, 1));
-        zoom_motor.push(Series::new(format!("{} x1 - D", law.name()), points_in(&r.trace.t, &r.trace.x1, 1e3, target, t0), c, 1));
+        zoom_load.push(Series::new(
+            format!("{} x2 - D", law.name()),
+            points_in(&r.trace.t, &r.trace.x2, 1e3, target, t0),
+            c,
+            1,
+        ));
+        zoom_motor.push(Series::new(
+            format!("{} x1 - D", law.name()),
+            points_in(&r.trace.t, &r.trace.x1, 1e3, target, t0),
+            c,
+            1,
+        ));
     }
     plots::write_png(
         &dir.join("zoom.png"),
@@ -151,6 +210,7 @@ pub fn write_figures(dir: &Path, runs: &[&SimResult]) -> anyhow::Result<()> {
                 y_label: "x2 - D [mm]".into(),
                 series: zoom_load,
                 log_x: false,
+                y_range: zoom_range,
             },
             Panel {
                 title: "Motor near the target".into(),
@@ -158,6 +218,7 @@ pub fn write_figures(dir: &Path, runs: &[&SimResult]) -> anyhow::Result<()> {
                 y_label: "x1 - D [mm]".into(),
                 series: zoom_motor,
                 log_x: false,
+                y_range: zoom_range,
             },
         ],
     )?;
@@ -165,12 +226,27 @@ pub fn write_figures(dir: &Path, runs: &[&SimResult]) -> anyhow::Result<()> {
     let mut force = Vec::new();
     for r in runs {
         let law = r.spec.controller.law;
-        force.push(Series::new(format!("{} u", law.name()), points(&r.trace.t, &r.trace.u, 1e-3, 0.0), plots::law_color(law), 1));
+        force.push(Series::new(
+            format!("{} u", law.name()),
+            points(&r.trace.t, &r.trace.u, 1e-3, 0.0),
+            plots::law_color(law),
+            1,
+        ));
     }
     let limit = first.spec.plant.force_limit * 1e-3;
     let t_end = *tr.t.last().unwrap_or(&1.0);
-    force.push(Series::new("drive limit", vec![(0.0, limit), (t_end, limit)], plots::GREY, 1));
-    force.push(Series::new("", vec![(0.0, -limit), (t_end, -limit)], plots::GREY, 1));
+    force.push(Series::new(
+        "drive limit",
+        vec![(0.0, limit), (t_end, limit)],
+        plots::GREY,
+        1,
+    ));
+    force.push(Series::new(
+        "",
+        vec![(0.0, -limit), (t_end, -limit)],
+        plots::GREY,
+        1,
+    ));
     plots::write_png(
         &dir.join("force.png"),
         1100,
@@ -181,6 +257,7 @@ pub fn write_figures(dir: &Path, runs: &[&SimResult]) -> anyhow::Result<()> {
             y_label: "u [kN]".into(),
             series: force,
             log_x: false,
+            y_range: None,
         }],
     )?;
     Ok(())

@@ -74,7 +74,9 @@ pub struct Case {
 fn paper_figures(law: LawKind, mode: MoveMode, jerk: f64) -> Vec<PaperFigure> {
     let high = jerk >= 500.0;
     match (mode, law) {
-        (MoveMode::Motor, LawKind::Accfb) => vec![PaperFigure::RiseTime(if high { 1.05 } else { 1.15 })],
+        (MoveMode::Motor, LawKind::Accfb) => {
+            vec![PaperFigure::RiseTime(if high { 1.05 } else { 1.15 })]
+        }
         (MoveMode::Motor, LawKind::Industrial) => {
             vec![PaperFigure::RiseTime(if high { 1.25 } else { 1.39 })]
         }
@@ -226,7 +228,11 @@ pub fn markdown(rows: &[Row]) -> String {
                     opt(m.e1_max, 1e3, 3),
                     opt(m.u_max, 1e-3, 2),
                     if paper.is_empty() { "-".into() } else { paper },
-                    if verdict.is_empty() { "-".into() } else { verdict },
+                    if verdict.is_empty() {
+                        "-".into()
+                    } else {
+                        verdict
+                    },
                 ));
             }
             Err(e) => {
@@ -259,7 +265,12 @@ pub fn json(rows: &[Row]) -> Value {
                     Ok(r) => {
                         let m = r.metrics();
                         v["metrics"] = Value::Object(sim_output::metrics_object(r));
-                        v["vs_paper"] = json!(row.case.paper.iter().map(|p| p.verdict(&m)).collect::<Vec<_>>());
+                        v["vs_paper"] = json!(row
+                            .case
+                            .paper
+                            .iter()
+                            .map(|p| p.verdict(&m))
+                            .collect::<Vec<_>>());
                         v["saturated_samples"] = json!(r.saturated_samples);
                     }
                     Err(e) => v["refused"] = json!(e.to_string()),

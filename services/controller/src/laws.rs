@@ -345,7 +345,10 @@ mod tests {
             assert!((gap - expected).abs() < 1e-9 * offset0.abs(), "n {n}");
         }
         assert!(s.offset().abs() < 0.01 * offset0.abs());
-        assert!(s.offset().abs() > 0.005 * offset0.abs(), "e^-5 = 0.0067, not faster");
+        assert!(
+            s.offset().abs() > 0.005 * offset0.abs(),
+            "e^-5 = 0.0067, not faster"
+        );
     }
 
     #[test]

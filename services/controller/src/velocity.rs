@@ -185,7 +185,10 @@ mod tests {
             let beta = low_pass_beta(fc, DT);
             let g = measured_gain(fc, f);
             let expected = discrete_gain(beta, f);
-            assert!((g - expected).abs() < 2e-3, "fc {fc} f {f}: {g} vs {expected}");
+            assert!(
+                (g - expected).abs() < 2e-3,
+                "fc {fc} f {f}: {g} vs {expected}"
+            );
         }
     }
 

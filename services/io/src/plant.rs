@@ -92,11 +92,11 @@ impl Plant {
     /// run backwards. Does not allocate.
     ///
     /// Measured error (`tests/plant.rs`, `one_period_error_against_fine_integration`): one 1 ms
-    /// step with 20 sub-steps differs from the same step with 2000 sub-steps by 4.3e-19 m at
-    /// most (x1 and x2; a 1 mm deflection moving at 0.1 m/s relative, x2 = 0.45 m, u = 1e4 N),
-    /// i.e. below 1e-15 m per period even summed over a 4.5 s move.
+    /// step with 20 sub-steps differs from the same step with 2000 sub-steps by 1.7e-16 m
+    /// (x1 and x2; a 1 mm deflection moving at 0.1 m/s relative, x2 = 0.45 m, u = 1e4 N), a few
+    /// ulp of the positions: the truncation error is below rounding.
     pub fn advance(&mut self, u: f64, dt: f64) {
-        if !(dt > 0.0) {
+        if dt.is_nan() || dt <= 0.0 {
             return;
         }
         // The 1e-12 margin keeps dt = 1 ms at 20 sub-steps despite 1e-3 / 50e-6 rounding up.
@@ -107,7 +107,7 @@ impl Plant {
     /// As [`Plant::advance`] with exactly `steps` equal RK4 sub-steps (0 is taken as 1); for
     /// convergence studies.
     pub fn advance_in_steps(&mut self, u: f64, dt: f64, steps: usize) {
-        if !(dt > 0.0) {
+        if dt.is_nan() || dt <= 0.0 {
             return;
         }
         let steps = steps.max(1);

@@ -1,0 +1,306 @@
+//! The jitter budget: how much sensor-to-actuation latency each law may see, derived from the
+//! stability margin, and the per-cycle check that degrades or stops the axis when it is broken.
+//!
+//! The margin analysis gives, per law, the largest constant latency at which the sampled loop is
+//! still stable over the stroke and the model-error set. The budget divides it by a safety factor
+//! (jitter is not a constant latency, and the analysis is linear). Three limits are checked every
+//! cycle: one sample above the maximum, a high percentile over a sliding window above its limit,
+//! and consecutive deadline misses. Pure logic: fixed storage allocated in `new`, nothing in
+//! `check` allocates, locks or reads a clock.
+
+use ipc_types::LawKind;
+use serde::Serialize;
+
+/// Latency limits of one law, ns.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LawBudget {
+    /// No single cycle may exceed this.
+    pub max_ns: u64,
+    /// The window's percentile may not exceed this.
+    pub percentile_ns: u64,
+}
+
+/// The configured budget.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct BudgetLimits {
+    pub accfb: LawBudget,
+    pub industrial: LawBudget,
+    /// Percentile checked over the window, e.g. 0.99.
+    pub percentile: f64,
+    /// Window length, cycles.
+    pub window: usize,
+    /// This many deadline misses in a row stop the axis.
+    pub max_consecutive_misses: u32,
+    /// The margin the budget was derived from, s (for the report), per law.
+    pub accfb_margin_s: Option<f64>,
+    pub industrial_margin_s: Option<f64>,
+    /// Safety factor applied to the margin.
+    pub safety_factor: f64,
+}
+
+impl BudgetLimits {
+    /// Budget from the margins (s) of both laws: maximum = margin / safety_factor, percentile
+    /// limit = half the maximum. A law without a margin (unstable at zero latency) gets a zero
+    /// budget, so it is never allowed to run.
+    pub fn from_margins(
+        accfb_margin_s: Option<f64>,
+        industrial_margin_s: Option<f64>,
+        safety_factor: f64,
+    ) -> Self {
+        let law = |m: Option<f64>| {
+            let max_ns = m.map_or(0, |m| (m / safety_factor * 1e9) as u64);
+            LawBudget {
+                max_ns,
+                percentile_ns: max_ns / 2,
+            }
+        };
+        Self {
+            accfb: law(accfb_margin_s),
+            industrial: law(industrial_margin_s),
+            percentile: 0.99,
+            window: 1000,
+            max_consecutive_misses: 3,
+            accfb_margin_s,
+            industrial_margin_s,
+            safety_factor,
+        }
+    }
+
+    pub fn for_law(&self, law: LawKind) -> LawBudget {
+        match law {
+            LawKind::Accfb => self.accfb,
+            LawKind::Industrial => self.industrial,
+        }
+    }
+}
+
+/// What one cycle's check concluded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    Ok,
+    /// Acceleration feedback must hand over to the industrial loop.
+    Degrade(BudgetBreach),
+    /// The axis must make a controlled stop.
+    Stop(BudgetBreach),
+}
+
+/// Which limit was broken.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BudgetBreach {
+    /// One latency sample above the maximum: (sample, limit) ns.
+    Max { latency_ns: u64, limit_ns: u64 },
+    /// The window percentile above its limit: (percentile value, limit) ns.
+    Percentile { latency_ns: u64, limit_ns: u64 },
+    /// Deadline misses in a row.
+    DeadlineMisses { count: u32, limit: u32 },
+}
+
+/// Histogram bucket width for the sliding-window percentile, ns.
+const BUCKET_NS: u64 = 10_000;
+/// Buckets: 10 us wide up to 20 ms; everything above lands in the last one.
+const BUCKETS: usize = 2000;
+
+/// Sliding-window latency statistics and the budget check.
+pub struct JitterBudget {
+    limits: BudgetLimits,
+    ring: Box<[u16]>,
+    head: usize,
+    filled: usize,
+    buckets: Box<[u32]>,
+    consecutive_misses: u32,
+}
+
+impl JitterBudget {
+    pub fn new(limits: BudgetLimits) -> Self {
+        let window = limits.window.max(1);
+        Self {
+            limits: BudgetLimits { window, ..limits },
+            ring: vec![0; window].into_boxed_slice(),
+            head: 0,
+            filled: 0,
+            buckets: vec![0; BUCKETS].into_boxed_slice(),
+            consecutive_misses: 0,
+        }
+    }
+
+    pub fn limits(&self) -> &BudgetLimits {
+        &self.limits
+    }
+
+    fn bucket(latency_ns: u64) -> u16 {
+        ((latency_ns / BUCKET_NS) as usize).min(BUCKETS - 1) as u16
+    }
+
+    /// Upper edge of the bucket holding the window's `percentile`, ns (0 while empty).
+    pub fn window_percentile_ns(&self) -> u64 {
+        if self.filled == 0 {
+            return 0;
+        }
+        let rank =
+            ((self.limits.percentile * self.filled as f64).ceil() as usize).clamp(1, self.filled);
+        let mut seen = 0usize;
+        for (i, &n) in self.buckets.iter().enumerate() {
+            seen += n as usize;
+            if seen >= rank {
+                return (i as u64 + 1) * BUCKET_NS;
+            }
+        }
+        BUCKETS as u64 * BUCKET_NS
+    }
+
+    /// Records this cycle's loop latency (the larger of the sensor age at use and the last
+    /// end-to-end latency the drive reported) and whether the deadline was missed, and checks the
+    /// budget of the law in use. The percentile check waits for a full window.
+    pub fn check(&mut self, latency_ns: u64, deadline_missed: bool, law: LawKind) -> Verdict {
+        let b = Self::bucket(latency_ns);
+        if self.filled == self.ring.len() {
+            let old = self.ring[self.head] as usize;
+            self.buckets[old] -= 1;
+        } else {
+            self.filled += 1;
+        }
+        self.ring[self.head] = b;
+        self.buckets[b as usize] += 1;
+        self.head = (self.head + 1) % self.ring.len();
+
+        self.consecutive_misses = if deadline_missed {
+            self.consecutive_misses + 1
+        } else {
+            0
+        };
+        if self.consecutive_misses >= self.limits.max_consecutive_misses {
+            return Verdict::Stop(BudgetBreach::DeadlineMisses {
+                count: self.consecutive_misses,
+                limit: self.limits.max_consecutive_misses,
+            });
+        }
+        let budget = self.limits.for_law(law);
+        let breach = if latency_ns > budget.max_ns {
+            Some(BudgetBreach::Max {
+                latency_ns,
+                limit_ns: budget.max_ns,
+            })
+        } else if self.filled == self.ring.len() {
+            let p = self.window_percentile_ns();
+            (p > budget.percentile_ns).then_some(BudgetBreach::Percentile {
+                latency_ns: p,
+                limit_ns: budget.percentile_ns,
+            })
+        } else {
+            None
+        };
+        match (breach, law) {
+            (None, _) => Verdict::Ok,
+            (Some(b), LawKind::Accfb) => Verdict::Degrade(b),
+            (Some(b), LawKind::Industrial) => Verdict::Stop(b),
+        }
+    }
+
+    /// Forgets the window (after a law change the old samples judged another budget).
+    pub fn reset_window(&mut self) {
+        self.ring.iter_mut().for_each(|v| *v = 0);
+        self.buckets.iter_mut().for_each(|v| *v = 0);
+        self.head = 0;
+        self.filled = 0;
+        self.consecutive_misses = 0;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn limits() -> BudgetLimits {
+        let mut l = BudgetLimits::from_margins(Some(2e-3), Some(8e-3), 2.0);
+        l.window = 100;
+        l
+    }
+
+    #[test]
+    fn derived_from_the_margin_by_the_safety_factor() {
+        let l = BudgetLimits::from_margins(Some(2e-3), None, 2.0);
+        assert_eq!(l.accfb.max_ns, 1_000_000);
+        assert_eq!(l.accfb.percentile_ns, 500_000);
+        assert_eq!(l.industrial.max_ns, 0);
+    }
+
+    #[test]
+    fn within_budget_is_ok() {
+        let mut b = JitterBudget::new(limits());
+        for _ in 0..1000 {
+            assert_eq!(b.check(200_000, false, LawKind::Accfb), Verdict::Ok);
+        }
+        assert_eq!(b.window_percentile_ns(), 210_000);
+    }
+
+    #[test]
+    fn one_sample_over_the_maximum_degrades_accfb_and_stops_industrial() {
+        let mut b = JitterBudget::new(limits());
+        assert!(matches!(
+            b.check(1_000_001, false, LawKind::Accfb),
+            Verdict::Degrade(BudgetBreach::Max {
+                latency_ns: 1_000_001,
+                limit_ns: 1_000_000
+            })
+        ));
+        assert!(matches!(
+            b.check(4_000_001, false, LawKind::Industrial),
+            Verdict::Stop(BudgetBreach::Max { .. })
+        ));
+        assert_eq!(b.check(3_000_000, false, LawKind::Industrial), Verdict::Ok);
+    }
+
+    #[test]
+    fn percentile_over_a_full_window() {
+        let mut b = JitterBudget::new(limits());
+        // 98 samples at 100 us, then samples at 700 us (below the 1 ms max, above the 500 us p99
+        // limit): the p99 of 100 samples is the 99th, so the second slow sample trips it.
+        for _ in 0..98 {
+            assert_eq!(b.check(100_000, false, LawKind::Accfb), Verdict::Ok);
+        }
+        assert_eq!(b.check(700_000, false, LawKind::Accfb), Verdict::Ok);
+        assert!(matches!(
+            b.check(700_000, false, LawKind::Accfb),
+            Verdict::Degrade(BudgetBreach::Percentile { .. })
+        ));
+        // Old slow samples leave the window again.
+        b.reset_window();
+        for _ in 0..200 {
+            assert_eq!(b.check(100_000, false, LawKind::Accfb), Verdict::Ok);
+        }
+    }
+
+    #[test]
+    fn consecutive_misses_stop() {
+        let mut b = JitterBudget::new(limits());
+        assert_eq!(b.check(0, true, LawKind::Accfb), Verdict::Ok);
+        assert_eq!(b.check(0, true, LawKind::Accfb), Verdict::Ok);
+        assert_eq!(b.check(0, false, LawKind::Accfb), Verdict::Ok);
+        assert_eq!(b.check(0, true, LawKind::Accfb), Verdict::Ok);
+        assert_eq!(b.check(0, true, LawKind::Accfb), Verdict::Ok);
+        assert!(matches!(
+            b.check(0, true, LawKind::Accfb),
+            Verdict::Stop(BudgetBreach::DeadlineMisses { count: 3, limit: 3 })
+        ));
+    }
+
+    #[test]
+    fn sliding_window_percentile_matches_a_sort() {
+        let mut b = JitterBudget::new(limits());
+        let mut all = Vec::new();
+        let mut x: u64 = 12345;
+        for _ in 0..537 {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let lat = (x >> 33) % 900_000;
+            all.push(lat);
+            b.check(lat, false, LawKind::Industrial);
+        }
+        let mut last: Vec<u64> = all[all.len() - 100..].to_vec();
+        last.sort_unstable();
+        let p99 = last[98];
+        let got = b.window_percentile_ns();
+        assert!(got > p99 && got <= p99 + BUCKET_NS, "p99 {p99} got {got}");
+    }
+}

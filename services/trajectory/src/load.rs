@@ -1,0 +1,100 @@
+//! Eq. 2 integrated forward: the load's response when the motor follows a prescribed path
+//! exactly (motor-reference mode), which gives the load acceleration the plan's feed-forward
+//! force needs.
+//!
+//! Owns only that integration (RK4 on (x2, x2'), substeps of at most
+//! [`crate::inversion::MAX_SUBSTEP`] split at profile knots, the motor path sampled
+//! analytically at every stage). It must not know about the controller or the sampling grid.
+//!
+//! ```text
+//! m2 x2'' = k(x2) (x1 - x2) + c (x1' - x2')
+//! ```
+
+use crate::inversion::{for_each_substep, MAX_SUBSTEP};
+use crate::scurve::Kinematics;
+use crate::smooth::Profile;
+use ipc_types::PlantParams;
+
+/// The load driven by a motor that follows `profile` exactly, from rest at the profile's start.
+#[derive(Debug, Clone)]
+pub struct DrivenLoad<'a> {
+    profile: &'a Profile,
+    plant: PlantParams,
+    t: f64,
+    x2: f64,
+    v2: f64,
+    motor: Kinematics,
+}
+
+/// State of the load at one instant.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LoadState {
+    pub x2: f64,
+    pub v2: f64,
+    pub a2: f64,
+}
+
+impl<'a> DrivenLoad<'a> {
+    pub fn new(profile: &'a Profile, plant: &PlantParams) -> Self {
+        Self {
+            profile,
+            plant: *plant,
+            t: 0.0,
+            x2: profile.start(),
+            v2: 0.0,
+            motor: profile.sample(0.0),
+        }
+    }
+
+    pub fn time(&self) -> f64 {
+        self.t
+    }
+
+    /// The motor path at the current time.
+    pub fn motor(&self) -> Kinematics {
+        self.motor
+    }
+
+    /// The load at the current time.
+    pub fn load(&self) -> LoadState {
+        LoadState {
+            x2: self.x2,
+            v2: self.v2,
+            a2: accel(&self.plant, &self.motor, self.x2, self.v2),
+        }
+    }
+
+    /// Integrates to `t_next`, calling `visit(t, motor, load)` at the end of every substep.
+    pub fn advance_to(&mut self, t_next: f64, mut visit: impl FnMut(f64, &Kinematics, &LoadState)) {
+        let (profile, plant) = (self.profile, self.plant);
+        let (mut t, mut x, mut v, mut motor) = (self.t, self.x2, self.v2, self.motor);
+        for_each_substep(profile, t, t_next, MAX_SUBSTEP, |tb| {
+            let h = tb - t;
+            let mid = profile.sample(t + 0.5 * h);
+            let end = profile.sample(tb);
+            let (k1x, k1v) = (v, accel(&plant, &motor, x, v));
+            let (x_b, v_b) = (x + 0.5 * h * k1x, v + 0.5 * h * k1v);
+            let (k2x, k2v) = (v_b, accel(&plant, &mid, x_b, v_b));
+            let (x_c, v_c) = (x + 0.5 * h * k2x, v + 0.5 * h * k2v);
+            let (k3x, k3v) = (v_c, accel(&plant, &mid, x_c, v_c));
+            let (x_d, v_d) = (x + h * k3x, v + h * k3v);
+            let (k4x, k4v) = (v_d, accel(&plant, &end, x_d, v_d));
+            x += h / 6.0 * (k1x + 2.0 * (k2x + k3x) + k4x);
+            v += h / 6.0 * (k1v + 2.0 * (k2v + k3v) + k4v);
+            t = tb;
+            motor = end;
+            let load = LoadState {
+                x2: x,
+                v2: v,
+                a2: accel(&plant, &motor, x, v),
+            };
+            visit(t, &motor, &load);
+        });
+        (self.t, self.x2, self.v2, self.motor) = (t, x, v, motor);
+    }
+}
+
+/// x2'' from Eq. 2.
+fn accel(plant: &PlantParams, motor: &Kinematics, x2: f64, v2: f64) -> f64 {
+    (plant.stiffness(x2) * (motor.p - x2) + plant.c * (motor.v - v2)) / plant.m2
+}
