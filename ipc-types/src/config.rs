@@ -633,7 +633,7 @@ mod tests {
         let p = c.plant.params();
         assert!((p.c - 90.89).abs() < 0.01, "c = {}", p.c);
         assert!((p.natural_frequency_hz(0.0) - 8.89).abs() < 0.02);
-        assert!((p.natural_frequency_hz(0.9) - 6.4).abs() < 0.05);
+        assert!((p.natural_frequency_hz(0.9) - 6.35).abs() < 0.01);
         let k = c.controller.params();
         let w = 2.0 * std::f64::consts::PI * 20.0;
         assert!((k.k2 - 350.0 * w * w).abs() < 1e-6);

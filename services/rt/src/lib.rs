@@ -9,6 +9,7 @@ pub mod clock;
 pub mod events;
 pub mod latency;
 pub mod preflight;
+pub mod process;
 pub mod sched;
 
 pub use clock::{monotonic_ns, sleep_until_ns, Periodic, WakeInfo};
