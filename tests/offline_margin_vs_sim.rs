@@ -10,9 +10,7 @@ use flexaxis::sim::{ClosedLoop, SimSpec};
 use flexaxis_controller::margin::{latency_limit, spectral_radius, MarginQuery, Scenario};
 use flexaxis_controller::Reference;
 use flexaxis_io::PlantState;
-use ipc_types::{
-    ControllerParams, LawKind, MoveParams, PlantParams, SensorModel, SensorParams,
-};
+use ipc_types::{ControllerParams, LawKind, MoveParams, PlantParams, SensorModel, SensorParams};
 
 /// Rest position of the linearisation, m (mid-stroke).
 const X0: f64 = 0.45;
@@ -39,8 +37,19 @@ fn spec(law: LawKind, sensors: SensorParams, latency_s: f64) -> SimSpec {
     }
 }
 
-/// max |x2 - x0| over the last `ENVELOPE_WINDOW_S` of a hold at x0 started with x2 = x0 + 1e-4 m.
-fn final_envelope(spec: &SimSpec, duration_s: f64) -> f64 {
+/// What a perturbed hold did.
+struct Response {
+    /// max(|x1 - x0|, |x2 - x0|) over the last `ENVELOPE_WINDOW_S`, m.
+    envelope: f64,
+    /// Samples the drive saturated.
+    saturated: usize,
+}
+
+/// A hold at x0 started with x2 = x0 + 1e-4 m, run for `duration_s`.
+///
+/// The envelope takes the motor as well as the load: an unstable loop may grow at a frequency
+/// far above the load mode, where the spring filters it out of x2, and then saturate the drive.
+fn perturbed_hold(spec: &SimSpec, duration_s: f64) -> Response {
     let initial = PlantState {
         x1: X0,
         v1: 0.0,
@@ -61,10 +70,15 @@ fn final_envelope(spec: &SimSpec, duration_s: f64) -> f64 {
         let s = lp.step(&hold);
         assert!(s.state.x2.is_finite(), "diverged to NaN at sample {k}");
         if k >= window_start {
-            envelope = envelope.max((s.state.x2 - X0).abs());
+            envelope = envelope
+                .max((s.state.x1 - X0).abs())
+                .max((s.state.x2 - X0).abs());
         }
     }
-    envelope
+    Response {
+        envelope,
+        saturated: lp.saturated_samples,
+    }
 }
 
 /// For one law and sensor model: the limit of the single nominal scenario at x0, then the
@@ -89,20 +103,37 @@ fn check(law: LawKind, sensors: SensorParams, duration_s: f64) {
     let limit = margin
         .latency_limit_s
         .unwrap_or_else(|| panic!("{law:?}: unstable at zero latency"));
+    let dt = q.controller.period();
     let mut ratios = [0.0; 2];
     for (i, factor) in [0.9, 1.1].into_iter().enumerate() {
         let latency = factor * limit;
         let rho = spectral_radius(&q, X0, latency);
-        let envelope = final_envelope(&spec(law, sensors, latency), duration_s);
-        ratios[i] = envelope / PERTURBATION;
+        let r = perturbed_hold(&spec(law, sensors, latency), duration_s);
+        let ratio = r.envelope / PERTURBATION;
+        ratios[i] = ratio;
+        // Linear prediction: the dominant mode scales by rho per sample; the window ends at
+        // duration_s, so ln(ratio) ~ N ln(rho) up to the mode's share of the initial state.
+        let predicted = (duration_s / dt) * rho.ln();
         eprintln!(
-            "{law:?} {:?}: limit {:.1} us; at {factor} x limit = {:.1} us rho = {rho:.6}, \
-             envelope over the last {ENVELOPE_WINDOW_S} s of {duration_s} s / initial = {:.4}",
+            "{law:?} {:?}: limit {:.1} us; at {factor} x limit ({:.1} us) rho = {rho:.6}, \
+             envelope / initial = {ratio:.4e} (ln {:.2}, linear prediction ln {predicted:.2}), \
+             {} samples saturated",
             sensors.model,
             limit * 1e6,
             latency * 1e6,
-            ratios[i]
+            ratio.ln(),
+            r.saturated,
         );
+        if r.saturated == 0 {
+            // Without saturation the simulated loop is the linear one: its rate must match.
+            let share = ratio.ln() / predicted;
+            assert!(
+                (0.6..1.4).contains(&share),
+                "{law:?} {:?} at {factor} x limit: ln(envelope ratio) {:.3} vs linear {predicted:.3}",
+                sensors.model,
+                ratio.ln()
+            );
+        }
     }
     assert!(
         ratios[0] < 1.0,
@@ -154,4 +185,64 @@ fn accfb_realistic_linear_decays_below_and_grows_above_the_limit() {
 #[test]
 fn industrial_realistic_linear_decays_below_and_grows_above_the_limit() {
     check(LawKind::Industrial, realistic_linear(), 5.0);
+}
+
+/// The simulator's timing is the margin model's (its module doc): with L = d Ts + f Ts, the plant
+/// sees u_(k-d-1) over [t_k, t_k + f Ts) and u_(k-d) over [t_k + f Ts, t_(k+1)). Replaying the
+/// simulator's own forces through a bare plant with that schedule must give its states; the
+/// nearest other reading (the whole latency rounded up to d + 1 samples) must not.
+#[test]
+fn simulator_latency_convention_is_the_margin_models() {
+    let ts = ControllerParams::default().period();
+    let (d, f) = (1isize, 0.3);
+    let latency = (d as f64 + f) * ts;
+    let spec = spec(LawKind::Accfb, ideal(), latency);
+    let initial = PlantState {
+        x1: X0,
+        v1: 0.0,
+        x2: X0 + PERTURBATION,
+        v2: 0.0,
+    };
+    let mut lp = ClosedLoop::new(&spec, initial).unwrap();
+    // A 0.1 mm step of the reference so that the forces (~550 N) really move the motor.
+    let step = Reference {
+        x1: X0 + 1e-4,
+        v1: 0.0,
+        a1: 0.0,
+    };
+    let samples: Vec<_> = (0..200).map(|_| lp.step(&step)).collect();
+    let u = |j: isize| if j < 0 { 0.0 } else { samples[j as usize].u };
+    let replay = |schedule: &dyn Fn(isize) -> [(f64, f64); 2]| {
+        let mut plant = flexaxis_io::Plant::new(spec.plant, initial);
+        let mut worst = 0.0f64;
+        for (k, s) in samples.iter().enumerate() {
+            let r = plant.state();
+            worst = worst
+                .max((r.x1 - s.state.x1).abs())
+                .max((r.x2 - s.state.x2).abs());
+            for (force, h) in schedule(k as isize) {
+                plant.advance(force, h);
+            }
+        }
+        worst
+    };
+    let margin_model = replay(&|k| [(u(k - d - 1), f * ts), (u(k - d), (1.0 - f) * ts)]);
+    let whole_samples = replay(&|k| [(u(k - d - 1), f * ts), (u(k - d - 1), (1.0 - f) * ts)]);
+    let moved = samples
+        .iter()
+        .map(|s| (s.state.x1 - X0).abs())
+        .fold(0.0, f64::max);
+    eprintln!(
+        "latency convention: replay with the margin's schedule differs by {margin_model:.3e} m, \
+         with d + 1 whole samples by {whole_samples:.3e} m; motor moved {moved:.3e} m"
+    );
+    assert!(moved > 5e-5, "the forces must move the motor: {moved:e} m");
+    assert!(
+        margin_model < 1e-13,
+        "simulator and margin timing differ by {margin_model:e} m"
+    );
+    assert!(
+        whole_samples > 1e-9,
+        "the replay cannot tell the schedules apart ({whole_samples:e} m)"
+    );
 }

@@ -132,7 +132,7 @@ impl PlantSection {
         let p = self.params();
         for x2 in [self.stroke_min, self.stroke_max] {
             let k = p.stiffness(x2);
-            if !(k > 0.0) {
+            if k.is_nan() || k <= 0.0 {
                 return Err(out_of_range(
                     "plant.stiffness_slope",
                     self.stiffness_slope,
@@ -376,22 +376,13 @@ pub fn validate_move(m: &MoveParams, plant: &PlantParams) -> Result<(), ConfigEr
 }
 
 /// Placement and priority of one real-time process.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
 pub struct ProcessSection {
     /// CPU to pin the process's loop to; absent: not pinned.
     pub cpu: Option<usize>,
     /// SCHED_FIFO priority 1..=99; 0 keeps the normal scheduler.
     pub priority: i32,
-}
-
-impl Default for ProcessSection {
-    fn default() -> Self {
-        Self {
-            cpu: None,
-            priority: 0,
-        }
-    }
 }
 
 impl ProcessSection {
@@ -431,7 +422,8 @@ pub struct RuntimeSection {
     /// Rate at which the drive polls for commands (its own cycle), Hz; a multiple of the
     /// controller rate. Default 4000.
     pub drive_rate_hz: f64,
-    /// Phase of the controller's cycle after the sensor sample instant, us. Default 100.
+    /// Phase of the controller's cycle after the sensor sample instant, us: room for the I/O
+    /// process's wake-up jitter before the frame is used. Default 300.
     pub controller_phase_us: f64,
     /// Deceleration of the controller's controlled stop, m/s^2. Default 4.
     pub stop_decel: f64,
@@ -453,7 +445,7 @@ impl Default for RuntimeSection {
             watchdog_ms: 5.0,
             quick_stop_decel: 4.0,
             drive_rate_hz: 4000.0,
-            controller_phase_us: 100.0,
+            controller_phase_us: 300.0,
             stop_decel: 4.0,
             sensor_stale_us: 2000.0,
             io: ProcessSection {

@@ -26,6 +26,66 @@ pub enum Command {
     Sim(SimArgs),
     /// Stability analysis: largest sensor-to-actuation latency each law tolerates.
     Margin(MarginArgs),
+    /// Run the real-time runtime (I/O, controller, trajectory processes) on the simulated plant.
+    Run(RunArgs),
+    /// Internal: run one of the runtime's processes (started by `flexaxis run`).
+    #[command(hide = true)]
+    Proc {
+        /// io, controller or trajectory.
+        name: String,
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
+}
+
+#[derive(Args, Debug)]
+pub struct RunArgs {
+    /// Launch file (TOML: the configuration sections plus [runtime] and [budget]); default: the
+    /// embedded one (realistic sensors, two work cycles).
+    #[arg(value_name = "LAUNCH.toml")]
+    pub launch: Option<PathBuf>,
+    #[command(flatten)]
+    pub overrides: ConfigArgs,
+    /// Work cycles to run (out and back each).
+    #[arg(long, value_name = "N", conflicts_with = "duration")]
+    pub cycles: Option<u32>,
+    /// Run the work cycle for this long (e.g. 90, 90s, 5m, 24h), then stop.
+    #[arg(long, value_name = "S", value_parser = parse_duration)]
+    pub duration: Option<std::time::Duration>,
+    /// Run folder (default: a new folder under runs/).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// No live status line.
+    #[arg(long = "quiet")]
+    pub quiet: bool,
+}
+
+/// Parses `90`, `90s`, `1.5m`, `2h` into a duration.
+pub fn parse_duration(text: &str) -> Result<std::time::Duration, String> {
+    let t = text.trim();
+    let (num, unit) = match t.find(|c: char| c.is_ascii_alphabetic()) {
+        Some(i) => (&t[..i], &t[i..]),
+        None => (t, "s"),
+    };
+    let v: f64 = num
+        .parse()
+        .map_err(|_| format!("`{text}` is not a duration (examples: 90, 90s, 5m, 24h)"))?;
+    let scale = match unit {
+        "ms" => 1e-3,
+        "s" => 1.0,
+        "m" | "min" => 60.0,
+        "h" => 3600.0,
+        _ => {
+            return Err(format!(
+                "unknown unit `{unit}` in `{text}` (use ms, s, m or h)"
+            ))
+        }
+    };
+    let secs = v * scale;
+    if !(secs.is_finite() && secs > 0.0 && secs <= 30.0 * 24.0 * 3600.0) {
+        return Err(format!("duration `{text}` must be > 0 and at most 30 days"));
+    }
+    Ok(std::time::Duration::from_secs_f64(secs))
 }
 
 #[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
@@ -102,7 +162,7 @@ pub struct ConfigArgs {
 impl ConfigArgs {
     /// The file (or defaults) with the command-line overrides applied, validated.
     pub fn load(&self) -> anyhow::Result<Config> {
-        let mut cfg = match &self.config {
+        let cfg = match &self.config {
             Some(path) => {
                 let text = std::fs::read_to_string(path)
                     .with_context(|| format!("reading configuration {}", path.display()))?;
@@ -111,6 +171,11 @@ impl ConfigArgs {
             }
             None => Config::default(),
         };
+        self.apply(cfg)
+    }
+
+    /// `cfg` with the command-line overrides applied, validated.
+    pub fn apply(&self, mut cfg: Config) -> anyhow::Result<Config> {
         if let Some(v) = self.controller {
             cfg.controller.law = v.into();
         }
@@ -183,6 +248,14 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Sim(args) => run_sim(args),
         Command::Margin(args) => run_margin(args),
+        Command::Run(args) => run_runtime(args),
+        Command::Proc { name, args } => {
+            let role = crate::run::children::Role::from_name(&name).ok_or_else(|| {
+                anyhow::anyhow!("unknown process `{name}` (io, controller, trajectory)")
+            })?;
+            let args = flexaxis_rt::process::ProcessArgs::parse(args)?;
+            Ok(role.run(args))
+        }
     }
 }
 
@@ -349,4 +422,25 @@ fn run_margin(args: MarginArgs) -> anyhow::Result<ExitCode> {
         println!("| {:.0} | {} |", lat * 1e6, cells.join(" | "));
     }
     Ok(ExitCode::SUCCESS)
+}
+
+fn run_runtime(args: RunArgs) -> anyhow::Result<ExitCode> {
+    let cfg = match (&args.launch, &args.overrides.config) {
+        (Some(_), Some(_)) => {
+            anyhow::bail!("give the launch file either as LAUNCH.toml or as --config, not both")
+        }
+        (Some(p), None) | (None, Some(p)) => crate::run::load_launch(Some(p))?,
+        (None, None) => crate::run::load_launch(None)?,
+    };
+    let cfg = args.overrides.apply(cfg)?;
+    let out = args.out.clone().unwrap_or_else(crate::run::default_out_dir);
+    let outcome = crate::run::run(crate::run::RunRequest {
+        config: cfg,
+        cycles: args.cycles,
+        duration: args.duration,
+        out,
+        // SAFETY: isatty has no preconditions.
+        status_line: !args.quiet && unsafe { libc::isatty(2) } == 1,
+    })?;
+    Ok(outcome.exit_code())
 }

@@ -7,6 +7,7 @@
 
 pub mod cli;
 pub mod plots;
+pub mod run;
 pub mod sim;
 pub mod sim_output;
 pub mod table;

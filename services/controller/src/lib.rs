@@ -5,10 +5,12 @@
 //! It must not know IPC, files or clocks: the 1 kHz process shell feeds it samples and
 //! publishes its forces; the offline simulator and the tests call the same code.
 
+pub mod axis;
 pub mod budget;
 pub mod laws;
 pub mod linalg;
 pub mod margin;
+pub mod process;
 pub mod velocity;
 
 pub use laws::{

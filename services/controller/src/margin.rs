@@ -300,18 +300,46 @@ pub fn scenarios(nominal: &PlantParams, stroke_points: usize) -> Vec<Scenario> {
 }
 
 /// Largest spectral radius over `scenarios` at `latency_s`, and the index of its scenario.
+///
+/// Scenarios are split over the machine's cores; the maximum does not depend on the split, so
+/// the result is deterministic.
 fn worst(q: &MarginQuery, scenarios: &[Scenario], latency_s: f64) -> (f64, usize) {
-    scenarios
-        .iter()
-        .enumerate()
-        .map(|(i, s)| {
-            let qs = MarginQuery {
-                plant: s.plant,
-                ..*q
-            };
-            (spectral_radius(&qs, s.x0, latency_s), i)
-        })
-        .fold((f64::NEG_INFINITY, 0), |a, b| if b.0 > a.0 { b } else { a })
+    let one = |offset: usize, part: &[Scenario]| {
+        part.iter()
+            .enumerate()
+            .map(|(i, s)| {
+                let qs = MarginQuery {
+                    plant: s.plant,
+                    ..*q
+                };
+                (spectral_radius(&qs, s.x0, latency_s), offset + i)
+            })
+            .fold((f64::NEG_INFINITY, 0), |a, b| if b.0 > a.0 { b } else { a })
+    };
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(8);
+    if threads < 2 || scenarios.len() < 16 {
+        return one(0, scenarios);
+    }
+    let chunk = scenarios.len().div_ceil(threads);
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = scenarios
+            .chunks(chunk)
+            .enumerate()
+            .map(|(k, part)| scope.spawn(move || one(k * chunk, part)))
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("margin worker panicked"))
+            .fold((f64::NEG_INFINITY, 0), |a, b| {
+                if b.0 > a.0 || (b.0 == a.0 && b.1 < a.1) {
+                    b
+                } else {
+                    a
+                }
+            })
+    })
 }
 
 /// Largest latency L such that every scenario is stable for every latency in [0, L], for the

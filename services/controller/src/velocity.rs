@@ -51,6 +51,20 @@ impl VelocityEstimator {
     /// fall-back to the difference starts from the last good value instead of from 0.
     #[inline]
     pub fn update(&mut self, x1_mes: f64, v1_drive: f64, v1_valid: bool) -> f64 {
+        self.update_after(x1_mes, v1_drive, v1_valid, 1)
+    }
+
+    /// [`Self::update`] for a sample `periods` sample periods after the previous one (the
+    /// runtime can lose a frame): the difference is divided by the real interval, and the
+    /// filter advances as it would have over the missing samples with the same raw velocity.
+    #[inline]
+    pub fn update_after(
+        &mut self,
+        x1_mes: f64,
+        v1_drive: f64,
+        v1_valid: bool,
+        periods: u32,
+    ) -> f64 {
         if self.model == SensorModel::Ideal && v1_valid {
             self.x_prev = x1_mes;
             self.y = v1_drive;
@@ -63,9 +77,12 @@ impl VelocityEstimator {
             self.primed = true;
             return 0.0;
         }
-        let raw = (x1_mes - self.x_prev) / self.dt;
+        let n = periods.max(1);
+        let raw = (x1_mes - self.x_prev) / (self.dt * n as f64);
         self.x_prev = x1_mes;
-        self.y += self.beta * (raw - self.y);
+        for _ in 0..n.min(64) {
+            self.y += self.beta * (raw - self.y);
+        }
         self.y
     }
 
@@ -84,6 +101,24 @@ mod tests {
     use super::*;
 
     const DT: f64 = 1e-3;
+
+    #[test]
+    fn a_lost_sample_does_not_double_the_velocity() {
+        let mut e = VelocityEstimator::new(SensorModel::Realistic, 200.0, DT);
+        let mut x = 0.0;
+        e.update(x, 0.0, false);
+        for _ in 0..200 {
+            x += 1.5 * DT;
+            e.update(x, 0.0, false);
+        }
+        x += 2.0 * 1.5 * DT;
+        let v = e.update_after(x, 0.0, false, 2);
+        assert!((v - 1.5).abs() < 1e-9, "{v}");
+        // Treating the same sample as one period later would have read about 3 m/s.
+        let mut f = e;
+        x += 2.0 * 1.5 * DT;
+        assert!(f.update(x, 0.0, false) > 2.0);
+    }
 
     #[test]
     fn ideal_valid_returns_the_drive_velocity() {

@@ -31,6 +31,16 @@ pub trait DriveBackend {
         self.advance_to(t);
         self.apply_force(force);
     }
+
+    /// The drive's own motor velocity at monotonic time `t` (s), m/s, which its quick stop
+    /// brakes on (a servo drive measures it from its encoder every cycle). The default reads
+    /// the simulated truth after [`DriveBackend::advance_to`]; real hardware overrides it with
+    /// the drive's velocity, or returns `None`, and the drive then ends a quick stop in torque
+    /// off at once instead of braking blind.
+    fn motor_velocity(&mut self, t: f64) -> Option<f64> {
+        self.advance_to(t);
+        self.truth().map(|s| s.v1)
+    }
 }
 
 /// The simulated plant, drive and sensors behind the [`DriveBackend`] interface.

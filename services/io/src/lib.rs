@@ -6,7 +6,9 @@
 //! process and the offline simulator wrap it.
 
 pub mod backend;
+pub mod drive_logic;
 pub mod plant;
+pub mod process;
 pub mod sensors;
 
 pub use backend::{DriveBackend, SimulatedBackend};

@@ -63,9 +63,8 @@ impl ProcessArgs {
         let mut it = args.into_iter();
         while let Some(flag) = it.next() {
             let mut value = || {
-                it.next().ok_or_else(|| ArgsError::NoValue {
-                    flag: flag.clone(),
-                })
+                it.next()
+                    .ok_or_else(|| ArgsError::NoValue { flag: flag.clone() })
             };
             match flag.as_str() {
                 "--config" => config = Some(PathBuf::from(value()?)),
@@ -206,8 +205,15 @@ pub struct LatencyRecorder {
 impl LatencyRecorder {
     /// Starts the recorder thread for `metrics` (names, at most [`MAX_METRICS`]); files go to
     /// `run_dir/<process>_<metric>.hlog` and `run_dir/<process>_latency.json`.
-    pub fn start(process: &'static str, metrics: &'static [&'static str], run_dir: &Path) -> std::io::Result<Self> {
-        assert!(metrics.len() <= MAX_METRICS, "at most {MAX_METRICS} metrics");
+    pub fn start(
+        process: &'static str,
+        metrics: &'static [&'static str],
+        run_dir: &Path,
+    ) -> std::io::Result<Self> {
+        assert!(
+            metrics.len() <= MAX_METRICS,
+            "at most {MAX_METRICS} metrics"
+        );
         std::fs::create_dir_all(run_dir)?;
         let queue = Arc::new(EventQueue::new(16_384));
         let done = Arc::new(AtomicBool::new(false));
@@ -273,11 +279,17 @@ fn record_loop(
             let now = start.elapsed();
             for (i, log) in logs.iter_mut().enumerate() {
                 if !intervals[i].is_empty() {
-                    log.write(&intervals[i], interval_start, now - interval_start, Some(metrics[i]))
-                        .map_err(|e| std::io::Error::other(e.to_string()))?;
+                    log.write(
+                        &intervals[i],
+                        interval_start,
+                        now - interval_start,
+                        Some(metrics[i]),
+                    )
+                    .map_err(|e| std::io::Error::other(e.to_string()))?;
                     intervals[i].reset();
                 }
-                log.flush().map_err(|e| std::io::Error::other(e.to_string()))?;
+                log.flush()
+                    .map_err(|e| std::io::Error::other(e.to_string()))?;
             }
             interval_start = now;
             last_flush = std::time::Instant::now();
@@ -296,7 +308,16 @@ fn record_loop(
             percentiles: Percentiles::of(h, 0),
             distribution: DISTRIBUTION_PERCENTILES
                 .iter()
-                .map(|&p| (p, if h.is_empty() { 0 } else { h.value_at_quantile(p / 100.0) }))
+                .map(|&p| {
+                    (
+                        p,
+                        if h.is_empty() {
+                            0
+                        } else {
+                            h.value_at_quantile(p / 100.0)
+                        },
+                    )
+                })
                 .collect(),
             dropped,
         })
@@ -329,7 +350,10 @@ mod tests {
         let mut args = a.to_args();
         args[9] = "soon".into();
         let e = ProcessArgs::parse(args).unwrap_err();
-        assert!(e.to_string().contains("--epoch-ns") && e.to_string().contains("soon"), "{e}");
+        assert!(
+            e.to_string().contains("--epoch-ns") && e.to_string().contains("soon"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -11,8 +11,10 @@ pub mod inversion;
 pub mod load;
 pub mod metrics;
 pub mod plan;
+pub mod process;
 pub mod scurve;
 pub mod smooth;
+pub mod work_cycle;
 
 pub use error::PlanError;
 pub use plan::{Plan, RefSample};

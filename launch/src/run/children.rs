@@ -1,0 +1,177 @@
+//! Starting, watching and stopping the runtime's processes.
+//!
+//! Each process is the `flexaxis` executable itself run as `flexaxis proc NAME ARGS`, so the
+//! launcher needs no other binary beside it. A child writes `READY` on stdout once set up; its
+//! stderr goes to `RUN_DIR/NAME.log`. Children get `PR_SET_PDEATHSIG` (they die with the
+//! launcher) and are always reaped, so no dead child looks alive to iceoryx2.
+
+use anyhow::{bail, Context};
+use flexaxis_rt::process::ProcessArgs;
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+/// The three processes, in start order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    Io,
+    Controller,
+    Trajectory,
+}
+
+impl Role {
+    pub const START_ORDER: [Role; 3] = [Role::Io, Role::Controller, Role::Trajectory];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Io => "io",
+            Role::Controller => "controller",
+            Role::Trajectory => "trajectory",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Role> {
+        Self::START_ORDER.into_iter().find(|r| r.name() == name)
+    }
+
+    /// Runs the process's main in this process (the hidden `flexaxis proc NAME` command).
+    pub fn run(self, args: ProcessArgs) -> std::process::ExitCode {
+        match self {
+            Role::Io => flexaxis_io::process::run(args),
+            Role::Controller => flexaxis_controller::process::run(args),
+            Role::Trajectory => flexaxis_trajectory::process::run(args),
+        }
+    }
+}
+
+/// A started child.
+pub struct ChildProcess {
+    pub role: Role,
+    pub child: Child,
+    pub exited: Option<ExitStatus>,
+}
+
+impl ChildProcess {
+    pub fn pid(&self) -> i32 {
+        self.child.id() as i32
+    }
+
+    /// Checks, without blocking, whether it has exited (and reaps it).
+    pub fn poll(&mut self) -> Option<ExitStatus> {
+        if self.exited.is_none() {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                self.exited = Some(status);
+            }
+        }
+        self.exited
+    }
+
+    pub fn signal(&self, sig: libc::c_int) {
+        if self.exited.is_none() {
+            // SAFETY: kill on our own unreaped child's pid, which cannot be reused before reaping.
+            unsafe {
+                libc::kill(self.pid(), sig);
+            }
+        }
+    }
+
+    /// SIGTERM, wait up to `grace`, then SIGKILL; always reaps.
+    pub fn stop(&mut self, grace: Duration) -> ExitStatus {
+        if let Some(s) = self.poll() {
+            return s;
+        }
+        self.signal(libc::SIGTERM);
+        let deadline = Instant::now() + grace;
+        while Instant::now() < deadline {
+            if let Some(s) = self.poll() {
+                return s;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let _ = self.child.kill();
+        let status = self.child.wait().expect("wait on a killed child");
+        self.exited = Some(status);
+        status
+    }
+}
+
+impl Drop for ChildProcess {
+    fn drop(&mut self) {
+        if self.poll().is_none() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// Starts `role` and waits (bounded) for its `READY` line.
+pub fn spawn(
+    role: Role,
+    args: &ProcessArgs,
+    run_dir: &Path,
+    ready_timeout: Duration,
+) -> anyhow::Result<ChildProcess> {
+    let exe = std::env::current_exe().context("locating the flexaxis executable")?;
+    let log_path = run_dir.join(format!("{}.log", role.name()));
+    let log = std::fs::File::create(&log_path)
+        .with_context(|| format!("creating {}", log_path.display()))?;
+    let mut child = Command::new(exe)
+        .arg("proc")
+        .arg(role.name())
+        .args(args.to_args())
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::from(log))
+        .spawn()
+        .with_context(|| format!("starting the {} process", role.name()))?;
+    let stdout = child.stdout.take().expect("piped stdout");
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        let mut lines = BufReader::new(stdout).lines();
+        let ready = lines
+            .by_ref()
+            .any(|l| l.map(|l| l.trim() == "READY").unwrap_or(false));
+        let _ = tx.send(ready);
+        // Keep draining so the child never blocks on a full pipe.
+        for _ in lines {}
+    });
+    let mut process = ChildProcess {
+        role,
+        child,
+        exited: None,
+    };
+    let deadline = Instant::now() + ready_timeout;
+    loop {
+        match rx.recv_timeout(Duration::from_millis(50)) {
+            Ok(true) => return Ok(process),
+            Ok(false) | Err(mpsc::RecvTimeoutError::Disconnected) => {
+                let status = process.stop(Duration::from_millis(500));
+                bail!(
+                    "the {} process exited before it was ready ({status}); see {}",
+                    role.name(),
+                    log_path.display()
+                );
+            }
+            Err(mpsc::RecvTimeoutError::Timeout) => {
+                if let Some(status) = process.poll() {
+                    bail!(
+                        "the {} process exited before it was ready ({status}); see {}",
+                        role.name(),
+                        log_path.display()
+                    );
+                }
+                if Instant::now() > deadline {
+                    process.stop(Duration::from_millis(500));
+                    bail!(
+                        "the {} process was not ready within {:?}; see {}",
+                        role.name(),
+                        ready_timeout,
+                        log_path.display()
+                    );
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,395 @@
+//! `flexaxis run`: the real-time runtime on its (simulated) hardware, from one command.
+//!
+//! Order of a run: check the configuration; derive the jitter budget from the stability margin;
+//! create a fresh iceoryx2 namespace; start the recorder, then the I/O, controller and
+//! trajectory processes, each waited for until ready; run the work cycles; supervise (exit
+//! status and node liveness: a dead process stops the axis first, then ends the run with its
+//! reason); stop motion first, then the processes in reverse order; remove the run's shared
+//! memory; write the run folder (report, trace, latency logs, plots).
+
+pub mod children;
+pub mod recorder;
+pub mod report;
+
+use anyhow::Context;
+use children::{ChildProcess, Role};
+use flexaxis_rt::monotonic_ns;
+use flexaxis_rt::process::ProcessArgs;
+use ipc_types::messages::{
+    AxisState, Limits, SeqGate, SupervisorCommand, SupervisorCommandKind, SupervisorReply,
+};
+use ipc_types::services::{self, Pub, Sub};
+use ipc_types::Config;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// The launch file used when none is given: NOTES.md's defaults, realistic sensors.
+pub const DEFAULT_LAUNCH: &str = include_str!("../../launch.toml");
+
+/// How a run ended; the exit code tells scripts which.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Outcome {
+    /// All requested cycles done (or the requested duration elapsed).
+    Completed,
+    /// Ctrl-C: motion stopped, processes stopped.
+    Interrupted,
+    /// A process died or became unresponsive; the axis was stopped.
+    ProcessDied(String),
+    /// The axis ended in a fault.
+    AxisFault(String),
+}
+
+impl Outcome {
+    pub fn exit_code(&self) -> ExitCode {
+        match self {
+            Outcome::Completed | Outcome::Interrupted => ExitCode::SUCCESS,
+            Outcome::ProcessDied(_) => ExitCode::from(4),
+            Outcome::AxisFault(_) => ExitCode::from(5),
+        }
+    }
+
+    pub fn describe(&self) -> String {
+        match self {
+            Outcome::Completed => "completed".into(),
+            Outcome::Interrupted => "interrupted by the user (Ctrl-C)".into(),
+            Outcome::ProcessDied(s) => format!("a process died: {s}"),
+            Outcome::AxisFault(s) => format!("axis fault: {s}"),
+        }
+    }
+}
+
+/// What to run.
+#[derive(Debug, Clone)]
+pub struct RunRequest {
+    pub config: Config,
+    /// Work cycles; None with `duration` None: the configuration's `runtime.cycles`.
+    pub cycles: Option<u32>,
+    pub duration: Option<Duration>,
+    pub out: PathBuf,
+    /// Print the live status line.
+    pub status_line: bool,
+}
+
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_interrupt(_: libc::c_int) {
+    INTERRUPTED.store(true, Ordering::SeqCst);
+}
+
+fn install_interrupt_handler() {
+    // SAFETY: the handler only stores to an atomic.
+    unsafe {
+        let h = on_interrupt as extern "C" fn(libc::c_int) as libc::sighandler_t;
+        libc::signal(libc::SIGINT, h);
+        libc::signal(libc::SIGTERM, h);
+    }
+}
+
+/// A new folder under `runs/` named by the local time.
+pub fn default_out_dir() -> PathBuf {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let mut dir = PathBuf::from(format!("runs/run-{secs}"));
+    let mut n = 1;
+    while dir.exists() {
+        dir = PathBuf::from(format!("runs/run-{secs}-{n}"));
+        n += 1;
+    }
+    dir
+}
+
+struct Supervisor {
+    command: Pub<SupervisorCommand>,
+    reply: Sub<SupervisorReply>,
+    gate: SeqGate,
+    seq: u64,
+    limits: Limits,
+}
+
+impl Supervisor {
+    fn send(&mut self, kind: SupervisorCommandKind) -> anyhow::Result<u64> {
+        self.seq += 1;
+        let id = self.seq;
+        let cmd = SupervisorCommand::new(self.seq, monotonic_ns(), id, kind);
+        self.command.loan_uninit()?.write_payload(cmd).send()?;
+        Ok(id)
+    }
+
+    fn replies(&mut self) -> anyhow::Result<Vec<SupervisorReply>> {
+        let mut out = Vec::new();
+        while let Some(s) = self.reply.receive()? {
+            let r = *s.payload();
+            if self.gate.check(&r, &self.limits).is_ok() {
+                out.push(r);
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// Runs the runtime and writes the run folder; returns how it ended.
+pub fn run(req: RunRequest) -> anyhow::Result<Outcome> {
+    let cfg = req.config;
+    cfg.validate().context("configuration refused")?;
+    let out = req.out.clone();
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let out = out.canonicalize()?;
+    install_interrupt_handler();
+
+    eprintln!("flexaxis run: deriving the jitter budget from the stability margin ...");
+    let budget = flexaxis_controller::budget::resolve(&cfg, 10);
+    let mut resolved = cfg;
+    resolved.budget.accfb_max_us = Some(budget.accfb.max_ns as f64 * 1e-3);
+    resolved.budget.industrial_max_us = Some(budget.industrial.max_ns as f64 * 1e-3);
+    let config_path = out.join("config.toml");
+    std::fs::write(&config_path, resolved.to_toml_string())?;
+    std::fs::write(
+        out.join("budget.json"),
+        serde_json::to_string_pretty(&budget)? + "\n",
+    )?;
+
+    let namespace = services::new_namespace("run");
+    let root = services::default_run_root(&namespace);
+    let guard = services::NamespaceGuard::with_root(namespace.clone(), root.clone())?;
+    let icfg = guard.config().clone();
+    let limits = Limits::from_plant(&cfg.plant.params());
+    let epoch_ns = monotonic_ns();
+
+    let node = services::create_node(&icfg, "launcher")?;
+    let mut supervisor = Supervisor {
+        command: services::publisher(&services::supervisor_command_service(&node)?)?,
+        reply: services::subscriber(&services::supervisor_reply_service(&node)?)?,
+        gate: SeqGate::new(),
+        seq: 0,
+        limits,
+    };
+    let recorder =
+        recorder::Recorder::start(icfg.clone(), out.join("trace.csv"), epoch_ns, limits)?;
+
+    let args = ProcessArgs {
+        config: config_path,
+        namespace: namespace.clone(),
+        root: root.clone(),
+        run_dir: out.clone(),
+        epoch_ns,
+        parent_pid: Some(std::process::id() as i32),
+    };
+    let started = Instant::now();
+    let mut procs: Vec<ChildProcess> = Vec::new();
+    for role in Role::START_ORDER {
+        eprintln!("flexaxis run: starting {} ...", role.name());
+        match children::spawn(role, &args, &out, Duration::from_secs(30)) {
+            Ok(p) => procs.push(p),
+            Err(e) => {
+                stop_all(&mut procs);
+                drop(recorder);
+                drop(node);
+                drop(guard);
+                return Err(e);
+            }
+        }
+    }
+    let startup = started.elapsed();
+
+    let cycles = match (req.cycles, req.duration) {
+        (Some(n), _) => n,
+        (None, Some(_)) => u32::MAX,
+        (None, None) => cfg.runtime.cycles,
+    };
+    let start_id = supervisor.send(SupervisorCommandKind::StartCycles {
+        cycles: cycles.max(1),
+    })?;
+    let mut outcome = supervise(
+        &mut supervisor,
+        &mut procs,
+        &recorder,
+        start_id,
+        cycles,
+        req.duration,
+        &cfg,
+        req.status_line,
+    )?;
+
+    // Motion first: a controlled stop, bounded wait for standstill.
+    if !matches!(outcome, Outcome::ProcessDied(_)) || procs.iter_mut().all(|p| p.poll().is_none()) {
+        let _ = supervisor.send(SupervisorCommandKind::Stop);
+        wait_for_standstill(&recorder, Duration::from_secs(3));
+        let _ = supervisor.send(SupervisorCommandKind::Shutdown);
+    }
+    if let Some(t) = recorder.last() {
+        if matches!(outcome, Outcome::Completed | Outcome::Interrupted)
+            && AxisState::from_code("axis_state", t.axis_state) == Ok(AxisState::Fault)
+        {
+            outcome =
+                Outcome::AxisFault("the controller reports a latched fault (see events)".into());
+        }
+    }
+    // Then the processes, in reverse start order.
+    let mut exits = Vec::new();
+    for p in procs.iter_mut().rev() {
+        let grace = if p.role == Role::Trajectory { 3 } else { 2 };
+        let deadline = Instant::now() + Duration::from_secs(grace);
+        while p.poll().is_none() && Instant::now() < deadline && p.role == Role::Trajectory {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let status = p.stop(Duration::from_secs(grace));
+        exits.push((p.role.name(), status.to_string()));
+    }
+    drop(procs);
+    let recorded = recorder.finish()?;
+    drop(supervisor);
+    drop(node);
+    let cleaned = services::cleanup_dead_nodes(&icfg).unwrap_or(0);
+    drop(guard);
+    let leftovers = services::leftover_files_in(&namespace, &root);
+
+    let info = report::RunInfo {
+        outcome: outcome.describe(),
+        namespace,
+        startup,
+        duration: started.elapsed(),
+        cycles_requested: cycles,
+        exits,
+        stale_nodes_cleaned: cleaned,
+        leftover_files: leftovers.iter().map(|p| p.display().to_string()).collect(),
+    };
+    report::write(&out, &cfg, &info, &recorded).context("writing the run report")?;
+    eprintln!(
+        "\nflexaxis run: {} — run folder {}",
+        outcome.describe(),
+        out.display()
+    );
+    Ok(outcome)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn supervise(
+    supervisor: &mut Supervisor,
+    procs: &mut [ChildProcess],
+    recorder: &recorder::Recorder,
+    start_id: u64,
+    cycles: u32,
+    duration: Option<Duration>,
+    cfg: &Config,
+    status_line: bool,
+) -> anyhow::Result<Outcome> {
+    let started = Instant::now();
+    let mut last_status = Instant::now() - Duration::from_secs(10);
+    let mut cycles_done = 0u32;
+    let expected_s = cycles as f64 * cfg.runtime.cycle_period_s;
+    loop {
+        if INTERRUPTED.load(Ordering::SeqCst) {
+            return Ok(Outcome::Interrupted);
+        }
+        for p in procs.iter_mut() {
+            if let Some(status) = p.poll() {
+                return Ok(Outcome::ProcessDied(format!(
+                    "{} exited ({status})",
+                    p.role.name()
+                )));
+            }
+        }
+        for r in supervisor.replies()? {
+            if r.request_id == start_id {
+                cycles_done = r.cycles_done;
+                if r.accepted == 0 {
+                    return Ok(Outcome::AxisFault(format!(
+                        "the work cycles were refused or ended early (reason code {}, {} cycles done)",
+                        r.reason, r.cycles_done
+                    )));
+                }
+                if r.cycles_done >= cycles {
+                    return Ok(Outcome::Completed);
+                }
+            }
+        }
+        if let Some(d) = duration {
+            if started.elapsed() >= d {
+                return Ok(Outcome::Completed);
+            }
+        }
+        if status_line && last_status.elapsed() >= Duration::from_millis(500) {
+            last_status = Instant::now();
+            let r = recorder.snapshot();
+            let progress = match duration {
+                Some(d) => format!(
+                    "{:.1}/{:.0} s",
+                    started.elapsed().as_secs_f64(),
+                    d.as_secs_f64()
+                ),
+                None => format!(
+                    "cycle {}/{} ({:.0} s of ~{:.0} s)",
+                    cycles_done,
+                    cycles,
+                    started.elapsed().as_secs_f64(),
+                    expected_s
+                ),
+            };
+            if let Some(t) = r.last {
+                let state = AxisState::from_code("s", t.axis_state).map_or("?", AxisState::name);
+                let law = match t.law {
+                    0 => "accfb",
+                    1 => "industrial",
+                    _ => "stop",
+                };
+                eprint!(
+                    "\r{progress} | {state:<8} {law:<10} x1 {:+.4} m x2 {:+.4} m u {:+7.0} N | sensor age {:4} us e2e {:4} us | {} records, {} lost, {} events   ",
+                    t.x1,
+                    t.x2_true,
+                    t.u,
+                    t.sensor_age_ns / 1000,
+                    t.e2e_ns / 1000,
+                    r.records,
+                    r.lost,
+                    r.events.len()
+                );
+            } else {
+                eprint!("\r{progress} | waiting for telemetry ...");
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn wait_for_standstill(recorder: &recorder::Recorder, timeout: Duration) {
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        if let Some(t) = recorder.last() {
+            let state = AxisState::from_code("s", t.axis_state);
+            if matches!(
+                state,
+                Ok(AxisState::Stopped | AxisState::Holding | AxisState::Idle | AxisState::Fault)
+            ) && t.v1_ref == 0.0
+            {
+                return;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn stop_all(procs: &mut [ChildProcess]) {
+    for p in procs.iter_mut().rev() {
+        p.stop(Duration::from_secs(2));
+    }
+}
+
+/// Parses a launch file (or the embedded default) and validates it.
+pub fn load_launch(path: Option<&Path>) -> anyhow::Result<Config> {
+    let (text, what) = match path {
+        Some(p) => (
+            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+            p.display().to_string(),
+        ),
+        None => (
+            DEFAULT_LAUNCH.to_string(),
+            "the embedded default launch file".to_string(),
+        ),
+    };
+    let cfg = Config::from_toml_str(&text).with_context(|| format!("in {what}"))?;
+    cfg.validate().with_context(|| format!("in {what}"))?;
+    Ok(cfg)
+}

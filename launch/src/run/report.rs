@@ -1,0 +1,381 @@
+//! The run folder's `report.md` and figures, written from what the processes left there
+//! (latency summaries, budget, preflights, moves) and what the recorder saw.
+
+use super::recorder::Recorded;
+use crate::plots::{self, Panel, Series};
+use ipc_types::Config;
+use serde_json::Value;
+use std::fmt::Write as _;
+use std::path::Path;
+use std::time::Duration;
+
+/// Facts about the run that only the launcher knows.
+pub struct RunInfo {
+    pub outcome: String,
+    pub namespace: String,
+    pub startup: Duration,
+    pub duration: Duration,
+    pub cycles_requested: u32,
+    pub exits: Vec<(&'static str, String)>,
+    pub stale_nodes_cleaned: usize,
+    pub leftover_files: Vec<String>,
+}
+
+fn read_json(path: &Path) -> Option<Value> {
+    serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()
+}
+
+fn us(v: &Value) -> String {
+    v.as_u64()
+        .map_or("-".into(), |ns| format!("{:.1}", ns as f64 / 1e3))
+}
+
+fn opt_num(v: Option<&Value>, scale: f64, digits: usize) -> String {
+    match v.and_then(Value::as_f64) {
+        Some(x) => format!("{:.*}", digits, x * scale),
+        None => "never".into(),
+    }
+}
+
+pub fn write(dir: &Path, cfg: &Config, info: &RunInfo, rec: &Recorded) -> anyhow::Result<()> {
+    let budget = read_json(&dir.join("budget.json")).unwrap_or(Value::Null);
+    let ctrl_lat = read_json(&dir.join("controller_latency.json")).unwrap_or(Value::Null);
+    let io_lat = read_json(&dir.join("io_latency.json")).unwrap_or(Value::Null);
+    let moves = read_json(&dir.join("moves.json")).unwrap_or(Value::Null);
+    let mut s = String::new();
+    let realtime: Vec<(String, bool, Vec<String>)> = ["io", "controller", "trajectory"]
+        .iter()
+        .filter_map(|name| {
+            let p = read_json(&dir.join(format!("{name}_preflight.json")))?;
+            let warnings = p["warnings"]
+                .as_array()
+                .map(|w| {
+                    w.iter()
+                        .filter_map(|x| x.as_str().map(String::from))
+                        .collect()
+                })
+                .unwrap_or_default();
+            let rt = p["preempt_model"] == Value::String("preempt_rt".into())
+                && p["fifo_granted"] == Value::Bool(true)
+                && p["mlock_granted"] == Value::Bool(true);
+            Some((name.to_string(), rt, warnings))
+        })
+        .collect();
+    let is_rt = !realtime.is_empty()
+        && realtime
+            .iter()
+            .filter(|(n, ..)| n != "trajectory")
+            .all(|(_, rt, _)| *rt);
+
+    writeln!(s, "# flexaxis run report\n")?;
+    writeln!(s, "- outcome: **{}**", info.outcome)?;
+    writeln!(
+        s,
+        "- real-time: **{}**",
+        if is_rt {
+            "yes (PREEMPT_RT kernel, SCHED_FIFO and mlockall granted)"
+        } else {
+            "NO — see the preflight warnings below; latency figures are those of a non-real-time host"
+        }
+    )?;
+    writeln!(
+        s,
+        "- law {}, {} reference, {} profile, J = {} m/s^3, {:?} sensors, {} cycles requested, cycle period {} s",
+        cfg.controller.law.name(),
+        cfg.motion.mode.name(),
+        cfg.motion.profile.name(),
+        cfg.motion.j_max,
+        cfg.sensors.model,
+        if info.cycles_requested == u32::MAX { "until stopped".to_string() } else { info.cycles_requested.to_string() },
+        cfg.runtime.cycle_period_s
+    )?;
+    writeln!(
+        s,
+        "- start-up {:.2} s, run {:.2} s, namespace `{}`",
+        info.startup.as_secs_f64(),
+        info.duration.as_secs_f64(),
+        info.namespace
+    )?;
+    writeln!(
+        s,
+        "- telemetry: {} records recorded, {} lost (sequence gaps), {} rejected",
+        rec.records, rec.lost, rec.rejected
+    )?;
+    writeln!(
+        s,
+        "- shared memory after the run: {}",
+        if info.leftover_files.is_empty() {
+            "nothing left".to_string()
+        } else {
+            format!(
+                "{} files LEFT: {}",
+                info.leftover_files.len(),
+                info.leftover_files.join(", ")
+            )
+        }
+    )?;
+    writeln!(
+        s,
+        "- process exits: {}\n",
+        info.exits
+            .iter()
+            .map(|(n, e)| format!("{n} {e}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    )?;
+
+    writeln!(s, "## Moves\n")?;
+    writeln!(s, "| # | from | to | m_settle_0.2 [s] | l_settle_0.5 [s] | l_settle_0.2 [s] | res_amp [mm] | laser res_amp [mm] | e1_max [mm] | u_max [N] | note |")?;
+    writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|")?;
+    if let Some(list) = moves.as_array() {
+        for (i, m) in list.iter().enumerate() {
+            let metrics = &m["metrics"];
+            let laser = m
+                .get("laser_res_amp")
+                .or_else(|| m.get("laser").and_then(|l| l.get("laser_res_amp")));
+            writeln!(
+                s,
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                m.get("index").and_then(Value::as_u64).unwrap_or(i as u64),
+                opt_num(m.get("start"), 1.0, 3),
+                opt_num(m.get("target"), 1.0, 3),
+                opt_num(metrics.get("m_settle_0.2"), 1.0, 3),
+                opt_num(metrics.get("l_settle_0.5"), 1.0, 3),
+                opt_num(metrics.get("l_settle_0.2"), 1.0, 3),
+                opt_num(metrics.get("res_amp"), 1e3, 3),
+                opt_num(laser, 1e3, 3),
+                opt_num(metrics.get("e1_max"), 1e3, 3),
+                opt_num(metrics.get("u_max"), 1.0, 0),
+                m.get("refused").and_then(Value::as_str).unwrap_or("")
+            )?;
+        }
+    } else {
+        writeln!(
+            s,
+            "| - | no moves.json from the trajectory process | | | | | | | | | |"
+        )?;
+    }
+
+    writeln!(s, "\n## Latency against the jitter budget\n")?;
+    let margin = |k: &str| {
+        budget[k]
+            .as_f64()
+            .map_or("not analysed (overridden)".into(), |m| {
+                format!("{:.1} us", m * 1e6)
+            })
+    };
+    writeln!(
+        s,
+        "Budget = stability margin / safety factor {} (`flexaxis margin` for this configuration): acceleration feedback margin {}, \
+         maximum {} us, p{} over {} cycles {} us; industrial margin {}, maximum {} us, percentile {} us; {} deadline misses in a row stop the axis.\n",
+        budget["safety_factor"],
+        margin("accfb_margin_s"),
+        us(&budget["accfb"]["max_ns"]),
+        budget["percentile"].as_f64().map_or(99.0, |p| p * 100.0),
+        budget["window"],
+        us(&budget["accfb"]["percentile_ns"]),
+        margin("industrial_margin_s"),
+        us(&budget["industrial"]["max_ns"]),
+        us(&budget["industrial"]["percentile_ns"]),
+        budget["max_consecutive_misses"]
+    )?;
+    writeln!(s, "| process | metric | samples | p50 [us] | p99 [us] | p99.9 [us] | p99.99 [us] | max [us] | budget max [us] | within |")?;
+    writeln!(s, "|---|---|---|---|---|---|---|---|---|---|")?;
+    let accfb_max = budget["accfb"]["max_ns"].as_u64().unwrap_or(0);
+    for (process, summaries) in [("controller", &ctrl_lat), ("io", &io_lat)] {
+        for m in summaries.as_array().into_iter().flatten() {
+            let name = m["name"].as_str().unwrap_or("?");
+            let checked = matches!(name, "sensor_age" | "e2e");
+            let max = m["max"].as_u64().unwrap_or(0);
+            writeln!(
+                s,
+                "| {process} | {name} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                m["count"],
+                us(&m["p50"]),
+                us(&m["p99"]),
+                us(&m["p999"]),
+                us(&m["p9999"]),
+                us(&m["max"]),
+                if checked {
+                    format!("{:.1}", accfb_max as f64 / 1e3)
+                } else {
+                    "-".into()
+                },
+                if !checked {
+                    "-"
+                } else if max <= accfb_max {
+                    "yes"
+                } else {
+                    "NO"
+                }
+            )?;
+        }
+    }
+
+    writeln!(s, "\n## Events\n")?;
+    if rec.events.is_empty() {
+        writeln!(s, "None: no budget breach, degradation, stop or fault.")?;
+    } else {
+        writeln!(s, "| t [s] | cycle | event | value | limit |")?;
+        writeln!(s, "|---|---|---|---|---|")?;
+        for e in rec.events.iter().take(200) {
+            writeln!(
+                s,
+                "| {:.4} | {} | {} | {} | {} |",
+                e.t_s, e.cycle, e.kind, e.value, e.limit
+            )?;
+        }
+        if rec.events.len() > 200 {
+            writeln!(
+                s,
+                "\n{} more events in events.json.",
+                rec.events.len() - 200
+            )?;
+        }
+    }
+    std::fs::write(
+        dir.join("events.json"),
+        serde_json::to_string_pretty(&rec.events)? + "\n",
+    )?;
+
+    writeln!(s, "\n## Preflight\n")?;
+    for (name, rt, warnings) in &realtime {
+        writeln!(
+            s,
+            "- **{name}**: {}",
+            if *rt { "real-time" } else { "not real-time" }
+        )?;
+        for w in warnings {
+            writeln!(s, "  - WARNING: {w}")?;
+        }
+    }
+    writeln!(s, "\nFull preflights: `*_preflight.json`; process logs: `io.log`, `controller.log`, `trajectory.log`.")?;
+    writeln!(s, "\n## Files\n")?;
+    writeln!(s, "- `trace.csv`: 1 kHz telemetry (offline simulator's columns, x2/v2 = simulated truth, a1 not measured, then laser, law, state, latencies in ns)")?;
+    writeln!(
+        s,
+        "- `*.hlog`: HdrHistogram interval logs (one interval per second) per process and metric"
+    )?;
+    writeln!(s, "- `positions.png`, `latency.png`: figures; `config.toml`: the resolved configuration; `budget.json`, `moves.json`, `events.json`")?;
+    std::fs::write(dir.join("report.md"), s)?;
+
+    write_figures(dir, rec, &ctrl_lat, &io_lat, accfb_max)
+}
+
+fn write_figures(
+    dir: &Path,
+    rec: &Recorded,
+    ctrl: &Value,
+    io: &Value,
+    budget_ns: u64,
+) -> anyhow::Result<()> {
+    let col = |i: usize, scale: f64| -> Vec<(f64, f64)> {
+        rec.series.iter().map(|r| (r[0], r[i] * scale)).collect()
+    };
+    if !rec.series.is_empty() {
+        plots::write_png(
+            &dir.join("positions.png"),
+            1200,
+            360,
+            &[
+                Panel {
+                    title: "Motor position (runtime)".into(),
+                    x_label: "t [s]".into(),
+                    y_label: "x1 [m]".into(),
+                    series: vec![
+                        Series::new("x1_ref", col(3, 1.0), plots::REFERENCE, 3),
+                        Series::new("x1 (encoder)", col(1, 1.0), plots::ACCFB, 1),
+                    ],
+                    log_x: false,
+                    y_range: None,
+                },
+                Panel {
+                    title: "Load position (simulated truth)".into(),
+                    x_label: "t [s]".into(),
+                    y_label: "x2 [m]".into(),
+                    series: vec![
+                        Series::new("x2_ref", col(4, 1.0), plots::REFERENCE, 3),
+                        Series::new("x2", col(2, 1.0), plots::ACCFB, 1),
+                    ],
+                    log_x: false,
+                    y_range: None,
+                },
+                Panel {
+                    title: "Motor force".into(),
+                    x_label: "t [s]".into(),
+                    y_label: "u [kN]".into(),
+                    series: vec![Series::new("u", col(5, 1e-3), plots::INDUSTRIAL, 1)],
+                    log_x: false,
+                    y_range: None,
+                },
+            ],
+        )?;
+    }
+    // Latency distributions: latency against 1 / (1 - percentile), the usual HdrHistogram plot.
+    let colors = [
+        plots::ACCFB,
+        plots::INDUSTRIAL,
+        plots::LIMIT,
+        plots::GREY,
+        plots::REFERENCE,
+        plots::ACCFB,
+    ];
+    let mut series = Vec::new();
+    let mut n = 0;
+    for (process, summaries) in [("controller", ctrl), ("io", io)] {
+        for m in summaries.as_array().into_iter().flatten() {
+            let name = m["name"].as_str().unwrap_or("?");
+            if name == "period" || name == "compute" {
+                continue;
+            }
+            let pts: Vec<(f64, f64)> = m["distribution"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter_map(|p| {
+                    let pct = p[0].as_f64()?;
+                    let v = p[1].as_f64()?;
+                    (pct < 100.0).then(|| (1.0 / (1.0 - pct / 100.0), v / 1e3))
+                })
+                .collect();
+            if !pts.is_empty() {
+                series.push(Series::new(
+                    format!("{process} {name}"),
+                    pts,
+                    colors[n % colors.len()],
+                    2,
+                ));
+                n += 1;
+            }
+        }
+    }
+    if !series.is_empty() {
+        let x_max = series
+            .iter()
+            .flat_map(|s| s.points.iter().map(|p| p.0))
+            .fold(10.0f64, f64::max);
+        series.push(Series::new(
+            "accfb budget maximum",
+            vec![
+                (1.0, budget_ns as f64 / 1e3),
+                (x_max, budget_ns as f64 / 1e3),
+            ],
+            plots::REFERENCE,
+            1,
+        ));
+        plots::write_png(
+            &dir.join("latency.png"),
+            1100,
+            520,
+            &[Panel {
+                title: "Latency distributions against the jitter budget (x: 1/(1-percentile), 100 = p99)".into(),
+                x_label: "1 / (1 - percentile)".into(),
+                y_label: "latency [us]".into(),
+                series,
+                log_x: true,
+                y_range: None,
+            }],
+        )?;
+    }
+    Ok(())
+}

@@ -1,0 +1,785 @@
+//! One controller cycle as pure logic: the axis state machine around the control law.
+//!
+//! [`AxisController`] owns the plan it plays, the law (with bumpless degradation), the velocity
+//! estimator and the jitter budget. The process feeds it what it received (sensor frames, plan
+//! chunks, requests) and the cycle's timing, and publishes what [`AxisController::cycle`] returns.
+//! It never reads a clock, never blocks, and allocates only in `new`.
+//!
+//! States (wire `AxisState`): Idle (drive disabled) -> Holding (enabled, holding the reference)
+//! -> Moving (playing a plan) -> Holding; Stopping (controlled stop ramp) -> Stopped (latched
+//! until Reset) or Holding (after a Hold request); Fault (drive disabled, latched until Reset).
+//! A broken jitter budget or an accelerometer fault degrades acceleration feedback to the
+//! industrial loop (bumpless); a broken industrial budget, deadline misses or a plan that runs
+//! dry make a controlled stop; a drive watchdog trip, an encoder fault or lost sensors are a
+//! Fault. `AxisState::Degraded` is not used as a motion state: degradation shows in the law
+//! field of commands and telemetry and in the `Degraded` event.
+
+use crate::budget::{BudgetBreach, BudgetLimits, JitterBudget, Verdict};
+use crate::laws::{BumplessSwitch, Measurement, Reference, DEFAULT_BUMPLESS_TIME_CONSTANT_S};
+use crate::velocity::VelocityEstimator;
+use ipc_types::messages::{
+    AxisEvent, AxisState, ControlReply, ControlRequest, ControlRequestKind, DriveCommand,
+    DriveStatus, EventKind, FaultFlags, LawCode, Limits, PlanChunk, PlanMode, RefPoint,
+    ReplyReason, SensorFrame, SeqGate, Telemetry, PLAN_LEN_MAX,
+};
+use ipc_types::{ControllerParams, LawKind, SensorParams};
+
+/// Most events one cycle can emit; more are counted as dropped.
+pub const MAX_EVENTS_PER_CYCLE: usize = 8;
+/// Most replies one cycle can emit.
+pub const MAX_REPLIES_PER_CYCLE: usize = 8;
+/// Cycles the drive may take to report ENABLED after being commanded on.
+pub const DRIVE_ENABLE_CYCLES: u32 = 20;
+/// A plan must start within this distance of the held reference, m.
+pub const PLAN_START_TOLERANCE: f64 = 1e-3;
+
+/// What the controller needs to know, fixed for a run.
+#[derive(Debug, Clone, Copy)]
+pub struct AxisConfig {
+    pub controller: ControllerParams,
+    pub sensors: SensorParams,
+    pub limits: Limits,
+    pub budget: BudgetLimits,
+    /// Deceleration of the controlled stop, m/s^2.
+    pub stop_decel: f64,
+    /// A frame older than this at use is stale, ns.
+    pub sensor_stale_ns: u64,
+    /// Stale cycles in a row that make a Fault.
+    pub max_stale_cycles: u32,
+    /// Capacity of each plan buffer, samples.
+    pub plan_capacity: usize,
+}
+
+/// When this cycle ran.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct CycleTiming {
+    /// The absolute deadline the loop slept until, ns.
+    pub scheduled_ns: u64,
+    /// When it woke, ns.
+    pub woke_ns: u64,
+    /// Deadlines skipped since the previous cycle.
+    pub missed: u32,
+    /// When the previous cycle woke, ns (0 for the first).
+    pub previous_woke_ns: u64,
+    /// Now, after receiving (the command's timestamp), ns.
+    pub now_ns: u64,
+}
+
+/// What one cycle wants published.
+pub struct CycleOutput<'a> {
+    /// None when there is nothing to command yet (no frame) or the frame is stale.
+    pub command: Option<DriveCommand>,
+    pub telemetry: Telemetry,
+    pub events: &'a [AxisEvent],
+    pub replies: &'a [ControlReply],
+}
+
+struct PlanBuffer {
+    points: Box<[RefPoint]>,
+    plan_id: u32,
+    total: usize,
+    received: usize,
+    dt: f64,
+    target: f64,
+    mode: PlanMode,
+    broken: bool,
+}
+
+impl PlanBuffer {
+    fn new(capacity: usize) -> Self {
+        Self {
+            points: vec![RefPoint::default(); capacity].into_boxed_slice(),
+            plan_id: 0,
+            total: 0,
+            received: 0,
+            dt: 0.0,
+            target: 0.0,
+            mode: PlanMode::Motor,
+            broken: false,
+        }
+    }
+
+    fn complete(&self) -> bool {
+        self.plan_id != 0 && !self.broken && self.received == self.total
+    }
+
+    /// Takes a validated chunk; a chunk of a new plan must start at index 0.
+    fn accept(&mut self, c: &PlanChunk) {
+        if c.plan_id != self.plan_id {
+            self.plan_id = c.plan_id;
+            self.total = c.total_len as usize;
+            self.received = 0;
+            self.dt = c.dt;
+            self.target = c.target;
+            self.mode = c.mode().unwrap_or(PlanMode::Motor);
+            self.broken = self.total > self.points.len();
+        }
+        let first = c.first_index as usize;
+        let n = c.count as usize;
+        if self.broken || first != self.received || first + n > self.points.len() {
+            self.broken = true;
+            return;
+        }
+        self.points[first..first + n].copy_from_slice(&c.samples[..n]);
+        self.received += n;
+    }
+}
+
+#[derive(Clone, Copy)]
+struct StopRamp {
+    x: f64,
+    v: f64,
+    /// Ends in Holding (a Hold request) instead of the latched Stopped.
+    then_hold: bool,
+}
+
+/// The controller's per-cycle logic.
+pub struct AxisController {
+    cfg: AxisConfig,
+    dt: f64,
+    law: BumplessSwitch,
+    configured_law: LawKind,
+    velocity: VelocityEstimator,
+    budget: JitterBudget,
+    state: AxisState,
+    enabled: bool,
+    degraded: bool,
+    loading: PlanBuffer,
+    active: PlanBuffer,
+    play_index: usize,
+    /// Index of the plan sample used by the latest cycle.
+    current_index: usize,
+    hold: RefPoint,
+    stop: StopRamp,
+    reference: RefPoint,
+    frame: SensorFrame,
+    have_frame: bool,
+    used_frame_seq: u64,
+    used_frame_t_ns: u64,
+    stale_cycles: u32,
+    not_enabled_cycles: u32,
+    frame_gate: SeqGate,
+    chunk_gate: SeqGate,
+    request_gate: SeqGate,
+    sent: [(u64, u64); 16],
+    last_e2e_ns: u64,
+    last_force: f64,
+    last_v1: f64,
+    cmd_seq: u64,
+    telemetry_seq: u64,
+    event_seq: u64,
+    cycle: u64,
+    deadline_misses: u32,
+    events_total: u32,
+    events: [AxisEvent; MAX_EVENTS_PER_CYCLE],
+    n_events: usize,
+    events_dropped: u64,
+    replies: [ControlReply; MAX_REPLIES_PER_CYCLE],
+    n_replies: usize,
+    reply_seq: u64,
+    now_ns: u64,
+}
+
+impl AxisController {
+    pub fn new(cfg: AxisConfig) -> Self {
+        let dt = cfg.controller.period();
+        let capacity = cfg.plan_capacity.clamp(1, PLAN_LEN_MAX as usize);
+        Self {
+            cfg,
+            dt,
+            law: BumplessSwitch::new(
+                cfg.controller.law,
+                &cfg.controller,
+                DEFAULT_BUMPLESS_TIME_CONSTANT_S,
+            ),
+            configured_law: cfg.controller.law,
+            velocity: VelocityEstimator::new(cfg.sensors.model, cfg.sensors.velocity_cutoff_hz, dt),
+            budget: JitterBudget::new(cfg.budget),
+            state: AxisState::Idle,
+            enabled: false,
+            degraded: false,
+            loading: PlanBuffer::new(capacity),
+            active: PlanBuffer::new(capacity),
+            play_index: 0,
+            current_index: 0,
+            hold: RefPoint::default(),
+            stop: StopRamp {
+                x: 0.0,
+                v: 0.0,
+                then_hold: false,
+            },
+            reference: RefPoint::default(),
+            frame: SensorFrame::default(),
+            have_frame: false,
+            used_frame_seq: 0,
+            used_frame_t_ns: 0,
+            stale_cycles: 0,
+            not_enabled_cycles: 0,
+            frame_gate: SeqGate::new(),
+            chunk_gate: SeqGate::new(),
+            request_gate: SeqGate::new(),
+            sent: [(0, 0); 16],
+            last_e2e_ns: 0,
+            last_force: 0.0,
+            last_v1: 0.0,
+            cmd_seq: 0,
+            telemetry_seq: 0,
+            event_seq: 0,
+            cycle: 0,
+            deadline_misses: 0,
+            events_total: 0,
+            events: [AxisEvent::default(); MAX_EVENTS_PER_CYCLE],
+            n_events: 0,
+            events_dropped: 0,
+            replies: [ControlReply::default(); MAX_REPLIES_PER_CYCLE],
+            n_replies: 0,
+            reply_seq: 0,
+            now_ns: 0,
+        }
+    }
+
+    pub fn state(&self) -> AxisState {
+        self.state
+    }
+
+    pub fn law(&self) -> LawKind {
+        self.law.kind()
+    }
+
+    pub fn frame_gate(&self) -> &SeqGate {
+        &self.frame_gate
+    }
+
+    pub fn chunk_gate(&self) -> &SeqGate {
+        &self.chunk_gate
+    }
+
+    pub fn request_gate(&self) -> &SeqGate {
+        &self.request_gate
+    }
+
+    pub fn events_dropped(&self) -> u64 {
+        self.events_dropped
+    }
+
+    fn event(&mut self, kind: EventKind, value: f64, limit: f64) {
+        self.events_total = self.events_total.saturating_add(1);
+        if self.n_events < MAX_EVENTS_PER_CYCLE {
+            self.event_seq += 1;
+            self.events[self.n_events] =
+                AxisEvent::new(self.event_seq, self.now_ns, self.cycle, kind, value, limit);
+            self.n_events += 1;
+        } else {
+            self.events_dropped += 1;
+        }
+    }
+
+    fn reply(&mut self, request_id: u64, reason: ReplyReason) {
+        if reason != ReplyReason::Ok {
+            self.event(EventKind::RequestRefused, reason.code() as f64, 0.0);
+        }
+        if self.n_replies < MAX_REPLIES_PER_CYCLE {
+            self.reply_seq += 1;
+            self.replies[self.n_replies] =
+                ControlReply::new(self.reply_seq, self.now_ns, request_id, reason, self.state);
+            self.n_replies += 1;
+        }
+    }
+
+    /// Clears the per-cycle outputs; call once before feeding a cycle's inputs.
+    pub fn begin_cycle(&mut self, now_ns: u64) {
+        self.n_events = 0;
+        self.n_replies = 0;
+        self.now_ns = now_ns;
+    }
+
+    /// A received sensor frame: validated, counted, the newest valid one kept.
+    pub fn on_frame(&mut self, frame: &SensorFrame) {
+        match self.frame_gate.check(frame, &self.cfg.limits) {
+            Ok(()) => {
+                self.frame = *frame;
+                self.have_frame = true;
+            }
+            Err(reject) => self.event(EventKind::SensorRejected, reject.kind() as u8 as f64, 0.0),
+        }
+    }
+
+    /// A received plan chunk: validated and stored in the loading buffer.
+    pub fn on_chunk(&mut self, chunk: &PlanChunk) {
+        if self.chunk_gate.check(chunk, &self.cfg.limits).is_ok() {
+            self.loading.accept(chunk);
+        }
+    }
+
+    /// A received control request: validated, acted on, answered.
+    pub fn on_request(&mut self, request: &ControlRequest) {
+        if self.request_gate.check(request, &self.cfg.limits).is_err() {
+            // Without a valid request_id there is no one to answer; it is counted.
+            return;
+        }
+        let id = request.request_id;
+        let kind = match request.kind() {
+            Ok(k) => k,
+            Err(_) => return self.reply(id, ReplyReason::BadRequest),
+        };
+        let reason = match kind {
+            ControlRequestKind::Enable => self.request_enable(),
+            ControlRequestKind::Disable => {
+                self.enabled = false;
+                if self.state != AxisState::Fault {
+                    self.state = AxisState::Idle;
+                }
+                ReplyReason::Ok
+            }
+            ControlRequestKind::StartPlan { plan_id } => self.request_start(plan_id),
+            ControlRequestKind::SetLaw { law } => match (self.state, law.law_kind()) {
+                (AxisState::Moving | AxisState::Stopping, _) => ReplyReason::BadState,
+                (_, Some(kind)) => {
+                    self.configured_law = kind;
+                    self.switch_law(kind);
+                    self.degraded = false;
+                    ReplyReason::Ok
+                }
+                (_, None) => ReplyReason::BadRequest,
+            },
+            ControlRequestKind::Hold | ControlRequestKind::Stop => match self.state {
+                AxisState::Moving | AxisState::Holding => {
+                    self.begin_stop(
+                        kind == ControlRequestKind::Hold,
+                        EventKind::ControlledStop,
+                        0.0,
+                    );
+                    ReplyReason::Ok
+                }
+                AxisState::Stopping | AxisState::Stopped => ReplyReason::Ok,
+                _ => ReplyReason::BadState,
+            },
+            ControlRequestKind::Reset => self.request_reset(),
+        };
+        self.reply(id, reason);
+    }
+
+    fn request_enable(&mut self) -> ReplyReason {
+        match self.state {
+            AxisState::Fault => ReplyReason::Faulted,
+            _ if !self.have_frame => ReplyReason::BadState,
+            AxisState::Idle => {
+                self.enabled = true;
+                self.hold_here(self.frame.x1);
+                self.state = AxisState::Holding;
+                ReplyReason::Ok
+            }
+            _ => ReplyReason::Ok,
+        }
+    }
+
+    fn request_start(&mut self, plan_id: u32) -> ReplyReason {
+        match self.state {
+            AxisState::Fault => return ReplyReason::Faulted,
+            AxisState::Moving | AxisState::Stopping => return ReplyReason::Busy,
+            AxisState::Holding => {}
+            _ => return ReplyReason::BadState,
+        }
+        if self.loading.plan_id != plan_id || !self.loading.complete() {
+            return ReplyReason::UnknownPlan;
+        }
+        let first = self.loading.points[0];
+        if (self.loading.dt - self.dt).abs() > 1e-12
+            || (first.x1 - self.hold.x1).abs() > PLAN_START_TOLERANCE
+        {
+            return ReplyReason::PlanInvalid;
+        }
+        std::mem::swap(&mut self.loading, &mut self.active);
+        self.loading.plan_id = 0;
+        self.play_index = 0;
+        self.current_index = 0;
+        self.state = AxisState::Moving;
+        self.event(EventKind::PlanStarted, plan_id as f64, 0.0);
+        ReplyReason::Ok
+    }
+
+    fn request_reset(&mut self) -> ReplyReason {
+        match self.state {
+            AxisState::Stopped => {
+                self.state = AxisState::Holding;
+            }
+            AxisState::Fault => {
+                // The drive is disabled (it saw enable = 0 while faulted); Enable re-arms it.
+                self.state = AxisState::Idle;
+                self.enabled = false;
+            }
+            AxisState::Moving | AxisState::Stopping => return ReplyReason::BadState,
+            _ => {}
+        }
+        if self.degraded || self.law.kind() != self.configured_law {
+            self.switch_law(self.configured_law);
+            self.degraded = false;
+        }
+        self.budget.reset_window();
+        self.event(EventKind::Reset, 0.0, 0.0);
+        ReplyReason::Ok
+    }
+
+    fn hold_here(&mut self, x: f64) {
+        self.hold = RefPoint {
+            x1: x,
+            v1: 0.0,
+            a1: 0.0,
+            x2: x,
+        };
+        self.reference = self.hold;
+        self.velocity.reset(x);
+    }
+
+    fn switch_law(&mut self, kind: LawKind) {
+        if self.law.kind() == kind {
+            return;
+        }
+        let r = Reference {
+            x1: self.reference.x1,
+            v1: self.reference.v1,
+            a1: self.reference.a1,
+        };
+        let m = Measurement {
+            x1: self.frame.x1,
+            v1: 0.0,
+            a2: self.frame.a2,
+        };
+        self.law.switch_to(kind, self.last_force, &r, &m);
+        self.budget.reset_window();
+        self.event(
+            EventKind::LawChanged,
+            LawCode::from(kind).code() as f64,
+            0.0,
+        );
+    }
+
+    fn degrade(&mut self, cause: EventKind, value: f64, limit: f64) {
+        self.event(cause, value, limit);
+        if self.law.kind() == LawKind::Accfb {
+            self.switch_law(LawKind::Industrial);
+            self.degraded = true;
+            self.event(EventKind::Degraded, cause.code() as f64, 0.0);
+        }
+    }
+
+    fn begin_stop(&mut self, then_hold: bool, cause: EventKind, value: f64) {
+        if !matches!(self.state, AxisState::Moving | AxisState::Holding) {
+            return;
+        }
+        self.stop = StopRamp {
+            x: self.reference.x1,
+            v: self.reference.v1,
+            then_hold,
+        };
+        self.state = AxisState::Stopping;
+        if cause != EventKind::ControlledStop {
+            self.event(cause, value, 0.0);
+        }
+        self.event(EventKind::ControlledStop, cause.code() as f64, 0.0);
+    }
+
+    fn fault(&mut self, cause: EventKind, value: f64) {
+        if self.state != AxisState::Fault {
+            self.event(cause, value, 0.0);
+            self.event(EventKind::Fault, value, 0.0);
+        }
+        self.state = AxisState::Fault;
+        self.enabled = false;
+    }
+
+    fn breach_event(b: BudgetBreach) -> (EventKind, f64, f64) {
+        match b {
+            BudgetBreach::Max {
+                latency_ns,
+                limit_ns,
+            } => (
+                EventKind::BudgetMaxExceeded,
+                latency_ns as f64,
+                limit_ns as f64,
+            ),
+            BudgetBreach::Percentile {
+                latency_ns,
+                limit_ns,
+            } => (
+                EventKind::BudgetPercentileExceeded,
+                latency_ns as f64,
+                limit_ns as f64,
+            ),
+            BudgetBreach::DeadlineMisses { count, limit } => {
+                (EventKind::DeadlineMisses, count as f64, limit as f64)
+            }
+        }
+    }
+
+    /// The reference of this cycle, advancing the plan or the stop ramp.
+    fn next_reference(&mut self) -> RefPoint {
+        match self.state {
+            AxisState::Moving => {
+                if self.play_index < self.active.received {
+                    let r = self.active.points[self.play_index];
+                    self.current_index = self.play_index;
+                    self.play_index += 1;
+                    if self.play_index >= self.active.total {
+                        self.hold = RefPoint {
+                            v1: 0.0,
+                            a1: 0.0,
+                            ..r
+                        };
+                        self.state = AxisState::Holding;
+                        self.event(EventKind::PlanCompleted, self.active.plan_id as f64, 0.0);
+                    }
+                    self.reference = r;
+                } else {
+                    self.begin_stop(false, EventKind::PlanRanDry, self.play_index as f64);
+                    return self.next_reference();
+                }
+            }
+            AxisState::Stopping => {
+                let decel = self.cfg.stop_decel;
+                let s = &mut self.stop;
+                let dv = decel * self.dt;
+                let a;
+                if s.v.abs() <= dv {
+                    a = -s.v / self.dt;
+                    s.x += 0.5 * s.v * self.dt;
+                    s.v = 0.0;
+                } else {
+                    a = -decel * s.v.signum();
+                    let v_next = s.v + a * self.dt;
+                    s.x += 0.5 * (s.v + v_next) * self.dt;
+                    s.v = v_next;
+                }
+                self.reference = RefPoint {
+                    x1: s.x,
+                    v1: s.v,
+                    a1: a,
+                    x2: s.x,
+                };
+                if s.v == 0.0 {
+                    let x = s.x;
+                    let then_hold = s.then_hold;
+                    self.hold = RefPoint {
+                        x1: x,
+                        v1: 0.0,
+                        a1: 0.0,
+                        x2: x,
+                    };
+                    self.state = if then_hold {
+                        AxisState::Holding
+                    } else {
+                        AxisState::Stopped
+                    };
+                }
+            }
+            _ => self.reference = self.hold,
+        }
+        self.reference
+    }
+
+    fn e2e_of_last_applied(&mut self) {
+        let seq = self.frame.last_cmd_seq;
+        if seq == 0 {
+            return;
+        }
+        let (s, sensor_t) = self.sent[(seq % 16) as usize];
+        if s == seq && self.frame.last_cmd_applied_ns >= sensor_t {
+            self.last_e2e_ns = self.frame.last_cmd_applied_ns - sensor_t;
+        }
+    }
+
+    /// Runs the cycle on the inputs fed since [`AxisController::begin_cycle`].
+    pub fn cycle(&mut self, timing: &CycleTiming) -> CycleOutput<'_> {
+        self.cycle += 1;
+        self.now_ns = timing.now_ns;
+        if timing.missed > 0 {
+            self.deadline_misses = self.deadline_misses.saturating_add(timing.missed);
+        }
+        let fresh = self.have_frame && self.frame.seq != self.used_frame_seq;
+        let age_ns = if self.have_frame {
+            timing.now_ns.saturating_sub(self.frame.t_ns)
+        } else {
+            0
+        };
+        let mut command = None;
+        let mut u = self.last_force;
+
+        if self.have_frame && (!fresh || age_ns > self.cfg.sensor_stale_ns) {
+            self.stale_cycles += 1;
+            if self.stale_cycles == 1 {
+                self.event(
+                    EventKind::SensorStale,
+                    age_ns as f64,
+                    self.cfg.sensor_stale_ns as f64,
+                );
+            }
+            if self.stale_cycles >= self.cfg.max_stale_cycles
+                && !matches!(self.state, AxisState::Idle | AxisState::Fault)
+            {
+                self.fault(EventKind::SensorStale, age_ns as f64);
+            }
+            // The plan plays in real time whether or not this cycle could act on it.
+            self.next_reference();
+        } else if self.have_frame {
+            self.stale_cycles = 0;
+            self.used_frame_seq = self.frame.seq;
+            self.e2e_of_last_applied();
+            let status = DriveStatus(self.frame.drive_status);
+            let faults = FaultFlags(self.frame.fault);
+            let running = !matches!(self.state, AxisState::Idle | AxisState::Fault);
+            // The drive follows an enable within a few of its cycles; one that stays off while
+            // commanded on, or that reports its watchdog, has stopped obeying us.
+            if running && !status.contains(DriveStatus::ENABLED) {
+                self.not_enabled_cycles += 1;
+            } else {
+                self.not_enabled_cycles = 0;
+            }
+            if running
+                && (status.contains(DriveStatus::WATCHDOG_TRIPPED)
+                    || self.not_enabled_cycles > DRIVE_ENABLE_CYCLES)
+            {
+                self.fault(EventKind::DriveWatchdog, self.frame.drive_status as f64);
+            }
+            if faults.contains(FaultFlags::ENCODER) && running {
+                self.fault(EventKind::EncoderFault, self.frame.fault as f64);
+            }
+            if faults.contains(FaultFlags::ACCELEROMETER) && self.law.kind() == LawKind::Accfb {
+                self.degrade(EventKind::AccelFault, self.frame.fault as f64, 0.0);
+            }
+
+            // Frames can be lost: difference over the real sample interval.
+            let period_ns = (self.dt * 1e9) as u64;
+            let periods = if self.used_frame_t_ns == 0 {
+                1
+            } else {
+                ((self.frame.t_ns.saturating_sub(self.used_frame_t_ns) + period_ns / 2) / period_ns)
+                    .clamp(1, u32::MAX as u64) as u32
+            };
+            self.used_frame_t_ns = self.frame.t_ns;
+            let v1 = self.velocity.update_after(
+                self.frame.x1,
+                self.frame.v1,
+                self.frame.v1_valid(),
+                periods,
+            );
+            self.last_v1 = v1;
+            let r = self.next_reference();
+            if matches!(
+                self.state,
+                AxisState::Moving | AxisState::Holding | AxisState::Stopping
+            ) {
+                let latency = age_ns.max(self.last_e2e_ns);
+                match self
+                    .budget
+                    .check(latency, timing.missed > 0, self.law.kind())
+                {
+                    Verdict::Ok => {}
+                    Verdict::Degrade(b) => {
+                        let (k, v, l) = Self::breach_event(b);
+                        self.degrade(k, v, l);
+                    }
+                    Verdict::Stop(b) => {
+                        let (k, v, l) = Self::breach_event(b);
+                        if self.state != AxisState::Stopping {
+                            self.begin_stop(false, k, v);
+                        } else {
+                            self.event(k, v, l);
+                        }
+                        let _ = l;
+                    }
+                }
+            }
+            let enable = self.enabled && self.state != AxisState::Fault;
+            u = if enable {
+                let reference = Reference {
+                    x1: r.x1,
+                    v1: r.v1,
+                    a1: r.a1,
+                };
+                let m = Measurement {
+                    x1: self.frame.x1,
+                    v1,
+                    a2: self.frame.a2,
+                };
+                let limit = self.cfg.limits.force_limit / (1.0 + Limits::FORCE_TOLERANCE);
+                let raw = self.law.step(&reference, &m);
+                if raw.is_finite() {
+                    raw.clamp(-limit, limit)
+                } else {
+                    0.0
+                }
+            } else {
+                0.0
+            };
+            self.last_force = u;
+            self.cmd_seq += 1;
+            let code = if self.state == AxisState::Stopping {
+                LawCode::StopRamp
+            } else {
+                LawCode::from(self.law.kind())
+            };
+            self.sent[(self.cmd_seq % 16) as usize] = (self.cmd_seq, self.frame.t_ns);
+            command = Some(DriveCommand::new(
+                self.cmd_seq,
+                timing.now_ns.max(self.frame.t_ns),
+                u,
+                enable,
+                code,
+                self.frame.seq,
+                self.frame.t_ns,
+            ));
+        }
+
+        if self.events_dropped > 0 && self.n_events < MAX_EVENTS_PER_CYCLE {
+            let dropped = self.events_dropped;
+            self.events_dropped = 0;
+            self.event(EventKind::EventsDropped, dropped as f64, 0.0);
+        }
+        self.telemetry_seq += 1;
+        let f = &self.frame;
+        let telemetry = Telemetry {
+            seq: self.telemetry_seq,
+            t_ns: timing.now_ns,
+            cycle: self.cycle,
+            x1: f.x1,
+            v1_est: self.last_v1,
+            a2: f.a2,
+            laser: f.laser,
+            x2_true: f.x2_true,
+            v2_true: f.v2_true,
+            x1_ref: self.reference.x1,
+            v1_ref: self.reference.v1,
+            a1_ref: self.reference.a1,
+            x2_ref: self.reference.x2,
+            u,
+            wake_latency_ns: timing.woke_ns.saturating_sub(timing.scheduled_ns),
+            compute_ns: 0,
+            period_ns: if timing.previous_woke_ns == 0 {
+                0
+            } else {
+                timing.woke_ns.saturating_sub(timing.previous_woke_ns)
+            },
+            sensor_age_ns: age_ns,
+            e2e_ns: self.last_e2e_ns,
+            plan_id: self.active.plan_id,
+            plan_index: self.current_index as u32,
+            deadline_misses: self.deadline_misses,
+            events: self.events_total,
+            rejected_frames: self.frame_gate.rejects.total().min(u32::MAX as u64) as u32,
+            law: if self.state == AxisState::Stopping {
+                LawCode::StopRamp.code()
+            } else {
+                LawCode::from(self.law.kind()).code()
+            },
+            axis_state: self.state.code(),
+            laser_valid: f.laser_valid,
+            truth_valid: f.truth_valid,
+        };
+        CycleOutput {
+            command,
+            telemetry,
+            events: &self.events[..self.n_events],
+            replies: &self.replies[..self.n_replies],
+        }
+    }
+}

@@ -1,0 +1,225 @@
+//! The 1 kHz controller process: a thin shell around [`AxisController`].
+//!
+//! Setup (not real-time): load the configuration, resolve the jitter budget, open every port,
+//! pin, lock memory, prefault the stack, hold `/dev/cpu_dma_latency`, switch to SCHED_FIFO, print
+//! the preflight, announce `READY`. Loop (real-time): sleep to the next absolute deadline
+//! (epoch + k Ts + phase, CLOCK_MONOTONIC), drain the subscribers without blocking, run one
+//! cycle, publish command, replies, events and telemetry, hand the cycle's latencies to the
+//! recorder thread through a lock-free queue. Nothing in the loop allocates, locks, formats or
+//! makes a system call beyond the clock, the sleep and iceoryx2's shared-memory operations.
+
+use crate::axis::{AxisConfig, AxisController, CycleTiming};
+use crate::budget;
+use anyhow::Context;
+use flexaxis_rt::process::{
+    announce_ready, install_stop_handlers, stop_requested, LatencyRecorder, LatencySample,
+    ProcessArgs, MAX_METRICS,
+};
+use flexaxis_rt::{monotonic_ns, Periodic, RtSetup};
+use ipc_types::messages::{
+    AxisEvent, ControlReply, ControlRequest, DriveCommand, Limits, PlanChunk, SensorFrame,
+    Telemetry,
+};
+use ipc_types::services::{self, Pub, Sub};
+use ipc_types::Config;
+use std::process::ExitCode;
+
+/// Latency metrics the controller records, in [`LatencySample::values`] order.
+pub const METRICS: [&str; 5] = ["wake", "compute", "period", "sensor_age", "e2e"];
+
+/// Entry point of `flexaxis-controller` (and of `flexaxis proc controller`).
+pub fn run(args: ProcessArgs) -> ExitCode {
+    install_stop_handlers(args.parent_pid);
+    match run_inner(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("flexaxis-controller: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+/// The ports of the loop, created on the loop's thread.
+struct Ports {
+    sensor: Sub<SensorFrame>,
+    plan: Sub<PlanChunk>,
+    request: Sub<ControlRequest>,
+    command: Pub<DriveCommand>,
+    reply: Pub<ControlReply>,
+    events: Pub<AxisEvent>,
+    telemetry: Pub<Telemetry>,
+}
+
+/// What the loop counts, written to `controller_summary.json` at the end.
+#[derive(Debug, Default, serde::Serialize)]
+struct Counters {
+    cycles: u64,
+    missed_deadlines: u64,
+    commands: u64,
+    telemetry_not_delivered: u64,
+    frames_accepted: u64,
+    frames_rejected: u64,
+    frame_gaps: u64,
+    chunks_rejected: u64,
+    requests_rejected: u64,
+    latency_samples_dropped: u64,
+    final_state: String,
+    final_law: String,
+}
+
+fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
+    let cfg = Config::load(&args.config).context("loading the run configuration")?;
+    let limits = budget::resolve(&cfg, 10);
+    let axis_cfg = AxisConfig {
+        controller: cfg.controller.params(),
+        sensors: cfg.sensors.params(),
+        limits: Limits::from_plant(&cfg.plant.params()),
+        budget: limits,
+        stop_decel: cfg.runtime.stop_decel,
+        sensor_stale_ns: (cfg.runtime.sensor_stale_us * 1e3) as u64,
+        max_stale_cycles: ((cfg.runtime.watchdog_ms * 1e-3 * cfg.controller.rate_hz) as u32).max(2),
+        plan_capacity: ipc_types::messages::PLAN_LEN_MAX as usize,
+    };
+    let mut axis = AxisController::new(axis_cfg);
+
+    let icfg = services::run_config(&args.namespace, &args.root)?;
+    let node = services::create_node(&icfg, "controller")?;
+    let ports = Ports {
+        sensor: services::subscriber(&services::sensor_service(&node)?)?,
+        plan: services::subscriber(&services::plan_service(&node)?)?,
+        request: services::subscriber(&services::control_request_service(&node)?)?,
+        command: services::publisher(&services::drive_command_service(&node)?)?,
+        reply: services::publisher(&services::control_reply_service(&node)?)?,
+        events: services::publisher(&services::events_service(&node)?)?,
+        telemetry: services::publisher(&services::telemetry_service(&node)?)?,
+    };
+    let recorder = LatencyRecorder::start("controller", &METRICS, &args.run_dir)
+        .context("starting the latency recorder")?;
+    let latency_queue = recorder.queue();
+
+    let rt = &cfg.runtime.controller;
+    let applied = RtSetup {
+        cpu: rt.cpu,
+        fifo_priority: (rt.priority > 0).then_some(rt.priority),
+        lock_memory: true,
+        dma_latency: true,
+        prefault_stack_bytes: 512 * 1024,
+    }
+    .apply();
+    eprintln!(
+        "flexaxis-controller preflight:\n{}",
+        applied.preflight.render()
+    );
+    std::fs::write(
+        args.run_dir.join("controller_preflight.json"),
+        serde_json::to_string_pretty(&applied.preflight)? + "\n",
+    )?;
+    announce_ready();
+
+    let period_ns = (1e9 / cfg.controller.rate_hz).round() as u64;
+    let phase_ns = (cfg.runtime.controller_phase_us * 1e3) as u64;
+    let now = monotonic_ns();
+    let k = now.saturating_sub(args.epoch_ns) / period_ns + 1;
+    let mut periodic = Periodic::starting_at(args.epoch_ns + k * period_ns + phase_ns, period_ns);
+    let mut counters = Counters::default();
+    let mut previous_woke = 0u64;
+
+    while !stop_requested() {
+        let wake = periodic.wait();
+        let (commanded, telemetry_ok, compute_ns, telemetry) =
+            cycle(&mut axis, &ports, wake, previous_woke).context("controller cycle")?;
+        counters.commands += commanded as u64;
+        previous_woke = wake.woke_ns;
+        counters.cycles += 1;
+        counters.missed_deadlines += wake.missed as u64;
+        if !telemetry_ok {
+            counters.telemetry_not_delivered += 1;
+        }
+        let mut values = [u64::MAX; MAX_METRICS];
+        values[0] = wake.woke_ns - wake.scheduled_ns;
+        values[1] = compute_ns;
+        if telemetry.period_ns > 0 {
+            values[2] = telemetry.period_ns;
+        }
+        if telemetry.sensor_age_ns > 0 {
+            values[3] = telemetry.sensor_age_ns;
+        }
+        if telemetry.e2e_ns > 0 {
+            values[4] = telemetry.e2e_ns;
+        }
+        latency_queue.push(LatencySample {
+            t_ns: wake.woke_ns,
+            values,
+        });
+    }
+
+    counters.frames_accepted = axis.frame_gate().accepted;
+    counters.frames_rejected = axis.frame_gate().rejects.total();
+    counters.frame_gaps = axis.frame_gate().gaps;
+    counters.chunks_rejected = axis.chunk_gate().rejects.total();
+    counters.requests_rejected = axis.request_gate().rejects.total();
+    counters.latency_samples_dropped = latency_queue.dropped();
+    counters.final_state = axis.state().name().to_string();
+    counters.final_law = axis.law().name().to_string();
+    drop(applied);
+    let summaries = recorder.finish().context("writing latency logs")?;
+    std::fs::write(
+        args.run_dir.join("controller_summary.json"),
+        serde_json::to_string_pretty(&counters)? + "\n",
+    )?;
+    eprintln!(
+        "flexaxis-controller: {} cycles, {} missed deadlines, {} frames rejected, wake p99 {} us",
+        counters.cycles,
+        counters.missed_deadlines,
+        counters.frames_rejected,
+        summaries.first().map_or(0, |s| s.percentiles.p99 / 1000)
+    );
+    Ok(())
+}
+
+/// One real-time cycle: receive everything pending, compute, publish. Returns whether a command
+/// was sent, whether the telemetry was delivered, the compute time and the telemetry record.
+fn cycle(
+    axis: &mut AxisController,
+    ports: &Ports,
+    wake: flexaxis_rt::WakeInfo,
+    previous_woke_ns: u64,
+) -> anyhow::Result<(bool, bool, u64, Telemetry)> {
+    axis.begin_cycle(wake.woke_ns);
+    while let Some(s) = ports.sensor.receive()? {
+        axis.on_frame(s.payload());
+    }
+    while let Some(s) = ports.plan.receive()? {
+        axis.on_chunk(s.payload());
+    }
+    while let Some(s) = ports.request.receive()? {
+        axis.on_request(s.payload());
+    }
+    let timing = CycleTiming {
+        scheduled_ns: wake.scheduled_ns,
+        woke_ns: wake.woke_ns,
+        missed: wake.missed,
+        previous_woke_ns,
+        now_ns: monotonic_ns(),
+    };
+    let out = axis.cycle(&timing);
+    let commanded = out.command.is_some();
+    if let Some(cmd) = out.command {
+        ports.command.loan_uninit()?.write_payload(cmd).send()?;
+    }
+    for r in out.replies {
+        ports.reply.loan_uninit()?.write_payload(*r).send()?;
+    }
+    for e in out.events {
+        ports.events.loan_uninit()?.write_payload(*e).send()?;
+    }
+    let mut telemetry = out.telemetry;
+    telemetry.compute_ns = monotonic_ns().saturating_sub(wake.woke_ns);
+    let delivered = ports
+        .telemetry
+        .loan_uninit()?
+        .write_payload(telemetry)
+        .send()
+        .is_ok();
+    Ok((commanded, delivered, telemetry.compute_ns, telemetry))
+}

@@ -1,0 +1,638 @@
+//! The I/O process `flexaxis-io`: the drive and its sensors on the runtime's clock.
+//!
+//! Owns the I/O loop: on the absolute grid `epoch + j * Ts / ratio` (the drive's own cycle,
+//! `runtime.drive_rate_hz`, `ratio = drive_rate_hz / controller.rate_hz`) it drains and
+//! validates drive commands, runs the drive's state machine ([`DriveLogic`]) and applies its
+//! force; every `ratio`-th sub-tick, at the sample instants `t_k = epoch + k * Ts`, it samples
+//! the sensors and publishes a [`SensorFrame`]. It must not compute control (the controller
+//! does) nor judge latencies (it measures and records them).
+//!
+//! The loop is generic over [`DriveBackend`]: [`run`] uses the [`SimulatedBackend`] of the
+//! configuration; real hardware plugs in by implementing the trait (apply a force, sample the
+//! sensors, report the drive's velocity) and handing it to [`IoLoop::new`].
+//!
+//! Times in the plant are seconds since the epoch as f64. Two clocks meet here:
+//! - The sample is taken at the SCHEDULED instant t_k, not at the (later) wake-up: on hardware
+//!   the sensors are latched by the sample clock at t_k, and the wake-up latency of this
+//!   process only delays the publication of what was latched. So the plant is integrated to
+//!   t_k, sampled, and only then run on to the wake-up instant.
+//! - A command acts from the instant the drive sees it: the wake-up of the sub-tick that
+//!   received it (or the command's own stamp if that is later, so causality holds). The plant
+//!   runs to that instant under the old force, then under the new one: a late command is
+//!   applied late, physically.
+//!
+//! Real-time discipline: everything is allocated before the loop; the loop only receives,
+//! computes, publishes, and pushes fixed-size records into lock-free queues (latency samples
+//! to the [`LatencyRecorder`], [`IoEvent`]s to a logger thread). No lock, no formatting.
+
+use crate::backend::{DriveBackend, SimulatedBackend};
+use crate::drive_logic::{CommandOutcome, DriveLogic, DriveLogicParams, Transition};
+use crate::plant::{Drive, Plant};
+use crate::sensors::Sensors;
+use anyhow::Context;
+use flexaxis_rt::process::{
+    announce_ready, install_stop_handlers, stop_requested, LatencyRecorder, LatencySample,
+    ProcessArgs, MAX_METRICS,
+};
+use flexaxis_rt::{monotonic_ns, EventQueue, Periodic, RtSetup};
+use ipc_types::messages::{DriveCommand, Limits, RejectKind, SensorFrame, SeqGate};
+use ipc_types::services::{self, Pub, Sub};
+use ipc_types::Config;
+use serde_json::json;
+use std::path::Path;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Most commands taken from the subscriber in one sub-tick: bounds the loop's work if a
+/// publisher floods (the service buffers only 2; the rest waits for the next sub-tick).
+pub const MAX_COMMANDS_PER_TICK: usize = 8;
+
+/// Latency metrics the process records, in [`LatencySample::values`] order.
+pub const LATENCY_METRICS: &[&str] = &["wake", "e2e"];
+
+/// A port failed (iceoryx2 error); counted, never fatal inside the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PortError;
+
+/// Where drive commands come from.
+pub trait CommandSource {
+    /// The next pending command, `None` when there is none. Must not block or allocate.
+    fn next_command(&mut self) -> Result<Option<DriveCommand>, PortError>;
+}
+
+/// Where sensor frames go.
+pub trait FrameSink {
+    /// Sends one frame. Must not block or allocate.
+    fn publish(&mut self, frame: &SensorFrame) -> Result<(), PortError>;
+}
+
+impl CommandSource for Sub<DriveCommand> {
+    #[inline]
+    fn next_command(&mut self) -> Result<Option<DriveCommand>, PortError> {
+        match self.receive() {
+            Ok(Some(sample)) => Ok(Some(*sample)),
+            Ok(None) => Ok(None),
+            Err(_) => Err(PortError),
+        }
+    }
+}
+
+impl FrameSink for Pub<SensorFrame> {
+    #[inline]
+    fn publish(&mut self, frame: &SensorFrame) -> Result<(), PortError> {
+        let sample = self.loan_uninit().map_err(|_| PortError)?;
+        sample
+            .write_payload(*frame)
+            .send()
+            .map(|_| ())
+            .map_err(|_| PortError)
+    }
+}
+
+/// The grid of the loop: sub-tick `j` at `epoch_ns + j * sub_period_ns`; every `ratio`-th one
+/// is a sample instant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Timing {
+    pub epoch_ns: u64,
+    pub sub_period_ns: u64,
+    pub ratio: u64,
+}
+
+impl Timing {
+    /// Sub-period `round(1e9 / drive_rate_hz)` ns and `ratio = drive_rate_hz / rate_hz`
+    /// (an integer: `Config::validate` checks it). Exact for the default 1 kHz / 4 kHz; for
+    /// rates whose period is not a whole number of ns the grid rounds to the ns.
+    pub fn from_config(cfg: &Config, epoch_ns: u64) -> Self {
+        let ratio = (cfg.runtime.drive_rate_hz / cfg.controller.rate_hz)
+            .round()
+            .max(1.0);
+        Self {
+            epoch_ns,
+            sub_period_ns: (1e9 / cfg.runtime.drive_rate_hz).round().max(1.0) as u64,
+            ratio: ratio as u64,
+        }
+    }
+
+    /// Instant of sub-tick `j`, ns.
+    #[inline]
+    pub fn at(&self, j: u64) -> u64 {
+        self.epoch_ns + j * self.sub_period_ns
+    }
+
+    /// Sample period Ts, ns.
+    pub fn sample_period_ns(&self) -> u64 {
+        self.sub_period_ns * self.ratio
+    }
+
+    /// Seconds since the epoch (the plant's time axis).
+    #[inline]
+    pub fn secs(&self, t_ns: u64) -> f64 {
+        t_ns.saturating_sub(self.epoch_ns) as f64 * 1e-9
+    }
+
+    /// First sub-tick strictly after `now_ns` (0 if the epoch is still ahead).
+    pub fn first_index_after(&self, now_ns: u64) -> u64 {
+        if now_ns < self.epoch_ns {
+            0
+        } else {
+            (now_ns - self.epoch_ns) / self.sub_period_ns + 1
+        }
+    }
+}
+
+/// One wake-up of the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Tick {
+    /// Grid index of the deadline slept until.
+    pub index: u64,
+    /// Grid points that passed after it before the wake-up (skipped sub-ticks).
+    pub missed: u64,
+    /// When the thread ran again, ns (>= the deadline).
+    pub woke_ns: u64,
+}
+
+/// What the loop tells the logger thread.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IoEventKind {
+    /// The drive changed state.
+    Drive(Transition),
+    /// A command failed validation (value: its seq).
+    CommandRejected(RejectKind),
+    /// A valid command was ignored by the drive (value: its seq).
+    CommandIgnored,
+    /// Sub-ticks skipped by a late wake-up (value: how many).
+    SubTicksMissed,
+    /// A frame could not be published (value: its seq).
+    PublishFailed,
+    /// The command subscriber failed.
+    ReceiveFailed,
+}
+
+/// One event, stamped with CLOCK_MONOTONIC ns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct IoEvent {
+    pub t_ns: u64,
+    pub kind: IoEventKind,
+    pub value: u64,
+}
+
+/// Counts of the loop (the drive's own are in [`DriveLogic::counters`], the commands' in the
+/// [`SeqGate`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct IoCounters {
+    pub sub_ticks: u64,
+    pub missed_sub_ticks: u64,
+    pub frames_published: u64,
+    /// Sample instants passed during a late wake-up without a frame (only the latest one of a
+    /// late wake-up is sampled).
+    pub frames_missed: u64,
+    pub publish_failures: u64,
+    pub commands_received: u64,
+    pub receive_failures: u64,
+}
+
+/// The loop's state: backend, drive, command gate, frame numbering, counters, queues.
+pub struct IoLoop<B: DriveBackend> {
+    backend: B,
+    drive: DriveLogic,
+    gate: SeqGate,
+    limits: Limits,
+    timing: Timing,
+    frame_seq: u64,
+    applied_force: f64,
+    counters: IoCounters,
+    latency: Option<Arc<EventQueue<LatencySample>>>,
+    events: Option<Arc<EventQueue<IoEvent>>>,
+}
+
+impl<B: DriveBackend> IoLoop<B> {
+    /// A loop on `timing`, validating commands against `limits`. The queues are optional
+    /// (tests may leave them out); pushing into a full queue drops and counts.
+    pub fn new(
+        backend: B,
+        drive: DriveLogic,
+        limits: Limits,
+        timing: Timing,
+        latency: Option<Arc<EventQueue<LatencySample>>>,
+        events: Option<Arc<EventQueue<IoEvent>>>,
+    ) -> Self {
+        Self {
+            backend,
+            drive,
+            gate: SeqGate::new(),
+            limits,
+            timing,
+            frame_seq: 0,
+            applied_force: 0.0,
+            counters: IoCounters::default(),
+            latency,
+            events,
+        }
+    }
+
+    pub fn backend(&self) -> &B {
+        &self.backend
+    }
+
+    pub fn drive(&self) -> &DriveLogic {
+        &self.drive
+    }
+
+    pub fn gate(&self) -> &SeqGate {
+        &self.gate
+    }
+
+    pub fn counters(&self) -> &IoCounters {
+        &self.counters
+    }
+
+    pub fn timing(&self) -> &Timing {
+        &self.timing
+    }
+
+    /// Sequence number of the last frame published (0: none yet).
+    pub fn frame_seq(&self) -> u64 {
+        self.frame_seq
+    }
+
+    #[inline]
+    fn event(&self, t_ns: u64, kind: IoEventKind, value: u64) {
+        if let Some(q) = &self.events {
+            q.push(IoEvent { t_ns, kind, value });
+        }
+    }
+
+    /// The loop body for one wake-up: sample and publish if a sample instant passed, drain the
+    /// commands, run the drive, apply its force, record the latencies. Does not allocate,
+    /// block or format.
+    pub fn sub_tick<C, F>(&mut self, tick: Tick, commands: &mut C, frames: &mut F)
+    where
+        C: CommandSource + ?Sized,
+        F: FrameSink + ?Sized,
+    {
+        let timing = self.timing;
+        let scheduled = timing.at(tick.index);
+        let last = tick.index + tick.missed;
+        self.counters.sub_ticks += 1;
+        if tick.missed > 0 {
+            self.counters.missed_sub_ticks += tick.missed;
+            self.event(tick.woke_ns, IoEventKind::SubTicksMissed, tick.missed);
+        }
+
+        // The latest sample instant this wake-up passed, if any. Sampling first keeps the
+        // plant's time at t_k, before the commands that arrived after it.
+        let sample_index = last - last % timing.ratio;
+        if sample_index >= tick.index {
+            let first = tick.index.div_ceil(timing.ratio) * timing.ratio;
+            self.counters.frames_missed += (sample_index - first) / timing.ratio;
+            self.sample_and_publish(sample_index, frames);
+        }
+
+        let mut now = tick.woke_ns.max(scheduled);
+        let seq_before = self.drive.last_cmd().seq;
+        for _ in 0..MAX_COMMANDS_PER_TICK {
+            match commands.next_command() {
+                Ok(Some(cmd)) => {
+                    self.counters.commands_received += 1;
+                    match self.gate.check(&cmd, &self.limits) {
+                        Ok(()) => {
+                            now = now.max(cmd.t_ns);
+                            match self.drive.on_command(now, &cmd) {
+                                CommandOutcome::Accepted(Some(tr)) => {
+                                    self.event(now, IoEventKind::Drive(tr), cmd.seq)
+                                }
+                                CommandOutcome::Accepted(None) => {}
+                                CommandOutcome::Ignored => {
+                                    self.event(now, IoEventKind::CommandIgnored, cmd.seq)
+                                }
+                            }
+                        }
+                        Err(e) => self.event(now, IoEventKind::CommandRejected(e.kind()), cmd.seq),
+                    }
+                }
+                Ok(None) => break,
+                Err(PortError) => {
+                    self.counters.receive_failures += 1;
+                    self.event(now, IoEventKind::ReceiveFailed, 0);
+                    break;
+                }
+            }
+        }
+
+        let now_s = timing.secs(now);
+        let v1 = self.backend.motor_velocity(now_s).unwrap_or(f64::NAN);
+        let (force, transition) = self.drive.update(now, v1);
+        if let Some(tr) = transition {
+            self.event(now, IoEventKind::Drive(tr), 0);
+        }
+        self.backend.apply_force_at(now_s, force);
+        self.applied_force = force;
+
+        if let Some(q) = &self.latency {
+            let mut values = [u64::MAX; MAX_METRICS];
+            values[0] = tick.woke_ns.saturating_sub(scheduled);
+            let cmd = self.drive.last_cmd();
+            if cmd.seq != seq_before {
+                if let Some(e2e) = cmd.e2e_ns() {
+                    values[1] = e2e;
+                }
+            }
+            q.push(LatencySample {
+                t_ns: scheduled,
+                values,
+            });
+        }
+    }
+
+    /// Samples at sub-tick `j` (a sample instant) and publishes the frame.
+    fn sample_and_publish<F: FrameSink + ?Sized>(&mut self, j: u64, frames: &mut F) {
+        let t_k = self.timing.at(j);
+        let reading = self.backend.sample(self.timing.secs(t_k));
+        let truth = self.backend.truth();
+        let cmd = *self.drive.last_cmd();
+        self.frame_seq += 1;
+        let mut frame = SensorFrame {
+            seq: self.frame_seq,
+            t_ns: t_k,
+            x1: reading.x1,
+            v1: if reading.v1_valid { reading.v1 } else { 0.0 },
+            a2: reading.a2,
+            laser: reading.laser.unwrap_or(0.0),
+            // The force acting at t_k: this sub-tick's commands come after the sample.
+            applied_force: self.applied_force,
+            last_cmd_seq: cmd.seq,
+            last_cmd_t_ns: cmd.t_ns,
+            last_cmd_applied_ns: cmd.applied_ns,
+            x2_true: truth.map_or(0.0, |s| s.x2),
+            v2_true: truth.map_or(0.0, |s| s.v2),
+            drive_status: self.drive.status_bits(),
+            fault: self.drive.fault_bits(),
+            ..SensorFrame::default()
+        };
+        frame.set_flags(reading.v1_valid, reading.laser.is_some(), truth.is_some());
+        match frames.publish(&frame) {
+            Ok(()) => self.counters.frames_published += 1,
+            Err(PortError) => {
+                self.counters.publish_failures += 1;
+                self.event(t_k, IoEventKind::PublishFailed, frame.seq);
+            }
+        }
+    }
+
+    /// Every counter and the final state, for `io_summary.json`.
+    pub fn summary(&self) -> serde_json::Value {
+        let c = &self.counters;
+        let d = self.drive.counters();
+        let rejected: serde_json::Map<String, serde_json::Value> = self
+            .gate
+            .rejects
+            .iter()
+            .filter(|(_, n)| *n > 0)
+            .map(|(k, n)| (k.name().to_string(), json!(n)))
+            .collect();
+        let plant = self
+            .backend
+            .truth()
+            .map(|s| json!({ "x1": s.x1, "v1": s.v1, "x2": s.x2, "v2": s.v2 }));
+        json!({
+            "sub_ticks": c.sub_ticks,
+            "missed_sub_ticks": c.missed_sub_ticks,
+            "frames_published": c.frames_published,
+            "frames_missed": c.frames_missed,
+            "publish_failures": c.publish_failures,
+            "commands": {
+                "received": c.commands_received,
+                "accepted": self.gate.accepted,
+                "rejected": self.gate.rejects.total(),
+                "rejected_by_kind": rejected,
+                "seq_gaps": self.gate.gaps,
+                "ignored": d.ignored,
+                "receive_failures": c.receive_failures,
+            },
+            "drive": {
+                "state": self.drive.state().name(),
+                "status_bits": self.drive.status_bits(),
+                "fault_bits": self.drive.fault_bits(),
+                "enables": d.enables,
+                "quick_stops": d.quick_stops,
+                "watchdog_trips": d.watchdog_trips,
+                "latch_clears": d.latch_clears,
+                "saturations": d.saturations,
+                "last_cmd_seq": self.drive.last_cmd().seq,
+                "applied_force": self.applied_force,
+            },
+            "final_plant": plant,
+            "events_dropped": self.events.as_ref().map_or(0, |q| q.dropped()),
+            "latency_dropped": self.latency.as_ref().map_or(0, |q| q.dropped()),
+        })
+    }
+}
+
+/// The default backend: the plant of `cfg` at rest at `move.start`, its sensors with the laser
+/// window centred on `move.target`, the drive of `plant.force_limit`, starting at `t0` (s).
+pub fn simulated_backend(cfg: &Config, t0: f64) -> SimulatedBackend {
+    let params = cfg.plant.params();
+    SimulatedBackend::new(
+        Plant::at_rest(params, cfg.motion.start),
+        Sensors::new(cfg.sensors.params(), cfg.motion.target),
+        Drive::from_params(&params),
+        t0,
+    )
+}
+
+/// The non-RT thread that turns [`IoEvent`]s into log lines on stderr: drive transitions one
+/// by one, the frequent kinds (rejects, ignored commands, misses) as counts per interval.
+struct EventLogger {
+    done: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl EventLogger {
+    const INTERVAL: Duration = Duration::from_millis(100);
+
+    fn start(queue: Arc<EventQueue<IoEvent>>, epoch_ns: u64) -> std::io::Result<Self> {
+        let done = Arc::new(AtomicBool::new(false));
+        let d = done.clone();
+        let thread = std::thread::Builder::new()
+            .name("io-events".into())
+            .spawn(move || loop {
+                let finishing = d.load(Ordering::SeqCst);
+                log_events(&queue, epoch_ns);
+                if finishing {
+                    break;
+                }
+                std::thread::sleep(Self::INTERVAL);
+            })?;
+        Ok(Self {
+            done,
+            thread: Some(thread),
+        })
+    }
+
+    fn finish(mut self) {
+        self.done.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn log_events(queue: &EventQueue<IoEvent>, epoch_ns: u64) {
+    let mut rejected = [0u64; RejectKind::COUNT];
+    let (mut ignored, mut missed, mut publish, mut receive) = (0u64, 0u64, 0u64, 0u64);
+    queue.drain(|e| match e.kind {
+        IoEventKind::Drive(tr) => eprintln!(
+            "flexaxis-io: t = {:.3} ms: drive {tr:?}",
+            e.t_ns.saturating_sub(epoch_ns) as f64 * 1e-6
+        ),
+        IoEventKind::CommandRejected(k) => rejected[k as usize] += 1,
+        IoEventKind::CommandIgnored => ignored += 1,
+        IoEventKind::SubTicksMissed => missed += e.value,
+        IoEventKind::PublishFailed => publish += 1,
+        IoEventKind::ReceiveFailed => receive += 1,
+    });
+    for k in RejectKind::ALL {
+        if rejected[k as usize] > 0 {
+            eprintln!(
+                "flexaxis-io: {} commands rejected ({})",
+                rejected[k as usize],
+                k.name()
+            );
+        }
+    }
+    for (n, what) in [
+        (ignored, "commands ignored by the latched or stopping drive"),
+        (missed, "sub-ticks missed"),
+        (publish, "frames not published"),
+        (receive, "command receive failures"),
+    ] {
+        if n > 0 {
+            eprintln!("flexaxis-io: {n} {what}");
+        }
+    }
+    let dropped = queue.take_dropped();
+    if dropped > 0 {
+        eprintln!("flexaxis-io: {dropped} events dropped (queue full)");
+    }
+}
+
+/// Runs the I/O process until SIGTERM/SIGINT (or the parent's death): exit 0 after writing
+/// `io_preflight.json`, `io_latency.json`, `io_*.hlog` and `io_summary.json` in the run
+/// folder; exit 1 with a message on a setup error. Makes no assumption about argv[0].
+pub fn run(args: ProcessArgs) -> ExitCode {
+    install_stop_handlers(args.parent_pid);
+    match run_process(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("flexaxis-io: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
+    let cfg = Config::load(&args.config)
+        .with_context(|| format!("configuration {}", args.config.display()))?;
+    std::fs::create_dir_all(&args.run_dir)
+        .with_context(|| format!("creating run folder {}", args.run_dir.display()))?;
+    let timing = Timing::from_config(&cfg, args.epoch_ns);
+
+    // Ports first, on this thread (the loop's): they are not Send.
+    let ipc = services::run_config(&args.namespace, &args.root)?;
+    let node = services::create_node(&ipc, "io")?;
+    let sensor_service = services::sensor_service(&node)?;
+    let command_service = services::drive_command_service(&node)?;
+    let mut frames = services::publisher(&sensor_service)?;
+    let mut commands = services::subscriber(&command_service)?;
+
+    // Helper threads before the RT setup, so they inherit neither the pinning nor SCHED_FIFO.
+    let recorder = LatencyRecorder::start("io", LATENCY_METRICS, &args.run_dir)
+        .context("starting the latency recorder")?;
+    let events = Arc::new(EventQueue::new(4096));
+    let logger =
+        EventLogger::start(events.clone(), args.epoch_ns).context("starting the event logger")?;
+
+    let priority = cfg.runtime.io.priority;
+    let rt = RtSetup {
+        cpu: cfg.runtime.io.cpu,
+        fifo_priority: (priority > 0).then_some(priority),
+        lock_memory: true,
+        dma_latency: true,
+        prefault_stack_bytes: 256 * 1024,
+    }
+    .apply();
+    // A normal-priority thread's timed sleeps are slackened by 50 us by default (SCHED_FIFO
+    // ones are not): ask for 1 ns so an unprivileged run wakes on time too.
+    // SAFETY: PR_SET_TIMERSLACK takes a plain integer and affects only this thread.
+    let slack_ok = unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) } == 0;
+    if !slack_ok {
+        eprintln!("WARNING: PR_SET_TIMERSLACK refused: wake-ups may be up to 50 us late");
+    }
+    eprint!("{}", rt.preflight.render());
+    write_json(
+        &args.run_dir.join("io_preflight.json"),
+        &serde_json::to_value(&rt.preflight)?,
+    )?;
+
+    let first = timing.first_index_after(monotonic_ns());
+    let backend = simulated_backend(&cfg, timing.secs(timing.at(first)));
+    let mut io = IoLoop::new(
+        backend,
+        DriveLogic::new(DriveLogicParams::from_config(&cfg)),
+        Limits::from_plant(&cfg.plant.params()),
+        timing,
+        Some(recorder.queue()),
+        Some(events),
+    );
+    // The first deadline may have passed during the set-up: Periodic skips to the grid.
+    let mut periodic = Periodic::starting_at(timing.at(first), timing.sub_period_ns);
+    announce_ready();
+
+    while !stop_requested() {
+        let w = periodic.wait();
+        let tick = Tick {
+            index: (w.scheduled_ns - timing.epoch_ns) / timing.sub_period_ns,
+            missed: u64::from(w.missed),
+            woke_ns: w.woke_ns,
+        };
+        io.sub_tick(tick, &mut commands, &mut frames);
+    }
+    drop(rt.dma_guard);
+
+    let summary = io.summary();
+    write_json(&args.run_dir.join("io_summary.json"), &summary)?;
+    logger.finish();
+    let latency = recorder.finish().context("writing the latency summary")?;
+    let c = io.counters();
+    let d = io.drive().counters();
+    eprintln!(
+        "flexaxis-io: {} frames published ({} missed), {} commands accepted, {} rejected, {} \
+         ignored, {} watchdog trips, {} quick stops, {} saturations, {} sub-ticks missed; \
+         drive {}",
+        c.frames_published,
+        c.frames_missed,
+        io.gate().accepted,
+        io.gate().rejects.total(),
+        d.ignored,
+        d.watchdog_trips,
+        d.quick_stops,
+        d.saturations,
+        c.missed_sub_ticks,
+        io.drive().state().name(),
+    );
+    for m in &latency {
+        let p = &m.percentiles;
+        eprintln!(
+            "flexaxis-io: {} latency ns: n {} p50 {} p99 {} p99.9 {} max {}",
+            m.name, p.count, p.p50, p.p99, p.p999, p.max
+        );
+    }
+    Ok(())
+}
+
+fn write_json(path: &Path, value: &serde_json::Value) -> anyhow::Result<()> {
+    let text = serde_json::to_string_pretty(value)?;
+    std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))
+}

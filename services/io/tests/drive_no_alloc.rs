@@ -1,0 +1,218 @@
+//! The I/O loop body does not allocate: 120 000 sub-ticks (30 s of 4 kHz drive cycles) of
+//! [`IoLoop::sub_tick`] against real iceoryx2 ports in a private namespace, with this test
+//! acting as the controller on the same thread (reading frames, sending commands, going silent
+//! to trip the watchdog, acknowledging, sending a bad command now and then). Times are
+//! synthetic, nothing sleeps. Allocations are counted per thread, and only inside the body.
+//!
+//! One exception is pinned rather than hidden: iceoryx2 0.10's `Publisher::loan_uninit` heap-
+//! allocates one small reference-counted state per loaned sample (`SampleMutUninit::new` ->
+//! `ChunkMutSharedState::new` -> `ArcThreadSafetyPolicy::new`, freed again by `send`), and no
+//! public API avoids it. The test counts the allocations inside `FrameSink::publish` apart and
+//! asserts exactly one per frame, and zero everywhere else in the body.
+
+use flexaxis_io::drive_logic::{DriveLogic, DriveLogicParams};
+use flexaxis_io::process::{simulated_backend, FrameSink, IoLoop, PortError, Tick, Timing};
+use flexaxis_rt::process::LatencySample;
+use flexaxis_rt::EventQueue;
+use ipc_types::messages::{
+    DriveCommand, DriveStatus, LawCode, Limits, RejectKind, SensorFrame, SeqGate,
+};
+use ipc_types::services::{self, NamespaceGuard, Pub};
+use ipc_types::Config;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::Arc;
+
+struct Counting;
+
+thread_local! {
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.with(|a| a.set(a.get() + 1));
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.with(|a| a.set(a.get() + 1));
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations() -> u64 {
+    ALLOCATIONS.with(|a| a.get())
+}
+
+/// The real publisher, with the allocations made inside `publish` counted apart.
+struct SeparatelyCounted<'a> {
+    inner: &'a mut Pub<SensorFrame>,
+    allocations: u64,
+}
+
+impl FrameSink for SeparatelyCounted<'_> {
+    fn publish(&mut self, frame: &SensorFrame) -> Result<(), PortError> {
+        let before = allocations();
+        let r = self.inner.publish(frame);
+        self.allocations += allocations() - before;
+        r
+    }
+}
+
+const SUB_TICKS: u64 = 120_000;
+const WARM_UP: u64 = 2_000;
+/// Every this many sub-ticks the controller goes silent for SILENCE sub-ticks (25 ms, five
+/// times the 5 ms watchdog).
+const PHASE: u64 = 20_000;
+const SILENCE: u64 = 100;
+
+#[test]
+fn io_loop_body_does_not_allocate_in_steady_state() {
+    let probe = allocations();
+    drop(std::hint::black_box(vec![1u8; 16]));
+    assert!(allocations() > probe, "the counter must see an allocation");
+
+    let ns = NamespaceGuard::new("io_noalloc").unwrap();
+    let cfg = Config::default();
+    let limits = Limits::from_plant(&cfg.plant.params());
+    {
+        let io_node = services::create_node(ns.config(), "io").unwrap();
+        let ctl_node = services::create_node(ns.config(), "controller").unwrap();
+        let mut frames_out =
+            services::publisher(&services::sensor_service(&io_node).unwrap()).unwrap();
+        let mut commands_in =
+            services::subscriber(&services::drive_command_service(&io_node).unwrap()).unwrap();
+        let frames_in =
+            services::subscriber(&services::sensor_service(&ctl_node).unwrap()).unwrap();
+        let commands_out =
+            services::publisher(&services::drive_command_service(&ctl_node).unwrap()).unwrap();
+
+        let timing = Timing::from_config(&cfg, 5_000_000_000);
+        assert_eq!((timing.sub_period_ns, timing.ratio), (250_000, 4));
+        let latency = Arc::new(EventQueue::<LatencySample>::new(1024));
+        let events = Arc::new(EventQueue::new(1024));
+        let mut io = IoLoop::new(
+            simulated_backend(&cfg, 0.0),
+            DriveLogic::new(DriveLogicParams::from_config(&cfg)),
+            limits,
+            timing,
+            Some(latency.clone()),
+            Some(events.clone()),
+        );
+
+        let mut frame_gate = SeqGate::new();
+        let mut last_frame: Option<SensorFrame> = None;
+        let mut cmd_seq = 0u64;
+        let mut commands_sent = 0u64;
+        let mut nan_sent = 0u64;
+        let mut acks_sent = 0u64;
+        let mut enabled_frames = 0u64;
+        let mut counted = 0u64;
+        let mut in_publish = 0u64;
+        let mut frames_counted = 0u64;
+        let x_ref = cfg.motion.start + 0.01;
+
+        for j in 0..SUB_TICKS {
+            let woke = timing.at(j) + (j * 7919) % 40_000;
+            // The controller, one sub-tick after each sample instant.
+            if j % timing.ratio == 1 {
+                while let Some(s) = frames_in.receive().unwrap() {
+                    let f: SensorFrame = *s;
+                    frame_gate.check(&f, &limits).expect("frames are valid");
+                    last_frame = Some(f);
+                }
+                let silent = j % PHASE >= PHASE / 2 && j % PHASE < PHASE / 2 + SILENCE;
+                if let (Some(f), false) = (last_frame, silent) {
+                    let status = f.drive_status();
+                    let latched = status.contains(DriveStatus::WATCHDOG_TRIPPED);
+                    enabled_frames += u64::from(status.contains(DriveStatus::ENABLED));
+                    // The controller's protocol: enable=0 in its Fault state, then enable=1.
+                    let enable = !latched;
+                    acks_sent += u64::from(latched);
+                    let force = 5.4e5 * (x_ref - f.x1) - 1.1e4 * f.v1;
+                    let force = force.clamp(-5e3, 5e3);
+                    cmd_seq += 1;
+                    // Every 997th command carries a NaN force.
+                    let bad = cmd_seq % 997 == 996;
+                    let cmd = DriveCommand::new(
+                        cmd_seq,
+                        woke - 10_000,
+                        if bad { f64::NAN } else { force },
+                        enable,
+                        LawCode::Accfb,
+                        f.seq,
+                        f.t_ns,
+                    );
+                    commands_out.send_copy(cmd).unwrap();
+                    commands_sent += 1;
+                    nan_sent += u64::from(bad);
+                }
+            }
+            let mut sink = SeparatelyCounted {
+                inner: &mut frames_out,
+                allocations: 0,
+            };
+            let frames_before = io.counters().frames_published;
+            let before = allocations();
+            io.sub_tick(
+                Tick {
+                    index: j,
+                    missed: 0,
+                    woke_ns: woke,
+                },
+                &mut commands_in,
+                &mut sink,
+            );
+            let after = allocations();
+            if j >= WARM_UP {
+                counted += after - before - sink.allocations;
+                in_publish += sink.allocations;
+                frames_counted += io.counters().frames_published - frames_before;
+            }
+            // Stand-ins for the recorder and logger threads.
+            latency.drain(|_| {});
+            events.drain(|_| {});
+        }
+
+        assert_eq!(
+            counted,
+            0,
+            "allocations in {} sub-ticks",
+            SUB_TICKS - WARM_UP
+        );
+        assert_eq!(
+            in_publish, frames_counted,
+            "iceoryx2 0.10 allocates exactly one shared state per loan; if this fails with 0, \
+             an iceoryx2 upgrade removed it: tighten the test to zero"
+        );
+
+        // The loop did the work, not nothing.
+        let c = io.counters();
+        assert_eq!(c.sub_ticks, SUB_TICKS);
+        assert_eq!(c.frames_published, SUB_TICKS / timing.ratio);
+        assert_eq!(io.frame_seq(), SUB_TICKS / timing.ratio);
+        assert!(frame_gate.accepted > SUB_TICKS / timing.ratio / 2);
+        assert_eq!(c.commands_received, commands_sent);
+        assert_eq!(io.gate().rejects.get(RejectKind::NonFinite), nan_sent);
+        assert!(nan_sent > 0);
+        let d = io.drive().counters();
+        let silences = SUB_TICKS / PHASE;
+        assert_eq!(d.watchdog_trips, silences, "one trip per silence");
+        assert_eq!(d.latch_clears, silences, "each acknowledged");
+        assert!(acks_sent >= silences);
+        assert!(enabled_frames > SUB_TICKS / timing.ratio / 2);
+        // Held near x_ref between the silences.
+        let x1 = io.backend().plant().state().x1;
+        assert!((x1 - x_ref).abs() < 1e-3, "x1 = {x1}");
+    }
+    assert_eq!(
+        services::remove_namespace(ns.config(), ns.namespace(), ns.root()),
+        Vec::<std::path::PathBuf>::new()
+    );
+}

@@ -1,0 +1,469 @@
+//! The paper's work cycle as pure logic: the sequence of moves (out to `move.target`, back to
+//! `move.start`, one cycle every `runtime.cycle_period_s`), their plans, the split of a plan
+//! into [`PlanChunk`] messages, and the metrics of a played move from the controller's
+//! telemetry ([`MoveRecorder`]).
+//!
+//! It must not do IPC, read clocks or write files: the trajectory process
+//! (`crate::process`) feeds it messages and times and publishes what it returns.
+//!
+//! Laser metrics. A real installation has no "true" load position: the simulated truth
+//! (`Telemetry::x2_true`) exists only because the I/O side simulates the plant. What it does
+//! have is the verification laser, which sees the load only inside its window (20 mm by
+//! default) around the target. [`LaserMetrics`] is therefore computed from the laser alone,
+//! and is what a bench measurement of the residual vibration would report.
+
+use crate::error::PlanError;
+use crate::metrics::{self, MoveMetrics, TraceView};
+use crate::plan::Plan;
+use ipc_types::config::Config;
+use ipc_types::messages::{PlanChunk, PlanMode, RefPoint, Telemetry, PLAN_CHUNK_LEN, PLAN_LEN_MAX};
+use ipc_types::{MoveParams, PlantParams};
+use serde::Serialize;
+
+/// The standard record of NOTES ("4.5 s from the move start"), s.
+pub const STANDARD_RECORD_S: f64 = 4.5;
+
+/// Why a work cycle or one of its moves was refused.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum CycleError {
+    /// The planner refused the move; the text is the planner's.
+    #[error("{0}")]
+    Infeasible(#[from] PlanError),
+    /// The plan has more samples than the controller holds.
+    #[error("plan of {len} samples exceeds the controller's plan buffer of {limit} samples")]
+    TooLong { len: usize, limit: u32 },
+    /// The cycle period is not a positive finite time.
+    #[error("invalid runtime.cycle_period_s = {value}: must be finite and > 0")]
+    InvalidPeriod { value: f64 },
+}
+
+/// Plans one move at the controller's sample period `dt` and checks it fits the controller.
+pub fn plan_move(m: &MoveParams, plant: &PlantParams, dt: f64) -> Result<Plan, CycleError> {
+    let plan = Plan::build(m, plant, dt)?;
+    if plan.len() > PLAN_LEN_MAX as usize {
+        return Err(CycleError::TooLong {
+            len: plan.len(),
+            limit: PLAN_LEN_MAX,
+        });
+    }
+    Ok(plan)
+}
+
+/// Number of chunks a plan of `len` samples needs.
+pub fn chunk_count(len: usize) -> usize {
+    len.div_ceil(PLAN_CHUNK_LEN)
+}
+
+/// Chunk `k` of `plan` (samples `k * PLAN_CHUNK_LEN ..`), with sequence number `seq`.
+///
+/// # Panics
+/// If `k >= chunk_count(plan.len())`.
+pub fn chunk(plan: &Plan, plan_id: u32, k: usize, seq: u64, t_ns: u64) -> PlanChunk {
+    let len = plan.len();
+    let first = k * PLAN_CHUNK_LEN;
+    assert!(first < len, "chunk {k} of a plan of {len} samples");
+    let end = (first + PLAN_CHUNK_LEN).min(len);
+    let mut c = PlanChunk {
+        seq,
+        t_ns,
+        dt: plan.dt,
+        start: plan.start,
+        target: plan.target,
+        plan_id,
+        first_index: first as u32,
+        count: (end - first) as u32,
+        total_len: len as u32,
+        mode: PlanMode::from(plan.mode) as u8,
+        last: u8::from(end == len),
+        ..PlanChunk::default()
+    };
+    for (dst, s) in c.samples.iter_mut().zip(&plan.samples[first..end]) {
+        *dst = RefPoint {
+            x1: s.x1,
+            v1: s.v1,
+            a1: s.a1,
+            x2: s.x2,
+        };
+    }
+    c
+}
+
+/// Every chunk of `plan` in order, with sequence numbers `first_seq, first_seq + 1, ...`.
+pub fn chunks(
+    plan: &Plan,
+    plan_id: u32,
+    first_seq: u64,
+    t_ns: u64,
+) -> impl Iterator<Item = PlanChunk> + '_ {
+    (0..chunk_count(plan.len())).map(move |k| chunk(plan, plan_id, k, first_seq + k as u64, t_ns))
+}
+
+/// Which half of a work cycle a move is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Direction {
+    /// `move.start -> move.target`, at the cycle's start.
+    Out,
+    /// `move.target -> move.start`, half a period later.
+    Back,
+}
+
+impl Direction {
+    /// Move `index` (from 0) of a work cycle: even out, odd back.
+    pub fn of(index: u64) -> Self {
+        match index % 2 {
+            0 => Direction::Out,
+            _ => Direction::Back,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Direction::Out => "out",
+            Direction::Back => "back",
+        }
+    }
+}
+
+/// One move of the sequence, with when it is due.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScheduledMove {
+    /// Move number from 0.
+    pub index: u64,
+    /// Work cycle number from 0 (`index / 2`).
+    pub cycle: u64,
+    pub direction: Direction,
+    pub params: MoveParams,
+    /// Start time after the cycle origin, s.
+    pub offset_s: f64,
+}
+
+/// The work cycle: move out at `k P`, back at `k P + P / 2`, for `cycles` cycles (0: until
+/// stopped).
+#[derive(Debug, Clone, PartialEq)]
+pub struct WorkCycle {
+    out: MoveParams,
+    cycles: u32,
+    period_s: f64,
+    issued: u64,
+}
+
+impl WorkCycle {
+    /// `out` is the outbound move (its start and target); the return move swaps them.
+    pub fn new(out: MoveParams, cycles: u32, period_s: f64) -> Result<Self, CycleError> {
+        if !(period_s.is_finite() && period_s > 0.0) {
+            return Err(CycleError::InvalidPeriod { value: period_s });
+        }
+        Ok(Self {
+            out,
+            cycles,
+            period_s,
+            issued: 0,
+        })
+    }
+
+    /// The configured move and period, with `cycles` cycles.
+    pub fn from_config(cfg: &Config, cycles: u32) -> Result<Self, CycleError> {
+        Self::new(cfg.motion.params(), cycles, cfg.runtime.cycle_period_s)
+    }
+
+    pub fn period_s(&self) -> f64 {
+        self.period_s
+    }
+
+    /// Cycles asked for (0: unbounded).
+    pub fn cycles(&self) -> u32 {
+        self.cycles
+    }
+
+    /// Moves the sequence holds (`None`: unbounded).
+    pub fn total_moves(&self) -> Option<u64> {
+        (self.cycles > 0).then(|| 2 * self.cycles as u64)
+    }
+
+    /// Moves handed out so far.
+    pub fn moves_issued(&self) -> u64 {
+        self.issued
+    }
+
+    /// The parameters of move `index`, whether or not it is in the sequence.
+    pub fn params(&self, index: u64) -> MoveParams {
+        match Direction::of(index) {
+            Direction::Out => self.out,
+            Direction::Back => MoveParams {
+                start: self.out.target,
+                target: self.out.start,
+                ..self.out
+            },
+        }
+    }
+
+    /// Start of move `index` after the cycle origin, s: `(index / 2) P + (index % 2) P / 2`.
+    pub fn offset_s(&self, index: u64) -> f64 {
+        (index / 2) as f64 * self.period_s + (index % 2) as f64 * 0.5 * self.period_s
+    }
+
+    /// [`offset_s`](Self::offset_s) in whole nanoseconds (rounded).
+    pub fn offset_ns(&self, index: u64) -> u64 {
+        (self.offset_s(index) * 1e9).round() as u64
+    }
+
+    /// Move `index` with its schedule.
+    pub fn scheduled(&self, index: u64) -> ScheduledMove {
+        ScheduledMove {
+            index,
+            cycle: index / 2,
+            direction: Direction::of(index),
+            params: self.params(index),
+            offset_s: self.offset_s(index),
+        }
+    }
+
+    /// The next move with its schedule; `None` once the cycles are done.
+    pub fn next_scheduled(&mut self) -> Option<ScheduledMove> {
+        if self.total_moves().is_some_and(|n| self.issued >= n) {
+            return None;
+        }
+        let m = self.scheduled(self.issued);
+        self.issued += 1;
+        Some(m)
+    }
+
+    /// The next move; `None` once the cycles are done.
+    pub fn next_move(&mut self) -> Option<MoveParams> {
+        self.next_scheduled().map(|m| m.params)
+    }
+
+    /// Plans move `index` (see [`plan_move`]); an infeasible move is refused with the
+    /// planner's error text.
+    pub fn plan(&self, index: u64, plant: &PlantParams, dt: f64) -> Result<Plan, CycleError> {
+        plan_move(&self.params(index), plant, dt)
+    }
+}
+
+/// Metrics from the verification laser alone.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct LaserMetrics {
+    /// max |laser - target| over the valid laser samples at t >= t_ref_end, m; null without any.
+    pub laser_res_amp: Option<f64>,
+    /// Valid laser samples at t >= t_ref_end (the ones `laser_res_amp` is taken over).
+    pub laser_samples: usize,
+}
+
+/// Everything computed from one move's record.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MoveReport {
+    pub metrics: MoveMetrics,
+    pub laser: LaserMetrics,
+    /// Telemetry records in the record.
+    pub samples: usize,
+}
+
+/// The metrics as a JSON object with the NOTES key names (`m_settle_0.2`, ...); null where a
+/// metric is undefined.
+pub fn metrics_json(m: &MoveMetrics) -> serde_json::Map<String, serde_json::Value> {
+    m.entries()
+        .into_iter()
+        .map(|(k, v)| {
+            (
+                k,
+                v.map_or(serde_json::Value::Null, serde_json::Value::from),
+            )
+        })
+        .collect()
+}
+
+/// What [`MoveRecorder::push`] did with a record.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pushed {
+    /// Not part of this move (before its start, a repeat, or after the record closed).
+    Ignored,
+    /// Added to the record.
+    Recorded,
+    /// The record is complete (length reached or the next move started); this record was not
+    /// added unless it filled the last slot.
+    Closed,
+}
+
+/// Collects the telemetry of one move, from its start until the next move starts or the record
+/// length is reached, and computes its metrics.
+///
+/// The move starts at the first record of plan `plan_id`; its time origin is that record's
+/// cycle minus its `plan_index` (so a record lost before it does not shift the origin), and a
+/// record's time is `(cycle - origin) dt`: the controller's sample grid, not the jittery
+/// `t_ns` of publication. `x2` is `x2_true` where `truth_valid`, else NaN (never inside a band);
+/// the laser is kept only where `laser_valid`.
+#[derive(Debug, Clone)]
+pub struct MoveRecorder {
+    plan_id: u32,
+    target: f64,
+    dt: f64,
+    capacity: usize,
+    origin_cycle: Option<u64>,
+    start_t_ns: Option<u64>,
+    last_cycle: Option<u64>,
+    closed: bool,
+    t: Vec<f64>,
+    x1: Vec<f64>,
+    x2: Vec<f64>,
+    x1_ref: Vec<f64>,
+    x2_ref: Vec<f64>,
+    u: Vec<f64>,
+    a1_ref: Vec<f64>,
+    laser: Vec<f64>,
+}
+
+impl MoveRecorder {
+    /// A record of at most `record_s` seconds of plan `plan_id` towards `target`, sampled at `dt`.
+    pub fn new(plan_id: u32, target: f64, dt: f64, record_s: f64) -> Self {
+        let capacity = ((record_s / dt).round().max(1.0)) as usize;
+        let v = || Vec::with_capacity(capacity);
+        Self {
+            plan_id,
+            target,
+            dt,
+            capacity,
+            origin_cycle: None,
+            start_t_ns: None,
+            last_cycle: None,
+            closed: false,
+            t: v(),
+            x1: v(),
+            x2: v(),
+            x1_ref: v(),
+            x2_ref: v(),
+            u: v(),
+            a1_ref: v(),
+            laser: v(),
+        }
+    }
+
+    pub fn plan_id(&self) -> u32 {
+        self.plan_id
+    }
+
+    /// Most records kept.
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// Records kept so far.
+    pub fn len(&self) -> usize {
+        self.t.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.t.is_empty()
+    }
+
+    pub fn is_closed(&self) -> bool {
+        self.closed
+    }
+
+    /// CLOCK_MONOTONIC ns of the move start (the start record's `t_ns`, moved back by its
+    /// `plan_index` periods); `None` before the plan was seen.
+    pub fn start_t_ns(&self) -> Option<u64> {
+        self.start_t_ns
+    }
+
+    /// Ends the record now (run stopped, process ending).
+    pub fn close(&mut self) {
+        self.closed = true;
+    }
+
+    /// Offers one validated telemetry record.
+    pub fn push(&mut self, rec: &Telemetry) -> Pushed {
+        if self.closed {
+            return Pushed::Ignored;
+        }
+        let origin = match self.origin_cycle {
+            Some(o) => o,
+            None if rec.plan_id == self.plan_id => {
+                let o = rec.cycle.saturating_sub(rec.plan_index as u64);
+                let back_ns = (rec.plan_index as f64 * self.dt * 1e9).round() as u64;
+                self.origin_cycle = Some(o);
+                self.start_t_ns = Some(rec.t_ns.saturating_sub(back_ns));
+                o
+            }
+            None => return Pushed::Ignored,
+        };
+        if rec.plan_id != 0 && rec.plan_id != self.plan_id {
+            self.closed = true;
+            return Pushed::Closed;
+        }
+        if rec.cycle < origin || self.last_cycle.is_some_and(|c| rec.cycle <= c) {
+            return Pushed::Ignored;
+        }
+        let k = rec.cycle - origin;
+        if k >= self.capacity as u64 {
+            self.closed = true;
+            return Pushed::Closed;
+        }
+        self.last_cycle = Some(rec.cycle);
+        self.t.push(k as f64 * self.dt);
+        self.x1.push(rec.x1);
+        self.x2.push(if rec.truth_valid == 1 {
+            rec.x2_true
+        } else {
+            f64::NAN
+        });
+        self.x1_ref.push(rec.x1_ref);
+        self.x2_ref.push(rec.x2_ref);
+        self.u.push(rec.u);
+        self.a1_ref.push(rec.a1_ref);
+        self.laser.push(if rec.laser_valid == 1 {
+            rec.laser
+        } else {
+            f64::NAN
+        });
+        if k + 1 >= self.capacity as u64 {
+            self.closed = true;
+            return Pushed::Closed;
+        }
+        Pushed::Recorded
+    }
+
+    /// The metrics of what was recorded (all null for an empty record).
+    pub fn report(&self) -> MoveReport {
+        let view = TraceView {
+            t: &self.t,
+            x1: &self.x1,
+            x2: &self.x2,
+            x1_ref: &self.x1_ref,
+            x2_ref: &self.x2_ref,
+            u: &self.u,
+            a1_ref: &self.a1_ref,
+        };
+        let m = metrics::compute(&view, self.target, 0.0);
+        let laser = laser_metrics(&self.t, &self.laser, self.target, m.t_ref_end);
+        MoveReport {
+            metrics: m,
+            laser,
+            samples: self.len(),
+        }
+    }
+}
+
+/// Laser metrics over samples at `t >= t_ref_end` (none if `t_ref_end` is `None`); NaN marks
+/// an invalid laser sample.
+pub fn laser_metrics(
+    t: &[f64],
+    laser: &[f64],
+    target: f64,
+    t_ref_end: Option<f64>,
+) -> LaserMetrics {
+    let Some(tr) = t_ref_end else {
+        return LaserMetrics::default();
+    };
+    let mut out = LaserMetrics::default();
+    for (_, &l) in t
+        .iter()
+        .zip(laser)
+        .filter(|&(&ti, &l)| ti >= tr - 1e-9 && !l.is_nan())
+    {
+        let d = (l - target).abs();
+        out.laser_res_amp = Some(out.laser_res_amp.map_or(d, |m: f64| m.max(d)));
+        out.laser_samples += 1;
+    }
+    out
+}
