@@ -13,7 +13,7 @@
 
 use flexaxis_controller::axis::{AxisConfig, AxisController, CycleTiming};
 use flexaxis_controller::budget::BudgetLimits;
-use flexaxis_controller::margin::{spectral_radius, MarginQuery};
+use flexaxis_controller::margin::{latency_limit, spectral_radius, MarginQuery, Scenario};
 use flexaxis_io::{Drive, DriveBackend, Plant, Sensors, SimulatedBackend};
 use flexaxis_trajectory::Plan;
 use ipc_types::messages::{
@@ -155,6 +155,14 @@ impl Run {
             .fold(0.0, f64::max)
     }
 
+    /// Largest |x1_ref - x1| over cycles [a, b) of the run (hold included), m.
+    fn motor_error_cycles(&self, a: usize, b: usize) -> f64 {
+        self.telemetry[a..b]
+            .iter()
+            .map(|t| (t.x1_ref - t.x1).abs())
+            .fold(0.0, f64::max)
+    }
+
     fn u_max(&self) -> f64 {
         self.telemetry.iter().map(|t| t.u.abs()).fold(0.0, f64::max)
     }
@@ -164,10 +172,10 @@ impl Run {
     }
 }
 
-/// Holds `HOLD` cycles, starts the default move and records `record_s` seconds from its
+/// On `plant` (the controller and the plan keep the nominal model), holds `HOLD` cycles, starts
+/// the default move and records `record_s` seconds from its
 /// start, every command acting `latency_ns` after its frame's sample instant.
-fn run(latency_ns: u64, budget: BudgetLimits, record_s: f64) -> Run {
-    let plant = PlantParams::default();
+fn run(plant: PlantParams, latency_ns: u64, budget: BudgetLimits, record_s: f64) -> Run {
     let (plan, chunks) = plan_chunks(1);
     let mut backend = SimulatedBackend::new(
         Plant::at_rest(plant, plan.start),
@@ -263,11 +271,11 @@ fn run(latency_ns: u64, budget: BudgetLimits, record_s: f64) -> Run {
 
 fn summary(name: &str, r: &Run) {
     eprintln!(
-        "{name}: law at end {:?}, events {:?}, max|x2-D| after 2.5 s {:.3} mm, after 3.5 s \
+        "{name}: law at end {:?}, first events {:?}, max|x2-D| after 2.5 s {:.3} mm, after 3.5 s \
          {:.3} mm, l_settle_0.5 {:?} s, l_settle_1 {:?} s, u_max {:.0} N, e1 max [1.5,2) s \
          {:.3} mm, [3.5,4) s {:.3} mm, e2e {} ns",
         r.law_at_end(),
-        r.events,
+        &r.events[..r.events.len().min(8)],
         r.load_error_after(2.5) * 1e3,
         r.load_error_after(3.5) * 1e3,
         r.load_settle(0.5e-3),
@@ -281,7 +289,7 @@ fn summary(name: &str, r: &Run) {
 
 #[test]
 fn small_latency_runs_acceleration_feedback_to_the_target() {
-    let r = run(200_000, margins_budget(), 4.0);
+    let r = run(PlantParams::default(), 200_000, margins_budget(), 4.0);
     summary("L = 200 us", &r);
     assert_eq!(r.telemetry.last().unwrap().e2e_ns, 200_000, "measured e2e");
     assert!(!r.has(EventKind::Degraded), "{:?}", r.events);
@@ -299,7 +307,7 @@ fn small_latency_runs_acceleration_feedback_to_the_target() {
 #[test]
 fn latency_over_the_accfb_budget_degrades_and_the_axis_stays_stable() {
     // 1.6 ms: over the accfb maximum (1.35 ms), far below the industrial one (6.5 ms).
-    let r = run(1_600_000, margins_budget(), 4.0);
+    let r = run(PlantParams::default(), 1_600_000, margins_budget(), 4.0);
     summary("L = 1.6 ms", &r);
     assert_eq!(r.telemetry.last().unwrap().e2e_ns, 1_600_000);
     assert!(r.has(EventKind::BudgetMaxExceeded));
@@ -329,33 +337,88 @@ fn latency_over_the_accfb_budget_degrades_and_the_axis_stays_stable() {
     assert!(r.u_max() < r.force_limit, "u_max {}", r.u_max());
 }
 
-#[test]
-fn without_degradation_acceleration_feedback_is_unstable_beyond_its_margin() {
-    let latency_s = 3.2e-3;
-    // The linear model says so for the nominal plant along the whole stroke.
-    let q = MarginQuery {
-        plant: PlantParams::default(),
+/// The accfb latency margin of the nominal plant alone (stroke ends and middle), s.
+fn nominal_margin() -> f64 {
+    let scenarios: Vec<Scenario> = [0.0, 0.45, 0.9]
+        .iter()
+        .map(|&x0| Scenario {
+            name: format!("nominal x0={x0}"),
+            plant: PlantParams::default(),
+            x0,
+        })
+        .collect();
+    latency_limit(&accfb_query(PlantParams::default()), &scenarios, 50e-3)
+        .latency_limit_s
+        .expect("accfb is stable at zero latency")
+}
+
+fn accfb_query(plant: PlantParams) -> MarginQuery {
+    MarginQuery {
+        plant,
         controller: ControllerParams::default(),
         sensors: sensors(),
         law: LawKind::Accfb,
-    };
+    }
+}
+
+/// Without the controller's degradation, acceleration feedback at a latency beyond the margin
+/// of the simulated plant diverges: the motor error grows (or the axis leaves its stroke and
+/// faults). With the budget, the same latency degrades to the industrial loop and stays stable.
+fn diverges_without_and_holds_with_the_budget(plant: PlantParams, latency_ns: u64, name: &str) {
+    let latency_s = latency_ns as f64 * 1e-9;
+    let q = accfb_query(plant);
     for x0 in [0.0, 0.45, 0.9] {
         let rho = spectral_radius(&q, x0, latency_s);
-        eprintln!("rho(accfb, realistic, x0 = {x0}, L = 3.2 ms) = {rho:.5}");
-        assert!(rho > 1.0, "x0 {x0}: rho {rho}");
+        eprintln!("{name}: rho(accfb, x0 = {x0}, L = {latency_s}) = {rho:.5}");
+        assert!(
+            rho > 1.0,
+            "x0 {x0}: rho {rho}: the linear model says unstable"
+        );
     }
-    let r = run(3_200_000, no_budget(), 4.0);
-    summary("L = 3.2 ms, no budget", &r);
+    let r = run(plant, latency_ns, no_budget(), 4.0);
+    summary(&format!("{name}, no budget"), &r);
     assert!(!r.has(EventKind::Degraded));
-    let early = r.motor_error(1.5, 2.0);
+    // From rest (encoder quantum) to a limit cycle held by the force limit.
+    let early = r.motor_error_cycles(0, 20);
     let late = r.motor_error(3.5, 4.0);
-    assert!(
-        late > 3.0 * early || r.has(EventKind::Fault),
-        "motor error [1.5, 2) s {early} m, [3.5, 4) s {late} m"
+    eprintln!(
+        "{name}, no budget: motor error first 20 cycles {:.4} mm, [3.5, 4) s {:.4} mm",
+        early * 1e3,
+        late * 1e3
     );
-    // The same latency with the budget: degraded, stable.
-    let r = run(3_200_000, margins_budget(), 4.0);
-    summary("L = 3.2 ms, budget", &r);
+    assert!(
+        late > 100.0 * early.max(1e-6),
+        "motor error first 20 cycles {early} m, [3.5, 4) s {late} m"
+    );
+    assert!(r.u_max() >= r.force_limit, "saturates: u_max {}", r.u_max());
+
+    let r = run(plant, latency_ns, margins_budget(), 4.0);
+    summary(&format!("{name}, budget"), &r);
     assert!(r.has(EventKind::Degraded));
-    assert!(r.motor_error(3.5, 4.0) < r.motor_error(1.5, 2.0).max(1e-5));
+    assert!(!r.has(EventKind::Fault), "{:?}", r.events);
+    assert_eq!(r.law_at_end(), LawCode::Industrial);
+    assert!(r.u_max() < r.force_limit, "u_max {}", r.u_max());
+    let late = r.motor_error(3.5, 4.0);
+    assert!(late < 0.05e-3, "motor error at the end {late} m");
+    let state = r.telemetry.last().unwrap().axis_state().unwrap();
+    assert!(
+        matches!(state, AxisState::Holding | AxisState::Stopped),
+        "{state:?}"
+    );
+}
+
+#[test]
+fn without_degradation_acceleration_feedback_diverges_beyond_the_nominal_margin() {
+    let margin = nominal_margin();
+    eprintln!("nominal plant accfb margin {:.3} ms", margin * 1e3);
+    assert!(margin > 3.0e-3 && margin < 4.0e-3, "{margin}");
+    diverges_without_and_holds_with_the_budget(PlantParams::default(), 4_000_000, "nominal, 4 ms");
+}
+
+/// The budget's 2.69 ms margin is set by the worst model error (m1 x 0.75, m2 x 1.25, k x 1.15):
+/// that plant diverges at 3.2 ms, a latency the nominal plant would still survive.
+#[test]
+fn without_degradation_a_plant_with_model_errors_diverges_at_3_2_ms() {
+    let plant = PlantParams::default().scaled(0.75, 1.25, 1.15);
+    diverges_without_and_holds_with_the_budget(plant, 3_200_000, "m1x0.75 m2x1.25 kx1.15, 3.2 ms");
 }

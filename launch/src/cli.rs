@@ -244,6 +244,18 @@ pub struct MarginArgs {
     pub json: bool,
 }
 
+/// The program's `main`: parse, run, report errors with their context.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Sim(args) => run_sim(args),
@@ -441,6 +453,7 @@ fn run_runtime(args: RunArgs) -> anyhow::Result<ExitCode> {
         out,
         // SAFETY: isatty has no preconditions.
         status_line: !args.quiet && unsafe { libc::isatty(2) } == 1,
+        exe: std::env::current_exe().context("locating the flexaxis executable")?,
     })?;
     Ok(outcome.exit_code())
 }

@@ -51,13 +51,19 @@ impl SimSpec {
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
     #[error("the move cannot be planned: {0}")]
-    Plan(#[from] PlanError),
+    Plan(PlanError),
     #[error("invalid `{key}` = {value}: must be {limit}")]
     Invalid {
         key: &'static str,
         value: f64,
         limit: &'static str,
     },
+}
+
+impl From<PlanError> for SimError {
+    fn from(e: PlanError) -> Self {
+        SimError::Plan(e)
+    }
 }
 
 /// Column-wise record of a run, in SI units; one entry per sample.

@@ -107,13 +107,14 @@ impl Drop for ChildProcess {
 }
 
 /// Starts `role` and waits (bounded) for its `READY` line.
+/// `exe` is a program with the `proc` subcommand (normally the running `flexaxis` itself).
 pub fn spawn(
+    exe: &Path,
     role: Role,
     args: &ProcessArgs,
     run_dir: &Path,
     ready_timeout: Duration,
 ) -> anyhow::Result<ChildProcess> {
-    let exe = std::env::current_exe().context("locating the flexaxis executable")?;
     let log_path = run_dir.join(format!("{}.log", role.name()));
     let log = std::fs::File::create(&log_path)
         .with_context(|| format!("creating {}", log_path.display()))?;

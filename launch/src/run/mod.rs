@@ -70,6 +70,8 @@ pub struct RunRequest {
     pub out: PathBuf,
     /// Print the live status line.
     pub status_line: bool,
+    /// The program started as each process (`EXE proc NAME ...`): the running `flexaxis`.
+    pub exe: PathBuf,
 }
 
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
@@ -181,7 +183,7 @@ pub fn run(req: RunRequest) -> anyhow::Result<Outcome> {
     let mut procs: Vec<ChildProcess> = Vec::new();
     for role in Role::START_ORDER {
         eprintln!("flexaxis run: starting {} ...", role.name());
-        match children::spawn(role, &args, &out, Duration::from_secs(30)) {
+        match children::spawn(&req.exe, role, &args, &out, Duration::from_secs(30)) {
             Ok(p) => procs.push(p),
             Err(e) => {
                 stop_all(&mut procs);

@@ -1,9 +1,11 @@
-//! The control side of flexaxis as pure logic: the two control laws of NOTES.md with bumpless
-//! transfer between them ([`laws`]), motor velocity estimation ([`velocity`]) and the sampled
-//! closed-loop stability analysis that gives the runtime its latency budget ([`margin`]).
+//! The control side of flexaxis: the two control laws of NOTES.md with bumpless transfer between
+//! them ([`laws`]), motor velocity estimation ([`velocity`]), the sampled closed-loop stability
+//! analysis ([`margin`]), the jitter budget derived from it ([`budget`]) and the axis state
+//! machine of one controller cycle ([`axis`]).
 //!
-//! It must not know IPC, files or clocks: the 1 kHz process shell feeds it samples and
-//! publishes its forces; the offline simulator and the tests call the same code.
+//! All of that is pure logic with no IPC, file or clock: the offline simulator and the tests call
+//! the same code. Only [`process`] (the 1 kHz `flexaxis-controller` process) touches iceoryx2,
+//! the clock and the scheduler; it must not contain control logic of its own.
 
 pub mod axis;
 pub mod budget;

@@ -681,14 +681,13 @@ fn a_latency_over_the_accfb_maximum_degrades_bumplessly_while_holding() {
     }
 }
 
-/// Runs a plan 0.1 -> 0.2 m over 400 samples with perfect tracking until sample `at`; returns
-/// the output of the cycle that used sample `at - 1`.
+/// Runs `plan` (from X0) with perfect tracking until sample `at`; returns the output of the
+/// cycle that used sample `at - 1`.
 fn moving_until(r: &mut Rig, plan: &[RefPoint], at: usize) -> Out {
     r.load(1, plan, X0);
     let mut o = r.ask(X0, ControlRequestKind::StartPlan { plan_id: 1 });
     assert_eq!(o.reason(), ReplyReason::Ok);
-    for j in 1..at {
-        let p = plan[j];
+    for p in &plan[1..at] {
         o = r.step(p.x1, p.v1, p.a1);
         assert!(o.events.is_empty(), "{:?}", o.kinds());
     }
@@ -1391,8 +1390,9 @@ proptest! {
                     feed.requests.push(q);
                 }
                 Op::Plan(id) => {
-                    let x = r.ax.frame_gate().last_seq; // any hold point; often not the axis's
-                    let x0 = if x % 2 == 0 { X0 } else { 0.2 };
+                    // Sometimes from the hold point, sometimes far from it.
+                    let far = r.ax.frame_gate().last_seq.is_multiple_of(2);
+                    let x0 = if far { 0.2 } else { X0 };
                     let pts = ramp(x0, x0 + 0.01, 130);
                     feed.chunks = r.chunks(id, &pts, 1e-3);
                 }

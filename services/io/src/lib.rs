@@ -1,9 +1,11 @@
-//! The I/O side of flexaxis: the simulated hardware as pure logic.
+//! The I/O side of flexaxis: the hardware the controller drives, and the I/O process.
 //!
-//! Owns the two-mass-spring plant (Eq. 1-3, 7) with its integration, the drive's force limit,
-//! the sensor models (ideal and realistic) and the [`backend::DriveBackend`] seam where real
-//! hardware would plug in. It must not know IPC, configuration files or the control law: the I/O
-//! process and the offline simulator wrap it.
+//! The pure logic owns the two-mass-spring plant (Eq. 1-3, 7) with its integration, the drive's
+//! force limit and its own state machine with the command watchdog ([`drive_logic`]), the sensor
+//! models (ideal and realistic) and the [`backend::DriveBackend`] seam where real hardware plugs
+//! in; it knows no IPC, file or clock, so the offline simulator and the tests use it as is. Only
+//! [`process`] (the `flexaxis-io` process) touches iceoryx2, the clock and the run folder; it
+//! must not contain physics or drive logic of its own.
 
 pub mod backend;
 pub mod drive_logic;

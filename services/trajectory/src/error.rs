@@ -19,7 +19,7 @@ pub enum PlanError {
     NonFinite { field: &'static str, value: f64 },
     /// The move failed `ipc_types::config::validate_move`.
     #[error("invalid move: {0}")]
-    InvalidMove(#[source] ConfigError),
+    InvalidMove(ConfigError),
     /// A plant parameter the plan needs is out of range.
     #[error("invalid plant {field} = {value}: must be {limit}")]
     InvalidPlant {

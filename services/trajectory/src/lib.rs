@@ -3,8 +3,10 @@
 //! response in motor-reference mode ([`load`]), the sampled reference with its drive-limit check
 //! ([`plan`]) and the metrics of a move ([`metrics`]).
 //!
-//! Everything here is plain computation on `ipc_types` parameters: this crate must not know
-//! about IPC, processes or files; the trajectory process and the offline simulator wrap it.
+//! These, and the work-cycle sequencing and plan chunking of [`work_cycle`], are plain
+//! computation on `ipc_types` parameters with no IPC, clock or file. Only [`process`] (the
+//! `flexaxis-trajectory` supervisor process) talks iceoryx2 and writes the run folder; it must
+//! not plan or measure anything itself.
 
 pub mod error;
 pub mod inversion;
