@@ -4,7 +4,9 @@
 //! command would be refused by its receiver), and the forces are checked against the laws'
 //! closed forms where the inputs make them simple.
 
-use flexaxis_controller::axis::{AxisConfig, AxisController, CycleTiming, MAX_EVENTS_PER_CYCLE};
+use flexaxis_controller::axis::{
+    AxisConfig, AxisController, CycleTiming, DRIVE_ENABLE_CYCLES, MAX_EVENTS_PER_CYCLE,
+};
 use flexaxis_controller::budget::BudgetLimits;
 use ipc_types::messages::{
     AxisEvent, AxisState, ControlReply, ControlRequest, ControlRequestKind, DriveCommand,
@@ -488,8 +490,6 @@ fn a_plan_is_played_one_sample_per_cycle_and_ends_holding_its_last_point() {
 
 /// Telemetry::plan_index is documented as "Index of the reference sample used".
 #[test]
-#[ignore = "bug: telemetry plan_index is the index of the NEXT sample (play_index after the \
-            increment), one more than the sample used"]
 fn telemetry_plan_index_is_the_index_of_the_sample_used() {
     let mut r = Rig::holding(config());
     let plan = ramp(X0, X0 + 0.01, 100);
@@ -995,7 +995,7 @@ fn a_drive_watchdog_trip_faults_until_reset_and_enable() {
 }
 
 #[test]
-fn torque_off_while_running_faults_but_a_disabled_drive_at_idle_does_not() {
+fn a_drive_that_stays_off_while_commanded_on_faults_but_not_at_idle() {
     let mut r = Rig::new(config());
     let mut f = r.frame(X0, 0.0, 0.0);
     f.drive_status = DriveStatus::TORQUE_OFF | DriveStatus::WATCHDOG_TRIPPED;
@@ -1005,15 +1005,35 @@ fn torque_off_while_running_faults_but_a_disabled_drive_at_idle_does_not() {
     });
     assert_eq!(o.state(), AxisState::Idle);
     assert!(o.events.is_empty());
+
+    let off = |r: &mut Rig| {
+        let mut f = r.frame(X0, 0.0, 0.0);
+        f.drive_status = DriveStatus::TORQUE_OFF;
+        r.run(Feed {
+            frames: vec![f],
+            ..Feed::default()
+        })
+    };
+    // Slow to come on, but within the allowance: no fault, and the count starts again.
     let mut r = Rig::holding(config());
-    let mut f = r.frame(X0, 0.0, 0.0);
-    f.drive_status = DriveStatus::TORQUE_OFF;
-    let o = r.run(Feed {
-        frames: vec![f],
-        ..Feed::default()
-    });
-    assert!(o.has(EventKind::DriveWatchdog));
-    assert_eq!(o.state(), AxisState::Fault);
+    for _ in 0..2 {
+        for _ in 0..DRIVE_ENABLE_CYCLES {
+            let o = off(&mut r);
+            assert_eq!(o.state(), AxisState::Holding);
+        }
+        r.step(X0, 0.0, 0.0);
+    }
+    // One cycle more than allowed: the drive is not obeying.
+    for i in 1..=DRIVE_ENABLE_CYCLES + 1 {
+        let o = off(&mut r);
+        if i <= DRIVE_ENABLE_CYCLES {
+            assert_eq!(o.state(), AxisState::Holding, "cycle {i}");
+        } else {
+            assert_eq!(o.kinds(), vec![EventKind::DriveWatchdog, EventKind::Fault]);
+            assert_eq!(o.state(), AxisState::Fault);
+            assert!(!o.cmd().enabled());
+        }
+    }
 }
 
 #[test]
