@@ -105,7 +105,8 @@ impl PlanBuffer {
 
     /// Takes a validated chunk; a chunk of a new plan must start at index 0.
     fn accept(&mut self, c: &PlanChunk) {
-        if c.plan_id != self.plan_id {
+        // A new plan, or the same plan sent again from its start.
+        if c.plan_id != self.plan_id || c.first_index == 0 {
             self.plan_id = c.plan_id;
             self.total = c.total_len as usize;
             self.received = 0;
@@ -348,6 +349,7 @@ impl AxisController {
                         kind == ControlRequestKind::Hold,
                         EventKind::ControlledStop,
                         0.0,
+                        0.0,
                     );
                     ReplyReason::Ok
                 }
@@ -442,7 +444,7 @@ impl AxisController {
         };
         let m = Measurement {
             x1: self.frame.x1,
-            v1: 0.0,
+            v1: self.last_v1,
             a2: self.frame.a2,
         };
         self.law.switch_to(kind, self.last_force, &r, &m);
@@ -463,7 +465,7 @@ impl AxisController {
         }
     }
 
-    fn begin_stop(&mut self, then_hold: bool, cause: EventKind, value: f64) {
+    fn begin_stop(&mut self, then_hold: bool, cause: EventKind, value: f64, limit: f64) {
         if !matches!(self.state, AxisState::Moving | AxisState::Holding) {
             return;
         }
@@ -474,7 +476,7 @@ impl AxisController {
         };
         self.state = AxisState::Stopping;
         if cause != EventKind::ControlledStop {
-            self.event(cause, value, 0.0);
+            self.event(cause, value, limit);
         }
         self.event(EventKind::ControlledStop, cause.code() as f64, 0.0);
     }
@@ -531,7 +533,7 @@ impl AxisController {
                     }
                     self.reference = r;
                 } else {
-                    self.begin_stop(false, EventKind::PlanRanDry, self.play_index as f64);
+                    self.begin_stop(false, EventKind::PlanRanDry, self.play_index as f64, 0.0);
                     return self.next_reference();
                 }
             }
@@ -643,9 +645,6 @@ impl AxisController {
             if faults.contains(FaultFlags::ENCODER) && running {
                 self.fault(EventKind::EncoderFault, self.frame.fault as f64);
             }
-            if faults.contains(FaultFlags::ACCELEROMETER) && self.law.kind() == LawKind::Accfb {
-                self.degrade(EventKind::AccelFault, self.frame.fault as f64, 0.0);
-            }
 
             // Frames can be lost: difference over the real sample interval.
             let period_ns = (self.dt * 1e9) as u64;
@@ -664,6 +663,10 @@ impl AxisController {
             );
             self.last_v1 = v1;
             let r = self.next_reference();
+            // An accelerometer fault is never fed back: hand over before this cycle's law step.
+            if faults.contains(FaultFlags::ACCELEROMETER) && self.law.kind() == LawKind::Accfb {
+                self.degrade(EventKind::AccelFault, self.frame.fault as f64, 0.0);
+            }
             if matches!(
                 self.state,
                 AxisState::Moving | AxisState::Holding | AxisState::Stopping
@@ -681,11 +684,8 @@ impl AxisController {
                     Verdict::Stop(b) => {
                         let (k, v, l) = Self::breach_event(b);
                         if self.state != AxisState::Stopping {
-                            self.begin_stop(false, k, v);
-                        } else {
-                            self.event(k, v, l);
+                            self.begin_stop(false, k, v, l);
                         }
-                        let _ = l;
                     }
                 }
             }

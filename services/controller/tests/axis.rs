@@ -697,9 +697,6 @@ fn moving_until(r: &mut Rig, plan: &[RefPoint], at: usize) -> Out {
 /// With perfect tracking mid-move, the accfb force is the feed-forward m1h a1 + m2h a2 and a
 /// switch to the industrial loop with the same inputs must not change it.
 #[test]
-#[ignore = "bug: AxisController::switch_law builds the bumpless offset with Measurement v1 = 0.0 \
-            instead of the velocity the next step sees: the force jumps by -kd v1 (-4 kN at \
-            0.375 m/s)"]
 fn a_budget_degrade_mid_move_is_bumpless() {
     let mut r = Rig::holding(config());
     let plan = ramp(X0, X0 + 0.1, 400);
@@ -719,9 +716,6 @@ fn a_budget_degrade_mid_move_is_bumpless() {
 }
 
 #[test]
-#[ignore = "bug: the accelerometer-fault degrade runs before the velocity update and \
-            next_reference, and switch_law uses v1 = 0.0: the bumpless offset is built for the \
-            previous reference and zero velocity, so the force jumps mid-move"]
 fn an_accelerometer_fault_mid_move_is_bumpless() {
     let mut r = Rig::holding(config());
     let plan = ramp(X0, X0 + 0.1, 400);
@@ -1464,9 +1458,6 @@ fn the_rig_rejects_an_invalid_output() {
 /// An event's `limit` is the bound its value was compared with; the degrade path reports it,
 /// the stop path must too.
 #[test]
-#[ignore = "bug: a budget breach that stops the axis reports its event with limit 0: \
-            begin_stop() writes event(cause, value, 0.0) and cycle() drops the limit \
-            (`let _ = l;`)"]
 fn a_stopping_budget_breach_reports_its_limit() {
     let mut cfg = config();
     cfg.sensor_stale_ns = 20_000_000;
