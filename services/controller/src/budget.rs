@@ -206,6 +206,53 @@ impl JitterBudget {
     }
 }
 
+/// The run's budget from its configuration: the `[budget]` overrides where given, otherwise the
+/// stability margin of each law for the configured plant, gains and sensors (the analysis of
+/// `flexaxis margin`, over `stroke_points` points and the model-error set).
+pub fn resolve(cfg: &ipc_types::Config, stroke_points: usize) -> BudgetLimits {
+    use crate::margin::{latency_limit, scenarios, MarginQuery};
+    let plant = cfg.plant.params();
+    let margin_of = |law: LawKind, max_s: f64| {
+        let q = MarginQuery {
+            plant,
+            controller: cfg.controller.params(),
+            sensors: cfg.sensors.params(),
+            law,
+        };
+        latency_limit(&q, &scenarios(&plant, stroke_points.max(1)), max_s).latency_limit_s
+    };
+    let b = &cfg.budget;
+    // A law whose budget is overridden is not analysed: its margin is reported as absent.
+    let accfb = b
+        .accfb_max_us
+        .is_none()
+        .then(|| margin_of(LawKind::Accfb, 0.02))
+        .flatten();
+    let industrial = b
+        .industrial_max_us
+        .is_none()
+        .then(|| margin_of(LawKind::Industrial, 0.05))
+        .flatten();
+    let mut limits = BudgetLimits::from_margins(accfb, industrial, b.safety_factor);
+    let overridden = |us: f64| {
+        let max_ns = (us * 1e3) as u64;
+        LawBudget {
+            max_ns,
+            percentile_ns: max_ns / 2,
+        }
+    };
+    if let Some(us) = b.accfb_max_us {
+        limits.accfb = overridden(us);
+    }
+    if let Some(us) = b.industrial_max_us {
+        limits.industrial = overridden(us);
+    }
+    limits.percentile = b.percentile;
+    limits.window = b.window as usize;
+    limits.max_consecutive_misses = b.max_consecutive_misses;
+    limits
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -303,51 +350,4 @@ mod tests {
         let got = b.window_percentile_ns();
         assert!(got > p99 && got <= p99 + BUCKET_NS, "p99 {p99} got {got}");
     }
-}
-
-/// The run's budget from its configuration: the `[budget]` overrides where given, otherwise the
-/// stability margin of each law for the configured plant, gains and sensors (the analysis of
-/// `flexaxis margin`, over `stroke_points` points and the model-error set).
-pub fn resolve(cfg: &ipc_types::Config, stroke_points: usize) -> BudgetLimits {
-    use crate::margin::{latency_limit, scenarios, MarginQuery};
-    let plant = cfg.plant.params();
-    let margin_of = |law: LawKind, max_s: f64| {
-        let q = MarginQuery {
-            plant,
-            controller: cfg.controller.params(),
-            sensors: cfg.sensors.params(),
-            law,
-        };
-        latency_limit(&q, &scenarios(&plant, stroke_points.max(1)), max_s).latency_limit_s
-    };
-    let b = &cfg.budget;
-    // A law whose budget is overridden is not analysed: its margin is reported as absent.
-    let accfb = b
-        .accfb_max_us
-        .is_none()
-        .then(|| margin_of(LawKind::Accfb, 0.02))
-        .flatten();
-    let industrial = b
-        .industrial_max_us
-        .is_none()
-        .then(|| margin_of(LawKind::Industrial, 0.05))
-        .flatten();
-    let mut limits = BudgetLimits::from_margins(accfb, industrial, b.safety_factor);
-    let overridden = |us: f64| {
-        let max_ns = (us * 1e3) as u64;
-        LawBudget {
-            max_ns,
-            percentile_ns: max_ns / 2,
-        }
-    };
-    if let Some(us) = b.accfb_max_us {
-        limits.accfb = overridden(us);
-    }
-    if let Some(us) = b.industrial_max_us {
-        limits.industrial = overridden(us);
-    }
-    limits.percentile = b.percentile;
-    limits.window = b.window as usize;
-    limits.max_consecutive_misses = b.max_consecutive_misses;
-    limits
 }

@@ -3,14 +3,20 @@
 //! force needs.
 //!
 //! Owns only that integration (RK4 on (x2, x2'), substeps of at most
-//! [`crate::inversion::MAX_SUBSTEP`] split at profile knots, the motor path sampled
+//! [`LOAD_MAX_SUBSTEP`] split at profile knots, the motor path sampled
 //! analytically at every stage). It must not know about the controller or the sampling grid.
 //!
 //! ```text
 //! m2 x2'' = k(x2) (x1 - x2) + c (x1' - x2')
 //! ```
 
-use crate::inversion::{for_each_substep, MAX_SUBSTEP};
+use crate::inversion::for_each_substep;
+
+/// Substep of the driven-load integration, s. Eq. 2 driven by the motor is an oscillator of at
+/// most 9 Hz with 2-3 % damping, not stiff (unlike the inversion ODE, time constant c/k): RK4 at
+/// 50 us has a local error of order (w h)^5 / 120 ~ 1e-14 relative, and the substeps are still
+/// split at every profile knot, where the force peaks.
+pub const LOAD_MAX_SUBSTEP: f64 = 50e-6;
 use crate::scurve::Kinematics;
 use crate::smooth::Profile;
 use ipc_types::PlantParams;
@@ -68,7 +74,7 @@ impl<'a> DrivenLoad<'a> {
     pub fn advance_to(&mut self, t_next: f64, mut visit: impl FnMut(f64, &Kinematics, &LoadState)) {
         let (profile, plant) = (self.profile, self.plant);
         let (mut t, mut x, mut v, mut motor) = (self.t, self.x2, self.v2, self.motor);
-        for_each_substep(profile, t, t_next, MAX_SUBSTEP, |tb| {
+        for_each_substep(profile, t, t_next, LOAD_MAX_SUBSTEP, |tb| {
             let h = tb - t;
             let mid = profile.sample(t + 0.5 * h);
             let end = profile.sample(tb);
