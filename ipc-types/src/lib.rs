@@ -6,6 +6,7 @@
 //! planner live in the service crates that run them.
 
 pub mod config;
+pub mod faults;
 pub mod messages;
 pub mod params;
 pub mod services;

@@ -28,6 +28,12 @@ pub enum Command {
     Margin(MarginArgs),
     /// Run the real-time runtime (I/O, controller, trajectory processes) on the simulated plant.
     Run(RunArgs),
+    /// Jitter soak: the work cycle for a long time (optionally under load), in turns with
+    /// cyclictest, ending with a verdict against the jitter budget (exit 3 on violation).
+    Soak(SoakArgs),
+    /// Fault campaign: inject each fault of the catalogue (or a scenario file) into a short run
+    /// and judge the reaction against the expected one.
+    Faults(FaultsArgs),
     /// Internal: run one of the runtime's processes (started by `flexaxis run`).
     #[command(hide = true)]
     Proc {
@@ -58,6 +64,59 @@ pub struct RunArgs {
     /// No live status line.
     #[arg(long = "quiet")]
     pub quiet: bool,
+    /// Inject the faults of this scenario file (TOML `[[fault]]` tables; see the README's
+    /// "Fault injection").
+    #[arg(long, value_name = "FILE")]
+    pub faults: Option<PathBuf>,
+}
+
+#[derive(Args, Debug)]
+pub struct SoakArgs {
+    /// Launch file, as for `run` (default: the embedded one).
+    #[arg(value_name = "LAUNCH.toml")]
+    pub launch: Option<PathBuf>,
+    #[command(flatten)]
+    pub overrides: ConfigArgs,
+    /// Total runtime time, split into equal turns of whole seconds (e.g. 60s, 24h).
+    #[arg(long, value_name = "D", value_parser = parse_duration)]
+    pub duration: std::time::Duration,
+    /// Background load for the whole soak, by stress-ng (refused when stress-ng is missing).
+    #[arg(long, value_enum)]
+    pub load: Option<crate::soak::load::LoadKind>,
+    /// Runtime turns, and as many cyclictest turns (default 3 with cyclictest, 1 without).
+    #[arg(long, value_name = "N")]
+    pub turns: Option<u32>,
+    /// Soak folder (default: a new folder under runs/).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// The cyclictest program (a name on PATH or a path).
+    #[arg(long, value_name = "PROG", default_value = "cyclictest")]
+    pub cyclictest: PathBuf,
+    /// No live status line during the runtime turns.
+    #[arg(long = "quiet")]
+    pub quiet: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct FaultsArgs {
+    /// Launch file (default: the embedded one).
+    #[arg(value_name = "LAUNCH.toml")]
+    pub launch: Option<PathBuf>,
+    /// Run this catalogue scenario (repeatable); see --list.
+    #[arg(long, value_name = "NAME")]
+    pub scenario: Vec<String>,
+    /// Run every catalogue scenario.
+    #[arg(long)]
+    pub all: bool,
+    /// Run the faults of this scenario file (all in one run).
+    #[arg(long, value_name = "FILE")]
+    pub file: Option<PathBuf>,
+    /// List the catalogue and exit.
+    #[arg(long)]
+    pub list: bool,
+    /// Campaign folder (default: a new folder under runs/).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
 }
 
 /// Parses `90`, `90s`, `1.5m`, `2h` into a duration.
@@ -261,6 +320,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Sim(args) => run_sim(args),
         Command::Margin(args) => run_margin(args),
         Command::Run(args) => run_runtime(args),
+        Command::Soak(args) => crate::soak::command(args),
+        Command::Faults(args) => crate::faults::campaign::command(args),
         Command::Proc { name, args } => {
             let role = crate::run::children::Role::from_name(&name).ok_or_else(|| {
                 anyhow::anyhow!("unknown process `{name}` (io, controller, trajectory)")
@@ -446,14 +507,24 @@ fn run_runtime(args: RunArgs) -> anyhow::Result<ExitCode> {
     };
     let cfg = args.overrides.apply(cfg)?;
     let out = args.out.clone().unwrap_or_else(crate::run::default_out_dir);
-    let outcome = crate::run::run(crate::run::RunRequest {
-        config: cfg,
-        cycles: args.cycles,
-        duration: args.duration,
-        out,
-        // SAFETY: isatty has no preconditions.
-        status_line: !args.quiet && unsafe { libc::isatty(2) } == 1,
-        exe: std::env::current_exe().context("locating the flexaxis executable")?,
-    })?;
+    let faults = match &args.faults {
+        Some(p) => Some(
+            ipc_types::faults::Scenario::load(p)
+                .with_context(|| format!("fault scenario {}", p.display()))?,
+        ),
+        None => None,
+    };
+    let outcome = crate::run::run_with_faults(
+        crate::run::RunRequest {
+            config: cfg,
+            cycles: args.cycles,
+            duration: args.duration,
+            out,
+            // SAFETY: isatty has no preconditions.
+            status_line: !args.quiet && unsafe { libc::isatty(2) } == 1,
+            exe: std::env::current_exe().context("locating the flexaxis executable")?,
+        },
+        faults,
+    )?;
     Ok(outcome.exit_code())
 }

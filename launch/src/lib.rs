@@ -6,8 +6,10 @@
 //! control of its own.
 
 pub mod cli;
+pub mod faults;
 pub mod plots;
 pub mod run;
 pub mod sim;
 pub mod sim_output;
+pub mod soak;
 pub mod table;

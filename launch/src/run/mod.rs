@@ -10,6 +10,7 @@
 pub mod children;
 pub mod recorder;
 pub mod report;
+pub mod stale;
 
 use anyhow::Context;
 use children::{ChildProcess, Role};
@@ -134,7 +135,27 @@ impl Supervisor {
 
 /// Runs the runtime and writes the run folder; returns how it ended.
 pub fn run(req: RunRequest) -> anyhow::Result<Outcome> {
-    let cfg = req.config;
+    run_with_faults(req, None)
+}
+
+/// [`run`] with a fault-injection scenario (`flexaxis run --faults`): its configuration faults
+/// are applied before the configuration check, the scenario goes to `RUN_DIR/faults.toml` for
+/// the processes, and the launcher's faults are fired during the run (see `crate::faults`).
+pub fn run_with_faults(
+    req: RunRequest,
+    faults: Option<ipc_types::faults::Scenario>,
+) -> anyhow::Result<Outcome> {
+    let stale = stale::remove_stale_namespaces();
+    if !stale.removed.is_empty() {
+        eprintln!(
+            "flexaxis run: removed {} stale namespace(s) of killed launchers",
+            stale.removed.len()
+        );
+    }
+    let mut cfg = req.config;
+    if let Some(s) = &faults {
+        crate::faults::inject::apply_to_config(s, &mut cfg);
+    }
     cfg.validate().context("configuration refused")?;
     let out = req.out.clone();
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
@@ -146,6 +167,9 @@ pub fn run(req: RunRequest) -> anyhow::Result<Outcome> {
     let mut resolved = cfg;
     resolved.budget.accfb_max_us = Some(budget.accfb.max_ns as f64 * 1e-3);
     resolved.budget.industrial_max_us = Some(budget.industrial.max_ns as f64 * 1e-3);
+    if let Some(s) = &faults {
+        std::fs::write(out.join(ipc_types::faults::FAULTS_FILE), s.to_toml_string())?;
+    }
     let config_path = out.join("config.toml");
     std::fs::write(&config_path, resolved.to_toml_string())?;
     std::fs::write(
@@ -195,6 +219,9 @@ pub fn run(req: RunRequest) -> anyhow::Result<Outcome> {
         }
     }
     let startup = started.elapsed();
+    let mut injector = faults
+        .as_ref()
+        .map(|s| crate::faults::inject::Injector::new(s, &out, &req.exe, &args, &icfg, &cfg));
 
     let cycles = match (req.cycles, req.duration) {
         (Some(n), _) => n,
@@ -213,7 +240,11 @@ pub fn run(req: RunRequest) -> anyhow::Result<Outcome> {
         req.duration,
         &cfg,
         req.status_line,
+        injector.as_mut(),
     )?;
+    if let Some(i) = injector.as_mut() {
+        i.close(&mut procs);
+    }
 
     // Motion first: a controlled stop, bounded wait for standstill.
     if !matches!(outcome, Outcome::ProcessDied(_)) || procs.iter_mut().all(|p| p.poll().is_none()) {
@@ -277,6 +308,7 @@ fn supervise(
     duration: Option<Duration>,
     cfg: &Config,
     status_line: bool,
+    mut injector: Option<&mut crate::faults::inject::Injector>,
 ) -> anyhow::Result<Outcome> {
     let started = Instant::now();
     let mut last_status = Instant::now() - Duration::from_secs(10);
@@ -286,13 +318,25 @@ fn supervise(
         if INTERRUPTED.load(Ordering::SeqCst) {
             return Ok(Outcome::Interrupted);
         }
+        // Fault injection: fire what is due; a death it caused is observed until it is done.
+        let mut injection_done = false;
+        if let Some(inj) = injector.as_deref_mut() {
+            injection_done =
+                inj.tick(procs, supervisor, recorder)? == crate::faults::inject::Progress::Done;
+        }
         for p in procs.iter_mut() {
             if let Some(status) = p.poll() {
+                if !injection_done && injector.as_deref().is_some_and(|i| i.caused_death(p.role)) {
+                    continue;
+                }
                 return Ok(Outcome::ProcessDied(format!(
                     "{} exited ({status})",
                     p.role.name()
                 )));
             }
+        }
+        if injection_done {
+            return Ok(Outcome::Completed);
         }
         for r in supervisor.replies()? {
             if r.request_id == start_id {
@@ -353,6 +397,18 @@ fn supervise(
             }
         }
         std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+impl crate::faults::inject::RawSupervisor for Supervisor {
+    fn next_seq(&mut self) -> u64 {
+        self.seq += 1;
+        self.seq
+    }
+
+    fn send_raw(&mut self, cmd: &SupervisorCommand) -> anyhow::Result<()> {
+        self.command.loan_uninit()?.write_payload(*cmd).send()?;
+        Ok(())
     }
 }
 

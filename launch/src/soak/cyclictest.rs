@@ -42,7 +42,8 @@ pub fn detect(program: &Path) -> Result<Cyclictest, String> {
         .stdin(std::process::Stdio::null())
         .output()
         .map_err(|e| format!("`{}` could not be started: {e}", path.display()))?;
-    let text = String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+    let text =
+        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
     let version = text
         .lines()
         .find(|l| l.to_ascii_lowercase().contains("cyclictest"))
@@ -102,6 +103,7 @@ pub fn args(spec: &TurnSpec, histfile: &Path) -> Vec<String> {
 pub struct CyclictestHistogram {
     /// (latency in whole us, samples) for every non-empty bucket below the histogram limit.
     pub buckets: Vec<(u32, u64)>,
+    /// All samples: those in the buckets and the overflows.
     pub total: u64,
     pub min_us: u64,
     pub max_us: u64,
@@ -115,7 +117,9 @@ pub enum HistogramError {
     BadLine { line: usize, text: String },
     #[error("cyclictest histogram has no `# Max Latencies` summary (the run did not finish)")]
     NoSummary,
-    #[error("cyclictest histogram: {field} = {value} disagrees with the buckets ({buckets} samples)")]
+    #[error(
+        "cyclictest histogram: {field} = {value} disagrees with the buckets ({buckets} samples)"
+    )]
     Inconsistent {
         field: &'static str,
         value: u64,
@@ -186,17 +190,16 @@ pub fn parse_histogram(text: &str) -> Result<CyclictestHistogram, HistogramError
     if !saw_max {
         return Err(HistogramError::NoSummary);
     }
+    // cyclictest's `Total` counts the samples in the buckets only, not the overflows.
     let in_buckets: u64 = h.buckets.iter().map(|b| b.1).sum();
-    if saw_total && in_buckets + h.overflows != h.total {
+    if saw_total && in_buckets != h.total {
         return Err(HistogramError::Inconsistent {
             field: "Total",
             value: h.total,
-            buckets: in_buckets + h.overflows,
+            buckets: in_buckets,
         });
     }
-    if !saw_total {
-        h.total = in_buckets + h.overflows;
-    }
+    h.total = in_buckets + h.overflows;
     Ok(h)
 }
 
@@ -225,7 +228,8 @@ mod tests {
 
     /// The head and tail of a real `cyclictest -m -q -a 1 -p 90 -i 1000 -D 2 -h 20000
     /// --histfile=F` file of rt-tests 2.40 on this VM (the zero buckets in between removed,
-    /// which the parser skips anyway), with two overflows added to the summary lines.
+    /// which the parser skips anyway) and its overflow lines as written by a later turn that had
+    /// 7 (the bucket counts add up to `Total`, the overflows come on top).
     const SAMPLE: &str = "# Histogram
 000000 000000
 000004 000002
@@ -235,7 +239,7 @@ mod tests {
 000022 000003
 000221 000001
 019999 000000
-# Total: 000000236
+# Total: 000000234
 # Min Latencies: 00004
 # Avg Latencies: 00012
 # Max Latencies: 25000
@@ -251,13 +255,13 @@ mod tests {
             h.buckets,
             vec![(4, 2), (5, 20), (6, 54), (10, 154), (22, 3), (221, 1)]
         );
-        assert_eq!(h.total, 236);
+        assert_eq!(h.total, 234 + 2);
         assert_eq!(h.min_us, 4);
         assert_eq!(h.max_us, 25_000);
         assert_eq!(h.overflows, 2);
         let hdr = h.to_hdr();
         assert_eq!(hdr.len(), 236);
-        // Median: 2 + 20 + 54 = 76 < 118 <= 230, so bucket 10 us, recorded at 10.5 us.
+        // Median of 236: 2 + 20 + 54 = 76 < 118 <= 230, so bucket 10 us, recorded at 10.5 us.
         assert_eq!(hdr.value_at_quantile(0.5), hdr.highest_equivalent(10_500));
         assert_eq!(hdr.max(), hdr.highest_equivalent(25_000_500));
         assert_eq!(hdr.min(), hdr.lowest_equivalent(4_500));
@@ -293,9 +297,9 @@ mod tests {
     }
 
     #[test]
-    fn columns_of_several_threads_are_summed() {
+    fn columns_of_several_threads_are_merged() {
         let h = parse_histogram(
-            "000003 000001 000002\n# Total: 000000002 000000001\n# Max Latencies: 00003 00003\n",
+            "000003 000001 000002\n# Total: 000000001 000000002\n# Max Latencies: 00003 00003\n",
         )
         .unwrap();
         assert_eq!(h.buckets, vec![(3, 3)]);

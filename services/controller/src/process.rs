@@ -96,6 +96,26 @@ fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
     let recorder = LatencyRecorder::start("controller", &METRICS, &args.run_dir)
         .context("starting the latency recorder")?;
     let latency_queue = recorder.queue();
+    // FAULT INJECTION (only with a scenario in the run folder, from `flexaxis run --faults`):
+    // extra latency or jitter between reading the inputs and computing, so the frame ages and
+    // the command leaves late, as with a slow or preempted computation.
+    let faults_path = args.run_dir.join(ipc_types::faults::FAULTS_FILE);
+    let mut injected = if faults_path.exists() {
+        let scenario = ipc_types::faults::Scenario::load(&faults_path)?;
+        let schedule = ipc_types::faults::DelaySchedule::new(
+            &scenario,
+            ipc_types::faults::FaultKind::ControllerLatency,
+            ipc_types::faults::FaultKind::ControllerJitter,
+            cfg.sensors.seed ^ 0xc0,
+        );
+        (!schedule.is_empty()).then(|| {
+            eprintln!("flexaxis-controller: FAULT INJECTION: controller latency/jitter");
+            ipc_types::faults::StartClock::watch(&args.run_dir).map(|c| (c, schedule))
+        })
+    } else {
+        None
+    }
+    .transpose()?;
 
     let rt = &cfg.runtime.controller;
     let applied = RtSetup {
@@ -127,7 +147,8 @@ fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
     while !stop_requested() {
         let wake = periodic.wait();
         let (commanded, telemetry_ok, compute_ns, telemetry) =
-            cycle(&mut axis, &ports, wake, previous_woke).context("controller cycle")?;
+            cycle(&mut axis, &ports, wake, previous_woke, injected.as_mut())
+                .context("controller cycle")?;
         counters.commands += commanded as u64;
         previous_woke = wake.woke_ns;
         counters.cycles += 1;
@@ -184,6 +205,10 @@ fn cycle(
     ports: &Ports,
     wake: flexaxis_rt::WakeInfo,
     previous_woke_ns: u64,
+    injected: Option<&mut (
+        ipc_types::faults::StartClock,
+        ipc_types::faults::DelaySchedule,
+    )>,
 ) -> anyhow::Result<(bool, bool, u64, Telemetry)> {
     axis.begin_cycle(wake.woke_ns);
     while let Some(s) = ports.sensor.receive()? {
@@ -194,6 +219,12 @@ fn cycle(
     }
     while let Some(s) = ports.request.receive()? {
         axis.on_request(s.payload());
+    }
+    if let Some((clock, schedule)) = injected {
+        let extra = schedule.extra_ns(clock.since_start(wake.woke_ns));
+        if extra > 0 {
+            flexaxis_rt::sleep_until_ns(monotonic_ns() + extra);
+        }
     }
     let timing = CycleTiming {
         scheduled_ns: wake.scheduled_ns,

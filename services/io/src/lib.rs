@@ -9,6 +9,7 @@
 
 pub mod backend;
 pub mod drive_logic;
+pub mod faults;
 pub mod plant;
 pub mod process;
 pub mod sensors;

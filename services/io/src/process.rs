@@ -27,6 +27,7 @@
 
 use crate::backend::{DriveBackend, SimulatedBackend};
 use crate::drive_logic::{CommandOutcome, DriveLogic, DriveLogicParams, Transition};
+use crate::faults::{FrameAction, IoFaults};
 use crate::plant::{Drive, Plant};
 use crate::sensors::Sensors;
 use anyhow::Context;
@@ -205,6 +206,8 @@ pub struct IoLoop<B: DriveBackend> {
     counters: IoCounters,
     latency: Option<Arc<EventQueue<LatencySample>>>,
     events: Option<Arc<EventQueue<IoEvent>>>,
+    /// Fault injection (none by default) and the drive's own sensor checks (always on).
+    faults: IoFaults,
 }
 
 impl<B: DriveBackend> IoLoop<B> {
@@ -229,7 +232,22 @@ impl<B: DriveBackend> IoLoop<B> {
             counters: IoCounters::default(),
             latency,
             events,
+            faults: IoFaults::none(),
         }
+    }
+
+    /// Injects the faults of a scenario (fault injection only; see [`crate::faults`]).
+    pub fn set_faults(&mut self, faults: IoFaults) {
+        self.faults = faults;
+    }
+
+    pub fn faults(&self) -> &IoFaults {
+        &self.faults
+    }
+
+    /// Extra sleep the injected I/O timing faults ask for at `now_ns`, ns (0 without them).
+    pub fn injected_delay_ns(&mut self, now_ns: u64) -> u64 {
+        self.faults.loop_delay_ns(now_ns)
     }
 
     pub fn backend(&self) -> &B {
@@ -279,6 +297,11 @@ impl<B: DriveBackend> IoLoop<B> {
         if tick.missed > 0 {
             self.counters.missed_sub_ticks += tick.missed;
             self.event(tick.woke_ns, IoEventKind::SubTicksMissed, tick.missed);
+        }
+
+        // Frames held back by an injected delay that are due now go first, in sampling order.
+        while let Some(f) = self.faults.pop_due(tick.woke_ns) {
+            self.publish_frame(&f, frames);
         }
 
         // The latest sample instant this wake-up passed, if any. Sampling first keeps the
@@ -349,7 +372,9 @@ impl<B: DriveBackend> IoLoop<B> {
     /// Samples at sub-tick `j` (a sample instant) and publishes the frame.
     fn sample_and_publish<F: FrameSink + ?Sized>(&mut self, j: u64, frames: &mut F) {
         let t_k = self.timing.at(j);
-        let reading = self.backend.sample(self.timing.secs(t_k));
+        let mut reading = self.backend.sample(self.timing.secs(t_k));
+        // Injected sensor faults, then the drive's own sensor checks (NaN, rail, encoder step).
+        let sensor_faults = self.faults.sense(t_k, &mut reading);
         let truth = self.backend.truth();
         let cmd = *self.drive.last_cmd();
         self.frame_seq += 1;
@@ -367,12 +392,32 @@ impl<B: DriveBackend> IoLoop<B> {
             last_cmd_applied_ns: cmd.applied_ns,
             x2_true: truth.map_or(0.0, |s| s.x2),
             v2_true: truth.map_or(0.0, |s| s.v2),
-            drive_status: self.drive.status_bits(),
-            fault: self.drive.fault_bits(),
+            drive_status: self.drive.status_bits()
+                | if sensor_faults != 0 {
+                    ipc_types::messages::DriveStatus::FAULT
+                } else {
+                    0
+                },
+            fault: self.drive.fault_bits() | sensor_faults,
             ..SensorFrame::default()
         };
         frame.set_flags(reading.v1_valid, reading.laser.is_some(), truth.is_some());
-        match frames.publish(&frame) {
+        match self.faults.frame_action(t_k) {
+            FrameAction::Publish => self.publish_frame(&frame, frames),
+            FrameAction::Drop => {}
+            FrameAction::DelayUntil(due) => {
+                self.faults.hold(&frame, due);
+            }
+            FrameAction::Twice => {
+                self.publish_frame(&frame, frames);
+                self.publish_frame(&frame, frames);
+            }
+        }
+    }
+
+    fn publish_frame<F: FrameSink + ?Sized>(&mut self, frame: &SensorFrame, frames: &mut F) {
+        let t_k = frame.t_ns;
+        match frames.publish(frame) {
             Ok(()) => self.counters.frames_published += 1,
             Err(PortError) => {
                 self.counters.publish_failures += 1;
@@ -424,6 +469,7 @@ impl<B: DriveBackend> IoLoop<B> {
                 "applied_force": self.applied_force,
             },
             "final_plant": plant,
+            "faults": self.faults.summary(),
             "events_dropped": self.events.as_ref().map_or(0, |q| q.dropped()),
             "latency_dropped": self.latency.as_ref().map_or(0, |q| q.dropped()),
         })
@@ -551,6 +597,20 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     let recorder = LatencyRecorder::start("io", LATENCY_METRICS, &args.run_dir)
         .context("starting the latency recorder")?;
     let events = Arc::new(EventQueue::new(4096));
+    // Fault injection: a scenario in the run folder (written by `flexaxis run --faults`).
+    let faults_path = args.run_dir.join(ipc_types::faults::FAULTS_FILE);
+    let faults = if faults_path.exists() {
+        let scenario = ipc_types::faults::Scenario::load(&faults_path)?;
+        let clock = ipc_types::faults::StartClock::watch(&args.run_dir)?;
+        eprintln!(
+            "flexaxis-io: FAULT INJECTION: {} fault(s) of {}",
+            scenario.faults.len(),
+            faults_path.display()
+        );
+        IoFaults::new(&scenario, clock, cfg.sensors.seed)
+    } else {
+        IoFaults::none()
+    };
     let logger =
         EventLogger::start(events.clone(), args.epoch_ns).context("starting the event logger")?;
 
@@ -586,16 +646,25 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
         Some(recorder.queue()),
         Some(events),
     );
+    io.set_faults(faults);
     // The first deadline may have passed during the set-up: Periodic skips to the grid.
     let mut periodic = Periodic::starting_at(timing.at(first), timing.sub_period_ns);
     announce_ready();
 
     while !stop_requested() {
         let w = periodic.wait();
+        // Injected I/O latency or jitter: the loop acts as if it had woken this much later.
+        let extra = io.injected_delay_ns(w.woke_ns);
+        let woke_ns = if extra > 0 {
+            flexaxis_rt::sleep_until_ns(w.woke_ns + extra);
+            monotonic_ns()
+        } else {
+            w.woke_ns
+        };
         let tick = Tick {
             index: (w.scheduled_ns - timing.epoch_ns) / timing.sub_period_ns,
             missed: u64::from(w.missed),
-            woke_ns: w.woke_ns,
+            woke_ns,
         };
         io.sub_tick(tick, &mut commands, &mut frames);
     }

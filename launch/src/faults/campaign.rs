@@ -1,0 +1,319 @@
+//! The fault campaign: each scenario is one short run (one work cycle, ended by the injector
+//! once the fault's consequences are observed) in its own namespace and folder; the verdicts go
+//! to a table printed and written to `DIR/faults.md` and `DIR/faults.json`.
+//!
+//! The launcher-kill scenario cannot run inside this process (it kills the launcher): it starts
+//! `flexaxis run --faults` as a child, lets it kill itself, then checks that every process it
+//! had started is gone within [`ORPHAN_TIMEOUT`] and that the stale-namespace clean-up of the
+//! next launcher ([`crate::run::stale`]) leaves no file of its namespace.
+
+use super::catalogue::Entry;
+use super::inject::{process_alive, PIDS_FILE};
+use super::verdict::{self, Row, RunResult};
+use crate::run::{self, stale, RunRequest};
+use anyhow::Context;
+use ipc_types::faults::{FaultKind, Reaction, Scenario};
+use ipc_types::{services, Config};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// Bound on the children's exit after the launcher was killed.
+pub const ORPHAN_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// Runs one scenario (all its faults in one run) and judges each fault.
+pub fn run_scenario(
+    name: &str,
+    scenario: &Scenario,
+    cfg: &Config,
+    out: &Path,
+    exe: &Path,
+) -> anyhow::Result<Vec<Row>> {
+    let dir = out.join(name);
+    std::fs::create_dir_all(&dir)?;
+    std::fs::write(dir.join("scenario.toml"), scenario.to_toml_string())?;
+    if scenario
+        .faults
+        .iter()
+        .any(|f| f.kind == FaultKind::KillLauncher)
+    {
+        return launcher_kill(name, scenario, &dir, exe);
+    }
+    let req = RunRequest {
+        config: *cfg,
+        cycles: Some(1),
+        duration: None,
+        out: dir.clone(),
+        status_line: false,
+        exe: exe.to_path_buf(),
+    };
+    let result = match run::run_with_faults(req, Some(scenario.clone())) {
+        Ok(o) => RunResult::Ended {
+            outcome: o.describe(),
+        },
+        Err(e) => RunResult::Refused {
+            error: format!("{e:#}"),
+        },
+    };
+    Ok(scenario
+        .faults
+        .iter()
+        .map(|f| verdict::judge(&dir, f, &result))
+        .collect())
+}
+
+fn launcher_kill(
+    name: &str,
+    scenario: &Scenario,
+    dir: &Path,
+    exe: &Path,
+) -> anyhow::Result<Vec<Row>> {
+    let fault = &scenario.faults[0];
+    let file = dir.join("scenario.toml");
+    let run_dir = dir.join("run");
+    let started = Instant::now();
+    let status = std::process::Command::new(exe)
+        .args(["run", "--quiet", "--cycles", "1", "--faults"])
+        .arg(&file)
+        .arg("--out")
+        .arg(&run_dir)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::fs::File::create(dir.join("launcher.log"))?)
+        .status()
+        .context("starting the launcher to kill")?;
+    let killed_at = Instant::now();
+    let mut row = Row {
+        fault: name.to_string(),
+        kind: fault.kind.name(),
+        expect: fault.expect.name(),
+        detected_after_ms: None,
+        detected_by: "-".into(),
+        reaction: "none",
+        peak_excursion_m: None,
+        peak_force_n: None,
+        pass: false,
+        note: String::new(),
+    };
+    use std::os::unix::process::ExitStatusExt;
+    if status.signal() != Some(libc::SIGKILL) {
+        row.note = format!(
+            "the launcher was not killed ({status}) after {:.1} s",
+            started.elapsed().as_secs_f64()
+        );
+        return Ok(vec![row]);
+    }
+    let pids: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join(PIDS_FILE))?)?;
+    let children: Vec<(String, i32, Option<u64>)> = pids["children"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .map(|c| {
+                    (
+                        c["role"].as_str().unwrap_or("?").to_string(),
+                        c["pid"].as_i64().unwrap_or(0) as i32,
+                        c["start_time"].as_u64(),
+                    )
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    let namespace = pids["namespace"].as_str().unwrap_or("").to_string();
+    let root = PathBuf::from(pids["root"].as_str().unwrap_or(""));
+    let mut left: Vec<String> = Vec::new();
+    while killed_at.elapsed() < ORPHAN_TIMEOUT {
+        left = children
+            .iter()
+            .filter(|(_, pid, st)| process_alive(*pid, *st))
+            .map(|(r, pid, _)| format!("{r} {pid}"))
+            .collect();
+        if left.is_empty() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let gone_ms = killed_at.elapsed().as_secs_f64() * 1e3;
+    let before = services::leftover_files_in(&namespace, &root).len();
+    let cleaned = stale::clean_if_dead(&namespace, &root);
+    let after = services::leftover_files_in(&namespace, &root);
+    row.detected_after_ms = Some(gone_ms);
+    row.detected_by = "parent-death signal".into();
+    let ok = left.is_empty() && children.len() == 3 && after.is_empty() && cleaned.is_some();
+    row.reaction = if ok {
+        Reaction::Shutdown.name()
+    } else {
+        "left behind"
+    };
+    row.note = format!(
+        "{} children exited; {before} shared-memory file(s) left by the killed launcher, {} after the stale clean-up{}",
+        children.len() - left.len(),
+        after.len(),
+        if left.is_empty() { String::new() } else { format!("; STILL RUNNING: {}", left.join(", ")) }
+    );
+    row.pass = ok && fault.expect == Reaction::Shutdown;
+    Ok(vec![row])
+}
+
+/// Attempts of a scenario whose first move never started (on a loaded host the axis can fault
+/// on stale frames before the fault was injected: that run says nothing about the fault).
+pub const ATTEMPTS: usize = 3;
+
+/// Runs every entry, returns the rows.
+pub fn run_entries(
+    entries: &[Entry],
+    cfg: &Config,
+    out: &Path,
+    exe: &Path,
+) -> anyhow::Result<Vec<Row>> {
+    let mut rows = Vec::new();
+    for (i, e) in entries.iter().enumerate() {
+        eprintln!(
+            "flexaxis faults: [{}/{}] {} ...",
+            i + 1,
+            entries.len(),
+            e.name()
+        );
+        let mut attempt = 1;
+        let mut these = run_scenario(e.name(), &e.scenario, cfg, out, exe)?;
+        while attempt < ATTEMPTS && these.iter().all(|r| r.reaction == "not injected") {
+            attempt += 1;
+            eprintln!(
+                "flexaxis faults: {}: not injected, attempt {attempt}",
+                e.name()
+            );
+            let _ = std::fs::remove_dir_all(out.join(e.name()));
+            these = run_scenario(e.name(), &e.scenario, cfg, out, exe)?;
+        }
+        if attempt > 1 {
+            for r in these.iter_mut() {
+                r.note = format!("{} (attempt {attempt})", r.note).trim().to_string();
+            }
+        }
+        rows.extend(these);
+        if let Some(r) = rows.last() {
+            eprintln!(
+                "flexaxis faults: {}: {} (expected {}) {}",
+                r.fault,
+                r.reaction,
+                r.expect,
+                if r.pass { "PASS" } else { "FAIL" }
+            );
+        }
+    }
+    Ok(rows)
+}
+
+fn opt(v: Option<f64>, scale: f64, digits: usize) -> String {
+    v.map_or("-".into(), |x| format!("{:.*}", digits, x * scale))
+}
+
+/// The table in Markdown.
+pub fn markdown(rows: &[Row]) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "| fault | kind | detected after [ms] | detected by | reaction | expected | peak load excursion [mm] | peak force [N] | verdict | note |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+    for r in rows {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            r.fault,
+            r.kind,
+            opt(r.detected_after_ms, 1.0, 1),
+            r.detected_by,
+            r.reaction,
+            r.expect,
+            opt(r.peak_excursion_m, 1e3, 3),
+            opt(r.peak_force_n, 1.0, 0),
+            if r.pass { "PASS" } else { "**FAIL**" },
+            r.note.replace('|', "/")
+        );
+    }
+    s
+}
+
+/// Writes `faults.md` and `faults.json` in `out`.
+pub fn write(out: &Path, rows: &[Row]) -> anyhow::Result<()> {
+    let passed = rows.iter().filter(|r| r.pass).count();
+    let text = format!(
+        "# Fault campaign\n\n{passed} of {} faults reacted as expected.\n\n{}",
+        rows.len(),
+        markdown(rows)
+    );
+    std::fs::write(out.join("faults.md"), text)?;
+    std::fs::write(
+        out.join("faults.json"),
+        serde_json::to_string_pretty(rows)? + "\n",
+    )?;
+    Ok(())
+}
+
+/// `flexaxis faults`: exit 0 when every verdict passes, 1 otherwise.
+pub fn command(args: crate::cli::FaultsArgs) -> anyhow::Result<std::process::ExitCode> {
+    use super::catalogue;
+    if args.list {
+        for e in catalogue::all() {
+            let f = e.fault();
+            println!(
+                "{:<22} {:<22} expect {:<16} {}",
+                e.name(),
+                f.kind.name(),
+                f.expect.name(),
+                e.detected_by
+            );
+        }
+        return Ok(std::process::ExitCode::SUCCESS);
+    }
+    let cfg = run::load_launch(args.launch.as_deref())?;
+    let mut entries: Vec<Entry> = Vec::new();
+    if args.all {
+        entries = catalogue::all();
+    }
+    for name in &args.scenario {
+        entries.push(catalogue::find(name).ok_or_else(|| {
+            anyhow::anyhow!("unknown scenario `{name}` (see `flexaxis faults --list`)")
+        })?);
+    }
+    let file = match &args.file {
+        Some(p) => {
+            Some(Scenario::load(p).with_context(|| format!("fault scenario {}", p.display()))?)
+        }
+        None => None,
+    };
+    if entries.is_empty() && file.is_none() {
+        anyhow::bail!("give --scenario NAME, --all or --file FILE (or --list)");
+    }
+    let out = args.out.clone().unwrap_or_else(|| {
+        let d = run::default_out_dir();
+        d.with_file_name(
+            d.file_name()
+                .map(|n| n.to_string_lossy().replace("run-", "faults-"))
+                .unwrap_or_else(|| "faults".into()),
+        )
+    });
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let out = out.canonicalize()?;
+    let exe = std::env::current_exe().context("locating the flexaxis executable")?;
+    let started = Instant::now();
+    let mut rows = run_entries(&entries, &cfg, &out, &exe)?;
+    if let Some(s) = &file {
+        rows.extend(run_scenario("file", s, &cfg, &out, &exe)?);
+    }
+    write(&out, &rows)?;
+    let passed = rows.iter().filter(|r| r.pass).count();
+    println!("{}", markdown(&rows));
+    println!(
+        "{passed} of {} faults reacted as expected ({:.0} s); wrote {}/faults.md and faults.json",
+        rows.len(),
+        started.elapsed().as_secs_f64(),
+        out.display()
+    );
+    Ok(if passed == rows.len() {
+        std::process::ExitCode::SUCCESS
+    } else {
+        std::process::ExitCode::from(1)
+    })
+}

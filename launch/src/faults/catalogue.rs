@@ -1,0 +1,179 @@
+//! The built-in fault catalogue: one scenario per fault kind, timed inside the first move
+//! (the paper's 0 -> 0.9 m move lasts about 0.95 s: accelerating until ~0.47 s), with the
+//! documented expected reaction. `flexaxis faults --scenario NAME` runs one, `--all` all.
+
+use ipc_types::faults::{Fault, FaultKind, Reaction, Scenario};
+
+/// One catalogue entry: its name (the fault's name) and the reason for its expectation.
+#[derive(Debug, Clone)]
+pub struct Entry {
+    pub scenario: Scenario,
+    /// What detects it and why the reaction is the right one (README table).
+    pub detected_by: &'static str,
+    /// Detection time bound the design promises, as text.
+    pub within: &'static str,
+}
+
+impl Entry {
+    pub fn fault(&self) -> &Fault {
+        &self.scenario.faults[0]
+    }
+
+    pub fn name(&self) -> &str {
+        &self.fault().name
+    }
+}
+
+// One row of the catalogue table: the arguments are its columns.
+#[allow(clippy::too_many_arguments)]
+fn entry(
+    name: &str,
+    kind: FaultKind,
+    at_s: f64,
+    duration_s: f64,
+    magnitude: f64,
+    expect: Reaction,
+    detected_by: &'static str,
+    within: &'static str,
+) -> Entry {
+    Entry {
+        scenario: Scenario {
+            faults: vec![Fault {
+                name: name.to_string(),
+                kind,
+                at_s,
+                duration_s,
+                magnitude,
+                expect,
+            }],
+        },
+        detected_by,
+        within,
+    }
+}
+
+/// Every built-in scenario, one per [`FaultKind`] (plus short/long variants where the reaction
+/// depends on the length).
+pub fn all() -> Vec<Entry> {
+    use FaultKind::*;
+    use Reaction::*;
+    vec![
+        entry("accel_stuck", AccelStuck, 0.1, 0.0, 0.0, Degrade,
+            "controller plausibility: a2 bit-identical for 20 cycles while the applied force changes",
+            "20 ms"),
+        entry("accel_dropout", AccelDropout, 0.1, 0.0, 0.0, Degrade,
+            "controller plausibility (a silent accelerometer reads a constant 0)", "20 ms"),
+        entry("accel_saturated", AccelSaturated, 0.1, 0.0, 490.0, Degrade,
+            "drive sensor check: reading at the +-50 g rail -> ACCELEROMETER flag, a2 = 0", "1 sample"),
+        entry("accel_bias", AccelBias, 0.1, 0.0, 2.0, Continue,
+            "not detectable (a plausible reading); tolerated: static force error m2 b = 92 N",
+            "-"),
+        entry("accel_noise", AccelNoise, 0.1, 0.3, 5.0, Continue,
+            "not detectable (plausible); tolerated: m2 x 5 m/s^2 = 230 N rms of force noise", "-"),
+        entry("accel_nan", AccelNan, 0.1, 0.0, 0.0, Degrade,
+            "drive sensor check: NaN -> ACCELEROMETER flag, a2 = 0", "1 sample"),
+        entry("encoder_jump", EncoderJump, 0.1, 0.0, 0.02, Fault,
+            "drive sensor check: step beyond 10 m/s x Ts -> ENCODER flag (latched) -> controller Fault",
+            "1 sample"),
+        entry("encoder_frozen", EncoderFrozen, 0.1, 0.0, 0.0, Fault,
+            "controller plausibility: count bit-identical for 10 cycles while |v_ref| > 0.01 m/s",
+            "10 ms"),
+        entry("laser_out_of_range", LaserOutOfRange, 0.1, 0.0, 0.0, Continue,
+            "not needed: the laser only verifies (laser_valid = 0, moves.json has no laser metrics)",
+            "-"),
+        entry("frames_dropped_short", FramesDropped, 0.1, 0.002, 0.0, Continue,
+            "controller: sensor_stale (no fresh frame), no command for 2 cycles < watchdog", "1 cycle"),
+        entry("frames_dropped_long", FramesDropped, 0.1, 0.1, 0.0, DriveQuickStop,
+            "drive watchdog: no command for 5 ms (the controller does not act on stale frames)",
+            "5 ms"),
+        entry("frames_delayed", FramesDelayed, 0.1, 0.3, 0.0008, Degrade,
+            "controller jitter budget: used 1.3 ms old (< stale 2 ms), end-to-end ~1.5 ms > accfb maximum 1.35 ms",
+            "1 cycle"),
+        entry("frames_repeated", FramesRepeated, 0.1, 0.3, 0.0, Continue,
+            "controller sequence gate: the copy is rejected (repeated_sequence), counted", "1 cycle"),
+        entry("io_latency", IoLatency, 0.1, 0.3, 0.0008, Degrade,
+            "controller jitter budget (frame age / end-to-end latency over the accfb maximum)",
+            "1 cycle"),
+        entry("io_jitter", IoJitter, 0.1, 0.3, 0.0009, Degrade,
+            "controller jitter budget (a sample over the accfb maximum)", "1 window"),
+        entry("controller_latency", ControllerLatency, 0.1, 0.3, 0.0012, Degrade,
+            "controller jitter budget: frame age at use 1.5 ms > accfb maximum", "1 cycle"),
+        entry("controller_jitter", ControllerJitter, 0.1, 0.3, 0.0015, Degrade,
+            "controller jitter budget (a sample over the accfb maximum)", "1 window"),
+        entry("cpu_hog", CpuHog, 0.1, 0.5, 0.0, Continue,
+            "none needed: SCHED_FIFO 90 is not preempted by a normal-priority hog (degrades when FIFO is refused)",
+            "-"),
+        entry("kill_io", KillIo, 0.1, 0.0, 0.0, Fault,
+            "controller: no fresh frame for watchdog_ms -> Fault (the drive dies with its process)",
+            "5 ms"),
+        entry("kill_controller", KillController, 0.1, 0.0, 0.0, DriveQuickStop,
+            "drive watchdog: no command for 5 ms -> quick stop, torque off, latched", "5 ms"),
+        entry("kill_trajectory", KillTrajectory, 0.1, 0.0, 0.0, Continue,
+            "none needed: the controller plays the plan it holds to its end, then holds", "-"),
+        entry("freeze_io", FreezeIo, 0.1, 0.05, 0.0, Fault,
+            "controller: no fresh frame for watchdog_ms -> Fault; the drive then sees enable = 0",
+            "5 ms"),
+        entry("freeze_controller", FreezeController, 0.1, 0.05, 0.0, DriveQuickStop,
+            "drive watchdog (5 ms); on waking the controller sees WATCHDOG_TRIPPED, faults and sends enable = 0: it never resumes",
+            "5 ms"),
+        entry("freeze_trajectory", FreezeTrajectory, 0.1, 0.2, 0.0, Continue,
+            "none needed: the controller never waits on the trajectory process", "-"),
+        entry("restart_io", RestartIo, 0.1, 0.0, 0.0, Fault,
+            "controller: stale frames, then the new drive's frames restart at seq 1 (rejected as stale sequence)",
+            "5 ms"),
+        entry("restart_controller", RestartController, 0.1, 0.0, 0.0, DriveQuickStop,
+            "drive watchdog during the gap; the new controller starts Idle (enable = 0) and never resumes the move",
+            "5 ms"),
+        entry("restart_trajectory", RestartTrajectory, 0.1, 0.0, 0.0, Continue,
+            "none needed: the controller finishes the plan it holds", "-"),
+        entry("kill_launcher", KillLauncher, 0.1, 0.0, 0.0, Shutdown,
+            "children: PR_SET_PDEATHSIG (SIGTERM); shared memory: removed by the next launcher's stale-namespace clean-up",
+            "1 s"),
+        entry("move_outside_stroke", MoveOutsideStroke, 0.0, 0.0, 0.3, Refuse,
+            "launcher configuration check (and the planner's validate_move)", "before start"),
+        entry("limit_non_positive", LimitNonPositive, 0.0, 0.0, 0.0, Refuse,
+            "launcher configuration check (and the planner's validate_move)", "before start"),
+        entry("limit_nan", LimitNan, 0.0, 0.0, 0.0, Refuse,
+            "launcher configuration check (and the planner's validate_move)", "before start"),
+        entry("infeasible_plan", InfeasiblePlan, 0.0, 0.0, 500.0, Refuse,
+            "trajectory drive-limit check: StartCycles refused with the planner's reason", "before motion"),
+        entry("second_publisher", SecondPublisher, 0.1, 0.0, 5000.0, Refuse,
+            "iceoryx2: the drive-command service admits one publisher", "at once"),
+        entry("malformed_request", MalformedRequest, 0.1, 0.0, 0.0, Refuse,
+            "trajectory: SupervisorCommand validation (bad kind code, reserved bytes) -> BadRequest",
+            "at once"),
+        entry("out_of_order_request", OutOfOrderRequest, 0.1, 0.0, 0.0, Refuse,
+            "trajectory: sequence gate (stale seq) -> ignored, counted", "at once"),
+    ]
+}
+
+/// The entry named `name`.
+pub fn find(name: &str) -> Option<Entry> {
+    all().into_iter().find(|e| e.name() == name)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_kind_is_covered_and_every_entry_validates() {
+        let all = all();
+        for k in FaultKind::ALL {
+            assert!(
+                all.iter().any(|e| e.fault().kind == k),
+                "no catalogue entry for {}",
+                k.name()
+            );
+        }
+        for e in &all {
+            e.scenario
+                .validate()
+                .unwrap_or_else(|err| panic!("{}: {err}", e.name()));
+        }
+        let mut names: Vec<_> = all.iter().map(|e| e.name().to_string()).collect();
+        names.sort();
+        names.dedup();
+        assert_eq!(names.len(), all.len(), "names are unique");
+    }
+}

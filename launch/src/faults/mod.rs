@@ -1,0 +1,12 @@
+//! Fault injection: `flexaxis run --faults FILE` and the `flexaxis faults` campaign.
+//!
+//! [`catalogue`] holds one built-in scenario per fault kind with its expected reaction,
+//! [`inject`] the launcher's injector (configuration and process-level faults; the sensor,
+//! frame and timing faults are injected inside the I/O and controller processes from
+//! `RUN_DIR/faults.toml`), [`verdict`] judges a run folder, [`campaign`] runs scenarios one
+//! run each and writes the table. The scenario format is `ipc_types::faults`.
+
+pub mod campaign;
+pub mod catalogue;
+pub mod inject;
+pub mod verdict;

@@ -1,0 +1,161 @@
+//! `flexaxis soak` end to end through the binary: two runtime turns alternating with two
+//! cyclictest turns (when cyclictest is installed). The machine is shared and not real-time,
+//! so the verdict may go either way; what is checked is that the report says what happened and
+//! that the exit code agrees with it.
+
+use serde_json::Value;
+use std::path::Path;
+use std::process::Command;
+
+fn on_path(program: &str) -> bool {
+    std::env::var_os("PATH")
+        .is_some_and(|p| std::env::split_paths(&p).any(|d| d.join(program).is_file()))
+}
+
+#[test]
+fn soak_of_two_turns_writes_a_report_that_matches_its_exit_code() {
+    let out = std::env::temp_dir().join(format!("flexaxis-soak-test-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let result = Command::new(env!("CARGO_BIN_EXE_flexaxis"))
+        .args([
+            "soak",
+            "--duration",
+            "12s",
+            "--turns",
+            "2",
+            "--quiet",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .expect("running flexaxis soak");
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    let code = result.status.code().expect("exited, not killed");
+    assert!(
+        code == 0 || code == 3,
+        "exit code {code}; stderr:\n{stderr}"
+    );
+
+    for f in [
+        "soak.md",
+        "soak.json",
+        "latency_over_time.png",
+        "wake_distributions.png",
+        "runtime-turn-1/report.md",
+        "runtime-turn-2/report.md",
+        "runtime-turn-2/controller_wake.hlog",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing; stderr:\n{stderr}");
+    }
+    let doc: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("soak.json")).unwrap()).unwrap();
+    let md = std::fs::read_to_string(out.join("soak.md")).unwrap();
+
+    // Exit code, verdict and reasons agree.
+    assert_eq!(doc["exit_code"].as_i64(), Some(code as i64));
+    let reasons = doc["reasons"].as_array().unwrap();
+    match doc["verdict"].as_str().unwrap() {
+        "pass" => {
+            assert_eq!(code, 0);
+            assert!(reasons.is_empty());
+            assert!(md.contains("**PASS"));
+        }
+        "violation" => {
+            assert_eq!(code, 3);
+            assert!(!reasons.is_empty());
+            assert!(md.contains("**VIOLATION**"));
+            for r in reasons {
+                assert!(
+                    md.contains(r.as_str().unwrap()),
+                    "reason {r} not in soak.md"
+                );
+            }
+        }
+        v => panic!("unexpected verdict {v}"),
+    }
+
+    // Both runtime turns, 6 s each, with controller samples of each.
+    let turns = doc["runtime_turns"].as_array().unwrap();
+    assert_eq!(turns.len(), 2);
+    assert_eq!(doc["turn_s"].as_f64(), Some(6.0));
+    for (k, t) in turns.iter().enumerate() {
+        assert_eq!(t["index"].as_u64(), Some(k as u64));
+        assert_eq!(
+            t["dir"].as_str(),
+            Some(format!("runtime-turn-{}", k + 1).as_str())
+        );
+        // Only an early end may leave a turn without samples, and that is a stated reason.
+        if t["completed"] == Value::Bool(true) {
+            assert!(t["wake"]["count"].as_u64().unwrap() > 1000, "{t}");
+        }
+        let w = &t["wake"];
+        if w["count"].as_u64().unwrap() > 0 {
+            assert!(w["p50"].as_u64() <= w["p99"].as_u64());
+            assert!(w["p99"].as_u64() <= w["max"].as_u64());
+        }
+    }
+
+    let ct = &doc["cyclictest"];
+    if on_path("cyclictest") && ct["ran"] == Value::Bool(true) {
+        let ct_turns = ct["turns"].as_array().unwrap();
+        assert_eq!(ct_turns.len(), 2, "{ct}");
+        // Order flipped every round: runtime, cyclictest | cyclictest, runtime.
+        let start = |v: &Value| v["started_s"].as_f64().unwrap();
+        assert!(start(&turns[0]) < start(&ct_turns[0]));
+        assert!(start(&ct_turns[0]) < start(&ct_turns[1]));
+        assert!(start(&ct_turns[1]) < start(&turns[1]));
+        for t in ct_turns {
+            // 6 s at 1 ms: about 6000 wake-ups, fewer when the host stalls.
+            let n = t["wake"]["count"].as_u64().unwrap();
+            assert!(n > 1000 && n <= 6001, "{t}");
+            assert!(out.join(t["histfile"].as_str().unwrap()).is_file());
+        }
+        let cmp = &doc["comparison"];
+        for k in ["p50", "p99", "p999", "max"] {
+            let r = &cmp[k];
+            let (rt, c) = (
+                r["runtime_ns"].as_f64().unwrap(),
+                r["cyclictest_ns"].as_f64().unwrap(),
+            );
+            assert!(c > 0.0, "{k}: {r}");
+            let ratio = r["ratio"].as_f64().unwrap();
+            assert!(
+                (ratio - rt / c).abs() <= 1e-9 * ratio.abs().max(1.0),
+                "{k}: {r}"
+            );
+        }
+        assert!(md.contains("| p99.9 |") && md.contains("cyclictest [us]"));
+        assert!(ct["command"].as_str().unwrap().contains("--histfile="));
+    } else {
+        // Not installed, or it could not run here: the report says why.
+        let why = ct["reason"]
+            .as_str()
+            .expect("a reason when cyclictest did not run");
+        assert!(!why.is_empty());
+        assert!(
+            md.contains("cyclictest could not run") || md.contains(why),
+            "{md}"
+        );
+    }
+    assert_eq!(
+        doc["runtime"]["e2e_max_ns"].as_u64(),
+        turns
+            .iter()
+            .map(|t| t["e2e"]["max"].as_u64().unwrap())
+            .max()
+    );
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
+fn help_lists_the_soak_options() {
+    let out = Command::new(env!("CARGO_BIN_EXE_flexaxis"))
+        .args(["soak", "--help"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    for opt in ["--duration", "--load", "--turns", "--out", "--cyclictest"] {
+        assert!(text.contains(opt), "{opt} missing from:\n{text}");
+    }
+    assert!(Path::new(env!("CARGO_BIN_EXE_flexaxis")).is_file());
+}
