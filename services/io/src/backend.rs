@@ -41,6 +41,11 @@ pub trait DriveBackend {
         self.advance_to(t);
         self.truth().map(|s| s.v1)
     }
+
+    /// Engages (true) or releases the motor's holding brake from now on. A drive engages it
+    /// whenever it removes torque, so a stopped axis stays where it stopped. Real hardware
+    /// drives its brake output here; the default does nothing.
+    fn set_holding_brake(&mut self, _engaged: bool) {}
 }
 
 /// The simulated plant, drive and sensors behind the [`DriveBackend`] interface.
@@ -106,6 +111,14 @@ impl DriveBackend for SimulatedBackend {
 
     fn truth(&self) -> Option<PlantState> {
         Some(self.plant.state())
+    }
+
+    fn set_holding_brake(&mut self, engaged: bool) {
+        self.plant.set_brake(if engaged {
+            crate::plant::HOLDING_BRAKE
+        } else {
+            0.0
+        });
     }
 
     fn advance_to(&mut self, t: f64) {

@@ -9,6 +9,11 @@ use ipc_types::PlantParams;
 /// Largest RK4 sub-step, s: 20 sub-steps per 1 ms sample period (NOTES.md, "plant integration").
 pub const MAX_SUBSTEP: f64 = 50e-6;
 
+/// Viscous friction of the motor's engaged holding brake, N s/m: it stops the motor side within
+/// m1 / c = 7 ms and then holds it (the plant has no friction of its own, so without a brake an
+/// axis left without torque coasts at its centre-of-mass speed forever).
+pub const HOLDING_BRAKE: f64 = 5e4;
+
 /// State of the plant, SI: positions in m, velocities in m/s.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct PlantState {
@@ -40,6 +45,8 @@ impl PlantState {
 pub struct Plant {
     params: PlantParams,
     state: PlantState,
+    /// Holding-brake friction on the motor, N s/m (0: released).
+    brake: f64,
 }
 
 impl Plant {
@@ -47,6 +54,7 @@ impl Plant {
         Self {
             params,
             state: initial,
+            brake: 0.0,
         }
     }
 
@@ -69,6 +77,11 @@ impl Plant {
 
     pub fn state(&self) -> PlantState {
         self.state
+    }
+
+    /// Sets the holding-brake friction on the motor, N s/m (0 releases it).
+    pub fn set_brake(&mut self, c: f64) {
+        self.brake = c.max(0.0);
     }
 
     pub fn set_state(&mut self, s: PlantState) {
@@ -112,7 +125,8 @@ impl Plant {
         }
         let steps = steps.max(1);
         let h = dt / steps as f64;
-        let k = Coefficients::of(&self.params);
+        let mut k = Coefficients::of(&self.params);
+        k.brake = self.brake;
         for _ in 0..steps {
             self.state = rk4_step(&k, &self.state, u, h);
         }
@@ -145,6 +159,7 @@ struct Coefficients {
     c: f64,
     inv_m1: f64,
     inv_m2: f64,
+    brake: f64,
 }
 
 impl Coefficients {
@@ -155,6 +170,7 @@ impl Coefficients {
             c: p.c,
             inv_m1: 1.0 / p.m1,
             inv_m2: 1.0 / p.m2,
+            brake: 0.0,
         }
     }
 }
@@ -162,7 +178,7 @@ impl Coefficients {
 #[inline]
 fn derivative(p: &Coefficients, s: &PlantState, u: f64) -> PlantState {
     let f = (p.k0 + p.dk_dx2 * s.x2) * (s.x1 - s.x2) + p.c * (s.v1 - s.v2);
-    let (a1, a2) = ((u - f) * p.inv_m1, f * p.inv_m2);
+    let (a1, a2) = ((u - f - p.brake * s.v1) * p.inv_m1, f * p.inv_m2);
     PlantState {
         x1: s.v1,
         v1: a1,

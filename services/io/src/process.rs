@@ -26,7 +26,7 @@
 //! to the [`LatencyRecorder`], [`IoEvent`]s to a logger thread). No lock, no formatting.
 
 use crate::backend::{DriveBackend, SimulatedBackend};
-use crate::drive_logic::{CommandOutcome, DriveLogic, DriveLogicParams, Transition};
+use crate::drive_logic::{CommandOutcome, DriveLogic, DriveLogicParams, DriveState, Transition};
 use crate::faults::{FrameAction, IoFaults};
 use crate::plant::{Drive, Plant};
 use crate::sensors::Sensors;
@@ -351,6 +351,10 @@ impl<B: DriveBackend> IoLoop<B> {
             self.event(now, IoEventKind::Drive(tr), 0);
         }
         self.backend.apply_force_at(now_s, force);
+        self.backend.set_holding_brake(matches!(
+            self.drive.state(),
+            DriveState::TorqueOff | DriveState::Disabled
+        ));
         self.applied_force = force;
 
         if let Some(q) = &self.latency {

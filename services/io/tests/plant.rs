@@ -324,3 +324,33 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn an_engaged_holding_brake_brings_both_masses_to_rest() {
+    // Torque off with the load still swinging: without a brake the pair coasts at its
+    // centre-of-mass speed (no friction in the model); the brake dissipates it.
+    let p = PlantParams::default();
+    let swinging = PlantState {
+        x1: 0.5,
+        v1: 0.0,
+        x2: 0.505,
+        v2: 0.3,
+    };
+    let mut free = Plant::new(p, swinging);
+    free.advance(0.0, 2.0);
+    let coast = free.momentum() / (p.m1 + p.m2);
+    assert!(
+        coast.abs() > 0.03,
+        "without a brake it coasts at {coast} m/s"
+    );
+    let mut braked = Plant::new(p, swinging);
+    braked.set_brake(flexaxis_io::plant::HOLDING_BRAKE);
+    braked.advance(0.0, 3.0);
+    let s = braked.state();
+    // The motor is held; the load rings down against it with its own damping only.
+    assert!(s.v1.abs() < 1e-4 && s.v2.abs() < 5e-3, "{s:?}");
+    assert!(
+        (s.x1 - 0.5).abs() < 0.01,
+        "held near where it stopped: {s:?}"
+    );
+}
