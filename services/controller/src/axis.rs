@@ -490,6 +490,15 @@ impl AxisController {
         }
         self.state = AxisState::Fault;
         self.enabled = false;
+        // Nothing is tracked any more: the reference shows where the axis was when it faulted.
+        let x = self.frame.x1;
+        self.hold = RefPoint {
+            x1: x,
+            v1: 0.0,
+            a1: 0.0,
+            x2: x,
+        };
+        self.reference = self.hold;
     }
 
     fn breach_event(b: BudgetBreach) -> (EventKind, f64, f64) {
