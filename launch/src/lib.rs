@@ -7,6 +7,7 @@
 
 pub mod cli;
 pub mod faults;
+pub mod interrupt;
 pub mod plots;
 pub mod run;
 pub mod sim;

@@ -23,7 +23,6 @@ use ipc_types::services::{self, Pub, Sub};
 use ipc_types::Config;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// The launch file used when none is given: NOTES.md's defaults, realistic sensors.
@@ -75,33 +74,9 @@ pub struct RunRequest {
     pub exe: PathBuf,
 }
 
-static INTERRUPTED: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_interrupt(_: libc::c_int) {
-    INTERRUPTED.store(true, Ordering::SeqCst);
-}
-
-fn install_interrupt_handler() {
-    // SAFETY: the handler only stores to an atomic.
-    unsafe {
-        let h = on_interrupt as extern "C" fn(libc::c_int) as libc::sighandler_t;
-        libc::signal(libc::SIGINT, h);
-        libc::signal(libc::SIGTERM, h);
-    }
-}
-
-/// A new folder under `runs/` named by the local time.
+/// A new folder under `runs/` named by the time.
 pub fn default_out_dir() -> PathBuf {
-    let secs = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
-    let mut dir = PathBuf::from(format!("runs/run-{secs}"));
-    let mut n = 1;
-    while dir.exists() {
-        dir = PathBuf::from(format!("runs/run-{secs}-{n}"));
-        n += 1;
-    }
-    dir
+    crate::interrupt::new_run_dir("run")
 }
 
 struct Supervisor {
@@ -160,7 +135,7 @@ pub fn run_with_faults(
     let out = req.out.clone();
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let out = out.canonicalize()?;
-    install_interrupt_handler();
+    crate::interrupt::install();
 
     eprintln!("flexaxis run: deriving the jitter budget from the stability margin ...");
     let budget = flexaxis_controller::budget::resolve(&cfg, 10);
@@ -315,7 +290,7 @@ fn supervise(
     let mut cycles_done = 0u32;
     let expected_s = cycles as f64 * cfg.runtime.cycle_period_s;
     loop {
-        if INTERRUPTED.load(Ordering::SeqCst) {
+        if crate::interrupt::requested() {
             return Ok(Outcome::Interrupted);
         }
         // Fault injection: fire what is due; a death it caused is observed until it is done.

@@ -25,7 +25,6 @@ use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// Shortest turn: the runtime needs about a second to start and a work cycle to mean anything.
@@ -307,35 +306,9 @@ pub struct SoakOutcome {
     pub dir: PathBuf,
 }
 
-static INTERRUPTED: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_interrupt(_: libc::c_int) {
-    INTERRUPTED.store(true, Ordering::SeqCst);
-}
-
-/// `crate::run::run` installs its own handler for each runtime turn; this one is put back
-/// after every turn so Ctrl-C during a cyclictest turn is seen too.
-fn install_interrupt_handler() {
-    // SAFETY: the handler only stores to an atomic.
-    unsafe {
-        let h = on_interrupt as extern "C" fn(libc::c_int) as libc::sighandler_t;
-        libc::signal(libc::SIGINT, h);
-        libc::signal(libc::SIGTERM, h);
-    }
-}
-
 /// A new folder under `runs/` named by the time.
 pub fn default_out_dir() -> PathBuf {
-    let secs = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
-    let mut dir = PathBuf::from(format!("runs/soak-{secs}"));
-    let mut n = 1;
-    while dir.exists() {
-        dir = PathBuf::from(format!("runs/soak-{secs}-{n}"));
-        n += 1;
-    }
-    dir
+    crate::interrupt::new_run_dir("soak")
 }
 
 /// The `flexaxis soak` command.
@@ -394,8 +367,8 @@ pub fn run(req: SoakRequest) -> anyhow::Result<SoakOutcome> {
         duration: turn,
     };
 
-    INTERRUPTED.store(false, Ordering::SeqCst);
-    install_interrupt_handler();
+    crate::interrupt::clear();
+    crate::interrupt::install();
     let mut background = match req.load {
         Some(kind) => {
             let b = BackgroundLoad::start(kind, &dir.join("stress-ng.log"), &std::env::temp_dir())?;
@@ -412,7 +385,7 @@ pub fn run(req: SoakRequest) -> anyhow::Result<SoakOutcome> {
     let mut interrupted = false;
     let mut load_problem = None;
     for (n, slot) in slots.iter().enumerate() {
-        if INTERRUPTED.load(Ordering::SeqCst) {
+        if crate::interrupt::requested() {
             interrupted = true;
             break;
         }
@@ -449,7 +422,7 @@ pub fn run(req: SoakRequest) -> anyhow::Result<SoakOutcome> {
                     status_line: req.status_line,
                     exe: req.exe.clone(),
                 });
-                install_interrupt_handler();
+                crate::interrupt::install();
                 // A first turn that cannot start is a set-up problem: stop there. A later one
                 // (a process not ready in time on a loaded host) is a failed turn of the soak,
                 // which goes on, so a long soak keeps what it measured.
@@ -463,7 +436,7 @@ pub fn run(req: SoakRequest) -> anyhow::Result<SoakOutcome> {
                     }
                 };
                 if outcome == crate::run::Outcome::Interrupted {
-                    INTERRUPTED.store(true, Ordering::SeqCst);
+                    crate::interrupt::set();
                 }
                 let data = read_runtime_turn(
                     slot,
@@ -512,7 +485,7 @@ pub fn run(req: SoakRequest) -> anyhow::Result<SoakOutcome> {
                         );
                         cyclic.push((t, hdr));
                     }
-                    Err(why) if INTERRUPTED.load(Ordering::SeqCst) => {
+                    Err(why) if crate::interrupt::requested() => {
                         eprintln!("flexaxis soak: cyclictest turn interrupted: {why}");
                     }
                     Err(why) => {
@@ -527,7 +500,7 @@ pub fn run(req: SoakRequest) -> anyhow::Result<SoakOutcome> {
             }
         }
     }
-    interrupted |= INTERRUPTED.load(Ordering::SeqCst);
+    interrupted |= crate::interrupt::requested();
     let load_command = background.as_ref().map(|b| b.command.clone());
     if let Some(mut b) = background.take() {
         if let Some(status) = b.poll() {
@@ -705,7 +678,7 @@ fn run_cyclictest(
             Ok(None) => {}
             Err(e) => return Err(format!("waiting for cyclictest: {e}")),
         }
-        if INTERRUPTED.load(Ordering::SeqCst) && !signalled {
+        if crate::interrupt::requested() && !signalled {
             // SAFETY: our own child, not yet reaped.
             unsafe {
                 libc::kill(child.id() as libc::pid_t, libc::SIGINT);
