@@ -216,6 +216,7 @@ pub fn run_with_faults(
         &cfg,
         req.status_line,
         injector.as_mut(),
+        &icfg,
     )?;
     if let Some(i) = injector.as_mut() {
         i.close(&mut procs);
@@ -284,8 +285,10 @@ fn supervise(
     cfg: &Config,
     status_line: bool,
     mut injector: Option<&mut crate::faults::inject::Injector>,
+    icfg: &iceoryx2::config::Config,
 ) -> anyhow::Result<Outcome> {
     let started = Instant::now();
+    let mut last_liveness = Instant::now();
     let mut last_status = Instant::now() - Duration::from_secs(10);
     let mut cycles_done = 0u32;
     let expected_s = cycles as f64 * cfg.runtime.cycle_period_s;
@@ -312,6 +315,18 @@ fn supervise(
         }
         if injection_done {
             return Ok(Outcome::Completed);
+        }
+        // iceoryx2's own view: a node whose process is gone (an exit the children's status
+        // has not shown, or a process that is not our child) is a dead peer.
+        if injector.is_none() && last_liveness.elapsed() >= Duration::from_secs(1) {
+            last_liveness = Instant::now();
+            if let Ok(dead) = services::cleanup_dead_nodes(icfg) {
+                if dead > 0 {
+                    return Ok(Outcome::ProcessDied(format!(
+                        "iceoryx2 reports {dead} dead node(s) in the run's namespace"
+                    )));
+                }
+            }
         }
         for r in supervisor.replies()? {
             if r.request_id == start_id {
