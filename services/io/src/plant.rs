@@ -6,8 +6,10 @@
 
 use ipc_types::PlantParams;
 
-/// Largest RK4 sub-step, s: 20 sub-steps per 1 ms sample period (NOTES.md, "plant integration").
-pub const MAX_SUBSTEP: f64 = 50e-6;
+/// Largest RK4 sub-step, s: 10 sub-steps per 1 ms sample period. NOTES.md asks for an error well
+/// below 1e-9 m over a move (its example: 20 sub-steps); 10 give 6e-16 m per period against a
+/// 2000-step reference, a few ulp, so under 1e-11 m over a 4.5 s record, at half the cost.
+pub const MAX_SUBSTEP: f64 = 100e-6;
 
 /// Viscous friction of the motor's engaged holding brake, N s/m: it stops the motor side within
 /// m1 / c = 7 ms and then holds it (the plant has no friction of its own, so without a brake an
@@ -105,14 +107,14 @@ impl Plant {
     /// run backwards. Does not allocate.
     ///
     /// Measured error (`tests/plant.rs`, `one_period_error_against_fine_integration`): one 1 ms
-    /// step with 20 sub-steps differs from the same step with 2000 sub-steps by 1.7e-16 m
+    /// step with 10 sub-steps differs from the same step with 2000 sub-steps by 6.1e-16 m
     /// (x1 and x2; a 1 mm deflection moving at 0.1 m/s relative, x2 = 0.45 m, u = 1e4 N), a few
     /// ulp of the positions: the truncation error is below rounding.
     pub fn advance(&mut self, u: f64, dt: f64) {
         if dt.is_nan() || dt <= 0.0 {
             return;
         }
-        // The 1e-12 margin keeps dt = 1 ms at 20 sub-steps despite 1e-3 / 50e-6 rounding up.
+        // The 1e-12 margin keeps dt = 1 ms at 10 sub-steps despite 1e-3 / 100e-6 rounding up.
         let n = ((dt / MAX_SUBSTEP) * (1.0 - 1e-12)).ceil().max(1.0);
         self.advance_in_steps(u, dt, n as usize);
     }

@@ -222,15 +222,16 @@ fn one_period_error_against_fine_integration() {
     };
     let mut coarse = Plant::new(PlantParams::default(), start);
     let mut fine = coarse.clone();
-    coarse.advance_in_steps(1e4, 1e-3, 20);
+    coarse.advance(1e4, 1e-3);
     fine.advance_in_steps(1e4, 1e-3, 2000);
     let err = max_position_diff(&coarse.state(), &fine.state());
     eprintln!("1 ms step, 20 vs 2000 RK4 sub-steps: {err:.2e} m");
+    eprintln!("integration error of one period: {err:e} m");
     assert!(err < 1e-12, "integration error {err:e} m per period");
 }
 
 #[test]
-fn advance_splits_into_sub_steps_of_at_most_50_us() {
+fn advance_splits_into_sub_steps_of_at_most_100_us() {
     let start = PlantState {
         x1: 0.101,
         v1: 0.2,
@@ -238,11 +239,11 @@ fn advance_splits_into_sub_steps_of_at_most_50_us() {
         v2: 0.0,
     };
     for (dt, steps) in [
-        (1e-3, 20),
-        (1.23e-3, 25),
-        (0.3e-3, 6),
+        (1e-3, 10),
+        (1.23e-3, 13),
+        (0.3e-3, 3),
         (1e-6, 1),
-        (0.73e-3, 15),
+        (0.73e-3, 8),
     ] {
         let mut a = Plant::new(PlantParams::default(), start);
         let mut b = a.clone();

@@ -14,9 +14,9 @@ use crate::inversion::for_each_substep;
 
 /// Substep of the driven-load integration, s. Eq. 2 driven by the motor is an oscillator of at
 /// most 9 Hz with 2-3 % damping, not stiff (unlike the inversion ODE, time constant c/k): RK4 at
-/// 50 us has a local error of order (w h)^5 / 120 ~ 1e-14 relative, and the substeps are still
+/// 100 us has a local error of order (w h)^5 / 120 ~ 1e-13 relative, and the substeps are still
 /// split at every profile knot, where the force peaks.
-pub const LOAD_MAX_SUBSTEP: f64 = 50e-6;
+pub const LOAD_MAX_SUBSTEP: f64 = 100e-6;
 use crate::scurve::Kinematics;
 use crate::smooth::Profile;
 use ipc_types::PlantParams;
