@@ -249,6 +249,11 @@ pub fn run_with_faults(
     }
     drop(procs);
     let recorded = recorder.finish()?;
+    if let Outcome::AxisFault(reason) = &mut outcome {
+        if let Some(cause) = first_cause(&recorded.events) {
+            reason.push_str(&format!("; first cause: {cause}"));
+        }
+    }
     drop(supervisor);
     drop(node);
     let cleaned = services::cleanup_dead_nodes(&icfg).unwrap_or(0);
@@ -400,6 +405,30 @@ impl crate::faults::inject::RawSupervisor for Supervisor {
         self.command.loan_uninit()?.write_payload(*cmd).send()?;
         Ok(())
     }
+}
+
+/// What made the axis stop or fault first (or, without a stop, degrade): the first cause
+/// event recorded in the cycle of that reaction.
+fn first_cause(events: &[recorder::RecordedEvent]) -> Option<String> {
+    const REACTIONS: [&str; 5] = [
+        "law_changed",
+        "degraded",
+        "controlled_stop",
+        "fault",
+        "request_refused",
+    ];
+    let reaction = events
+        .iter()
+        .find(|e| e.kind == "controlled_stop" || e.kind == "fault")
+        .or_else(|| events.iter().find(|e| e.kind == "degraded"))?;
+    let cause = events
+        .iter()
+        .find(|c| c.cycle == reaction.cycle && !REACTIONS.contains(&c.kind.as_str()))
+        .unwrap_or(reaction);
+    Some(format!(
+        "{} then {} at t = {:.3} s (value {}, limit {})",
+        cause.kind, reaction.kind, cause.t_s, cause.value, cause.limit
+    ))
 }
 
 fn wait_for_standstill(recorder: &recorder::Recorder, timeout: Duration) {
