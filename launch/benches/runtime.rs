@@ -55,6 +55,40 @@ fn row(name: &str, h: &Histogram<u64>) -> String {
     )
 }
 
+/// The ping (sensor frames) and pong (drive commands) services: the project's own settings
+/// functions, or plain iceoryx2 builder calls with the same buffer settings.
+fn open_ping_pong(
+    node: &services::IpcNode,
+    project: bool,
+) -> (
+    services::Service<SensorFrame>,
+    services::Service<DriveCommand>,
+) {
+    if project {
+        return (
+            services::sensor_service(node).unwrap(),
+            services::drive_command_service(node).unwrap(),
+        );
+    }
+    let ping = node
+        .service_builder(&"bare/ping".try_into().unwrap())
+        .publish_subscribe::<SensorFrame>()
+        .history_size(0)
+        .subscriber_max_buffer_size(2)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .unwrap();
+    let pong = node
+        .service_builder(&"bare/pong".try_into().unwrap())
+        .publish_subscribe::<DriveCommand>()
+        .history_size(0)
+        .subscriber_max_buffer_size(2)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .unwrap();
+    (ping, pong)
+}
+
 /// Ping-pong over iceoryx2; `project` uses the project's service settings (sensor frames out,
 /// drive commands back, through `ipc_types::services` and the receiver's validation), otherwise
 /// plain iceoryx2 builder calls with the same buffer settings and no validation.
@@ -67,65 +101,17 @@ fn iceoryx2_one_way(project: bool) -> Histogram<u64> {
     .unwrap();
     let cfg = ns.config().clone();
     let node = services::create_node(&cfg, "tx").unwrap();
-    let (publ, sub) = if project {
-        (
-            services::publisher(&services::sensor_service(&node).unwrap()).unwrap(),
-            services::subscriber(&services::drive_command_service(&node).unwrap()).unwrap(),
-        )
-    } else {
-        let s = node
-            .service_builder(&"bare/ping".try_into().unwrap())
-            .publish_subscribe::<SensorFrame>()
-            .history_size(0)
-            .subscriber_max_buffer_size(2)
-            .enable_safe_overflow(true)
-            .open_or_create()
-            .unwrap();
-        let p = node
-            .service_builder(&"bare/pong".try_into().unwrap())
-            .publish_subscribe::<DriveCommand>()
-            .history_size(0)
-            .subscriber_max_buffer_size(2)
-            .enable_safe_overflow(true)
-            .open_or_create()
-            .unwrap();
-        (
-            s.publisher_builder().create().unwrap(),
-            p.subscriber_builder().create().unwrap(),
-        )
-    };
+    let (ping, pong) = open_ping_pong(&node, project);
+    let publ = services::publisher(&ping).unwrap();
+    let sub = pong.subscriber_builder().create().unwrap();
     let barrier = Arc::new(Barrier::new(2));
     let (cfg2, b2) = (cfg.clone(), barrier.clone());
     let receiver = std::thread::spawn(move || {
         pin(1);
         let node = services::create_node(&cfg2, "rx").unwrap();
-        let (sub, publ) = if project {
-            (
-                services::subscriber(&services::sensor_service(&node).unwrap()).unwrap(),
-                services::publisher(&services::drive_command_service(&node).unwrap()).unwrap(),
-            )
-        } else {
-            let s = node
-                .service_builder(&"bare/ping".try_into().unwrap())
-                .publish_subscribe::<SensorFrame>()
-                .history_size(0)
-                .subscriber_max_buffer_size(2)
-                .enable_safe_overflow(true)
-                .open_or_create()
-                .unwrap();
-            let p = node
-                .service_builder(&"bare/pong".try_into().unwrap())
-                .publish_subscribe::<DriveCommand>()
-                .history_size(0)
-                .subscriber_max_buffer_size(2)
-                .enable_safe_overflow(true)
-                .open_or_create()
-                .unwrap();
-            (
-                s.subscriber_builder().create().unwrap(),
-                p.publisher_builder().create().unwrap(),
-            )
-        };
+        let (ping, pong) = open_ping_pong(&node, project);
+        let sub = ping.subscriber_builder().create().unwrap();
+        let publ = pong.publisher_builder().create().unwrap();
         b2.wait();
         let mut h = new_histogram();
         let mut gate = ipc_types::messages::SeqGate::new();
