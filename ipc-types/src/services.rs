@@ -214,6 +214,11 @@ pub enum ServiceError {
     },
     #[error("cannot list the nodes: {source:?}")]
     List { source: NodeListFailure },
+    #[error("cannot create the run folder {path} (owner-only): {source}")]
+    RunFolder {
+        path: PathBuf,
+        source: std::io::Error,
+    },
 }
 
 /// The configuration of one run: iceoryx2 defaults (no config file is read) with every file
@@ -248,9 +253,17 @@ pub fn new_namespace(tag: &str) -> String {
     format!("fx_{tag}_{}_{}_{n}_", std::process::id(), monotonic_ns())
 }
 
-/// The run folder a namespace uses by default: `<temp dir>/flexaxis/<namespace>`.
+/// The folder of this user's run folders: `<temp dir>/flexaxis-<uid>` (one per user, since a
+/// run folder and its parents are created owner-only).
+pub fn runs_base() -> PathBuf {
+    // SAFETY: getuid has no preconditions and cannot fail.
+    let uid = unsafe { libc::getuid() };
+    std::env::temp_dir().join(format!("flexaxis-{uid}"))
+}
+
+/// The run folder a namespace uses by default: `<runs_base>/<namespace>`.
 pub fn default_run_root(namespace: &str) -> PathBuf {
-    std::env::temp_dir().join("flexaxis").join(namespace)
+    runs_base().join(namespace)
 }
 
 fn monotonic_ns() -> u64 {
@@ -270,7 +283,12 @@ pub fn create_node(cfg: &Config, name: &str) -> Result<IpcNode, ServiceError> {
     let node_name = NodeName::new(name).map_err(|_| ServiceError::InvalidName {
         name: name.to_string(),
     })?;
-    NodeBuilder::new()
+    let root = PathBuf::from(cfg.global.root_path().to_string());
+    make_private_dir(&root).map_err(|source| ServiceError::RunFolder {
+        path: root.clone(),
+        source,
+    })?;
+    let node = NodeBuilder::new()
         .config(cfg)
         .name(&node_name)
         .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -278,7 +296,65 @@ pub fn create_node(cfg: &Config, name: &str) -> Result<IpcNode, ServiceError> {
         .map_err(|source| ServiceError::Node {
             name: name.to_string(),
             source,
-        })
+        })?;
+    restrict_shared_memory(&cfg.global.prefix.to_string());
+    Ok(node)
+}
+
+/// Creates `dir` (and missing parents) readable by its owner only, and narrows it to `0700`
+/// if it exists: iceoryx2 keeps the run's node and service descriptions there.
+fn make_private_dir(dir: &Path) -> std::io::Result<()> {
+    use std::os::unix::fs::{DirBuilderExt, PermissionsExt};
+    std::fs::DirBuilder::new()
+        .recursive(true)
+        .mode(0o700)
+        .create(dir)?;
+    std::fs::set_permissions(dir, std::fs::Permissions::from_mode(0o700))
+}
+
+/// Takes group and other access off every shared-memory segment of the namespace `prefix`.
+/// iceoryx2 creates the data segments `0600` already, but its per-namespace node counter
+/// (`..global_mgmt`) `0666`, so that any user may start a node: a run admits its own user only.
+fn restrict_shared_memory(prefix: &str) {
+    use std::os::unix::fs::PermissionsExt;
+    let Ok(entries) = std::fs::read_dir(SHM_DIR) else {
+        return;
+    };
+    for e in entries.flatten() {
+        if !e.file_name().to_string_lossy().starts_with(prefix) {
+            continue;
+        }
+        if let Ok(meta) = e.metadata() {
+            let mode = meta.permissions().mode() & 0o777;
+            if mode & 0o077 != 0 {
+                // A segment of another user cannot be changed (and is not ours to change).
+                let _ = std::fs::set_permissions(
+                    e.path(),
+                    std::fs::Permissions::from_mode(mode & 0o700),
+                );
+            }
+        }
+    }
+}
+
+/// Files of the namespace that other users could open: a mode with group or other bits, or a
+/// run folder other users may enter. Empty for a run of this crate's [`create_node`].
+pub fn files_open_to_others(namespace: &str, root: &Path) -> Vec<(PathBuf, u32)> {
+    use std::os::unix::fs::PermissionsExt;
+    let mut open = Vec::new();
+    let mut check = |p: PathBuf| {
+        if let Ok(meta) = std::fs::metadata(&p) {
+            let mode = meta.permissions().mode() & 0o777;
+            if mode & 0o077 != 0 {
+                open.push((p, mode));
+            }
+        }
+    };
+    check(root.to_path_buf());
+    for f in leftover_files_in(namespace, root) {
+        check(f);
+    }
+    open
 }
 
 /// Opens (or creates) the service `spec` for payload `T` with exactly `spec`'s settings.

@@ -3,7 +3,7 @@
 //! A launcher killed with SIGKILL cannot clean up: its children stop (parent-death signal) and
 //! remove their own nodes, but the launcher's and recorder's nodes, the services they held and
 //! the namespace's management segment stay in `/dev/shm` and under
-//! `<temp dir>/flexaxis/<namespace>`. At start every launcher looks at those run folders and
+//! `<temp dir>/flexaxis-<uid>/<namespace>`. At start every launcher looks at those run folders and
 //! removes a namespace only when it is certainly dead: the launcher whose pid the namespace
 //! name carries (`fx_<tag>_<pid>_...`) is gone AND iceoryx2 lists no live node in it. It never
 //! touches a live instance, and never deletes shared-memory files by hand (iceoryx2's own
@@ -76,9 +76,9 @@ pub fn clean_if_dead(namespace: &str, root: &Path) -> Option<Vec<PathBuf>> {
     Some(services::remove_namespace(&cfg, namespace, root))
 }
 
-/// One pass over every run folder of this machine's temp dir.
+/// One pass over every run folder of this user ([`services::runs_base`]).
 pub fn remove_stale_namespaces() -> StaleCleanup {
-    let base = std::env::temp_dir().join("flexaxis");
+    let base = services::runs_base();
     let mut out = StaleCleanup::default();
     for (namespace, root) in candidates(&base) {
         match clean_if_dead(&namespace, &root) {

@@ -50,6 +50,25 @@ pub struct AxisConfig {
     pub plan_capacity: usize,
 }
 
+impl AxisConfig {
+    /// The controller's settings of a run: gains, sensors and stop from `cfg`, the stroke and
+    /// force limits of its plant, and `budget` (usually [`crate::budget::resolve`]). A Fault
+    /// follows `watchdog_ms` of stale frames (at least 2 cycles), as the drive's own watchdog.
+    pub fn from_config(cfg: &ipc_types::Config, budget: BudgetLimits) -> Self {
+        Self {
+            controller: cfg.controller.params(),
+            sensors: cfg.sensors.params(),
+            limits: Limits::from_plant(&cfg.plant.params()),
+            budget,
+            stop_decel: cfg.runtime.stop_decel,
+            sensor_stale_ns: (cfg.runtime.sensor_stale_us * 1e3) as u64,
+            max_stale_cycles: ((cfg.runtime.watchdog_ms * 1e-3 * cfg.controller.rate_hz) as u32)
+                .max(2),
+            plan_capacity: ipc_types::messages::PLAN_LEN_MAX as usize,
+        }
+    }
+}
+
 /// When this cycle ran.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct CycleTiming {
@@ -145,6 +164,8 @@ pub struct AxisController {
     state: AxisState,
     enabled: bool,
     degraded: bool,
+    /// The accelerometer's current fault episode has been reported.
+    accel_fault_reported: bool,
     loading: PlanBuffer,
     active: PlanBuffer,
     play_index: usize,
@@ -200,6 +221,7 @@ impl AxisController {
             state: AxisState::Idle,
             enabled: false,
             degraded: false,
+            accel_fault_reported: false,
             loading: PlanBuffer::new(capacity),
             active: PlanBuffer::new(capacity),
             play_index: 0,
@@ -604,8 +626,9 @@ impl AxisController {
     /// The sensor plausibility checks the drive cannot make (see [`Plausibility`]): a frozen
     /// encoder count while the reference moves is an encoder fault (Fault); an accelerometer
     /// stuck at one value while the force on the axis changes is an accelerometer fault (degrade,
-    /// never fed back). Runs on fresh frames only, after the reference of the cycle is known.
-    fn plausibility_checks(&mut self, r: &RefPoint) {
+    /// never fed back; returned as the cycles it has been stuck). Runs on fresh frames only,
+    /// after the reference of the cycle is known.
+    fn plausibility_checks(&mut self, r: &RefPoint) -> Option<u32> {
         let moving = self.enabled && matches!(self.state, AxisState::Moving | AxisState::Stopping);
         let (encoder, accel) = self.plausibility.check(
             self.frame.x1,
@@ -617,15 +640,20 @@ impl AxisController {
         if let Some(cycles) = encoder {
             self.fault(EventKind::EncoderFault, cycles as f64);
         }
-        if let Some(cycles) = accel {
-            if self.law.kind() == LawKind::Accfb {
-                self.degrade(
-                    EventKind::AccelFault,
-                    cycles as f64,
-                    ACCEL_STUCK_CYCLES as f64,
-                );
-            }
+        accel
+    }
+
+    /// An accelerometer judged faulty (by the drive's flag or by plausibility) is never fed
+    /// back: acceleration feedback hands over to the industrial loop. On the industrial loop
+    /// already (degraded earlier, or configured so) the fault is still reported, once per
+    /// episode, so that the run says the accelerometer failed.
+    fn accel_fault(&mut self, value: f64, limit: f64) {
+        if self.law.kind() == LawKind::Accfb {
+            self.degrade(EventKind::AccelFault, value, limit);
+        } else if !self.accel_fault_reported {
+            self.event(EventKind::AccelFault, value, limit);
         }
+        self.accel_fault_reported = true;
     }
 
     /// Runs the cycle on the inputs fed since [`AxisController::begin_cycle`].
@@ -701,10 +729,14 @@ impl AxisController {
             );
             self.last_v1 = v1;
             let r = self.next_reference();
-            self.plausibility_checks(&r);
+            let stuck = self.plausibility_checks(&r);
             // An accelerometer fault is never fed back: hand over before this cycle's law step.
-            if faults.contains(FaultFlags::ACCELEROMETER) && self.law.kind() == LawKind::Accfb {
-                self.degrade(EventKind::AccelFault, self.frame.fault as f64, 0.0);
+            match (faults.contains(FaultFlags::ACCELEROMETER), stuck) {
+                (true, _) => self.accel_fault(self.frame.fault as f64, 0.0),
+                (false, Some(cycles)) => {
+                    self.accel_fault(cycles as f64, ACCEL_STUCK_CYCLES as f64)
+                }
+                (false, None) => self.accel_fault_reported = false,
             }
             if matches!(
                 self.state,

@@ -17,7 +17,7 @@ use flexaxis_rt::process::{
 };
 use flexaxis_rt::{monotonic_ns, Periodic, RtSetup};
 use ipc_types::messages::{
-    AxisEvent, ControlReply, ControlRequest, DriveCommand, Limits, PlanChunk, SensorFrame,
+    AxisEvent, ControlReply, ControlRequest, DriveCommand, PlanChunk, SensorFrame,
     Telemetry,
 };
 use ipc_types::services::{self, Pub, Sub};
@@ -70,16 +70,7 @@ struct Counters {
 fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
     let cfg = Config::load(&args.config).context("loading the run configuration")?;
     let limits = budget::resolve(&cfg, 10);
-    let axis_cfg = AxisConfig {
-        controller: cfg.controller.params(),
-        sensors: cfg.sensors.params(),
-        limits: Limits::from_plant(&cfg.plant.params()),
-        budget: limits,
-        stop_decel: cfg.runtime.stop_decel,
-        sensor_stale_ns: (cfg.runtime.sensor_stale_us * 1e3) as u64,
-        max_stale_cycles: ((cfg.runtime.watchdog_ms * 1e-3 * cfg.controller.rate_hz) as u32).max(2),
-        plan_capacity: ipc_types::messages::PLAN_LEN_MAX as usize,
-    };
+    let axis_cfg = AxisConfig::from_config(&cfg, limits);
     let mut axis = AxisController::new(axis_cfg);
 
     let icfg = services::run_config(&args.namespace, &args.root)?;

@@ -1103,11 +1103,44 @@ fn an_accelerometer_fault_degrades_accfb_and_the_acceleration_is_never_fed_back(
         assert!(oa.u() != 0.0 || i == 0, "the position error does act");
         assert!(oa.events.is_empty(), "one degradation, reported once");
     }
-    // Industrial configured: an accelerometer fault changes nothing.
+    // Industrial configured: an accelerometer fault changes no law, and is still reported.
     let mut ind = config();
     ind.controller.law = LawKind::Industrial;
-    let (_, o) = degraded_by_accel_fault(ind);
+    let (r, o) = degraded_by_accel_fault(ind);
+    assert_eq!(o.kinds(), vec![EventKind::AccelFault], "reported, nothing switched");
+    assert_eq!(r.ax.law(), LawKind::Industrial);
+}
+
+#[test]
+fn an_accelerometer_fault_on_the_industrial_loop_is_reported_once_per_episode() {
+    // Degraded first by a late frame (the budget), then the accelerometer fails.
+    let mut r = Rig::holding(config());
+    let f = r.frame(X0, 0.0, 0.0);
+    r.run(Feed {
+        frames: vec![f],
+        age_ns: Some(1_500_000),
+        ..Feed::default()
+    });
+    assert_eq!(r.ax.law(), LawKind::Industrial);
+    let faulty = |r: &mut Rig| {
+        let mut f = r.frame(X0, 0.0, 0.0);
+        f.fault = FaultFlags::ACCELEROMETER;
+        r.run(Feed {
+            frames: vec![f],
+            ..Feed::default()
+        })
+    };
+    let o = faulty(&mut r);
+    assert_eq!(o.kinds(), vec![EventKind::AccelFault]);
+    for _ in 0..20 {
+        assert!(faulty(&mut r).events.is_empty(), "one report per episode");
+    }
+    // A healthy frame ends the episode; the next fault is a new one.
+    let o = r.step(X0, 0.0, 0.0);
     assert!(o.events.is_empty(), "{:?}", o.kinds());
+    assert_eq!(faulty(&mut r).kinds(), vec![EventKind::AccelFault]);
+    assert_eq!(r.ax.law(), LawKind::Industrial, "never back to acceleration feedback");
+    assert_eq!(r.ax.state(), AxisState::Holding);
 }
 
 #[test]
