@@ -117,6 +117,11 @@ pub struct FaultsArgs {
     /// Campaign folder (default: a new folder under runs/).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Timing limits: `auto` probes the host and widens the limits a host stall trips (drive
+    /// watchdog, stale frames, industrial maximum) when its worst wake-up in a short probe exceeds a tenth of the watchdog;
+    /// `strict` keeps the launch file's; `tolerant` always widens.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub timing: crate::faults::host::TimingMode,
 }
 
 /// Parses `90`, `90s`, `1.5m`, `2h` into a duration.

@@ -8,6 +8,7 @@
 //! next launcher ([`crate::run::stale`]) leaves no file of its namespace.
 
 use super::catalogue::Entry;
+use super::host::TimingProfile;
 use super::inject::{process_alive, PIDS_FILE};
 use super::verdict::{self, Row, RunResult};
 use crate::run::{self, stale, RunRequest};
@@ -26,6 +27,7 @@ pub fn run_scenario(
     name: &str,
     scenario: &Scenario,
     cfg: &Config,
+    profile: &TimingProfile,
     out: &Path,
     exe: &Path,
 ) -> anyhow::Result<Vec<Row>> {
@@ -58,7 +60,7 @@ pub fn run_scenario(
     Ok(scenario
         .faults
         .iter()
-        .map(|f| verdict::judge(&dir, f, &result))
+        .map(|f| verdict::judge(&dir, f, &result, profile.ride_through_m))
         .collect())
 }
 
@@ -163,6 +165,7 @@ pub const ATTEMPTS: usize = 3;
 pub fn run_entries(
     entries: &[Entry],
     cfg: &Config,
+    profile: &TimingProfile,
     out: &Path,
     exe: &Path,
 ) -> anyhow::Result<Vec<Row>> {
@@ -175,7 +178,7 @@ pub fn run_entries(
             e.name()
         );
         let mut attempt = 1;
-        let mut these = run_scenario(e.name(), &e.scenario, cfg, out, exe)?;
+        let mut these = run_scenario(e.name(), &e.scenario, cfg, profile, out, exe)?;
         while attempt < ATTEMPTS && these.iter().all(|r| r.reaction == "not injected") {
             attempt += 1;
             eprintln!(
@@ -183,7 +186,7 @@ pub fn run_entries(
                 e.name()
             );
             let _ = std::fs::remove_dir_all(out.join(e.name()));
-            these = run_scenario(e.name(), &e.scenario, cfg, out, exe)?;
+            these = run_scenario(e.name(), &e.scenario, cfg, profile, out, exe)?;
         }
         if attempt > 1 {
             for r in these.iter_mut() {
@@ -235,18 +238,23 @@ pub fn markdown(rows: &[Row]) -> String {
     s
 }
 
-/// Writes `faults.md` and `faults.json` in `out`.
-pub fn write(out: &Path, rows: &[Row]) -> anyhow::Result<()> {
+/// Writes `faults.md`, `faults.json` (the rows) and `timing.json` (the profile) in `out`.
+pub fn write(out: &Path, rows: &[Row], profile: &TimingProfile) -> anyhow::Result<()> {
     let passed = rows.iter().filter(|r| r.pass).count();
     let text = format!(
-        "# Fault campaign\n\n{passed} of {} faults reacted as expected.\n\n{}",
+        "# Fault campaign\n\n{passed} of {} faults reacted as expected.\n\n{}\n\n{}",
         rows.len(),
+        profile.describe(),
         markdown(rows)
     );
     std::fs::write(out.join("faults.md"), text)?;
     std::fs::write(
         out.join("faults.json"),
         serde_json::to_string_pretty(rows)? + "\n",
+    )?;
+    std::fs::write(
+        out.join("timing.json"),
+        serde_json::to_string_pretty(profile)? + "\n",
     )?;
     Ok(())
 }
@@ -267,15 +275,30 @@ pub fn command(args: crate::cli::FaultsArgs) -> anyhow::Result<std::process::Exi
         }
         return Ok(std::process::ExitCode::SUCCESS);
     }
-    let cfg = run::load_launch(args.launch.as_deref())?;
-    let mut entries: Vec<Entry> = Vec::new();
-    if args.all {
-        entries = catalogue::all();
+    let launch_cfg = run::load_launch(args.launch.as_deref())?;
+    if !args.all && args.scenario.is_empty() && args.file.is_none() {
+        anyhow::bail!("give --scenario NAME, --all or --file FILE (or --list)");
     }
     for name in &args.scenario {
-        entries.push(catalogue::find(name).ok_or_else(|| {
-            anyhow::anyhow!("unknown scenario `{name}` (see `flexaxis faults --list`)")
-        })?);
+        if catalogue::find(name).is_none() {
+            anyhow::bail!("unknown scenario `{name}` (see `flexaxis faults --list`)");
+        }
+    }
+    if args.timing == super::host::TimingMode::Auto {
+        eprintln!(
+            "flexaxis faults: probing the host for {:.0} s (can it hold the launch file's timing limits?) ...",
+            super::host::PROBE_S
+        );
+    }
+    let (profile, cfg) = super::host::choose(args.timing, &launch_cfg);
+    eprintln!("flexaxis faults: {}", profile.describe());
+    let catalogue_now = catalogue::all_for_watchdog(cfg.runtime.watchdog_ms * 1e-3);
+    let mut entries: Vec<Entry> = Vec::new();
+    if args.all {
+        entries = catalogue_now.clone();
+    }
+    for name in &args.scenario {
+        entries.extend(catalogue_now.iter().filter(|e| e.name() == name).cloned());
     }
     let file = match &args.file {
         Some(p) => {
@@ -283,9 +306,6 @@ pub fn command(args: crate::cli::FaultsArgs) -> anyhow::Result<std::process::Exi
         }
         None => None,
     };
-    if entries.is_empty() && file.is_none() {
-        anyhow::bail!("give --scenario NAME, --all or --file FILE (or --list)");
-    }
     let out = args.out.clone().unwrap_or_else(|| {
         let d = run::default_out_dir();
         d.with_file_name(
@@ -298,11 +318,11 @@ pub fn command(args: crate::cli::FaultsArgs) -> anyhow::Result<std::process::Exi
     let out = out.canonicalize()?;
     let exe = std::env::current_exe().context("locating the flexaxis executable")?;
     let started = Instant::now();
-    let mut rows = run_entries(&entries, &cfg, &out, &exe)?;
+    let mut rows = run_entries(&entries, &cfg, &profile, &out, &exe)?;
     if let Some(s) = &file {
-        rows.extend(run_scenario("file", s, &cfg, &out, &exe)?);
+        rows.extend(run_scenario("file", s, &cfg, &profile, &out, &exe)?);
     }
-    write(&out, &rows)?;
+    write(&out, &rows, &profile)?;
     let passed = rows.iter().filter(|r| r.pass).count();
     println!("{}", markdown(&rows));
     println!(

@@ -52,11 +52,22 @@ fn entry(
     }
 }
 
-/// Every built-in scenario, one per [`FaultKind`] (plus short/long variants where the reaction
-/// depends on the length).
+/// Every built-in scenario for the default configuration (drive watchdog 5 ms).
 pub fn all() -> Vec<Entry> {
+    all_for_watchdog(DEFAULT_WATCHDOG_S)
+}
+
+/// The drive watchdog of the embedded launch file, s.
+pub const DEFAULT_WATCHDOG_S: f64 = 5e-3;
+
+/// Every built-in scenario, one per [`FaultKind`] (plus short/long variants where the reaction
+/// depends on the length), for a drive watchdog of `watchdog_s`: the faults whose reaction is
+/// the watchdog's (long frame loss, freezes, the down-time of a restart) last at least three
+/// watchdog times, so that the watchdog certainly fires.
+pub fn all_for_watchdog(watchdog_s: f64) -> Vec<Entry> {
     use FaultKind::*;
     use Reaction::*;
+    let beyond_watchdog = |at_least: f64| at_least.max(3.0 * watchdog_s);
     vec![
         entry("accel_stuck", AccelStuck, 0.1, 0.0, 0.0, Degrade,
             "controller plausibility: a2 bit-identical for 20 cycles while the applied force changes",
@@ -83,9 +94,9 @@ pub fn all() -> Vec<Entry> {
             "-"),
         entry("frames_dropped_short", FramesDropped, 0.1, 0.002, 0.0, Continue,
             "controller: sensor_stale (no fresh frame), no command for 2 cycles < watchdog", "1 cycle"),
-        entry("frames_dropped_long", FramesDropped, 0.1, 0.1, 0.0, DriveQuickStop,
-            "drive watchdog: no command for 5 ms (the controller does not act on stale frames)",
-            "5 ms"),
+        entry("frames_dropped_long", FramesDropped, 0.1, beyond_watchdog(0.1), 0.0, DriveQuickStop,
+            "drive watchdog: no command for watchdog_ms (the controller does not act on stale frames)",
+            "watchdog_ms"),
         entry("frames_delayed", FramesDelayed, 0.1, 0.3, 0.0008, Degrade,
             "controller jitter budget: used 1.3 ms old (< stale 2 ms), end-to-end ~1.5 ms > accfb maximum 1.35 ms",
             "1 cycle"),
@@ -105,26 +116,26 @@ pub fn all() -> Vec<Entry> {
             "-"),
         entry("kill_io", KillIo, 0.1, 0.0, 0.0, Fault,
             "controller: no fresh frame for watchdog_ms -> Fault (the drive dies with its process)",
-            "5 ms"),
+            "watchdog_ms"),
         entry("kill_controller", KillController, 0.1, 0.0, 0.0, DriveQuickStop,
-            "drive watchdog: no command for 5 ms -> quick stop, torque off, latched", "5 ms"),
+            "drive watchdog: no command for watchdog_ms -> quick stop, torque off, latched", "watchdog_ms"),
         entry("kill_trajectory", KillTrajectory, 0.1, 0.0, 0.0, Continue,
             "none needed: the controller plays the plan it holds to its end, then holds", "-"),
-        entry("freeze_io", FreezeIo, 0.1, 0.05, 0.0, Fault,
+        entry("freeze_io", FreezeIo, 0.1, beyond_watchdog(0.05), 0.0, Fault,
             "controller: no fresh frame for watchdog_ms -> Fault; the drive then sees enable = 0",
-            "5 ms"),
-        entry("freeze_controller", FreezeController, 0.1, 0.05, 0.0, DriveQuickStop,
-            "drive watchdog (5 ms); on waking the controller sees WATCHDOG_TRIPPED, faults and sends enable = 0: it never resumes",
-            "5 ms"),
+            "watchdog_ms"),
+        entry("freeze_controller", FreezeController, 0.1, beyond_watchdog(0.05), 0.0, DriveQuickStop,
+            "drive watchdog (watchdog_ms); on waking the controller sees WATCHDOG_TRIPPED, faults and sends enable = 0: it never resumes",
+            "watchdog_ms"),
         entry("freeze_trajectory", FreezeTrajectory, 0.1, 0.2, 0.0, Continue,
             "none needed: the controller never waits on the trajectory process", "-"),
-        entry("restart_io", RestartIo, 0.1, 0.0, 0.0, Fault,
+        entry("restart_io", RestartIo, 0.1, beyond_watchdog(0.05), 0.0, Fault,
             "controller: stale frames, then the new drive's frames restart at seq 1 (rejected as stale sequence)",
-            "5 ms"),
-        entry("restart_controller", RestartController, 0.1, 0.0, 0.0, DriveQuickStop,
+            "watchdog_ms"),
+        entry("restart_controller", RestartController, 0.1, beyond_watchdog(0.05), 0.0, DriveQuickStop,
             "drive watchdog during the gap; the new controller starts Idle (enable = 0) and never resumes the move",
-            "5 ms"),
-        entry("restart_trajectory", RestartTrajectory, 0.1, 0.0, 0.0, Continue,
+            "watchdog_ms"),
+        entry("restart_trajectory", RestartTrajectory, 0.1, beyond_watchdog(0.05), 0.0, Continue,
             "none needed: the controller finishes the plan it holds", "-"),
         entry("kill_launcher", KillLauncher, 0.1, 0.0, 0.0, Shutdown,
             "children: PR_SET_PDEATHSIG (SIGTERM); shared memory: removed by the next launcher's stale-namespace clean-up",

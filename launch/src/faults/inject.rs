@@ -254,8 +254,12 @@ impl Injector {
                 }
             }
             RestartIo | RestartController | RestartTrajectory => {
+                // Down for `duration_s` (0: started again at once), then started again.
                 let role = role_of(f.kind);
-                self.restart(name, role, procs)?;
+                self.take_down(name, role, procs);
+                if f.duration_s == 0.0 {
+                    self.bring_up(name, role, procs);
+                }
             }
             CpuHog => {
                 let stop = Arc::new(AtomicBool::new(false));
@@ -342,6 +346,9 @@ impl Injector {
                     );
                 }
             }
+            RestartIo | RestartController | RestartTrajectory if f.duration_s > 0.0 => {
+                self.bring_up(&f.name, role_of(f.kind), procs);
+            }
             CpuHog => {
                 if let Some((stop, h)) = self.hog.take() {
                     stop.store(true, Ordering::Relaxed);
@@ -353,20 +360,32 @@ impl Injector {
         }
     }
 
-    fn restart(
-        &mut self,
-        name: &str,
-        role: Role,
-        procs: &mut [ChildProcess],
-    ) -> anyhow::Result<()> {
-        let Some(i) = procs.iter().position(|p| p.role == role) else {
-            return Ok(());
+    /// Kills `role`, reaps it and cleans its node: its ports (one drive-command publisher)
+    /// are freed for the process that replaces it. Its death is one this injector caused.
+    fn take_down(&mut self, name: &str, role: Role, procs: &mut [ChildProcess]) {
+        let Some(p) = Self::find(procs, role) else {
+            return;
         };
-        let old = procs[i].pid();
-        procs[i].signal(libc::SIGKILL);
-        let status = procs[i].stop(Duration::from_millis(500));
-        // Reaped: its node is now dead, and its ports (one drive-command publisher) are freed.
+        let old = p.pid();
+        p.signal(libc::SIGKILL);
+        let status = p.stop(Duration::from_millis(500));
         let cleaned = services::cleanup_dead_nodes(&self.icfg).unwrap_or(0);
+        self.killed.push(role);
+        self.note(
+            name,
+            "SIGKILL, reap, clean",
+            format!(
+                "{} pid {old} ({status}), {cleaned} dead node(s) cleaned",
+                role.name()
+            ),
+        );
+    }
+
+    /// Starts `role` again in the slot of the process [`Self::take_down`] removed.
+    fn bring_up(&mut self, name: &str, role: Role, procs: &mut [ChildProcess]) {
+        let Some(i) = procs.iter().position(|p| p.role == role) else {
+            return;
+        };
         let started = Instant::now();
         match children::spawn(
             &self.exe,
@@ -378,22 +397,19 @@ impl Injector {
             Ok(p) => {
                 let new = p.pid();
                 procs[i] = p;
+                self.killed.retain(|r| *r != role);
                 self.note(
                     name,
-                    "SIGKILL, reap, clean, start again",
+                    "start again",
                     format!(
-                        "{} pid {old} ({status}), {cleaned} dead node(s) cleaned, new pid {new} ready after {:.0} ms",
+                        "{} new pid {new} ready after {:.0} ms",
                         role.name(),
                         started.elapsed().as_secs_f64() * 1e3
                     ),
                 );
             }
-            Err(e) => {
-                self.killed.push(role);
-                self.note(name, "restart", format!("FAILED: {e:#}"));
-            }
+            Err(e) => self.note(name, "restart", format!("FAILED: {e:#}")),
         }
-        Ok(())
     }
 
     fn rogue_publisher(&self, force: f64) -> String {
@@ -442,13 +458,17 @@ impl Injector {
         Ok(())
     }
 
-    /// Resumes frozen children and stops the hog (the run ends early), then writes the log.
+    /// Resumes frozen children and stops the hog (the run ends early; a process taken down
+    /// for a restart stays down), then writes the log.
     pub fn close(&mut self, procs: &mut [ChildProcess]) {
+        use FaultKind::*;
         for i in 0..self.armed.len() {
             if self.armed[i].started && !self.armed[i].ended {
                 self.armed[i].ended = true;
                 let f = self.armed[i].fault.clone();
-                self.finish_fault(&f, procs);
+                if !matches!(f.kind, RestartIo | RestartController | RestartTrajectory) {
+                    self.finish_fault(&f, procs);
+                }
             }
         }
         self.write_log();

@@ -13,7 +13,8 @@ use serde::Serialize;
 use serde_json::Value;
 use std::path::Path;
 
-/// Largest load excursion accepted for faults the axis rides through (continue, degrade), m.
+/// Largest load excursion accepted for faults the axis rides through (continue, degrade) on a
+/// host that holds the timing limits, m (the fault-free move's ringing is ~3 mm).
 pub const RIDE_THROUGH_EXCURSION_M: f64 = 0.01;
 
 /// One row of the campaign's table.
@@ -53,6 +54,7 @@ struct Event {
     t_s: f64,
     kind: String,
     value: f64,
+    limit: f64,
 }
 
 fn events(dir: &Path) -> Vec<Event> {
@@ -64,6 +66,7 @@ fn events(dir: &Path) -> Vec<Event> {
                     t_s: e["t_s"].as_f64().unwrap_or(f64::NAN),
                     kind: e["kind"].as_str().unwrap_or("").to_string(),
                     value: e["value"].as_f64().unwrap_or(0.0),
+                    limit: e["limit"].as_f64().unwrap_or(f64::INFINITY),
                 })
                 .collect()
         })
@@ -121,12 +124,12 @@ fn peaks(dir: &Path, from: f64, to: f64) -> (Option<f64>, Option<f64>) {
     (ex, force)
 }
 
-/// The axis state of the first trace row at or after `t` s.
-fn state_at(dir: &Path, t: f64) -> Option<String> {
+/// Column `column` of the first trace row at or after `t` s.
+fn trace_at(dir: &Path, t: f64, column: &str) -> Option<String> {
     let text = std::fs::read_to_string(dir.join("trace.csv")).ok()?;
     let mut lines = text.lines();
     let header = lines.next()?;
-    let is = header.split(',').position(|h| h == "axis_state")?;
+    let is = header.split(',').position(|h| h == column)?;
     lines.find_map(|l| {
         let f: Vec<&str> = l.split(',').collect();
         let ts: f64 = f.first()?.parse().ok()?;
@@ -134,6 +137,34 @@ fn state_at(dir: &Path, t: f64) -> Option<String> {
             .then(|| f.get(is).map(|s| s.to_string()))
             .flatten()
     })
+}
+
+/// Median latency the controller used over `[from, to]` s: max(sensor_age, e2e) of each
+/// trace row, ns.
+fn median_latency_ns(dir: &Path, from: f64, to: f64) -> Option<f64> {
+    let text = std::fs::read_to_string(dir.join("trace.csv")).ok()?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next()?.split(',').collect();
+    let col = |n: &str| header.iter().position(|h| *h == n);
+    let (it, ia, ie) = (col("t")?, col("sensor_age_ns")?, col("e2e_ns")?);
+    let mut values: Vec<f64> = lines
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            let num = |i: usize| f.get(i).and_then(|s| s.parse::<f64>().ok());
+            let t = num(it)?;
+            (t >= from && t <= to).then(|| num(ia).unwrap_or(0.0).max(num(ie).unwrap_or(0.0)))
+        })
+        .collect();
+    if values.is_empty() {
+        return None;
+    }
+    values.sort_by(f64::total_cmp);
+    Some(values[values.len() / 2])
+}
+
+fn is_accelerometer(kind: FaultKind) -> bool {
+    use FaultKind::*;
+    matches!(kind, AccelStuck | AccelDropout | AccelSaturated | AccelNan)
 }
 
 /// Faults of a sensor's value (the frames keep coming on time).
@@ -192,8 +223,9 @@ const DETECTING: [&str; 11] = [
     "deadline_misses",
 ];
 
-/// Judges `fault` of the run in `dir`.
-pub fn judge(dir: &Path, fault: &Fault, result: &RunResult) -> Row {
+/// Judges `fault` of the run in `dir`; `ride_through_m` bounds the load excursion of a fault
+/// the axis rides through.
+pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, ride_through_m: f64) -> Row {
     let mut row = Row {
         fault: fault.name.clone(),
         kind: fault.kind.name(),
@@ -264,7 +296,7 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult) -> Row {
     let tf = t0 + fault.at_s;
     // A run whose axis had already stopped (a host stall before the onset) says nothing about
     // the fault.
-    if let Some(state) = state_at(dir, tf) {
+    if let Some(state) = trace_at(dir, tf, "axis_state") {
         if matches!(state.as_str(), "fault" | "stopped" | "stopping" | "idle") {
             row.reaction = "not injected";
             row.note = format!("the axis was already {state} at the onset");
@@ -278,7 +310,9 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult) -> Row {
     if is_sensor(fault.kind) {
         if let Some(e) = evs
             .iter()
-            .find(|e| e.t_s >= tf && e.t_s <= t_end && e.kind == "sensor_stale" && e.value > 2e6)
+            .find(|e| {
+                e.t_s >= tf && e.t_s <= t_end && e.kind == "sensor_stale" && e.value > e.limit
+            })
         {
             row.note = format!(
                 "host stall at {:.0} ms after the onset (frame {:.1} ms old): window cut there",
@@ -364,17 +398,78 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult) -> Row {
         }
         _ => {}
     }
+    // Degraded before the onset (a host stall broke acceleration feedback's budget): the fault
+    // cannot degrade the axis again. It passes if it was seen and ran on the industrial loop:
+    // the accelerometer's fault reported, or the injected latency over accfb's maximum.
+    let law_at_onset = trace_at(dir, tf, "law");
+    if fault.expect == Reaction::Degrade
+        && reaction == Reaction::Continue
+        && law_at_onset.as_deref() == Some("industrial")
+    {
+        let degraded_at = evs
+            .iter()
+            .find(|e| e.kind == "degraded" && e.t_s < tf)
+            .map(|e| e.t_s);
+        let before = degraded_at.map_or("before the onset".to_string(), |t| {
+            format!("{:.0} ms before the onset", (tf - t) * 1e3)
+        });
+        let accfb_max_ns = read_json(&dir.join("budget.json"))["accfb"]["max_ns"].as_f64();
+        let evidence = if is_accelerometer(fault.kind) {
+            window
+                .iter()
+                .find(|e| e.kind == "accel_fault")
+                .map(|e| {
+                    row.detected_after_ms = Some((e.t_s - tf) * 1e3);
+                    row.detected_by = "accel_fault".into();
+                    "accelerometer fault reported, never fed back".to_string()
+                })
+        } else if timing && fault.magnitude > 0.0 {
+            // The injected latency shifts the median by about its magnitude (half of it for
+            // jitter); the host's own stalls do not move the median.
+            let during = median_latency_ns(dir, tf, tf + fault.duration_s);
+            let before = median_latency_ns(dir, tf - 0.3, tf);
+            let accfb_max = accfb_max_ns.unwrap_or(f64::INFINITY);
+            match (during, before) {
+                (Some(d), Some(b)) if d - b >= 0.25 * fault.magnitude * 1e9 => {
+                    Some(format!(
+                        "the injected latency was seen: median {:.2} ms during the fault, {:.2} ms before (accfb maximum {:.2} ms)",
+                        d * 1e-6,
+                        b * 1e-6,
+                        accfb_max * 1e-6
+                    ))
+                }
+                _ => None,
+            }
+        } else {
+            None
+        };
+        match evidence {
+            Some(what) => {
+                reaction = Reaction::Degrade;
+                row.note = format!(
+                    "{} already on the industrial loop (degraded by the host {before}); {what}",
+                    row.note
+                );
+            }
+            None => {
+                row.note = format!(
+                    "{} already on the industrial loop (degraded by the host {before}); the fault left no trace",
+                    row.note
+                );
+            }
+        }
+    }
     row.reaction = reaction.name();
     let (ex, force) = peaks(dir, tf, t_end);
     row.peak_excursion_m = ex;
     row.peak_force_n = force;
     let mut pass = reaction == fault.expect;
     if matches!(fault.expect, Reaction::Continue | Reaction::Degrade)
-        && ex.is_some_and(|e| e > RIDE_THROUGH_EXCURSION_M)
+        && ex.is_some_and(|e| e > ride_through_m)
     {
         pass = false;
         row.note = format!(
-            "{} load excursion over {RIDE_THROUGH_EXCURSION_M} m",
+            "{} load excursion over {ride_through_m} m",
             row.note
         );
     }

@@ -1,0 +1,1197 @@
+//! Fault reactions on a virtual runtime: the documented reaction of every sensor, frame, timing
+//! and process fault of the catalogue (`flexaxis::faults::catalogue`), checked deterministically
+//! without the host's scheduler.
+//!
+//! [`VirtualRuntime`] composes the same pure logic the three processes run, on a simulated clock:
+//! - the I/O process: `IoLoop` on the configuration's `SimulatedBackend` and `DriveLogic`, woken
+//!   on its sub-tick grid as `flexaxis_io::process::run` does (`Periodic` semantics: a late
+//!   wake-up skips the deadlines it passed), with the injected I/O sleep of
+//!   `IoLoop::injected_delay_ns` between the wake-up and the sub-tick, and the scenario's
+//!   `IoFaults` (sensor and frame faults);
+//! - the controller process: `AxisController` with the budget of `budget::resolve`, woken at
+//!   `epoch + k Ts + phase` as `flexaxis_controller::process` does: receive everything, sleep the
+//!   injected controller latency/jitter (`DelaySchedule`), then compute and send;
+//! - the trajectory process as a stub: it sends Enable, streams the plan (`work_cycle::chunks`
+//!   of the configured move) and sends StartPlan, then only waits, as the real one does while
+//!   the controller plays the plan;
+//! - the launcher's process faults: kill (the process runs no more), freeze (no step in
+//!   `[onset, onset + duration)`, then it resumes late with whatever its channels hold) and
+//!   restart (kill, then a fresh instance with fresh subscribers after [`RESTART_GAP_NS`]);
+//! - the iceoryx2 channels as FIFOs of the services' subscriber buffers
+//!   (`ipc_types::services`): sensor frames and drive commands keep the newest 2 (safe
+//!   overflow drops the oldest), history 0 (a new subscriber sees only what comes after it).
+//!
+//! Every step of every process runs at an exact simulated instant, in time order; computing takes
+//! no time. What it does not model: the scheduler (so no `cpu_hog`, no host stalls, no compute
+//! time), iceoryx2 itself, process boundaries (start-up, READY, node clean-up), the launcher's
+//! recorder. The real multi-process campaign (`flexaxis faults --all`) covers those, and the
+//! faults this file cannot emulate: `cpu_hog`, `kill_launcher`, `second_publisher`,
+//! `malformed_request`, `out_of_order_request` and the configuration faults
+//! (`move_outside_stroke`, `limit_non_positive`, `limit_nan`, `infeasible_plan`, also checked by
+//! the configuration and planner unit tests).
+//!
+//! The observed reaction is classified as `flexaxis::faults::verdict` does (the most severe of
+//! degraded, controlled_stop, fault and a drive watchdog trip over
+//! `[onset, onset + duration + SETTLE_S]`), except that budget events count for every fault:
+//! without a host there are no host stalls to excuse.
+
+use flexaxis::faults::catalogue::{self, Entry};
+use flexaxis::faults::inject::SETTLE_S;
+use flexaxis::faults::verdict::RIDE_THROUGH_EXCURSION_M;
+use flexaxis_controller::axis::{
+    AxisConfig, AxisController, CycleTiming, ACCEL_STUCK_CYCLES, ENCODER_FROZEN_CYCLES,
+};
+use flexaxis_controller::budget::{self, BudgetLimits};
+use flexaxis_io::drive_logic::{DriveLogic, DriveLogicParams, DriveState, StopCause};
+use flexaxis_io::faults::IoFaults;
+use flexaxis_io::process::{
+    simulated_backend, CommandSource, FrameSink, IoLoop, PortError, Tick, Timing,
+};
+use flexaxis_io::{DriveBackend, SimulatedBackend};
+use flexaxis_trajectory::work_cycle::{chunks, plan_move};
+use ipc_types::faults::{DelaySchedule, Fault, FaultKind, Reaction, Scenario, StartClock};
+use ipc_types::messages::{
+    AxisState, ControlReply, ControlRequest, ControlRequestKind, DriveCommand, EventKind, LawCode,
+    Limits, PlanChunk, SensorFrame,
+};
+use ipc_types::services::{self, ServiceSpec};
+use ipc_types::{Config, LawKind};
+use std::collections::VecDeque;
+use std::sync::OnceLock;
+
+const EPOCH_NS: u64 = 1_000_000_000;
+const MS: u64 = 1_000_000;
+/// When the stub trajectory process sends Enable, the plan, and StartPlan (after the epoch).
+const ENABLE_AT_NS: u64 = 5 * MS;
+const STREAM_AT_NS: u64 = 10 * MS;
+const START_AT_NS: u64 = 200 * MS;
+const PLAN_ID: u32 = 1;
+/// Time a restarted process is away: kill, reap, spawn, set-up until READY (the real launcher
+/// takes tens to hundreds of ms); anything beyond the watchdog gives the same reaction.
+const RESTART_GAP_NS: u64 = 100 * MS;
+
+fn config() -> &'static Config {
+    static CFG: OnceLock<Config> = OnceLock::new();
+    CFG.get_or_init(|| flexaxis::run::load_launch(None).expect("the embedded launch file loads"))
+}
+
+fn budget_limits() -> BudgetLimits {
+    static B: OnceLock<BudgetLimits> = OnceLock::new();
+    *B.get_or_init(|| budget::resolve(config(), 10))
+}
+
+fn plan_chunks() -> &'static [PlanChunk] {
+    static P: OnceLock<Vec<PlanChunk>> = OnceLock::new();
+    P.get_or_init(|| {
+        let cfg = config();
+        let plan = plan_move(
+            &cfg.motion.params(),
+            &cfg.plant.params(),
+            cfg.controller.params().period(),
+        )
+        .expect("the default move plans");
+        chunks(&plan, PLAN_ID, 1, EPOCH_NS + STREAM_AT_NS).collect()
+    })
+}
+
+fn period_ns(cfg: &Config) -> u64 {
+    (1e9 / cfg.controller.rate_hz).round() as u64
+}
+
+fn phase_ns(cfg: &Config) -> u64 {
+    (cfg.runtime.controller_phase_us * 1e3) as u64
+}
+
+/// The first move's start: the controller cycle that receives StartPlan.
+fn move_start_ns(cfg: &Config) -> u64 {
+    let (period, phase) = (period_ns(cfg), phase_ns(cfg));
+    EPOCH_NS + phase + (START_AT_NS - phase).div_ceil(period) * period
+}
+
+// ---- channels and clocks ----
+
+/// One subscriber's buffer of an iceoryx2 service: with safe overflow a full buffer loses its
+/// oldest sample; without, the send fails.
+struct Channel<T> {
+    buf: VecDeque<T>,
+    capacity: usize,
+    safe_overflow: bool,
+    lost: u64,
+}
+
+impl<T> Channel<T> {
+    fn new(spec: ServiceSpec) -> Self {
+        Self {
+            buf: VecDeque::with_capacity(spec.subscriber_max_buffer_size),
+            capacity: spec.subscriber_max_buffer_size,
+            safe_overflow: spec.safe_overflow,
+            lost: 0,
+        }
+    }
+
+    fn send(&mut self, x: T) -> bool {
+        if self.buf.len() == self.capacity {
+            if !self.safe_overflow {
+                return false;
+            }
+            self.buf.pop_front();
+            self.lost += 1;
+        }
+        self.buf.push_back(x);
+        true
+    }
+
+    fn receive(&mut self) -> Option<T> {
+        self.buf.pop_front()
+    }
+}
+
+impl CommandSource for Channel<DriveCommand> {
+    fn next_command(&mut self) -> Result<Option<DriveCommand>, PortError> {
+        Ok(self.receive())
+    }
+}
+
+impl FrameSink for Channel<SensorFrame> {
+    fn publish(&mut self, frame: &SensorFrame) -> Result<(), PortError> {
+        self.send(*frame);
+        Ok(())
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Wake {
+    scheduled_ns: u64,
+    woke_ns: u64,
+    missed: u64,
+}
+
+/// `flexaxis_rt::Periodic` on the simulated clock: `wait(now)` is a wait that returns at `now`
+/// (or at the deadline, if later).
+struct Grid {
+    next_ns: u64,
+    period_ns: u64,
+}
+
+impl Grid {
+    fn wait(&mut self, now_ns: u64) -> Wake {
+        let scheduled_ns = self.next_ns;
+        let woke_ns = now_ns.max(scheduled_ns);
+        let missed = (woke_ns - scheduled_ns) / self.period_ns;
+        self.next_ns = scheduled_ns + (missed + 1) * self.period_ns;
+        Wake {
+            scheduled_ns,
+            woke_ns,
+            missed,
+        }
+    }
+}
+
+// ---- the processes ----
+
+struct IoProc {
+    io: IoLoop<SimulatedBackend>,
+    grid: Grid,
+    /// A sub-tick woken, waiting out its injected delay.
+    pending: Option<Tick>,
+    /// When the last step ended.
+    free_ns: u64,
+    /// Its own subscriber of the drive commands.
+    commands: Channel<DriveCommand>,
+}
+
+impl IoProc {
+    /// A fresh I/O process started at `now_ns`, as `flexaxis_io::process::run` starts.
+    fn start(cfg: &Config, scenario: &Scenario, clock: &StartClock, now_ns: u64) -> Self {
+        let timing = Timing::from_config(cfg, EPOCH_NS);
+        let first = if now_ns <= EPOCH_NS {
+            0
+        } else {
+            timing.first_index_after(now_ns)
+        };
+        let backend = simulated_backend(cfg, timing.secs(timing.at(first)));
+        let mut io = IoLoop::new(
+            backend,
+            DriveLogic::new(DriveLogicParams::from_config(cfg)),
+            Limits::from_plant(&cfg.plant.params()),
+            timing,
+            None,
+            None,
+        );
+        io.set_faults(IoFaults::new(scenario, clock.clone(), cfg.sensors.seed));
+        Self {
+            io,
+            grid: Grid {
+                next_ns: timing.at(first),
+                period_ns: timing.sub_period_ns,
+            },
+            pending: None,
+            free_ns: now_ns,
+            commands: Channel::new(services::DRIVE_COMMAND),
+        }
+    }
+
+    fn next_ns(&self) -> u64 {
+        match self.pending {
+            Some(t) => t.woke_ns,
+            None => self.free_ns.max(self.grid.next_ns),
+        }
+    }
+}
+
+struct CtrlProc {
+    axis: AxisController,
+    grid: Grid,
+    delay: DelaySchedule,
+    clock: StartClock,
+    /// A cycle that has received its inputs and waits out its injected delay until `.1`.
+    pending: Option<(Wake, u64)>,
+    previous_woke_ns: u64,
+    free_ns: u64,
+    frames: Channel<SensorFrame>,
+    plan: Channel<PlanChunk>,
+    requests: Channel<ControlRequest>,
+}
+
+impl CtrlProc {
+    /// A fresh controller process started at `now_ns`, as `flexaxis_controller::process` starts.
+    fn start(cfg: &Config, scenario: &Scenario, clock: &StartClock, now_ns: u64) -> Self {
+        let (period, phase) = (period_ns(cfg), phase_ns(cfg));
+        let k = if now_ns < EPOCH_NS {
+            0
+        } else {
+            (now_ns - EPOCH_NS) / period + 1
+        };
+        Self {
+            axis: AxisController::new(AxisConfig::from_config(cfg, budget_limits())),
+            grid: Grid {
+                next_ns: EPOCH_NS + k * period + phase,
+                period_ns: period,
+            },
+            delay: DelaySchedule::new(
+                scenario,
+                FaultKind::ControllerLatency,
+                FaultKind::ControllerJitter,
+                cfg.sensors.seed ^ 0xc0,
+            ),
+            clock: clock.clone(),
+            pending: None,
+            previous_woke_ns: 0,
+            free_ns: now_ns,
+            frames: Channel::new(services::SENSOR),
+            plan: Channel::new(services::PLAN),
+            requests: Channel::new(services::CONTROL_REQUEST),
+        }
+    }
+
+    fn next_ns(&self) -> u64 {
+        match self.pending {
+            Some((_, now)) => now,
+            None => self.free_ns.max(self.grid.next_ns),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Role {
+    Io,
+    Controller,
+    Trajectory,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Action {
+    Kill(Role),
+    Freeze(Role, u64),
+    Spawn(Role),
+}
+
+enum Delivery {
+    Request(ControlRequestKind),
+    Plan,
+}
+
+/// What the drive did, read from its state and counters after each sub-tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum DriveMark {
+    Enabled,
+    WatchdogTripped,
+    LatchCleared,
+    State(DriveState),
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Event {
+    t_ns: u64,
+    kind: EventKind,
+    value: f64,
+}
+
+/// One controller cycle as recorded.
+#[derive(Debug, Clone, Copy)]
+struct Cycle {
+    t_ns: u64,
+    state: AxisState,
+    law: LawKind,
+    /// True load position (the plant, integrated to the I/O loop's latest sub-tick), m.
+    x2: Option<f64>,
+    x2_ref: f64,
+    /// (enable, law) of the command sent, if any.
+    command: Option<(bool, LawCode)>,
+    /// Which controller instance ran it (0: the first; restarts count up).
+    instance: u32,
+}
+
+/// Everything the run did.
+#[derive(Default)]
+struct Record {
+    events: Vec<Event>,
+    replies: Vec<ControlReply>,
+    drive: Vec<(u64, DriveMark)>,
+    cycles: Vec<Cycle>,
+}
+
+/// The three processes, their channels and the launcher's process faults on one simulated clock.
+struct VirtualRuntime {
+    cfg: &'static Config,
+    scenario: Scenario,
+    clock: StartClock,
+    io: Option<IoProc>,
+    ctrl: Option<CtrlProc>,
+    ctrl_instance: u32,
+    trajectory_alive: bool,
+    /// When each process may run again (SIGSTOP until SIGCONT).
+    frozen_until: [u64; 3],
+    deliveries: VecDeque<(u64, Delivery)>,
+    request_seq: u64,
+    actions: VecDeque<(u64, Action)>,
+    rec: Record,
+}
+
+impl VirtualRuntime {
+    /// The runtime of the default launch file with `scenario`'s faults (the move starts at
+    /// [`move_start_ns`], the faults' t0).
+    fn new(scenario: Scenario) -> Self {
+        let cfg = config();
+        let t0 = move_start_ns(cfg);
+        let clock = StartClock::fixed(t0);
+        let mut actions = Vec::new();
+        for f in &scenario.faults {
+            let at = t0 + f.start_ns();
+            match f.kind {
+                FaultKind::KillIo => actions.push((at, Action::Kill(Role::Io))),
+                FaultKind::KillController => actions.push((at, Action::Kill(Role::Controller))),
+                FaultKind::KillTrajectory => actions.push((at, Action::Kill(Role::Trajectory))),
+                FaultKind::FreezeIo => actions.push((at, Action::Freeze(Role::Io, t0 + f.end_ns()))),
+                FaultKind::FreezeController => {
+                    actions.push((at, Action::Freeze(Role::Controller, t0 + f.end_ns())))
+                }
+                FaultKind::FreezeTrajectory => {
+                    actions.push((at, Action::Freeze(Role::Trajectory, t0 + f.end_ns())))
+                }
+                FaultKind::RestartIo | FaultKind::RestartController | FaultKind::RestartTrajectory => {
+                    let role = match f.kind {
+                        FaultKind::RestartIo => Role::Io,
+                        FaultKind::RestartController => Role::Controller,
+                        _ => Role::Trajectory,
+                    };
+                    actions.push((at, Action::Kill(role)));
+                    actions.push((at + RESTART_GAP_NS, Action::Spawn(role)));
+                }
+                _ => {}
+            }
+        }
+        actions.sort_by_key(|a| a.0);
+        let chunks = plan_chunks();
+        assert!(
+            chunks.len() <= services::PLAN.subscriber_max_buffer_size,
+            "the whole plan fits the plan service's buffer"
+        );
+        let deliveries = VecDeque::from(vec![
+            (EPOCH_NS + ENABLE_AT_NS, Delivery::Request(ControlRequestKind::Enable)),
+            (EPOCH_NS + STREAM_AT_NS, Delivery::Plan),
+            (
+                EPOCH_NS + START_AT_NS,
+                Delivery::Request(ControlRequestKind::StartPlan { plan_id: PLAN_ID }),
+            ),
+        ]);
+        Self {
+            cfg,
+            io: Some(IoProc::start(cfg, &scenario, &clock, EPOCH_NS)),
+            ctrl: Some(CtrlProc::start(cfg, &scenario, &clock, EPOCH_NS)),
+            scenario,
+            clock,
+            ctrl_instance: 0,
+            trajectory_alive: true,
+            frozen_until: [0; 3],
+            deliveries,
+            request_seq: 0,
+            actions: actions.into(),
+            rec: Record::default(),
+        }
+    }
+
+    fn thawed(&self, role: Role, t_ns: u64) -> u64 {
+        t_ns.max(self.frozen_until[role as usize])
+    }
+
+    /// Runs every step due up to `end_ns`, in time order (on a tie: launcher, trajectory, I/O,
+    /// controller).
+    fn run_until(&mut self, end_ns: u64) {
+        loop {
+            let candidates = [
+                self.actions.front().map(|a| a.0),
+                self.deliveries
+                    .front()
+                    .filter(|_| self.trajectory_alive)
+                    .map(|d| self.thawed(Role::Trajectory, d.0)),
+                self.io.as_ref().map(|p| self.thawed(Role::Io, p.next_ns())),
+                self.ctrl
+                    .as_ref()
+                    .map(|p| self.thawed(Role::Controller, p.next_ns())),
+            ];
+            let Some((which, t)) = candidates
+                .iter()
+                .enumerate()
+                .filter_map(|(i, t)| t.map(|t| (i, t)))
+                .min_by_key(|&(i, t)| (t, i))
+            else {
+                return;
+            };
+            if t > end_ns {
+                return;
+            }
+            match which {
+                0 => self.launcher_step(),
+                1 => self.trajectory_step(t),
+                2 => self.io_step(t),
+                _ => self.controller_step(t),
+            }
+        }
+    }
+
+    fn launcher_step(&mut self) {
+        let (t, action) = self.actions.pop_front().expect("an action is due");
+        match action {
+            Action::Kill(Role::Io) => self.io = None,
+            Action::Kill(Role::Controller) => self.ctrl = None,
+            Action::Kill(Role::Trajectory) => self.trajectory_alive = false,
+            Action::Freeze(role, until) => self.frozen_until[role as usize] = until,
+            Action::Spawn(Role::Io) => {
+                self.io = Some(IoProc::start(self.cfg, &self.scenario, &self.clock, t))
+            }
+            Action::Spawn(Role::Controller) => {
+                self.ctrl_instance += 1;
+                self.ctrl = Some(CtrlProc::start(self.cfg, &self.scenario, &self.clock, t));
+            }
+            // A new trajectory process waits for a supervisor command no one sends again.
+            Action::Spawn(Role::Trajectory) => {}
+        }
+    }
+
+    fn trajectory_step(&mut self, t_ns: u64) {
+        let (_, d) = self.deliveries.pop_front().expect("a delivery is due");
+        let Some(ctrl) = self.ctrl.as_mut() else {
+            return;
+        };
+        match d {
+            Delivery::Request(kind) => {
+                self.request_seq += 1;
+                let r = ControlRequest::new(self.request_seq, t_ns, self.request_seq, kind);
+                assert!(ctrl.requests.send(r), "request buffer full");
+            }
+            Delivery::Plan => {
+                for c in plan_chunks() {
+                    assert!(ctrl.plan.send(*c), "plan buffer full");
+                }
+            }
+        }
+    }
+
+    fn io_step(&mut self, t_ns: u64) {
+        let Some(p) = self.io.as_mut() else { return };
+        let tick = match p.pending.take() {
+            Some(tick) => Tick {
+                // Frozen during its injected sleep: it runs when it runs.
+                woke_ns: tick.woke_ns.max(t_ns),
+                ..tick
+            },
+            None => {
+                let w = p.grid.wait(t_ns);
+                // As `flexaxis_io::process::run`: the injected delay is slept after the wake-up.
+                let extra = p.io.injected_delay_ns(w.woke_ns);
+                let timing = *p.io.timing();
+                let tick = Tick {
+                    index: (w.scheduled_ns - timing.epoch_ns) / timing.sub_period_ns,
+                    missed: w.missed,
+                    woke_ns: w.woke_ns + extra,
+                };
+                if extra > 0 {
+                    p.pending = Some(tick);
+                    return;
+                }
+                tick
+            }
+        };
+        let before = (p.io.drive().state(), *p.io.drive().counters());
+        let mut no_subscriber = Channel::new(services::SENSOR);
+        let frames = match self.ctrl.as_mut() {
+            Some(c) => &mut c.frames,
+            None => &mut no_subscriber,
+        };
+        p.io.sub_tick(tick, &mut p.commands, frames);
+        p.free_ns = tick.woke_ns;
+        let (state, counters) = (p.io.drive().state(), *p.io.drive().counters());
+        let t = tick.woke_ns;
+        if counters.enables > before.1.enables {
+            self.rec.drive.push((t, DriveMark::Enabled));
+        }
+        if counters.watchdog_trips > before.1.watchdog_trips {
+            self.rec.drive.push((t, DriveMark::WatchdogTripped));
+        }
+        if counters.latch_clears > before.1.latch_clears {
+            self.rec.drive.push((t, DriveMark::LatchCleared));
+        }
+        if state != before.0 {
+            self.rec.drive.push((t, DriveMark::State(state)));
+        }
+    }
+
+    fn controller_step(&mut self, t_ns: u64) {
+        let Some(c) = self.ctrl.as_mut() else { return };
+        let (wake, now_ns) = match c.pending.take() {
+            Some((wake, now)) => (wake, now.max(t_ns)),
+            None => {
+                // As `flexaxis_controller::process::cycle`: receive, then the injected delay.
+                let wake = c.grid.wait(t_ns);
+                c.axis.begin_cycle(wake.woke_ns);
+                while let Some(f) = c.frames.receive() {
+                    c.axis.on_frame(&f);
+                }
+                while let Some(chunk) = c.plan.receive() {
+                    c.axis.on_chunk(&chunk);
+                }
+                while let Some(r) = c.requests.receive() {
+                    c.axis.on_request(&r);
+                }
+                let extra = c.delay.extra_ns(c.clock.since_start(wake.woke_ns));
+                if extra > 0 {
+                    c.pending = Some((wake, wake.woke_ns + extra));
+                    return;
+                }
+                (wake, wake.woke_ns)
+            }
+        };
+        let timing = CycleTiming {
+            scheduled_ns: wake.scheduled_ns,
+            woke_ns: wake.woke_ns,
+            missed: wake.missed.min(u32::MAX as u64) as u32,
+            previous_woke_ns: c.previous_woke_ns,
+            now_ns,
+        };
+        c.previous_woke_ns = wake.woke_ns;
+        c.free_ns = now_ns;
+        let out = c.axis.cycle(&timing);
+        let command = out
+            .command
+            .map(|cmd| (cmd.enabled(), cmd.law().expect("a valid law code")));
+        if let (Some(cmd), Some(io)) = (out.command, self.io.as_mut()) {
+            io.commands.send(cmd);
+        }
+        self.rec.events.extend(out.events.iter().map(|e| Event {
+            t_ns: e.t_ns,
+            kind: e.kind().expect("a valid event kind"),
+            value: e.value,
+        }));
+        self.rec.replies.extend_from_slice(out.replies);
+        let x2_ref = out.telemetry.x2_ref;
+        let x2 = self
+            .io
+            .as_ref()
+            .and_then(|p| p.io.backend().truth())
+            .map(|s| s.x2);
+        self.rec.cycles.push(Cycle {
+            t_ns: now_ns,
+            state: c.axis.state(),
+            law: c.axis.law(),
+            x2,
+            x2_ref,
+            command,
+            instance: self.ctrl_instance,
+        });
+    }
+}
+
+// ---- the verdict ----
+
+/// Event kinds that count as detecting a fault (`verdict.rs`'s list).
+const DETECTING: [EventKind; 11] = [
+    EventKind::SensorStale,
+    EventKind::SensorRejected,
+    EventKind::AccelFault,
+    EventKind::EncoderFault,
+    EventKind::DriveWatchdog,
+    EventKind::Fault,
+    EventKind::Degraded,
+    EventKind::ControlledStop,
+    EventKind::BudgetMaxExceeded,
+    EventKind::BudgetPercentileExceeded,
+    EventKind::DeadlineMisses,
+];
+
+#[derive(Debug)]
+struct Observed {
+    reaction: Reaction,
+    /// First detecting event (or drive trip) after the onset: (s after the onset, what).
+    detected: Option<(f64, String)>,
+    /// When the event that decided the reaction happened, s after the onset.
+    reacted_after_s: Option<f64>,
+    peak_excursion_m: Option<f64>,
+    peak_after_s: Option<f64>,
+}
+
+/// A fault's run: the runtime with its scenario, from the epoch to the end of the observation.
+struct FaultRun {
+    fault: Fault,
+    onset_ns: u64,
+    end_ns: u64,
+    rec: Record,
+    io_drive_state: Option<DriveState>,
+    final_state: Option<AxisState>,
+}
+
+impl FaultRun {
+    fn new(fault: Fault) -> Self {
+        let t0 = move_start_ns(config());
+        let onset_ns = t0 + fault.start_ns();
+        let end_ns = onset_ns + ((fault.duration_s + SETTLE_S) * 1e9).round() as u64;
+        let mut rt = VirtualRuntime::new(Scenario {
+            faults: vec![fault.clone()],
+        });
+        rt.run_until(end_ns);
+        Self {
+            fault,
+            onset_ns,
+            end_ns,
+            io_drive_state: rt.io.as_ref().map(|p| p.io.drive().state()),
+            final_state: rt.ctrl.as_ref().map(|c| c.axis.state()),
+            rec: rt.rec,
+        }
+    }
+
+    fn since_onset_s(&self, t_ns: u64) -> f64 {
+        (t_ns as f64 - self.onset_ns as f64) * 1e-9
+    }
+
+    fn in_window(&self, t_ns: u64) -> bool {
+        t_ns >= self.onset_ns && t_ns <= self.end_ns
+    }
+
+    fn window_events(&self) -> impl Iterator<Item = &Event> {
+        self.rec.events.iter().filter(|e| self.in_window(e.t_ns))
+    }
+
+    fn first_event(&self, kind: EventKind) -> Option<u64> {
+        self.window_events().find(|e| e.kind == kind).map(|e| e.t_ns)
+    }
+
+    fn first_trip(&self) -> Option<u64> {
+        self.rec
+            .drive
+            .iter()
+            .find(|(t, m)| self.in_window(*t) && *m == DriveMark::WatchdogTripped)
+            .map(|(t, _)| *t)
+    }
+
+    fn observe(&self) -> Observed {
+        let mut reaction = Reaction::Continue;
+        let mut decided = None;
+        for (kind, r) in [
+            (EventKind::Degraded, Reaction::Degrade),
+            (EventKind::ControlledStop, Reaction::ControlledStop),
+            (EventKind::Fault, Reaction::Fault),
+        ] {
+            if let Some(t) = self.first_event(kind) {
+                reaction = r;
+                decided = Some(t);
+            }
+        }
+        let trip = self.first_trip();
+        if let Some(t) = trip {
+            reaction = Reaction::DriveQuickStop;
+            decided = Some(t);
+        }
+        let detected = self
+            .window_events()
+            .filter(|e| DETECTING.contains(&e.kind))
+            .map(|e| (e.t_ns, e.kind.name().to_string()))
+            .chain(trip.map(|t| (t, "drive watchdog".to_string())))
+            .min_by_key(|e| e.0)
+            .map(|(t, what)| (self.since_onset_s(t), what));
+        let peak = self
+            .rec
+            .cycles
+            .iter()
+            .filter(|c| self.in_window(c.t_ns))
+            .filter_map(|c| c.x2.map(|x2| ((x2 - c.x2_ref).abs(), c.t_ns)))
+            .reduce(|a, b| if b.0 > a.0 { b } else { a });
+        Observed {
+            reaction,
+            detected,
+            reacted_after_s: decided.map(|t| self.since_onset_s(t)),
+            peak_excursion_m: peak.map(|p| p.0),
+            peak_after_s: peak.map(|p| self.since_onset_s(p.1)),
+        }
+    }
+
+    /// The run's events (kind @ ms after the onset), for failure messages.
+    fn events_text(&self) -> String {
+        let mut parts: Vec<String> = Vec::new();
+        for e in self.rec.events.iter().take(40) {
+            parts.push(format!(
+                "{}({:.0})@{:.1}ms",
+                e.kind.name(),
+                e.value,
+                self.since_onset_s(e.t_ns) * 1e3
+            ));
+        }
+        for (t, m) in self.rec.drive.iter().filter(|(t, _)| *t >= self.onset_ns).take(10) {
+            parts.push(format!("drive {m:?}@{:.1}ms", self.since_onset_s(*t) * 1e3));
+        }
+        parts.join(", ")
+    }
+
+    fn state_at(&self, t_ns: u64) -> Option<AxisState> {
+        self.rec
+            .cycles
+            .iter()
+            .find(|c| c.t_ns >= t_ns)
+            .map(|c| c.state)
+    }
+}
+
+/// Detection and reaction bounds a fault kind promises, s after the onset, derived from the
+/// configuration (`None`: nothing may be detected).
+struct Bounds {
+    detect_s: Option<f64>,
+    react_s: Option<f64>,
+}
+
+fn bounds(cfg: &Config, f: &Fault) -> Bounds {
+    use FaultKind::*;
+    let ts = 1.0 / cfg.controller.rate_hz;
+    let watchdog = cfg.runtime.watchdog_ms * 1e-3;
+    // The sample at the onset reaches the controller within its phase; one cycle of slack.
+    let cycles = |n: u32| (n as f64 + 2.0) * ts;
+    let within = |s: f64| Bounds {
+        detect_s: Some(s),
+        react_s: Some(s),
+    };
+    match f.kind {
+        AccelStuck | AccelDropout => within(cycles(ACCEL_STUCK_CYCLES)),
+        AccelSaturated | AccelNan | EncoderJump => within(cycles(0)),
+        EncoderFrozen => within(cycles(ENCODER_FROZEN_CYCLES)),
+        AccelBias | AccelNoise | LaserOutOfRange | KillTrajectory | FreezeTrajectory
+        | RestartTrajectory => Bounds {
+            detect_s: None,
+            react_s: None,
+        },
+        // The first cycle without a fresh frame is stale; the drive's watchdog (no command for
+        // watchdog_ms) and the controller's stale limit (as many cycles) decide the reaction.
+        FramesDropped | KillIo | FreezeIo | RestartIo => Bounds {
+            detect_s: Some(cycles(0)),
+            react_s: Some(watchdog + cycles(0)),
+        },
+        FramesRepeated => Bounds {
+            detect_s: Some(cycles(0)),
+            react_s: None,
+        },
+        // A constant extra latency shows in the first frame (or command) it delays.
+        FramesDelayed | IoLatency | ControllerLatency => within(f.magnitude + cycles(0)),
+        // A random one: some time in its window.
+        IoJitter | ControllerJitter => within(f.duration_s),
+        KillController | FreezeController | RestartController => within(watchdog + cycles(0)),
+        _ => panic!("{}: not emulated in this harness", f.name),
+    }
+}
+
+// ---- checks ----
+
+fn entry(name: &str) -> Entry {
+    catalogue::find(name).unwrap_or_else(|| panic!("no catalogue entry {name}"))
+}
+
+/// Runs catalogue entry `name` and checks its documented reaction; returns the run for
+/// fault-specific checks.
+fn check(name: &str) -> FaultRun {
+    let fault = entry(name).fault().clone();
+    let run = FaultRun::new(fault.clone());
+    let o = run.observe();
+    let cfg = config();
+    eprintln!(
+        "{name}: expect {}, observed {}, detected {:?}, reacted after {:?} s, peak |x2 - x2_ref| {:?} m",
+        fault.expect.name(),
+        o.reaction.name(),
+        o.detected,
+        o.reacted_after_s,
+        o.peak_excursion_m
+    );
+    let ctx = || format!("{name}: observed {o:?}; events: {}", run.events_text());
+    assert_eq!(
+        run.state_at(run.onset_ns),
+        Some(AxisState::Moving),
+        "{name}: the fault must hit a moving axis; {}",
+        ctx()
+    );
+    assert_eq!(o.reaction, fault.expect, "{name}: reaction; {}", ctx());
+    let b = bounds(cfg, &fault);
+    match (b.detect_s, &o.detected) {
+        (None, None) => {}
+        (None, Some(_)) => panic!("{name}: nothing should be detected; {}", ctx()),
+        (Some(_), None) => panic!("{name}: never detected; {}", ctx()),
+        (Some(max), Some((t, _))) => {
+            assert!(*t <= max, "{name}: detected after {t} s > {max} s; {}", ctx())
+        }
+    }
+    if let (Some(max), Some(t)) = (b.react_s, o.reacted_after_s) {
+        assert!(t <= max, "{name}: reacted after {t} s > {max} s; {}", ctx());
+    }
+    if matches!(fault.expect, Reaction::Continue | Reaction::Degrade) {
+        let ex = o.peak_excursion_m.expect("the load is observed");
+        assert!(
+            ex < RIDE_THROUGH_EXCURSION_M,
+            "{name}: peak load excursion {ex} m; {}",
+            ctx()
+        );
+        assert!(
+            run.first_event(EventKind::PlanCompleted).is_some(),
+            "{name}: the move completes; {}",
+            ctx()
+        );
+    }
+    run
+}
+
+/// Acceleration is never fed back from the detection on: the law is industrial and no command
+/// says acceleration feedback.
+fn check_accel_never_fed_back(run: &FaultRun) {
+    let detected = run
+        .first_event(EventKind::AccelFault)
+        .unwrap_or_else(|| panic!("{}: no accel_fault; {}", run.fault.name, run.events_text()));
+    for c in run.rec.cycles.iter().filter(|c| c.t_ns >= detected) {
+        assert_eq!(
+            c.law,
+            LawKind::Industrial,
+            "{}: law at {} ms after the onset",
+            run.fault.name,
+            run.since_onset_s(c.t_ns) * 1e3
+        );
+        assert_ne!(
+            c.command.map(|(_, law)| law),
+            Some(LawCode::Accfb),
+            "{}: an accfb command at {} ms after the onset",
+            run.fault.name,
+            run.since_onset_s(c.t_ns) * 1e3
+        );
+    }
+}
+
+/// The drive never enables again after the onset.
+fn check_drive_never_reenabled(run: &FaultRun) {
+    let again = run
+        .rec
+        .drive
+        .iter()
+        .find(|(t, m)| *t > run.onset_ns && *m == DriveMark::Enabled);
+    assert!(
+        again.is_none(),
+        "{}: the drive enabled again at {:?}; {}",
+        run.fault.name,
+        again,
+        run.events_text()
+    );
+    assert_ne!(run.io_drive_state, Some(DriveState::Enabled));
+}
+
+/// Commands sent from `from_ns` on: (enable, law).
+fn commands_from(run: &FaultRun, from_ns: u64) -> Vec<(bool, LawCode)> {
+    run.rec
+        .cycles
+        .iter()
+        .filter(|c| c.t_ns >= from_ns)
+        .filter_map(|c| c.command)
+        .collect()
+}
+
+// ---- the tests ----
+
+#[test]
+fn baseline_without_faults_shows_only_the_move() {
+    let cfg = config();
+    let t0 = move_start_ns(cfg);
+    let end = t0 + ((0.1 + SETTLE_S) * 1e9) as u64;
+    let mut rt = VirtualRuntime::new(Scenario::default());
+    rt.run_until(end);
+    let kinds: Vec<EventKind> = rt.rec.events.iter().map(|e| e.kind).collect();
+    assert_eq!(
+        kinds,
+        [EventKind::PlanStarted, EventKind::PlanCompleted],
+        "events {:?}",
+        rt.rec.events
+    );
+    assert_eq!(rt.rec.events[0].t_ns, t0, "the move starts at the faults' t0");
+    assert!(rt.rec.replies.iter().all(|r| r.accepted()), "{:?}", rt.rec.replies);
+    assert_eq!(rt.rec.replies.len(), 2);
+    let ctrl = rt.ctrl.as_ref().unwrap();
+    assert_eq!(ctrl.axis.state(), AxisState::Holding);
+    assert_eq!(ctrl.axis.law(), LawKind::Accfb);
+    assert_eq!(ctrl.axis.frame_gate().gaps, 0, "every frame reached the controller");
+    assert_eq!(ctrl.frames.lost, 0);
+    let io = rt.io.as_ref().unwrap();
+    assert_eq!(io.io.drive().state(), DriveState::Enabled);
+    assert_eq!(io.commands.lost, 0);
+    assert_eq!(io.io.drive().counters().watchdog_trips, 0);
+    let peak = rt
+        .rec
+        .cycles
+        .iter()
+        .filter(|c| c.t_ns >= t0)
+        .filter_map(|c| c.x2.map(|x2| (x2 - c.x2_ref).abs()))
+        .fold(0.0, f64::max);
+    let x2 = io.io.backend().truth().unwrap().x2;
+    eprintln!("baseline: peak |x2 - x2_ref| {peak} m, x2 at the end {x2} m");
+    assert!(peak < RIDE_THROUGH_EXCURSION_M, "peak {peak}");
+    assert!((x2 - cfg.motion.target).abs() < 5e-3, "x2 at the end {x2}");
+}
+
+/// Every catalogue entry is either checked here or named in the module doc as covered elsewhere.
+#[test]
+fn every_catalogue_entry_is_accounted_for() {
+    const ELSEWHERE: [&str; 9] = [
+        "cpu_hog",
+        "kill_launcher",
+        "second_publisher",
+        "malformed_request",
+        "out_of_order_request",
+        "move_outside_stroke",
+        "limit_non_positive",
+        "limit_nan",
+        "infeasible_plan",
+    ];
+    let here: Vec<&str> = CHECKED.to_vec();
+    for e in catalogue::all() {
+        let n = e.name();
+        assert!(
+            here.contains(&n) ^ ELSEWHERE.contains(&n),
+            "catalogue entry {n}: add a test here or to the list of faults covered elsewhere"
+        );
+    }
+}
+
+const CHECKED: [&str; 26] = [
+    "accel_stuck",
+    "accel_dropout",
+    "accel_saturated",
+    "accel_bias",
+    "accel_noise",
+    "accel_nan",
+    "encoder_jump",
+    "encoder_frozen",
+    "laser_out_of_range",
+    "frames_dropped_short",
+    "frames_dropped_long",
+    "frames_delayed",
+    "frames_repeated",
+    "io_latency",
+    "io_jitter",
+    "controller_latency",
+    "controller_jitter",
+    "kill_io",
+    "kill_controller",
+    "kill_trajectory",
+    "freeze_io",
+    "freeze_controller",
+    "freeze_trajectory",
+    "restart_io",
+    "restart_controller",
+    "restart_trajectory",
+];
+
+#[test]
+fn accel_stuck() {
+    check_accel_never_fed_back(&check("accel_stuck"));
+}
+
+#[test]
+fn accel_dropout() {
+    check_accel_never_fed_back(&check("accel_dropout"));
+}
+
+#[test]
+fn accel_saturated() {
+    check_accel_never_fed_back(&check("accel_saturated"));
+}
+
+#[test]
+fn accel_bias() {
+    check("accel_bias");
+}
+
+#[test]
+fn accel_noise() {
+    check("accel_noise");
+}
+
+#[test]
+fn accel_nan() {
+    check_accel_never_fed_back(&check("accel_nan"));
+}
+
+#[test]
+fn encoder_jump() {
+    let run = check("encoder_jump");
+    assert!(run.first_event(EventKind::EncoderFault).is_some());
+}
+
+#[test]
+fn encoder_frozen() {
+    let run = check("encoder_frozen");
+    assert!(run.first_event(EventKind::EncoderFault).is_some());
+}
+
+#[test]
+fn laser_out_of_range() {
+    check("laser_out_of_range");
+}
+
+#[test]
+fn frames_dropped_short() {
+    check("frames_dropped_short");
+}
+
+#[test]
+fn frames_dropped_long() {
+    check("frames_dropped_long");
+}
+
+#[test]
+fn frames_delayed() {
+    check("frames_delayed");
+}
+
+#[test]
+fn frames_repeated() {
+    let run = check("frames_repeated");
+    assert!(run.first_event(EventKind::SensorRejected).is_some());
+}
+
+#[test]
+fn io_latency() {
+    check("io_latency");
+}
+
+#[test]
+fn io_jitter() {
+    check("io_jitter");
+}
+
+#[test]
+fn controller_latency() {
+    check("controller_latency");
+}
+
+#[test]
+fn controller_jitter() {
+    check("controller_jitter");
+}
+
+/// The I/O process's faults: the controller faults on stale frames.
+fn check_stale_fault(run: &FaultRun) {
+    let stale = run.first_event(EventKind::SensorStale);
+    let fault = run.first_event(EventKind::Fault);
+    assert!(
+        stale.is_some() && fault.is_some() && stale <= fault,
+        "{}: a Fault on stale frames; {}",
+        run.fault.name,
+        run.events_text()
+    );
+}
+
+#[test]
+fn kill_io() {
+    check_stale_fault(&check("kill_io"));
+}
+
+#[test]
+fn freeze_io() {
+    let run = check("freeze_io");
+    check_stale_fault(&run);
+    assert_eq!(run.final_state, Some(AxisState::Fault));
+    check_drive_never_reenabled(&run);
+}
+
+#[test]
+fn restart_io() {
+    let run = check("restart_io");
+    check_stale_fault(&run);
+    assert_eq!(run.final_state, Some(AxisState::Fault));
+    check_drive_never_reenabled(&run);
+}
+
+#[test]
+fn kill_controller() {
+    let run = check("kill_controller");
+    check_drive_never_reenabled(&run);
+    assert_eq!(run.io_drive_state, Some(DriveState::TorqueOff), "torque off, latched");
+}
+
+#[test]
+fn freeze_controller() {
+    let run = check("freeze_controller");
+    check_drive_never_reenabled(&run);
+    let thaw = run.onset_ns + (run.fault.duration_s * 1e9).round() as u64;
+    let after = commands_from(&run, thaw);
+    assert!(!after.is_empty(), "the woken controller commands again");
+    assert!(
+        after.iter().all(|&(enable, _)| !enable),
+        "the woken controller must not resume: {after:?}"
+    );
+    assert_eq!(run.final_state, Some(AxisState::Fault));
+    assert!(
+        run.rec
+            .events
+            .iter()
+            .any(|e| e.kind == EventKind::DriveWatchdog && e.t_ns >= thaw),
+        "it saw WATCHDOG_TRIPPED: {}",
+        run.events_text()
+    );
+    assert!(!matches!(
+        run.io_drive_state,
+        Some(DriveState::Enabled | DriveState::QuickStopping(StopCause::Disable))
+    ));
+}
+
+#[test]
+fn restart_controller() {
+    let run = check("restart_controller");
+    check_drive_never_reenabled(&run);
+    let fresh: Vec<&Cycle> = run.rec.cycles.iter().filter(|c| c.instance == 1).collect();
+    assert!(!fresh.is_empty(), "the new controller runs");
+    assert!(fresh.iter().all(|c| c.state == AxisState::Idle));
+    assert!(fresh.iter().all(|c| c.command.is_none_or(|(enable, _)| !enable)));
+}
+
+#[test]
+fn kill_trajectory() {
+    check("kill_trajectory");
+}
+
+#[test]
+fn freeze_trajectory() {
+    check("freeze_trajectory");
+}
+
+#[test]
+fn restart_trajectory() {
+    check("restart_trajectory");
+}
