@@ -16,7 +16,8 @@
 //!   the controller plays the plan;
 //! - the launcher's process faults: kill (the process runs no more), freeze (no step in
 //!   `[onset, onset + duration)`, then it resumes late with whatever its channels hold) and
-//!   restart (kill, then a fresh instance with fresh subscribers after [`RESTART_GAP_NS`]);
+//!   restart (kill, then a fresh instance with fresh subscribers after [`RESTART_GAP_NS`]; a
+//!   new I/O process simulates a new plant at rest at `move.start`, as the real one does);
 //! - the iceoryx2 channels as FIFOs of the services' subscriber buffers
 //!   (`ipc_types::services`): sensor frames and drive commands keep the newest 2 (safe
 //!   overflow drops the oldest), history 0 (a new subscriber sees only what comes after it).
@@ -33,7 +34,8 @@
 //! The observed reaction is classified as `flexaxis::faults::verdict` does (the most severe of
 //! degraded, controlled_stop, fault and a drive watchdog trip over
 //! `[onset, onset + duration + SETTLE_S]`), except that budget events count for every fault:
-//! without a host there are no host stalls to excuse.
+//! without a host there are no host stalls to excuse. The load excursion |x2 - x2_ref| takes the
+//! true plant at each controller cycle and that cycle's reference.
 
 use flexaxis::faults::catalogue::{self, Entry};
 use flexaxis::faults::inject::SETTLE_S;
@@ -333,7 +335,7 @@ struct Cycle {
     t_ns: u64,
     state: AxisState,
     law: LawKind,
-    /// True load position (the plant, integrated to the I/O loop's latest sub-tick), m.
+    /// True load position at `t_ns`, m (None once the I/O process, which owns the plant, died).
     x2: Option<f64>,
     x2_ref: f64,
     /// (enable, law) of the command sent, if any.
@@ -382,14 +384,18 @@ impl VirtualRuntime {
                 FaultKind::KillIo => actions.push((at, Action::Kill(Role::Io))),
                 FaultKind::KillController => actions.push((at, Action::Kill(Role::Controller))),
                 FaultKind::KillTrajectory => actions.push((at, Action::Kill(Role::Trajectory))),
-                FaultKind::FreezeIo => actions.push((at, Action::Freeze(Role::Io, t0 + f.end_ns()))),
+                FaultKind::FreezeIo => {
+                    actions.push((at, Action::Freeze(Role::Io, t0 + f.end_ns())))
+                }
                 FaultKind::FreezeController => {
                     actions.push((at, Action::Freeze(Role::Controller, t0 + f.end_ns())))
                 }
                 FaultKind::FreezeTrajectory => {
                     actions.push((at, Action::Freeze(Role::Trajectory, t0 + f.end_ns())))
                 }
-                FaultKind::RestartIo | FaultKind::RestartController | FaultKind::RestartTrajectory => {
+                FaultKind::RestartIo
+                | FaultKind::RestartController
+                | FaultKind::RestartTrajectory => {
                     let role = match f.kind {
                         FaultKind::RestartIo => Role::Io,
                         FaultKind::RestartController => Role::Controller,
@@ -408,7 +414,10 @@ impl VirtualRuntime {
             "the whole plan fits the plan service's buffer"
         );
         let deliveries = VecDeque::from(vec![
-            (EPOCH_NS + ENABLE_AT_NS, Delivery::Request(ControlRequestKind::Enable)),
+            (
+                EPOCH_NS + ENABLE_AT_NS,
+                Delivery::Request(ControlRequestKind::Enable),
+            ),
             (EPOCH_NS + STREAM_AT_NS, Delivery::Plan),
             (
                 EPOCH_NS + START_AT_NS,
@@ -605,11 +614,13 @@ impl VirtualRuntime {
         }));
         self.rec.replies.extend_from_slice(out.replies);
         let x2_ref = out.telemetry.x2_ref;
-        let x2 = self
-            .io
-            .as_ref()
-            .and_then(|p| p.io.backend().truth())
-            .map(|s| s.x2);
+        // The load at this instant: a copy of the plant run on under the force it holds (the
+        // plant itself must not be advanced past a sample instant the I/O loop has yet to take).
+        let x2 = self.io.as_ref().and_then(|p| {
+            let mut plant = p.io.backend().clone();
+            plant.advance_to(p.io.timing().secs(now_ns));
+            plant.truth().map(|s| s.x2)
+        });
         self.rec.cycles.push(Cycle {
             t_ns: now_ns,
             state: c.axis.state(),
@@ -657,6 +668,8 @@ struct FaultRun {
     end_ns: u64,
     rec: Record,
     io_drive_state: Option<DriveState>,
+    /// Drive commands the I/O loop's gate refused.
+    io_rejected_commands: u64,
     final_state: Option<AxisState>,
 }
 
@@ -674,6 +687,7 @@ impl FaultRun {
             onset_ns,
             end_ns,
             io_drive_state: rt.io.as_ref().map(|p| p.io.drive().state()),
+            io_rejected_commands: rt.io.as_ref().map_or(0, |p| p.io.gate().rejects.total()),
             final_state: rt.ctrl.as_ref().map(|c| c.axis.state()),
             rec: rt.rec,
         }
@@ -692,7 +706,9 @@ impl FaultRun {
     }
 
     fn first_event(&self, kind: EventKind) -> Option<u64> {
-        self.window_events().find(|e| e.kind == kind).map(|e| e.t_ns)
+        self.window_events()
+            .find(|e| e.kind == kind)
+            .map(|e| e.t_ns)
     }
 
     fn first_trip(&self) -> Option<u64> {
@@ -755,17 +771,25 @@ impl FaultRun {
                 self.since_onset_s(e.t_ns) * 1e3
             ));
         }
-        for (t, m) in self.rec.drive.iter().filter(|(t, _)| *t >= self.onset_ns).take(10) {
+        for (t, m) in self
+            .rec
+            .drive
+            .iter()
+            .filter(|(t, _)| *t >= self.onset_ns)
+            .take(10)
+        {
             parts.push(format!("drive {m:?}@{:.1}ms", self.since_onset_s(*t) * 1e3));
         }
         parts.join(", ")
     }
 
-    fn state_at(&self, t_ns: u64) -> Option<AxisState> {
+    /// The axis state of the last cycle before `t_ns`.
+    fn state_before(&self, t_ns: u64) -> Option<AxisState> {
         self.rec
             .cycles
             .iter()
-            .find(|c| c.t_ns >= t_ns)
+            .rev()
+            .find(|c| c.t_ns < t_ns)
             .map(|c| c.state)
     }
 }
@@ -788,7 +812,8 @@ fn bounds(cfg: &Config, f: &Fault) -> Bounds {
         react_s: Some(s),
     };
     match f.kind {
-        AccelStuck | AccelDropout => within(cycles(ACCEL_STUCK_CYCLES)),
+        // 20 cycles in which the force changes by more than 1 N: not every cycle of a move does.
+        AccelStuck | AccelDropout => within(2.0 * cycles(ACCEL_STUCK_CYCLES)),
         AccelSaturated | AccelNan | EncoderJump => within(cycles(0)),
         EncoderFrozen => within(cycles(ENCODER_FROZEN_CYCLES)),
         AccelBias | AccelNoise | LaserOutOfRange | KillTrajectory | FreezeTrajectory
@@ -806,8 +831,13 @@ fn bounds(cfg: &Config, f: &Fault) -> Bounds {
             detect_s: Some(cycles(0)),
             react_s: None,
         },
-        // A constant extra latency shows in the first frame (or command) it delays.
-        FramesDelayed | IoLatency | ControllerLatency => within(f.magnitude + cycles(0)),
+        // A constant extra latency shows in the first frame (or command) it delays; the budget
+        // must hand over before the stale frames it causes would fault the axis, which takes
+        // the measured end-to-end latency to come back in a (delayed) frame.
+        FramesDelayed | IoLatency | ControllerLatency => Bounds {
+            detect_s: Some(f.magnitude + cycles(0)),
+            react_s: Some(watchdog + cycles(0)),
+        },
         // A random one: some time in its window.
         IoJitter | ControllerJitter => within(f.duration_s),
         KillController | FreezeController | RestartController => within(watchdog + cycles(0)),
@@ -829,16 +859,18 @@ fn check(name: &str) -> FaultRun {
     let o = run.observe();
     let cfg = config();
     eprintln!(
-        "{name}: expect {}, observed {}, detected {:?}, reacted after {:?} s, peak |x2 - x2_ref| {:?} m",
+        "{name}: expect {}, observed {}, detected {:?}, reacted after {:?} s, peak |x2 - x2_ref| \
+         {:?} m at {:?} s",
         fault.expect.name(),
         o.reaction.name(),
         o.detected,
         o.reacted_after_s,
-        o.peak_excursion_m
+        o.peak_excursion_m,
+        o.peak_after_s,
     );
     let ctx = || format!("{name}: observed {o:?}; events: {}", run.events_text());
     assert_eq!(
-        run.state_at(run.onset_ns),
+        run.state_before(run.onset_ns),
         Some(AxisState::Moving),
         "{name}: the fault must hit a moving axis; {}",
         ctx()
@@ -850,7 +882,11 @@ fn check(name: &str) -> FaultRun {
         (None, Some(_)) => panic!("{name}: nothing should be detected; {}", ctx()),
         (Some(_), None) => panic!("{name}: never detected; {}", ctx()),
         (Some(max), Some((t, _))) => {
-            assert!(*t <= max, "{name}: detected after {t} s > {max} s; {}", ctx())
+            assert!(
+                *t <= max,
+                "{name}: detected after {t} s > {max} s; {}",
+                ctx()
+            )
         }
     }
     if let (Some(max), Some(t)) = (b.react_s, o.reacted_after_s) {
@@ -939,13 +975,24 @@ fn baseline_without_faults_shows_only_the_move() {
         "events {:?}",
         rt.rec.events
     );
-    assert_eq!(rt.rec.events[0].t_ns, t0, "the move starts at the faults' t0");
-    assert!(rt.rec.replies.iter().all(|r| r.accepted()), "{:?}", rt.rec.replies);
+    assert_eq!(
+        rt.rec.events[0].t_ns, t0,
+        "the move starts at the faults' t0"
+    );
+    assert!(
+        rt.rec.replies.iter().all(|r| r.accepted()),
+        "{:?}",
+        rt.rec.replies
+    );
     assert_eq!(rt.rec.replies.len(), 2);
     let ctrl = rt.ctrl.as_ref().unwrap();
     assert_eq!(ctrl.axis.state(), AxisState::Holding);
     assert_eq!(ctrl.axis.law(), LawKind::Accfb);
-    assert_eq!(ctrl.axis.frame_gate().gaps, 0, "every frame reached the controller");
+    assert_eq!(
+        ctrl.axis.frame_gate().gaps,
+        0,
+        "every frame reached the controller"
+    );
     assert_eq!(ctrl.frames.lost, 0);
     let io = rt.io.as_ref().unwrap();
     assert_eq!(io.io.drive().state(), DriveState::Enabled);
@@ -1142,7 +1189,11 @@ fn restart_io() {
 fn kill_controller() {
     let run = check("kill_controller");
     check_drive_never_reenabled(&run);
-    assert_eq!(run.io_drive_state, Some(DriveState::TorqueOff), "torque off, latched");
+    assert_eq!(
+        run.io_drive_state,
+        Some(DriveState::TorqueOff),
+        "torque off, latched"
+    );
 }
 
 #[test]
@@ -1178,7 +1229,21 @@ fn restart_controller() {
     let fresh: Vec<&Cycle> = run.rec.cycles.iter().filter(|c| c.instance == 1).collect();
     assert!(!fresh.is_empty(), "the new controller runs");
     assert!(fresh.iter().all(|c| c.state == AxisState::Idle));
-    assert!(fresh.iter().all(|c| c.command.is_none_or(|(enable, _)| !enable)));
+    assert!(fresh
+        .iter()
+        .all(|c| c.command.is_none_or(|(enable, _)| !enable)));
+    // Its numbering restarts at 1: after a watchdog time of silence the drive takes it as a new
+    // command stream, and its enable = 0 acknowledges the latch.
+    assert_eq!(
+        run.io_rejected_commands, 0,
+        "the drive refused commands of the new controller; drive marks {:?}",
+        run.rec
+            .drive
+            .iter()
+            .filter(|(t, _)| *t > run.onset_ns)
+            .collect::<Vec<_>>()
+    );
+    assert_eq!(run.io_drive_state, Some(DriveState::Disabled), "latch acknowledged");
 }
 
 #[test]

@@ -162,6 +162,23 @@ fn median_latency_ns(dir: &Path, from: f64, to: f64) -> Option<f64> {
     Some(values[values.len() / 2])
 }
 
+/// Faults that make the controller's frames late or absent.
+fn holds_frames_back(kind: FaultKind) -> bool {
+    use FaultKind::*;
+    matches!(
+        kind,
+        FramesDropped
+            | FramesDelayed
+            | IoLatency
+            | IoJitter
+            | ControllerLatency
+            | ControllerJitter
+            | KillIo
+            | FreezeIo
+            | RestartIo
+    )
+}
+
 fn is_accelerometer(kind: FaultKind) -> bool {
     use FaultKind::*;
     matches!(kind, AccelStuck | AccelDropout | AccelSaturated | AccelNan)
@@ -361,10 +378,12 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, ride_through_m: f64)
     if trip.is_some() {
         reaction = Reaction::DriveQuickStop;
     }
-    // Detection: the first relevant event (or the drive's trip).
+    // Detection: the first relevant event (or the drive's trip). A stale frame detects only
+    // faults that hold frames back; for the others it is the host.
     let first = window
         .iter()
         .filter(|e| DETECTING.contains(&e.kind.as_str()))
+        .filter(|e| e.kind != "sensor_stale" || holds_frames_back(fault.kind))
         .map(|e| (e.t_s, e.kind.clone()))
         .chain(trip.map(|t| (t, "drive watchdog".to_string())))
         .min_by(|a, b| a.0.total_cmp(&b.0));

@@ -169,6 +169,9 @@ pub enum IoEventKind {
     PublishFailed,
     /// The command subscriber failed.
     ReceiveFailed,
+    /// A command numbered from the start again after a watchdog time of silence: a new
+    /// command stream (value: its seq).
+    CommandStreamRestarted,
 }
 
 /// One event, stamped with CLOCK_MONOTONIC ns.
@@ -192,6 +195,8 @@ pub struct IoCounters {
     pub publish_failures: u64,
     pub commands_received: u64,
     pub receive_failures: u64,
+    /// New command streams accepted after the old one was silent for a watchdog time.
+    pub command_stream_restarts: u64,
 }
 
 /// The loop's state: backend, drive, command gate, frame numbering, counters, queues.
@@ -319,6 +324,18 @@ impl<B: DriveBackend> IoLoop<B> {
             match commands.next_command() {
                 Ok(Some(cmd)) => {
                     self.counters.commands_received += 1;
+                    // A command stream silent for a whole watchdog time is over (the watchdog
+                    // says so): a new one, e.g. a restarted controller numbering from 1 again,
+                    // may begin. Without this it could not reach the drive until its numbers
+                    // caught up with the old stream's.
+                    if cmd.seq <= self.gate.last_seq
+                        && now.saturating_sub(self.drive.last_cmd().applied_ns)
+                            > self.drive.params().watchdog_ns
+                    {
+                        self.gate.last_seq = 0;
+                        self.counters.command_stream_restarts += 1;
+                        self.event(now, IoEventKind::CommandStreamRestarted, cmd.seq);
+                    }
                     match self.gate.check(&cmd, &self.limits) {
                         Ok(()) => {
                             now = now.max(cmd.t_ns);
@@ -459,6 +476,7 @@ impl<B: DriveBackend> IoLoop<B> {
                 "seq_gaps": self.gate.gaps,
                 "ignored": d.ignored,
                 "receive_failures": c.receive_failures,
+                "stream_restarts": c.command_stream_restarts,
             },
             "drive": {
                 "state": self.drive.state().name(),
@@ -542,6 +560,11 @@ fn log_events(queue: &EventQueue<IoEvent>, epoch_ns: u64) {
         IoEventKind::SubTicksMissed => missed += e.value,
         IoEventKind::PublishFailed => publish += 1,
         IoEventKind::ReceiveFailed => receive += 1,
+        IoEventKind::CommandStreamRestarted => eprintln!(
+            "flexaxis-io: t = {:.3} ms: a new command stream starts at seq {} (the old one was silent for a watchdog time)",
+            e.t_ns.saturating_sub(epoch_ns) as f64 * 1e-6,
+            e.value
+        ),
     });
     for k in RejectKind::ALL {
         if rejected[k as usize] > 0 {
