@@ -263,15 +263,23 @@ pub fn write(out: &Path, rows: &[Row], profile: &TimingProfile) -> anyhow::Resul
 pub fn command(args: crate::cli::FaultsArgs) -> anyhow::Result<std::process::ExitCode> {
     use super::catalogue;
     if args.list {
+        use std::io::Write as _;
+        let mut stdout = std::io::stdout().lock();
         for e in catalogue::all() {
             let f = e.fault();
-            println!(
+            // A closed pipe (`| head`) ends the listing, not the program with a panic.
+            if writeln!(
+                stdout,
                 "{:<22} {:<22} expect {:<16} {}",
                 e.name(),
                 f.kind.name(),
                 f.expect.name(),
                 e.detected_by
-            );
+            )
+            .is_err()
+            {
+                break;
+            }
         }
         return Ok(std::process::ExitCode::SUCCESS);
     }

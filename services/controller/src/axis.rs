@@ -50,10 +50,15 @@ pub struct AxisConfig {
     pub plan_capacity: usize,
 }
 
+/// Stale frames for this fraction of the drive watchdog fault the axis.
+pub const STALE_FRACTION_OF_WATCHDOG: f64 = 0.8;
+
 impl AxisConfig {
     /// The controller's settings of a run: gains, sensors and stop from `cfg`, the stroke and
     /// force limits of its plant, and `budget` (usually [`crate::budget::resolve`]). A Fault
-    /// follows `watchdog_ms` of stale frames (at least 2 cycles), as the drive's own watchdog.
+    /// follows [`STALE_FRACTION_OF_WATCHDOG`] of `watchdog_ms` of stale frames (at least 2
+    /// cycles): the controller gives up, and tells the drive, before the drive's own watchdog
+    /// (the backstop for a silent controller) would trip.
     pub fn from_config(cfg: &ipc_types::Config, budget: BudgetLimits) -> Self {
         Self {
             controller: cfg.controller.params(),
@@ -62,7 +67,10 @@ impl AxisConfig {
             budget,
             stop_decel: cfg.runtime.stop_decel,
             sensor_stale_ns: (cfg.runtime.sensor_stale_us * 1e3) as u64,
-            max_stale_cycles: ((cfg.runtime.watchdog_ms * 1e-3 * cfg.controller.rate_hz) as u32)
+            max_stale_cycles: ((STALE_FRACTION_OF_WATCHDOG
+                * cfg.runtime.watchdog_ms
+                * 1e-3
+                * cfg.controller.rate_hz) as u32)
                 .max(2),
             plan_capacity: ipc_types::messages::PLAN_LEN_MAX as usize,
         }
@@ -656,6 +664,21 @@ impl AxisController {
         self.accel_fault_reported = true;
     }
 
+    /// The next drive command, computed from the latest frame.
+    fn next_command(&mut self, now_ns: u64, u: f64, enable: bool, code: LawCode) -> DriveCommand {
+        self.cmd_seq += 1;
+        self.sent[(self.cmd_seq % 16) as usize] = (self.cmd_seq, self.frame.t_ns);
+        DriveCommand::new(
+            self.cmd_seq,
+            now_ns.max(self.frame.t_ns),
+            u,
+            enable,
+            code,
+            self.frame.seq,
+            self.frame.t_ns,
+        )
+    }
+
     /// Runs the cycle on the inputs fed since [`AxisController::begin_cycle`].
     pub fn cycle(&mut self, timing: &CycleTiming) -> CycleOutput<'_> {
         self.cycle += 1;
@@ -688,6 +711,15 @@ impl AxisController {
             }
             // The plan plays in real time whether or not this cycle could act on it.
             self.next_reference();
+            if self.state == AxisState::Fault {
+                // A controller that has given up keeps telling the drive so, fresh frames or
+                // not: a drive frozen meanwhile reads a disable when it wakes, not a silence
+                // that trips its watchdog.
+                u = 0.0;
+                self.last_force = 0.0;
+                let code = LawCode::from(self.law.kind());
+                command = Some(self.next_command(timing.now_ns, 0.0, false, code));
+            }
         } else if self.have_frame {
             self.stale_cycles = 0;
             self.used_frame_seq = self.frame.seq;
@@ -783,22 +815,12 @@ impl AxisController {
                 0.0
             };
             self.last_force = u;
-            self.cmd_seq += 1;
             let code = if self.state == AxisState::Stopping {
                 LawCode::StopRamp
             } else {
                 LawCode::from(self.law.kind())
             };
-            self.sent[(self.cmd_seq % 16) as usize] = (self.cmd_seq, self.frame.t_ns);
-            command = Some(DriveCommand::new(
-                self.cmd_seq,
-                timing.now_ns.max(self.frame.t_ns),
-                u,
-                enable,
-                code,
-                self.frame.seq,
-                self.frame.t_ns,
-            ));
+            command = Some(self.next_command(timing.now_ns, u, enable, code));
         }
 
         if self.events_dropped > 0 && self.n_events < MAX_EVENTS_PER_CYCLE {

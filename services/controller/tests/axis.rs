@@ -1333,14 +1333,18 @@ fn five_stale_cycles_in_a_row_fault_a_running_axis() {
     r.step(X0, 0.0, 0.0);
     for i in 1..=5 {
         let o = r.run(Feed::default());
-        assert!(o.command.is_none());
         if i < 5 {
+            assert!(o.command.is_none(), "no command from a stale frame");
             assert_eq!(o.state(), AxisState::Holding, "stale cycle {i}");
         } else {
             assert!(o.has(EventKind::Fault), "{:?}", o.kinds());
             assert_eq!(o.state(), AxisState::Fault);
+            // Having given up, it tells the drive at once, frames or not.
+            assert!(!o.cmd().enabled() && o.cmd().force == 0.0);
         }
     }
+    let o = r.run(Feed::default());
+    assert!(!o.cmd().enabled(), "and keeps telling it while no frame comes");
     let o = r.step(X0, 0.0, 0.0);
     assert!(!o.cmd().enabled());
     assert_eq!(o.state(), AxisState::Fault);
@@ -1455,7 +1459,8 @@ proptest! {
             fresh = fresh && age <= 2_000_000;
             let o = r.run(feed);
             prop_assert_eq!(o.replies.len(), asked);
-            prop_assert_eq!(o.command.is_some(), fresh);
+            // A command from every fresh frame; a faulted axis disables the drive every cycle.
+            prop_assert_eq!(o.command.is_some(), fresh || o.state() == AxisState::Fault);
             let state = o.state();
             if let Some(c) = o.command {
                 prop_assert!(c.force.abs() <= force_limit() * (1.0 + 1e-12));

@@ -3,7 +3,7 @@
 //! played back and forth, budget checks every cycle, rejected frames, a degradation and its
 //! reset, a controlled stop and its reset).
 //!
-//! Single test in this binary, so no other thread allocates while the counter is armed.
+//! Only the measuring thread counts, whatever other threads of the harness do.
 
 use flexaxis_controller::axis::{AxisConfig, AxisController, CycleTiming};
 use flexaxis_controller::budget::BudgetLimits;
@@ -14,25 +14,33 @@ use ipc_types::messages::{
 use ipc_types::{ControllerParams, LawKind, PlantParams, SensorParams};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::hint::black_box;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::cell::Cell;
 
 struct Counting;
 
-static ARMED: AtomicBool = AtomicBool::new(false);
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+// Per thread: only the measured thread counts (the test harness's own threads may allocate
+// meanwhile, e.g. while it waits on a slow test).
+thread_local! {
+    static ARMED: Cell<bool> = const { Cell::new(false) };
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn note_allocation() {
+    let _ = ARMED.try_with(|armed| {
+        if armed.get() {
+            let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
+        }
+    });
+}
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if ARMED.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
+        note_allocation();
         unsafe { System.alloc(layout) }
     }
 
     unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        if ARMED.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
+        note_allocation();
         unsafe { System.alloc_zeroed(layout) }
     }
 
@@ -41,9 +49,7 @@ unsafe impl GlobalAlloc for Counting {
     }
 
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if ARMED.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
+        note_allocation();
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
@@ -53,11 +59,11 @@ static GLOBAL: Counting = Counting;
 
 /// Allocations made by `f`, and its result.
 fn count<T>(f: impl FnOnce() -> T) -> (usize, T) {
-    ALLOCATIONS.store(0, Ordering::SeqCst);
-    ARMED.store(true, Ordering::SeqCst);
+    ALLOCATIONS.with(|n| n.set(0));
+    ARMED.with(|a| a.set(true));
     let out = f();
-    ARMED.store(false, Ordering::SeqCst);
-    (ALLOCATIONS.load(Ordering::SeqCst), out)
+    ARMED.with(|a| a.set(false));
+    (ALLOCATIONS.with(|n| n.get()), out)
 }
 
 const TS: u64 = 1_000_000;

@@ -1,7 +1,7 @@
 //! The hot-path `step`/`update` functions must not allocate: a counting global allocator over
 //! 100 000 steady-state steps of each law, the velocity estimator and the bumpless switch.
 //!
-//! Single test in this binary, so no other thread allocates while the counter is armed.
+//! Only the measuring thread counts, whatever other threads of the harness do.
 
 use flexaxis_controller::{
     BumplessSwitch, Law, Measurement, Reference, VelocityEstimator,
@@ -10,18 +10,28 @@ use flexaxis_controller::{
 use ipc_types::{ControllerParams, LawKind, SensorModel};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::hint::black_box;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::cell::Cell;
 
 struct Counting;
 
-static ARMED: AtomicBool = AtomicBool::new(false);
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+// Per thread: only the measured thread counts (the test harness's own threads may allocate
+// meanwhile, e.g. while it waits on a slow test).
+thread_local! {
+    static ARMED: Cell<bool> = const { Cell::new(false) };
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn note_allocation() {
+    let _ = ARMED.try_with(|armed| {
+        if armed.get() {
+            let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
+        }
+    });
+}
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if ARMED.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
+        note_allocation();
         unsafe { System.alloc(layout) }
     }
 
@@ -30,9 +40,7 @@ unsafe impl GlobalAlloc for Counting {
     }
 
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if ARMED.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
+        note_allocation();
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
@@ -42,11 +50,11 @@ static GLOBAL: Counting = Counting;
 
 /// Allocations made by `f`.
 fn count(f: impl FnOnce()) -> usize {
-    ALLOCATIONS.store(0, Ordering::SeqCst);
-    ARMED.store(true, Ordering::SeqCst);
+    ALLOCATIONS.with(|n| n.set(0));
+    ARMED.with(|a| a.set(true));
     f();
-    ARMED.store(false, Ordering::SeqCst);
-    ALLOCATIONS.load(Ordering::SeqCst)
+    ARMED.with(|a| a.set(false));
+    ALLOCATIONS.with(|n| n.get())
 }
 
 const STEPS: usize = 100_000;
