@@ -13,6 +13,9 @@ use serde::Serialize;
 use serde_json::Value;
 use std::path::Path;
 
+/// Shift of the controller's median latency that shows a CPU hog delayed it, ns.
+pub const HOG_MEDIAN_SHIFT_NS: f64 = 200_000.0;
+
 /// Largest load excursion accepted for faults the axis rides through (continue, degrade) on a
 /// host that holds the timing limits, m (the fault-free move's ringing is ~3 mm).
 pub const RIDE_THROUGH_EXCURSION_M: f64 = 0.01;
@@ -211,7 +214,6 @@ fn is_timing(kind: FaultKind) -> bool {
             | IoJitter
             | ControllerLatency
             | ControllerJitter
-            | CpuHog
             | FreezeController
             | FreezeIo
             | RestartController
@@ -416,6 +418,25 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, ride_through_m: f64)
             row.note = format!("{refused_cmds} supervisor command(s) refused");
         }
         _ => {}
+    }
+    // A hog that delayed the controller shows as a shift of its median latency (the host's
+    // stalls, counted above as such, do not move the median).
+    if fault.kind == FaultKind::CpuHog {
+        let during = median_latency_ns(dir, tf, tf + fault.duration_s);
+        let before = median_latency_ns(dir, tf - 0.3, tf);
+        if let (Some(d), Some(b)) = (during, before) {
+            if d - b > HOG_MEDIAN_SHIFT_NS {
+                if reaction == Reaction::Continue {
+                    reaction = Reaction::Degrade;
+                }
+            }
+            row.note = format!(
+                "{} median latency {:.2} ms during the hog, {:.2} ms before",
+                row.note,
+                d * 1e-6,
+                b * 1e-6
+            );
+        }
     }
     // Degraded before the onset (a host stall broke acceleration feedback's budget): the fault
     // cannot degrade the axis again. It passes if it was seen and ran on the industrial loop:
