@@ -1235,7 +1235,8 @@ fn restart_controller() {
     // Its numbering restarts at 1: after a watchdog time of silence the drive takes it as a new
     // command stream, and its enable = 0 acknowledges the latch.
     assert_eq!(
-        run.io_rejected_commands, 0,
+        run.io_rejected_commands,
+        0,
         "the drive refused commands of the new controller; drive marks {:?}",
         run.rec
             .drive
@@ -1243,7 +1244,11 @@ fn restart_controller() {
             .filter(|(t, _)| *t > run.onset_ns)
             .collect::<Vec<_>>()
     );
-    assert_eq!(run.io_drive_state, Some(DriveState::Disabled), "latch acknowledged");
+    assert_eq!(
+        run.io_drive_state,
+        Some(DriveState::Disabled),
+        "latch acknowledged"
+    );
 }
 
 #[test]

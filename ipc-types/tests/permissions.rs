@@ -49,7 +49,10 @@ fn every_file_of_a_run_is_owner_only() {
                 "a `{suffix}` segment exists: {shm:?}"
             );
         }
-        assert!(files.len() > shm.len(), "description files exist under the run folder");
+        assert!(
+            files.len() > shm.len(),
+            "description files exist under the run folder"
+        );
         let open = services::files_open_to_others(ns.namespace(), ns.root());
         assert!(open.is_empty(), "open to other users: {open:?}");
     });
@@ -69,7 +72,8 @@ fn another_user_can_open_nothing_of_a_run() {
             .map(|p| CString::new(p.as_os_str().as_bytes()).unwrap())
             .collect();
         assert!(!files.is_empty());
-        let intruder_file = CString::new(ns.root().join("intruder").as_os_str().as_bytes()).unwrap();
+        let intruder_file =
+            CString::new(ns.root().join("intruder").as_os_str().as_bytes()).unwrap();
         // Everything the child touches is prepared before the fork: after it, the child only
         // makes system calls (no allocation in a copy of a multi-threaded process).
         // SAFETY: the child calls only async-signal-safe functions, then _exit.
@@ -112,7 +116,8 @@ fn another_user_can_open_nothing_of_a_run() {
         let code = libc::WEXITSTATUS(status);
         assert_ne!(code, 100, "the child could not become nobody");
         assert_eq!(
-            code, 0,
+            code,
+            0,
             "another user opened {code} of {} files (or created one in the run folder)",
             files.len()
         );

@@ -19,7 +19,8 @@ fn exe() -> PathBuf {
 fn campaign(out: &Path, scenarios: &[String]) -> Vec<serde_json::Value> {
     let _ = std::fs::remove_dir_all(out);
     let mut cmd = Command::new(exe());
-    cmd.args(["faults", "--timing", "tolerant", "--out"]).arg(out);
+    cmd.args(["faults", "--timing", "tolerant", "--out"])
+        .arg(out);
     if scenarios.is_empty() {
         cmd.arg("--all");
     }
@@ -33,7 +34,11 @@ fn campaign(out: &Path, scenarios: &[String]) -> Vec<serde_json::Value> {
     .unwrap();
     let rows = rows.as_array().unwrap().clone();
     let all_pass = rows.iter().all(|r| r["pass"] == true);
-    assert_eq!(status.success(), all_pass, "exit status 0 exactly when every verdict passes");
+    assert_eq!(
+        status.success(),
+        all_pass,
+        "exit status 0 exactly when every verdict passes"
+    );
     let timing: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("timing.json")).unwrap()).unwrap();
     assert_eq!(timing["profile"], "tolerant");
@@ -70,7 +75,10 @@ fn campaign_every_fault_kind_reacts_as_documented() {
     );
     assert_eq!(rows.len(), catalogue.len(), "one row per catalogue entry");
     let md = std::fs::read_to_string(out.join("faults.md")).unwrap();
-    assert!(md.contains("Timing profile **tolerant**"), "the table says which limits ran");
+    assert!(
+        md.contains("Timing profile **tolerant**"),
+        "the table says which limits ran"
+    );
     for e in &catalogue {
         let row = rows
             .iter()
@@ -78,7 +86,11 @@ fn campaign_every_fault_kind_reacts_as_documented() {
             .unwrap_or_else(|| panic!("no row for {}", e.name()));
         assert_eq!(row["expect"], e.fault().expect.name());
         assert_eq!(row["kind"], e.fault().kind.name());
-        assert!(md.contains(&format!("| {} |", e.name())), "{} in faults.md", e.name());
+        assert!(
+            md.contains(&format!("| {} |", e.name())),
+            "{} in faults.md",
+            e.name()
+        );
     }
     let first = failed(&rows);
     if !first.is_empty() {

@@ -89,7 +89,10 @@ pub fn probe(cpu: Option<usize>, priority: i32, period_ns: u64, seconds: f64) ->
         });
     let (hist, fifo) = match handle.map(|h| h.join()) {
         Ok(Ok(r)) => r,
-        _ => (hdrhistogram::Histogram::<u64>::new(3).expect("valid"), false),
+        _ => (
+            hdrhistogram::Histogram::<u64>::new(3).expect("valid"),
+            false,
+        ),
     };
     HostProbe {
         cycles: hist.len(),
@@ -205,10 +208,7 @@ impl TimingProfile {
                 self.reason
             )
         } else {
-            format!(
-                "Timing profile **strict** ({}): {limits}.",
-                self.reason
-            )
+            format!("Timing profile **strict** ({}): {limits}.", self.reason)
         }
     }
 }

@@ -327,12 +327,9 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, ride_through_m: f64)
     // A sensor fault leaves the frames flowing: a frame older than the stale limit during it
     // is the host stalling the I/O process. The window ends there (noted).
     if is_sensor(fault.kind) {
-        if let Some(e) = evs
-            .iter()
-            .find(|e| {
-                e.t_s >= tf && e.t_s <= t_end && e.kind == "sensor_stale" && e.value > e.limit
-            })
-        {
+        if let Some(e) = evs.iter().find(|e| {
+            e.t_s >= tf && e.t_s <= t_end && e.kind == "sensor_stale" && e.value > e.limit
+        }) {
             row.note = format!(
                 "host stall at {:.0} ms after the onset (frame {:.1} ms old): window cut there",
                 (e.t_s - tf) * 1e3,
@@ -455,14 +452,11 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, ride_through_m: f64)
         });
         let accfb_max_ns = read_json(&dir.join("budget.json"))["accfb"]["max_ns"].as_f64();
         let evidence = if is_accelerometer(fault.kind) {
-            window
-                .iter()
-                .find(|e| e.kind == "accel_fault")
-                .map(|e| {
-                    row.detected_after_ms = Some((e.t_s - tf) * 1e3);
-                    row.detected_by = "accel_fault".into();
-                    "accelerometer fault reported, never fed back".to_string()
-                })
+            window.iter().find(|e| e.kind == "accel_fault").map(|e| {
+                row.detected_after_ms = Some((e.t_s - tf) * 1e3);
+                row.detected_by = "accel_fault".into();
+                "accelerometer fault reported, never fed back".to_string()
+            })
         } else if timing && fault.magnitude > 0.0 {
             // The injected latency shifts the median by about its magnitude (half of it for
             // jitter); the host's own stalls do not move the median.
@@ -508,10 +502,7 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, ride_through_m: f64)
         && ex.is_some_and(|e| e > ride_through_m)
     {
         pass = false;
-        row.note = format!(
-            "{} load excursion over {ride_through_m} m",
-            row.note
-        );
+        row.note = format!("{} load excursion over {ride_through_m} m", row.note);
     }
     // The woken controller must never resume: it ends in Fault.
     if matches!(

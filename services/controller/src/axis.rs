@@ -765,9 +765,7 @@ impl AxisController {
             // An accelerometer fault is never fed back: hand over before this cycle's law step.
             match (faults.contains(FaultFlags::ACCELEROMETER), stuck) {
                 (true, _) => self.accel_fault(self.frame.fault as f64, 0.0),
-                (false, Some(cycles)) => {
-                    self.accel_fault(cycles as f64, ACCEL_STUCK_CYCLES as f64)
-                }
+                (false, Some(cycles)) => self.accel_fault(cycles as f64, ACCEL_STUCK_CYCLES as f64),
                 (false, None) => self.accel_fault_reported = false,
             }
             if matches!(

@@ -17,8 +17,7 @@ use flexaxis_rt::process::{
 };
 use flexaxis_rt::{monotonic_ns, Periodic, RtSetup};
 use ipc_types::messages::{
-    AxisEvent, ControlReply, ControlRequest, DriveCommand, PlanChunk, SensorFrame,
-    Telemetry,
+    AxisEvent, ControlReply, ControlRequest, DriveCommand, PlanChunk, SensorFrame, Telemetry,
 };
 use ipc_types::services::{self, Pub, Sub};
 use ipc_types::Config;

@@ -1107,7 +1107,11 @@ fn an_accelerometer_fault_degrades_accfb_and_the_acceleration_is_never_fed_back(
     let mut ind = config();
     ind.controller.law = LawKind::Industrial;
     let (r, o) = degraded_by_accel_fault(ind);
-    assert_eq!(o.kinds(), vec![EventKind::AccelFault], "reported, nothing switched");
+    assert_eq!(
+        o.kinds(),
+        vec![EventKind::AccelFault],
+        "reported, nothing switched"
+    );
     assert_eq!(r.ax.law(), LawKind::Industrial);
 }
 
@@ -1139,7 +1143,11 @@ fn an_accelerometer_fault_on_the_industrial_loop_is_reported_once_per_episode() 
     let o = r.step(X0, 0.0, 0.0);
     assert!(o.events.is_empty(), "{:?}", o.kinds());
     assert_eq!(faulty(&mut r).kinds(), vec![EventKind::AccelFault]);
-    assert_eq!(r.ax.law(), LawKind::Industrial, "never back to acceleration feedback");
+    assert_eq!(
+        r.ax.law(),
+        LawKind::Industrial,
+        "never back to acceleration feedback"
+    );
     assert_eq!(r.ax.state(), AxisState::Holding);
 }
 
@@ -1344,7 +1352,10 @@ fn five_stale_cycles_in_a_row_fault_a_running_axis() {
         }
     }
     let o = r.run(Feed::default());
-    assert!(!o.cmd().enabled(), "and keeps telling it while no frame comes");
+    assert!(
+        !o.cmd().enabled(),
+        "and keeps telling it while no frame comes"
+    );
     let o = r.step(X0, 0.0, 0.0);
     assert!(!o.cmd().enabled());
     assert_eq!(o.state(), AxisState::Fault);

@@ -13,8 +13,8 @@ use ipc_types::messages::{
 };
 use ipc_types::{ControllerParams, LawKind, PlantParams, SensorParams};
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::hint::black_box;
 use std::cell::Cell;
+use std::hint::black_box;
 
 struct Counting;
 

@@ -9,8 +9,8 @@ use flexaxis_controller::{
 };
 use ipc_types::{ControllerParams, LawKind, SensorModel};
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::hint::black_box;
 use std::cell::Cell;
+use std::hint::black_box;
 
 struct Counting;
 
