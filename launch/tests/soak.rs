@@ -1,5 +1,6 @@
-//! `flexaxis soak` end to end through the binary: two runtime turns alternating with two
-//! cyclictest turns (when cyclictest is installed). The machine is shared and not real-time,
+//! `flexaxis soak` end to end through the binary, as in CI: 60 s of the runtime in three turns
+//! alternating with three cyclictest turns (when cyclictest is installed), under the CPU load
+//! of stress-ng (when installed), about 2.5 minutes. The machine is shared and not real-time,
 //! so the verdict may go either way; what is checked is that the report says what happened and
 //! that the exit code agrees with it.
 
@@ -13,22 +14,18 @@ fn on_path(program: &str) -> bool {
 }
 
 #[test]
-fn soak_of_two_turns_writes_a_report_that_matches_its_exit_code() {
+fn soak_of_a_minute_writes_a_report_that_matches_its_exit_code() {
+    const TURNS: usize = 3;
     let out = std::env::temp_dir().join(format!("flexaxis-soak-test-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
-    let result = Command::new(env!("CARGO_BIN_EXE_flexaxis"))
-        .args([
-            "soak",
-            "--duration",
-            "12s",
-            "--turns",
-            "2",
-            "--quiet",
-            "--out",
-        ])
-        .arg(&out)
-        .output()
-        .expect("running flexaxis soak");
+    let loaded = on_path("stress-ng");
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_flexaxis"));
+    cmd.args(["soak", "--duration", "60s", "--turns", "3", "--quiet", "--out"])
+        .arg(&out);
+    if loaded {
+        cmd.args(["--load", "cpu"]);
+    }
+    let result = cmd.output().expect("running flexaxis soak");
     let stderr = String::from_utf8_lossy(&result.stderr);
     let code = result.status.code().expect("exited, not killed");
     assert!(
@@ -43,7 +40,8 @@ fn soak_of_two_turns_writes_a_report_that_matches_its_exit_code() {
         "wake_distributions.png",
         "runtime-turn-1/report.md",
         "runtime-turn-2/report.md",
-        "runtime-turn-2/controller_wake.hlog",
+        "runtime-turn-3/report.md",
+        "runtime-turn-3/controller_wake.hlog",
     ] {
         assert!(out.join(f).is_file(), "{f} missing; stderr:\n{stderr}");
     }
@@ -74,10 +72,17 @@ fn soak_of_two_turns_writes_a_report_that_matches_its_exit_code() {
         v => panic!("unexpected verdict {v}"),
     }
 
-    // Both runtime turns, 6 s each, with controller samples of each.
+    if loaded {
+        assert_eq!(doc["load"]["kind"], "cpu", "{}", doc["load"]);
+        assert!(doc["load"]["command"]
+            .as_str()
+            .is_some_and(|c| c.contains("stress-ng")));
+    }
+
+    // Every runtime turn, 20 s each, with controller samples of each.
     let turns = doc["runtime_turns"].as_array().unwrap();
-    assert_eq!(turns.len(), 2);
-    assert_eq!(doc["turn_s"].as_f64(), Some(6.0));
+    assert_eq!(turns.len(), TURNS);
+    assert_eq!(doc["turn_s"].as_f64(), Some(20.0));
     for (k, t) in turns.iter().enumerate() {
         assert_eq!(t["index"].as_u64(), Some(k as u64));
         assert_eq!(
@@ -98,16 +103,24 @@ fn soak_of_two_turns_writes_a_report_that_matches_its_exit_code() {
     let ct = &doc["cyclictest"];
     if on_path("cyclictest") && ct["ran"] == Value::Bool(true) {
         let ct_turns = ct["turns"].as_array().unwrap();
-        assert_eq!(ct_turns.len(), 2, "{ct}");
-        // Order flipped every round: runtime, cyclictest | cyclictest, runtime.
+        assert_eq!(ct_turns.len(), TURNS, "{ct}");
+        // Order flipped every round: runtime, cyclictest | cyclictest, runtime | runtime, ...
         let start = |v: &Value| v["started_s"].as_f64().unwrap();
-        assert!(start(&turns[0]) < start(&ct_turns[0]));
-        assert!(start(&ct_turns[0]) < start(&ct_turns[1]));
-        assert!(start(&ct_turns[1]) < start(&turns[1]));
+        for k in 0..TURNS {
+            let (first, second) = if k % 2 == 0 {
+                (&turns[k], &ct_turns[k])
+            } else {
+                (&ct_turns[k], &turns[k])
+            };
+            assert!(start(first) < start(second), "round {k}");
+            if k + 1 < TURNS {
+                assert!(start(second) < start(&turns[k + 1]).min(start(&ct_turns[k + 1])));
+            }
+        }
         for t in ct_turns {
-            // 6 s at 1 ms: about 6000 wake-ups, fewer when the host stalls.
+            // 20 s at 1 ms: about 20000 wake-ups, fewer when the host stalls.
             let n = t["wake"]["count"].as_u64().unwrap();
-            assert!(n > 1000 && n <= 6001, "{t}");
+            assert!(n > 1000 && n <= 20001, "{t}");
             assert!(out.join(t["histfile"].as_str().unwrap()).is_file());
         }
         let cmp = &doc["comparison"];
