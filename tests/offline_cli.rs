@@ -219,3 +219,16 @@ fn plain_scurve_load_move_is_refused_by_the_force_limit() {
     // NOTES.md: tens of kN at J = 500.
     assert!(peak > 10_000.0, "peak {peak} N not beyond the limit");
 }
+
+#[test]
+fn timing_profile_is_one_of_three_names_for_run_and_faults() {
+    for cmd in ["run", "faults"] {
+        let err = flexaxis(&[cmd, "--timing", "sometimes"]).unwrap_err();
+        assert!(err.contains("--timing"), "{cmd}: {err}");
+        for name in ["auto", "strict", "tolerant"] {
+            assert!(err.contains(name), "{cmd}: {err}");
+            Cli::try_parse_from(["flexaxis", cmd, "--timing", name])
+                .unwrap_or_else(|e| panic!("{cmd} --timing {name}: {e}"));
+        }
+    }
+}

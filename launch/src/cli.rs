@@ -68,6 +68,12 @@ pub struct RunArgs {
     /// "Fault injection").
     #[arg(long, value_name = "FILE")]
     pub faults: Option<PathBuf>,
+    /// Timing limits: `strict` (default) runs the launch file's; `auto` probes the host for 3 s
+    /// and widens the limits a host stall trips (drive watchdog, stale frames, industrial
+    /// maximum) when its worst wake-up exceeds a tenth of the watchdog, as `flexaxis faults`
+    /// does; `tolerant` always widens. Acceleration feedback's budget is never widened.
+    #[arg(long, value_enum, default_value = "strict")]
+    pub timing: crate::faults::host::TimingMode,
 }
 
 #[derive(Args, Debug)]
@@ -512,6 +518,18 @@ fn run_runtime(args: RunArgs) -> anyhow::Result<ExitCode> {
     };
     let cfg = args.overrides.apply(cfg)?;
     let out = args.out.clone().unwrap_or_else(crate::run::default_out_dir);
+    let cfg = if args.timing == crate::faults::host::TimingMode::Strict {
+        cfg
+    } else {
+        let (profile, widened) = crate::faults::host::choose(args.timing, &cfg);
+        eprintln!("flexaxis run: {}", profile.describe());
+        std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+        std::fs::write(
+            out.join(crate::faults::host::PROFILE_FILE),
+            serde_json::to_string_pretty(&profile)? + "\n",
+        )?;
+        widened
+    };
     let faults = match &args.faults {
         Some(p) => Some(
             ipc_types::faults::Scenario::load(p)

@@ -34,6 +34,10 @@ pub fn run_scenario(
     let dir = out.join(name);
     std::fs::create_dir_all(&dir)?;
     std::fs::write(dir.join("scenario.toml"), scenario.to_toml_string())?;
+    std::fs::write(
+        dir.join(super::host::PROFILE_FILE),
+        serde_json::to_string_pretty(profile)? + "\n",
+    )?;
     if scenario
         .faults
         .iter()
@@ -238,13 +242,25 @@ pub fn markdown(rows: &[Row]) -> String {
     s
 }
 
+/// The table's header: the timing profile and what it means for the faults.
+fn header(profile: &TimingProfile) -> String {
+    if profile.profile == "tolerant" {
+        format!(
+            "{} The watchdog-timed faults last three watchdog times; detection times scale with these limits.",
+            profile.describe()
+        )
+    } else {
+        profile.describe()
+    }
+}
+
 /// Writes `faults.md`, `faults.json` (the rows) and `timing.json` (the profile) in `out`.
 pub fn write(out: &Path, rows: &[Row], profile: &TimingProfile) -> anyhow::Result<()> {
     let passed = rows.iter().filter(|r| r.pass).count();
     let text = format!(
         "# Fault campaign\n\n{passed} of {} faults reacted as expected.\n\n{}\n\n{}",
         rows.len(),
-        profile.describe(),
+        header(profile),
         markdown(rows)
     );
     std::fs::write(out.join("faults.md"), text)?;
@@ -253,7 +269,7 @@ pub fn write(out: &Path, rows: &[Row], profile: &TimingProfile) -> anyhow::Resul
         serde_json::to_string_pretty(rows)? + "\n",
     )?;
     std::fs::write(
-        out.join("timing.json"),
+        out.join(super::host::PROFILE_FILE),
         serde_json::to_string_pretty(profile)? + "\n",
     )?;
     Ok(())
@@ -299,7 +315,7 @@ pub fn command(args: crate::cli::FaultsArgs) -> anyhow::Result<std::process::Exi
         );
     }
     let (profile, cfg) = super::host::choose(args.timing, &launch_cfg);
-    eprintln!("flexaxis faults: {}", profile.describe());
+    eprintln!("flexaxis faults: {}", header(&profile));
     let catalogue_now = catalogue::all_for_watchdog(cfg.runtime.watchdog_ms * 1e-3);
     let mut entries: Vec<Entry> = Vec::new();
     if args.all {

@@ -13,6 +13,8 @@ use flexaxis_rt::clock::Periodic;
 use ipc_types::Config;
 use serde::Serialize;
 
+/// The profile's file in a run or campaign folder.
+pub const PROFILE_FILE: &str = "timing.json";
 /// Length of the host probe, s.
 pub const PROBE_S: f64 = 3.0;
 /// Drive watchdog of the widened profile, ms (host stalls of up to ~60 ms were seen on VMs).
@@ -194,7 +196,7 @@ impl TimingProfile {
     /// One paragraph for the table's header.
     pub fn describe(&self) -> String {
         let limits = format!(
-            "drive watchdog {} ms, stale frames {} us, industrial maximum {}, {} deadline misses in a row, ride-through load excursion {} mm",
+            "drive watchdog {} ms, stale frames {} us, industrial maximum {}, {} deadline misses in a row, ride-through load excursion (fault campaign) {} mm",
             self.watchdog_ms,
             self.sensor_stale_us,
             self.industrial_max_us
@@ -204,7 +206,7 @@ impl TimingProfile {
         );
         if self.profile == "tolerant" {
             format!(
-                "Timing profile **tolerant** ({}). Limits widened to: {limits}. Acceleration feedback keeps its budget from the stability margin; the watchdog-timed faults last three watchdog times. Detection times scale with these limits.",
+                "Timing profile **tolerant** ({}). Limits widened to: {limits}. Acceleration feedback keeps its budget from the stability margin.",
                 self.reason
             )
         } else {

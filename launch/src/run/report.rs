@@ -69,6 +69,16 @@ pub fn write(dir: &Path, cfg: &Config, info: &RunInfo, rec: &Recorded) -> anyhow
 
     writeln!(s, "# flexaxis run report\n")?;
     writeln!(s, "- outcome: **{}**", info.outcome)?;
+    if let Some(t) = read_json(&dir.join(crate::faults::host::PROFILE_FILE)) {
+        writeln!(
+            s,
+            "- timing profile: **{}** ({}); drive watchdog {} ms, stale frames {} us",
+            t["profile"].as_str().unwrap_or("?"),
+            t["reason"].as_str().unwrap_or(""),
+            t["watchdog_ms"],
+            t["sensor_stale_us"]
+        )?;
+    }
     writeln!(
         s,
         "- real-time: **{}**",
