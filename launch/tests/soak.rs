@@ -20,8 +20,16 @@ fn soak_of_a_minute_writes_a_report_that_matches_its_exit_code() {
     let _ = std::fs::remove_dir_all(&out);
     let loaded = on_path("stress-ng");
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_flexaxis"));
-    cmd.args(["soak", "--duration", "60s", "--turns", "3", "--quiet", "--out"])
-        .arg(&out);
+    cmd.args([
+        "soak",
+        "--duration",
+        "60s",
+        "--turns",
+        "3",
+        "--quiet",
+        "--out",
+    ])
+    .arg(&out);
     if loaded {
         cmd.args(["--load", "cpu"]);
     }

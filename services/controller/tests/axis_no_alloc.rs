@@ -7,64 +7,16 @@
 
 use flexaxis_controller::axis::{AxisConfig, AxisController, CycleTiming};
 use flexaxis_controller::budget::BudgetLimits;
+use flexaxis_rt::alloc_count::{count, CountingAllocator};
 use ipc_types::messages::{
     AxisState, ControlRequest, ControlRequestKind, DriveCommand, DriveStatus, EventKind, Limits,
     PlanChunk, RefPoint, SensorFrame, PLAN_CHUNK_LEN,
 };
 use ipc_types::{ControllerParams, LawKind, PlantParams, SensorParams};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::hint::black_box;
 
-struct Counting;
-
-// Per thread: only the measured thread counts (the test harness's own threads may allocate
-// meanwhile, e.g. while it waits on a slow test).
-thread_local! {
-    static ARMED: Cell<bool> = const { Cell::new(false) };
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
-
-fn note_allocation() {
-    let _ = ARMED.try_with(|armed| {
-        if armed.get() {
-            let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
-        }
-    });
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note_allocation();
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note_allocation();
-        unsafe { System.alloc_zeroed(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note_allocation();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
-
-/// Allocations made by `f`, and its result.
-fn count<T>(f: impl FnOnce() -> T) -> (usize, T) {
-    ALLOCATIONS.with(|n| n.set(0));
-    ARMED.with(|a| a.set(true));
-    let out = f();
-    ARMED.with(|a| a.set(false));
-    (ALLOCATIONS.with(|n| n.get()), out)
-}
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 const TS: u64 = 1_000_000;
 const T0: u64 = 1_000_000_000;

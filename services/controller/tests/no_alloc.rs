@@ -7,54 +7,15 @@ use flexaxis_controller::{
     BumplessSwitch, Law, Measurement, Reference, VelocityEstimator,
     DEFAULT_BUMPLESS_TIME_CONSTANT_S,
 };
+use flexaxis_rt::alloc_count::CountingAllocator;
 use ipc_types::{ControllerParams, LawKind, SensorModel};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::hint::black_box;
 
-struct Counting;
-
-// Per thread: only the measured thread counts (the test harness's own threads may allocate
-// meanwhile, e.g. while it waits on a slow test).
-thread_local! {
-    static ARMED: Cell<bool> = const { Cell::new(false) };
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
-
-fn note_allocation() {
-    let _ = ARMED.try_with(|armed| {
-        if armed.get() {
-            let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
-        }
-    });
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note_allocation();
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note_allocation();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAllocator = CountingAllocator;
 
-/// Allocations made by `f`.
-fn count(f: impl FnOnce()) -> usize {
-    ALLOCATIONS.with(|n| n.set(0));
-    ARMED.with(|a| a.set(true));
-    f();
-    ARMED.with(|a| a.set(false));
-    ALLOCATIONS.with(|n| n.get())
+fn count(f: impl FnOnce()) -> u64 {
+    flexaxis_rt::alloc_count::count(f).0
 }
 
 const STEPS: usize = 100_000;

@@ -12,6 +12,7 @@
 
 use flexaxis_io::drive_logic::{DriveLogic, DriveLogicParams};
 use flexaxis_io::process::{simulated_backend, FrameSink, IoLoop, PortError, Tick, Timing};
+use flexaxis_rt::alloc_count::{allocations_on_this_thread, CountingAllocator};
 use flexaxis_rt::process::LatencySample;
 use flexaxis_rt::EventQueue;
 use ipc_types::messages::{
@@ -19,35 +20,13 @@ use ipc_types::messages::{
 };
 use ipc_types::services::{self, NamespaceGuard, Pub};
 use ipc_types::Config;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::sync::Arc;
 
-struct Counting;
-
-thread_local! {
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.with(|a| a.set(a.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.with(|a| a.set(a.get() + 1));
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 fn allocations() -> u64 {
-    ALLOCATIONS.with(|a| a.get())
+    allocations_on_this_thread()
 }
 
 /// The real publisher, with the allocations made inside `publish` counted apart.

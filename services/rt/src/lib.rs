@@ -1,10 +1,12 @@
 //! Real-time plumbing shared by the flexaxis processes: absolute-deadline pacing on
 //! CLOCK_MONOTONIC, CPU pinning, SCHED_FIFO, memory locking, the preflight report of what the
-//! machine granted, allocation-free latency histograms and a lock-free event queue.
+//! machine granted, allocation-free latency histograms and a lock-free event queue; and the
+//! counting allocator the tests use to prove that a path does not allocate.
 //!
 //! No control logic lives here, and nothing here knows about messages or services: the
 //! processes combine these pieces with `ipc-types`.
 
+pub mod alloc_count;
 pub mod clock;
 pub mod events;
 pub mod latency;
