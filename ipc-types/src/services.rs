@@ -545,6 +545,26 @@ pub fn remove_namespace(cfg: &Config, namespace: &str, root: &Path) -> Vec<PathB
     left
 }
 
+/// For a process of a run, after it dropped its node: if the launcher `parent_pid` is gone
+/// (killed, so nobody else will clean up before the next launcher starts), cleans the dead
+/// nodes of the namespace (the launcher's among them) and, once no node is alive, removes what
+/// the run left. Each child of a killed launcher calls it on its way out; whichever is last
+/// finds no live node and removes the rest. Returns the files still left, `None` when the
+/// launcher is alive (it cleans up itself).
+pub fn clean_up_if_launcher_gone(
+    parent_pid: Option<i32>,
+    namespace: &str,
+    root: &Path,
+) -> Option<Vec<PathBuf>> {
+    let parent = parent_pid?;
+    // SAFETY: getppid has no preconditions.
+    if unsafe { libc::getppid() } == parent {
+        return None;
+    }
+    let cfg = run_config(namespace, root).ok()?;
+    Some(remove_namespace(&cfg, namespace, root))
+}
+
 fn remove_empty_dirs(dir: &Path) {
     if let Ok(entries) = std::fs::read_dir(dir) {
         for e in entries.flatten() {

@@ -4,8 +4,9 @@
 //!
 //! The launcher-kill scenario cannot run inside this process (it kills the launcher): it starts
 //! `flexaxis run --faults` as a child, lets it kill itself, then checks that every process it
-//! had started is gone within [`ORPHAN_TIMEOUT`] and that the stale-namespace clean-up of the
-//! next launcher ([`crate::run::stale`]) leaves no file of its namespace.
+//! had started is gone within [`ORPHAN_TIMEOUT`], that they left no file of the namespace (the
+//! last of them removes it: `ipc_types::services::clean_up_if_launcher_gone`) and that the
+//! stale-namespace clean-up of the next launcher ([`crate::run::stale`]) finds nothing left.
 
 use super::catalogue::Entry;
 use super::host::TimingProfile;
@@ -43,7 +44,7 @@ pub fn run_scenario(
         .iter()
         .any(|f| f.kind == FaultKind::KillLauncher)
     {
-        return launcher_kill(name, scenario, &dir, exe);
+        return launcher_kill(name, scenario, profile, &dir, exe);
     }
     let req = RunRequest {
         config: *cfg,
@@ -71,6 +72,7 @@ pub fn run_scenario(
 fn launcher_kill(
     name: &str,
     scenario: &Scenario,
+    profile: &TimingProfile,
     dir: &Path,
     exe: &Path,
 ) -> anyhow::Result<Vec<Row>> {
@@ -79,7 +81,15 @@ fn launcher_kill(
     let run_dir = dir.join("run");
     let started = Instant::now();
     let status = std::process::Command::new(exe)
-        .args(["run", "--quiet", "--cycles", "1", "--faults"])
+        .args([
+            "run",
+            "--quiet",
+            "--cycles",
+            "1",
+            "--timing",
+            profile.profile,
+        ])
+        .arg("--faults")
         .arg(&file)
         .arg("--out")
         .arg(&run_dir)
@@ -145,7 +155,13 @@ fn launcher_kill(
     let after = services::leftover_files_in(&namespace, &root);
     row.detected_after_ms = Some(gone_ms);
     row.detected_by = "parent-death signal".into();
-    let ok = left.is_empty() && children.len() == 3 && after.is_empty() && cleaned.is_some();
+    // Nothing left once the children are gone (the last of them removes the run's shared
+    // memory), and the next launcher's stale clean-up would have had nothing to do either.
+    let ok = left.is_empty()
+        && children.len() == 3
+        && before == 0
+        && after.is_empty()
+        && cleaned.is_some();
     row.reaction = if ok {
         Reaction::Shutdown.name()
     } else {

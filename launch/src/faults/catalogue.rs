@@ -138,7 +138,7 @@ pub fn all_for_watchdog(watchdog_s: f64) -> Vec<Entry> {
         entry("restart_trajectory", RestartTrajectory, 0.1, beyond_watchdog(0.05), 0.0, Continue,
             "none needed: the controller finishes the plan it holds", "-"),
         entry("kill_launcher", KillLauncher, 0.1, 0.0, 0.0, Shutdown,
-            "children: PR_SET_PDEATHSIG (SIGTERM); shared memory: removed by the next launcher's stale-namespace clean-up",
+            "children: PR_SET_PDEATHSIG (SIGTERM); shared memory: removed by the last child on its way out (and by the next launcher's stale-namespace clean-up)",
             "1 s"),
         entry("move_outside_stroke", MoveOutsideStroke, 0.0, 0.0, 0.3, Refuse,
             "launcher configuration check (and the planner's validate_move)", "before start"),

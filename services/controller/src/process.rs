@@ -29,13 +29,22 @@ pub const METRICS: [&str; 5] = ["wake", "compute", "period", "sensor_age", "e2e"
 /// Entry point of `flexaxis-controller` (and of `flexaxis proc controller`).
 pub fn run(args: ProcessArgs) -> ExitCode {
     install_stop_handlers(args.parent_pid);
-    match run_inner(&args) {
+    let code = match run_inner(&args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("flexaxis-controller: {e:#}");
             ExitCode::from(1)
         }
+    };
+    if let Some(left) =
+        services::clean_up_if_launcher_gone(args.parent_pid, &args.namespace, &args.root)
+    {
+        eprintln!(
+            "flexaxis-controller: the launcher is gone; shared memory of the run left after clean-up: {} file(s)",
+            left.len()
+        );
     }
+    code
 }
 
 /// The ports of the loop, created on the loop's thread.

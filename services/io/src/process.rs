@@ -596,13 +596,22 @@ fn log_events(queue: &EventQueue<IoEvent>, epoch_ns: u64) {
 /// folder; exit 1 with a message on a setup error. Makes no assumption about argv[0].
 pub fn run(args: ProcessArgs) -> ExitCode {
     install_stop_handlers(args.parent_pid);
-    match run_process(&args) {
+    let code = match run_process(&args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("flexaxis-io: {e:#}");
             ExitCode::from(1)
         }
+    };
+    if let Some(left) =
+        services::clean_up_if_launcher_gone(args.parent_pid, &args.namespace, &args.root)
+    {
+        eprintln!(
+            "flexaxis-io: the launcher is gone; shared memory of the run left after clean-up: {} file(s)",
+            left.len()
+        );
     }
+    code
 }
 
 fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {

@@ -1056,13 +1056,22 @@ fn write_summary(run_dir: &Path, sup: &Supervisor) -> anyhow::Result<()> {
 /// The trajectory process (see the module doc); exit 0 on SIGTERM/SIGINT or Shutdown, after
 /// writing `moves.json` and `trajectory_summary.json`; 1 with a message on a setup error.
 pub fn run(args: ProcessArgs) -> ExitCode {
-    match run_process(&args) {
+    let code = match run_process(&args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("flexaxis-trajectory: {e:#}");
             ExitCode::from(1)
         }
+    };
+    if let Some(left) =
+        services::clean_up_if_launcher_gone(args.parent_pid, &args.namespace, &args.root)
+    {
+        eprintln!(
+            "flexaxis-trajectory: the launcher is gone; shared memory of the run left after clean-up: {} file(s)",
+            left.len()
+        );
     }
+    code
 }
 
 fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
