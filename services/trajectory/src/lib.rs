@@ -4,9 +4,9 @@
 //! ([`plan`]) and the metrics of a move ([`metrics`]).
 //!
 //! These, and the work-cycle sequencing and plan chunking of [`work_cycle`], are plain
-//! computation on `ipc_types` parameters with no IPC, clock or file. Only [`process`] (the
-//! `flexaxis-trajectory` supervisor process) talks iceoryx2 and writes the run folder; it must
-//! not plan or measure anything itself.
+//! computation on `ipc_types` parameters with no IPC, clock or file, as is the supervisor's
+//! protocol ([`supervisor`]). Only [`process`] (the `flexaxis-trajectory` process) talks
+//! iceoryx2 and writes the run folder; it must not plan or measure anything itself.
 
 pub mod error;
 pub mod inversion;
@@ -16,6 +16,7 @@ pub mod plan;
 pub mod process;
 pub mod scurve;
 pub mod smooth;
+pub mod supervisor;
 pub mod work_cycle;
 
 pub use error::PlanError;

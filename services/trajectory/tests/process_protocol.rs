@@ -1,7 +1,7 @@
 //! The supervisor's protocol without IPC: a fake link records what it sends, the test plays the
 //! controller (replies, telemetry, events) and the launcher (commands) on a simulated clock.
 
-use flexaxis_trajectory::process::{
+use flexaxis_trajectory::supervisor::{
     Delivery, Link, Settings, Supervisor, START_LEAD_NS, START_TRIES,
 };
 use ipc_types::config::Config;

@@ -1,0 +1,974 @@
+//! The supervisor of the trajectory process as pure logic: runs work cycles for the launcher,
+//! streams their plans to the controller, starts each move on schedule and records the metrics
+//! of every move. [`Supervisor`] is the protocol as a state machine fed with validated messages
+//! and times, sending through a [`Link`]; `crate::process` is the shell that wires it to
+//! iceoryx2 and polls it every [`LOOP_PERIOD`]. It has no clock, no IPC and no file of its own,
+//! and must not compute a control law or touch the drive.
+//!
+//! Protocol with the controller (one move at a time):
+//! 1. `StartCycles` accepted: both plans of the cycle (out and back) are built first; an
+//!    infeasible one refuses the command with the planner's text (`BadRequest`).
+//! 2. `Enable`, waiting for its reply (`BadState`, i.e. no sensor frame yet, is retried every
+//!    [`ENABLE_RETRY_NS`] up to [`ENABLE_TRIES`] times; any other refusal ends the run).
+//! 3. All chunks of the move's plan are streamed; a chunk the controller's buffer cannot take
+//!    (`UnableToDeliver`, or no subscriber yet) is sent again, unchanged (same `seq`), on the next
+//!    loop. The cycle origin is [`START_LEAD_NS`] after the first plan is delivered; move `n` is
+//!    due at `origin + WorkCycle::offset_ns(n)`, or as soon as its plan is delivered if later.
+//! 4. `StartPlan{plan_id}` when due, waiting for its reply. `UnknownPlan` (the controller has not
+//!    drained the last chunks yet) is retried after [`START_RETRY_NS`] up to
+//!    [`START_TRIES`] times; any other refusal is logged, counted and ends the run.
+//! 5. The move is over when the controller reports it: a telemetry record of the plan at its last
+//!    index or in `Holding`, or a `PlanCompleted` event. Only then is the next plan streamed
+//!    (choice: the controller never holds two of our plans at once, so a refused or stopped move
+//!    cannot leave a stale plan behind it; the ~1 s of hold between moves leaves ample time to
+//!    stream one).
+//!
+//! Replies to the supervisor: `StartCycles` is answered twice with its `request_id`, at once
+//! (accepted, `cycles_done` 0) and when the run ends (`cycles_done` so far; accepted when the
+//! cycles ran out or the supervisor's Stop/Hold/Shutdown ended them, refused with the
+//! controller's reason or `Timeout` otherwise). The final reply comes after the last move's
+//! record has closed, so `moves.json` is complete when it arrives. Stop and SetLaw are answered
+//! with the controller's reply to the forwarded request; Hold while cycling (finish the current
+//! move, then stop cycling; the controller holds at the end of every plan) is answered at once;
+//! Hold while idle is forwarded. Shutdown stops a running cycle (Stop to the controller), answers
+//! and exits 0. A command that fails validation is refused (`BadRequest`) and counted; a stale
+//! or repeated `seq` (a duplicate) is counted but not answered, so the first answer stands.
+
+use crate::plan::Plan;
+use crate::work_cycle::{
+    chunk, chunk_count, metrics_json, CycleError, Direction, LaserMetrics, MoveRecorder, Pushed,
+    WorkCycle, STANDARD_RECORD_S,
+};
+use ipc_types::config::Config;
+use ipc_types::messages::{
+    AxisEvent, AxisState, ControlReply, ControlRequest, ControlRequestKind, EventKind, Limits,
+    PlanChunk, Reject, ReplyReason, SeqGate, SupervisorCommand, SupervisorCommandKind,
+    SupervisorReply, Telemetry,
+};
+use ipc_types::{MoveParams, PlantParams};
+use serde::Serialize;
+use std::collections::VecDeque;
+use std::time::Duration;
+
+/// Poll period of the loop.
+pub const LOOP_PERIOD: Duration = Duration::from_millis(2);
+/// A request without reply after this long is answered `Timeout` by the requester, ns.
+pub const REPLY_TIMEOUT_NS: u64 = 1_000_000_000;
+/// A supervisor reply that cannot be delivered for this long is dropped (and counted), ns.
+pub const REPLY_DELIVERY_NS: u64 = 1_000_000_000;
+/// Cycle origin after the first plan is delivered, ns.
+pub const START_LEAD_NS: u64 = 50_000_000;
+/// Delay before a StartPlan refused with `UnknownPlan` is sent again, ns.
+pub const START_RETRY_NS: u64 = 20_000_000;
+/// StartPlan attempts per move.
+pub const START_TRIES: u32 = 5;
+/// Delay before an Enable refused with `BadState` is sent again, ns.
+pub const ENABLE_RETRY_NS: u64 = 100_000_000;
+/// Enable attempts per run (5 s at [`ENABLE_RETRY_NS`]).
+pub const ENABLE_TRIES: u32 = 50;
+/// Slack after a plan's duration before a move that never ends is abandoned (`Timeout`), ns.
+pub const PLAY_SLACK_NS: u64 = 2_000_000_000;
+/// Slack after a record's length before it is closed without more telemetry, ns.
+pub const RECORD_SLACK_NS: u64 = 1_000_000_000;
+
+/// What became of one send.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Delivery {
+    Delivered,
+    /// Not taken now (a full buffer, no subscriber yet): send the same message again later.
+    Retry,
+    /// Broken port: the message is lost.
+    Failed,
+}
+
+/// Where the supervisor's messages go.
+pub trait Link {
+    fn send_chunk(&mut self, chunk: &PlanChunk) -> Delivery;
+    fn send_request(&mut self, request: &ControlRequest) -> Delivery;
+    fn send_reply(&mut self, reply: &SupervisorReply) -> Delivery;
+}
+
+/// Fixed inputs of the supervisor.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Settings {
+    pub plant: PlantParams,
+    /// Controller sample period, s (the plans' dt).
+    pub dt: f64,
+    /// The outbound move of the work cycle.
+    pub out_move: MoveParams,
+    /// Work cycle period, s.
+    pub period_s: f64,
+    /// Longest record of a move, s: the standard 4.5 s, cut to half a period so that a record
+    /// never overlaps the next move.
+    pub record_s: f64,
+    pub limits: Limits,
+}
+
+impl Settings {
+    pub fn from_config(cfg: &Config) -> Self {
+        let plant = cfg.plant.params();
+        Self {
+            plant,
+            dt: cfg.controller.params().period(),
+            out_move: cfg.motion.params(),
+            period_s: cfg.runtime.cycle_period_s,
+            record_s: STANDARD_RECORD_S.min(0.5 * cfg.runtime.cycle_period_s),
+            limits: Limits::from_plant(&plant),
+        }
+    }
+}
+
+/// One element of `moves.json`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MoveEntry {
+    /// Position in the file (moves of every run of the process).
+    pub index: usize,
+    /// Move number within its run, from 0.
+    pub run_move: u64,
+    /// Work cycle number within its run, from 0.
+    pub cycle: u64,
+    pub direction: Direction,
+    pub start: f64,
+    pub target: f64,
+    pub mode: &'static str,
+    pub profile: &'static str,
+    /// Jerk limit, m/s^3.
+    pub jerk: f64,
+    /// 0 if no plan was made.
+    pub plan_id: u32,
+    /// Samples of the plan.
+    pub plan_len: usize,
+    /// Peak feed-forward force of the plan, N.
+    pub plan_peak_force: f64,
+    /// CLOCK_MONOTONIC ns the move was due.
+    pub scheduled_t_ns: Option<u64>,
+    /// CLOCK_MONOTONIC ns the controller started it (its first telemetry record of the plan;
+    /// the StartPlan reply before that record is seen).
+    pub started_t_ns: Option<u64>,
+    /// StartPlan sent after the due time by this much, s.
+    pub late_s: Option<f64>,
+    /// The controller reported the end of the plan.
+    pub completed: bool,
+    /// Metrics of NOTES from the record (truth for x2), keys as in NOTES.
+    pub metrics: Option<serde_json::Map<String, serde_json::Value>>,
+    /// Metrics from the verification laser alone.
+    pub laser: Option<LaserMetrics>,
+    /// Telemetry records in the record.
+    pub record_samples: usize,
+    /// Why the move did not run, if it did not.
+    pub refused: Option<String>,
+}
+
+/// Counts of what went wrong or was done, written to `trajectory_summary.json`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct Counters {
+    pub commands_accepted: u64,
+    /// Supervisor commands refused (invalid, duplicate, out of order, infeasible).
+    pub commands_refused: u64,
+    /// Controller replies other than Ok (timeouts included).
+    pub controller_refusals: u64,
+    pub request_timeouts: u64,
+    pub requests_lost: u64,
+    pub chunks_sent: u64,
+    /// Chunk sends the controller could not take at once (sent again later).
+    pub chunk_retries: u64,
+    pub replies_dropped: u64,
+    pub moves_started: u64,
+    pub moves_completed: u64,
+    /// Telemetry records, replies and events that failed validation.
+    pub inputs_rejected: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Purpose {
+    Enable,
+    StartPlan {
+        plan_id: u32,
+    },
+    /// Answer supervisor command `command_id` with the controller's reason.
+    Forward {
+        command_id: u64,
+    },
+    /// The Stop of a Shutdown: answer `command_id`, then exit.
+    ShutdownStop {
+        command_id: u64,
+    },
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Outstanding {
+    request_id: u64,
+    purpose: Purpose,
+    deadline_ns: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Phase {
+    Enabling,
+    EnableRetry {
+        at_ns: u64,
+    },
+    Streaming,
+    Armed,
+    Starting,
+    Playing,
+    /// No more moves: the run ends once the records have closed.
+    Draining {
+        reason: ReplyReason,
+    },
+}
+
+#[derive(Debug, Clone)]
+struct Active {
+    run_move: u64,
+    entry: usize,
+    plan_id: u32,
+    plan: usize,
+    n_chunks: usize,
+    next_chunk: usize,
+    first_seq: u64,
+    chunk_t_ns: u64,
+    due_ns: Option<u64>,
+    retry_at_ns: Option<u64>,
+    start_tries: u32,
+    accepted_t_ns: u64,
+    play_deadline_ns: u64,
+}
+
+#[derive(Debug)]
+struct Run {
+    command_id: u64,
+    cycle: WorkCycle,
+    /// Plans of the out (0) and back (1) moves: the same every cycle.
+    plans: [Plan; 2],
+    phase: Phase,
+    origin_ns: Option<u64>,
+    moves_done: u64,
+    hold: bool,
+    enable_tries: u32,
+    active: Option<Active>,
+}
+
+#[derive(Debug)]
+struct OpenRecord {
+    entry: usize,
+    recorder: MoveRecorder,
+    wall_deadline_ns: u64,
+}
+
+/// The supervisor's protocol state machine (see the module doc). Feed it validated-or-not
+/// messages with `on_*` and call [`Supervisor::tick`] every loop.
+#[derive(Debug)]
+pub struct Supervisor {
+    settings: Settings,
+    run: Option<Run>,
+    moves: Vec<MoveEntry>,
+    moves_changed: bool,
+    records: Vec<OpenRecord>,
+    outstanding: Vec<Outstanding>,
+    pending_requests: VecDeque<ControlRequest>,
+    pending_replies: VecDeque<(SupervisorReply, u64)>,
+    command_gate: SeqGate,
+    reply_gate: SeqGate,
+    telemetry_gate: SeqGate,
+    event_gate: SeqGate,
+    counters: Counters,
+    chunk_seq: u64,
+    request_seq: u64,
+    request_id: u64,
+    reply_seq: u64,
+    plan_id: u32,
+    cycles_done_total: u64,
+    shutting_down: bool,
+    exit_when_flushed: bool,
+}
+
+fn reason_name(r: ReplyReason) -> &'static str {
+    match r {
+        ReplyReason::Ok => "ok",
+        ReplyReason::BadState => "bad_state",
+        ReplyReason::UnknownPlan => "unknown_plan",
+        ReplyReason::PlanInvalid => "plan_invalid",
+        ReplyReason::Busy => "busy",
+        ReplyReason::Faulted => "faulted",
+        ReplyReason::BadRequest => "bad_request",
+        ReplyReason::Timeout => "timeout",
+    }
+}
+
+fn fmt_opt(v: Option<f64>, scale: f64, digits: usize) -> String {
+    v.map_or("-".into(), |v| format!("{:.*}", digits, v * scale))
+}
+
+impl Supervisor {
+    pub fn new(settings: Settings) -> Self {
+        Self {
+            settings,
+            run: None,
+            moves: Vec::new(),
+            moves_changed: false,
+            records: Vec::new(),
+            outstanding: Vec::new(),
+            pending_requests: VecDeque::new(),
+            pending_replies: VecDeque::new(),
+            command_gate: SeqGate::new(),
+            reply_gate: SeqGate::new(),
+            telemetry_gate: SeqGate::new(),
+            event_gate: SeqGate::new(),
+            counters: Counters::default(),
+            chunk_seq: 0,
+            request_seq: 0,
+            request_id: 0,
+            reply_seq: 0,
+            plan_id: 0,
+            cycles_done_total: 0,
+            shutting_down: false,
+            exit_when_flushed: false,
+        }
+    }
+
+    pub fn moves(&self) -> &[MoveEntry] {
+        &self.moves
+    }
+
+    /// True once since the last call if `moves()` changed.
+    pub fn take_moves_changed(&mut self) -> bool {
+        std::mem::take(&mut self.moves_changed)
+    }
+
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+
+    /// Work cycles completed over every run.
+    pub fn cycles_done_total(&self) -> u64 {
+        self.cycles_done_total
+    }
+
+    pub fn is_cycling(&self) -> bool {
+        self.run.is_some()
+    }
+
+    /// A Shutdown was handled and its answer delivered (or dropped): the process may exit.
+    pub fn exit_requested(&self) -> bool {
+        self.exit_when_flushed
+            && self.run.is_none()
+            && self.pending_replies.is_empty()
+            && !self
+                .outstanding
+                .iter()
+                .any(|o| matches!(o.purpose, Purpose::ShutdownStop { .. }))
+    }
+
+    /// Input gates, for the summary: (name, gate).
+    pub fn gates(&self) -> [(&'static str, &SeqGate); 4] {
+        [
+            ("supervisor_command", &self.command_gate),
+            ("control_reply", &self.reply_gate),
+            ("telemetry", &self.telemetry_gate),
+            ("axis_event", &self.event_gate),
+        ]
+    }
+
+    /// Closes every open record (their metrics cover what was recorded): the process ends.
+    pub fn finish(&mut self) {
+        while let Some(r) = self.records.pop() {
+            self.finalize(r);
+        }
+    }
+
+    // ---- inputs ----
+
+    pub fn on_command(&mut self, cmd: &SupervisorCommand, now_ns: u64) {
+        let checked = self
+            .command_gate
+            .check(cmd, &self.settings.limits)
+            .and_then(|()| cmd.kind());
+        let kind = match checked {
+            Ok(k) => k,
+            Err(e @ (Reject::StaleSequence { .. } | Reject::RepeatedSequence { .. })) => {
+                self.counters.commands_refused += 1;
+                eprintln!("trajectory: supervisor command ignored (duplicate): {e}");
+                return;
+            }
+            Err(e) => {
+                self.counters.commands_refused += 1;
+                eprintln!("trajectory: supervisor command refused: {e}");
+                if cmd.request_id != 0 {
+                    self.reply(cmd.request_id, ReplyReason::BadRequest, now_ns);
+                }
+                return;
+            }
+        };
+        let id = cmd.request_id;
+        match kind {
+            SupervisorCommandKind::StartCycles { cycles } => {
+                if self.run.is_some() || self.shutting_down {
+                    self.counters.commands_refused += 1;
+                    eprintln!("trajectory: StartCycles refused: a run is already in progress");
+                    self.reply(id, ReplyReason::BadState, now_ns);
+                    return;
+                }
+                match self.prepare_run(id, cycles) {
+                    Ok(run) => {
+                        self.counters.commands_accepted += 1;
+                        self.run = Some(run);
+                        self.reply(id, ReplyReason::Ok, now_ns);
+                        self.request(ControlRequestKind::Enable, Purpose::Enable, now_ns);
+                    }
+                    Err((index, e)) => {
+                        self.counters.commands_refused += 1;
+                        eprintln!("trajectory: StartCycles refused: move {index}: {e}");
+                        let cycle = WorkCycle::new(self.settings.out_move, cycles, 1.0);
+                        let params = cycle.map_or(self.settings.out_move, |c| c.params(index));
+                        let entry = self.new_entry(index, &params, None, 0);
+                        self.moves[entry].refused = Some(e.to_string());
+                        self.reply(id, ReplyReason::BadRequest, now_ns);
+                    }
+                }
+            }
+            SupervisorCommandKind::Stop => {
+                self.counters.commands_accepted += 1;
+                if self.run.is_some() {
+                    eprintln!("trajectory: Stop: controlled stop, cycling ends");
+                    self.abort(ReplyReason::Ok, "stopped by the supervisor");
+                }
+                self.request(
+                    ControlRequestKind::Stop,
+                    Purpose::Forward { command_id: id },
+                    now_ns,
+                );
+            }
+            SupervisorCommandKind::Hold => {
+                self.counters.commands_accepted += 1;
+                if let Some(run) = self.run.as_mut() {
+                    run.hold = true;
+                    let done = run.moves_done;
+                    eprintln!("trajectory: Hold: cycling ends after the current move");
+                    self.reply_cycles(id, ReplyReason::Ok, done, now_ns);
+                } else {
+                    self.request(
+                        ControlRequestKind::Hold,
+                        Purpose::Forward { command_id: id },
+                        now_ns,
+                    );
+                }
+            }
+            SupervisorCommandKind::SetLaw { law } => {
+                self.counters.commands_accepted += 1;
+                self.request(
+                    ControlRequestKind::SetLaw { law },
+                    Purpose::Forward { command_id: id },
+                    now_ns,
+                );
+            }
+            SupervisorCommandKind::Shutdown => {
+                self.counters.commands_accepted += 1;
+                self.shutting_down = true;
+                self.exit_when_flushed = true;
+                if self.run.is_some() {
+                    self.abort(ReplyReason::Ok, "stopped by a shutdown");
+                    self.finish();
+                    self.request(
+                        ControlRequestKind::Stop,
+                        Purpose::ShutdownStop { command_id: id },
+                        now_ns,
+                    );
+                } else {
+                    self.reply(id, ReplyReason::Ok, now_ns);
+                }
+            }
+        }
+    }
+
+    pub fn on_control_reply(&mut self, reply: &ControlReply, now_ns: u64) {
+        if let Err(e) = self.reply_gate.check(reply, &self.settings.limits) {
+            self.counters.inputs_rejected += 1;
+            eprintln!("trajectory: control reply rejected: {e}");
+            return;
+        }
+        let Some(pos) = self
+            .outstanding
+            .iter()
+            .position(|o| o.request_id == reply.request_id)
+        else {
+            return; // answered already (timed out) or not ours
+        };
+        let o = self.outstanding.remove(pos);
+        let reason = reply.reason().unwrap_or(ReplyReason::BadRequest);
+        self.resolve(o, reason, reply.t_ns, now_ns);
+    }
+
+    pub fn on_telemetry(&mut self, rec: &Telemetry, now_ns: u64) {
+        if self
+            .telemetry_gate
+            .check(rec, &self.settings.limits)
+            .is_err()
+        {
+            self.counters.inputs_rejected += 1;
+            return;
+        }
+        let mut i = 0;
+        while i < self.records.len() {
+            if self.records[i].recorder.push(rec) == Pushed::Closed {
+                let r = self.records.swap_remove(i);
+                self.finalize(r);
+            } else {
+                i += 1;
+            }
+        }
+        let Some(run) = self.run.as_ref() else {
+            return;
+        };
+        let Some(a) = run.active.as_ref() else {
+            return;
+        };
+        if run.phase != Phase::Playing || rec.plan_id != a.plan_id || rec.t_ns < a.accepted_t_ns {
+            return;
+        }
+        let total = run.plans[a.plan].len() as u64;
+        match rec.axis_state() {
+            Ok(AxisState::Holding) => self.move_completed(now_ns),
+            Ok(AxisState::Stopping | AxisState::Stopped) => {
+                self.abort(ReplyReason::BadState, "the controller stopped the move")
+            }
+            Ok(AxisState::Fault) => self.abort(ReplyReason::Faulted, "the controller faulted"),
+            _ if rec.plan_index as u64 + 1 >= total => self.move_completed(now_ns),
+            _ => {}
+        }
+    }
+
+    pub fn on_event(&mut self, ev: &AxisEvent, now_ns: u64) {
+        if self.event_gate.check(ev, &self.settings.limits).is_err() {
+            self.counters.inputs_rejected += 1;
+            return;
+        }
+        let Ok(kind) = ev.kind() else { return };
+        let Some(run) = self.run.as_ref() else {
+            return;
+        };
+        let playing = run.phase == Phase::Playing;
+        let ours = run
+            .active
+            .as_ref()
+            .is_some_and(|a| ev.value == a.plan_id as f64);
+        match kind {
+            EventKind::PlanCompleted if playing && ours => self.move_completed(now_ns),
+            EventKind::Fault if playing => {
+                self.abort(ReplyReason::Faulted, "the controller faulted")
+            }
+            EventKind::ControlledStop | EventKind::PlanRanDry if playing => {
+                self.abort(ReplyReason::BadState, "the controller stopped the move")
+            }
+            _ => {}
+        }
+    }
+
+    // ---- the loop ----
+
+    /// Sends what is due, handles timeouts and advances the run.
+    pub fn tick(&mut self, link: &mut dyn Link, now_ns: u64) {
+        while let Some(r) = self.pending_requests.front() {
+            match link.send_request(r) {
+                Delivery::Delivered => {
+                    self.pending_requests.pop_front();
+                }
+                Delivery::Retry => break,
+                Delivery::Failed => {
+                    // Its outstanding entry times out and is answered Timeout.
+                    self.counters.requests_lost += 1;
+                    self.pending_requests.pop_front();
+                }
+            }
+        }
+        while let Some((r, deadline)) = self.pending_replies.front() {
+            match link.send_reply(r) {
+                Delivery::Delivered => {
+                    self.pending_replies.pop_front();
+                }
+                Delivery::Retry if now_ns < *deadline => break,
+                _ => {
+                    self.counters.replies_dropped += 1;
+                    self.pending_replies.pop_front();
+                }
+            }
+        }
+        let mut i = 0;
+        while i < self.outstanding.len() {
+            if now_ns >= self.outstanding[i].deadline_ns {
+                let o = self.outstanding.remove(i);
+                self.counters.request_timeouts += 1;
+                self.pending_requests
+                    .retain(|r| r.request_id != o.request_id);
+                self.resolve(o, ReplyReason::Timeout, now_ns, now_ns);
+            } else {
+                i += 1;
+            }
+        }
+        let mut i = 0;
+        while i < self.records.len() {
+            if now_ns >= self.records[i].wall_deadline_ns {
+                let r = self.records.swap_remove(i);
+                self.finalize(r);
+            } else {
+                i += 1;
+            }
+        }
+        self.advance(link, now_ns);
+    }
+
+    fn advance(&mut self, link: &mut dyn Link, now_ns: u64) {
+        let Some(run) = self.run.as_mut() else {
+            return;
+        };
+        match run.phase {
+            Phase::EnableRetry { at_ns } if now_ns >= at_ns => {
+                run.phase = Phase::Enabling;
+                self.request(ControlRequestKind::Enable, Purpose::Enable, now_ns);
+            }
+            Phase::Streaming => {
+                let Some(a) = run.active.as_mut() else {
+                    return;
+                };
+                let plan = &run.plans[a.plan];
+                while a.next_chunk < a.n_chunks {
+                    let seq = a.first_seq + a.next_chunk as u64;
+                    let c = chunk(plan, a.plan_id, a.next_chunk, seq, a.chunk_t_ns);
+                    self.chunk_seq = self.chunk_seq.max(seq);
+                    match link.send_chunk(&c) {
+                        Delivery::Delivered => {
+                            self.counters.chunks_sent += 1;
+                            a.next_chunk += 1;
+                        }
+                        Delivery::Retry => {
+                            self.counters.chunk_retries += 1;
+                            break;
+                        }
+                        Delivery::Failed => {
+                            eprintln!("trajectory: plan port broken, cycling ends");
+                            self.abort(ReplyReason::Timeout, "the plan could not be sent");
+                            return;
+                        }
+                    }
+                }
+                if a.next_chunk == a.n_chunks {
+                    let origin = *run.origin_ns.get_or_insert(now_ns + START_LEAD_NS);
+                    a.due_ns = Some(origin + run.cycle.offset_ns(a.run_move));
+                    run.phase = Phase::Armed;
+                    self.moves[a.entry].scheduled_t_ns = a.due_ns;
+                    self.moves_changed = true;
+                }
+            }
+            Phase::Armed => {
+                let Some(a) = run.active.as_mut() else {
+                    return;
+                };
+                let due = a.due_ns.unwrap_or(now_ns);
+                if now_ns < due.max(a.retry_at_ns.unwrap_or(0)) {
+                    return;
+                }
+                a.start_tries += 1;
+                run.phase = Phase::Starting;
+                let (plan_id, entry) = (a.plan_id, a.entry);
+                if a.start_tries == 1 {
+                    let late = now_ns.saturating_sub(due) as f64 * 1e-9;
+                    self.moves[entry].late_s = Some(late);
+                    self.moves_changed = true;
+                }
+                self.request(
+                    ControlRequestKind::StartPlan { plan_id },
+                    Purpose::StartPlan { plan_id },
+                    now_ns,
+                );
+            }
+            Phase::Playing
+                if run
+                    .active
+                    .as_ref()
+                    .is_some_and(|a| now_ns >= a.play_deadline_ns) =>
+            {
+                eprintln!("trajectory: the controller never reported the end of the move");
+                self.abort(ReplyReason::Timeout, "the move never ended");
+            }
+            Phase::Draining { reason } if self.records.is_empty() => {
+                let (id, done) = (run.command_id, run.moves_done);
+                self.run = None;
+                eprintln!(
+                    "trajectory: run ended ({}), {} cycles done",
+                    reason_name(reason),
+                    done / 2
+                );
+                self.reply_cycles(id, reason, done, now_ns);
+            }
+            _ => {}
+        }
+    }
+
+    // ---- run control ----
+
+    fn prepare_run(&self, command_id: u64, cycles: u32) -> Result<Run, (u64, CycleError)> {
+        let s = &self.settings;
+        let cycle = WorkCycle::new(s.out_move, cycles, s.period_s).map_err(|e| (0, e))?;
+        let out = cycle.plan(0, &s.plant, s.dt).map_err(|e| (0, e))?;
+        let back = cycle.plan(1, &s.plant, s.dt).map_err(|e| (1, e))?;
+        Ok(Run {
+            command_id,
+            cycle,
+            plans: [out, back],
+            phase: Phase::Enabling,
+            origin_ns: None,
+            moves_done: 0,
+            hold: false,
+            enable_tries: 1,
+            active: None,
+        })
+    }
+
+    /// A new `moves.json` element; `plan` is (samples, peak force) of its plan, if one was made.
+    fn new_entry(
+        &mut self,
+        run_move: u64,
+        m: &MoveParams,
+        plan: Option<(usize, f64)>,
+        plan_id: u32,
+    ) -> usize {
+        let index = self.moves.len();
+        self.moves.push(MoveEntry {
+            index,
+            run_move,
+            cycle: run_move / 2,
+            direction: Direction::of(run_move),
+            start: m.start,
+            target: m.target,
+            mode: m.mode.name(),
+            profile: m.profile.name(),
+            jerk: m.j_max,
+            plan_id,
+            plan_len: plan.map_or(0, |p| p.0),
+            plan_peak_force: plan.map_or(0.0, |p| p.1),
+            scheduled_t_ns: None,
+            started_t_ns: None,
+            late_s: None,
+            completed: false,
+            metrics: None,
+            laser: None,
+            record_samples: 0,
+            refused: None,
+        });
+        self.moves_changed = true;
+        index
+    }
+
+    /// Takes the next move of the run and starts streaming it; drains the run if none is left.
+    fn next_move(&mut self, now_ns: u64) {
+        let Some(run) = self.run.as_mut() else {
+            return;
+        };
+        let next = if run.hold {
+            None
+        } else {
+            run.cycle.next_scheduled()
+        };
+        let Some(m) = next else {
+            run.phase = Phase::Draining {
+                reason: ReplyReason::Ok,
+            };
+            return;
+        };
+        self.plan_id = self.plan_id.wrapping_add(1).max(1);
+        let plan_id = self.plan_id;
+        let plan_idx = (m.index % 2) as usize;
+        let (len, peak) = (run.plans[plan_idx].len(), run.plans[plan_idx].peak_force);
+        let entry = self.new_entry(m.index, &m.params, Some((len, peak)), plan_id);
+        let run = self.run.as_mut().expect("run checked above");
+        run.active = Some(Active {
+            run_move: m.index,
+            entry,
+            plan_id,
+            plan: plan_idx,
+            n_chunks: chunk_count(len),
+            next_chunk: 0,
+            first_seq: self.chunk_seq + 1,
+            chunk_t_ns: now_ns,
+            due_ns: None,
+            retry_at_ns: None,
+            start_tries: 0,
+            accepted_t_ns: 0,
+            play_deadline_ns: u64::MAX,
+        });
+        run.phase = Phase::Streaming;
+    }
+
+    fn move_completed(&mut self, now_ns: u64) {
+        let Some(run) = self.run.as_mut() else {
+            return;
+        };
+        let Some(a) = run.active.take() else {
+            return;
+        };
+        run.moves_done += 1;
+        if run.moves_done % 2 == 0 {
+            self.cycles_done_total += 1;
+        }
+        self.counters.moves_completed += 1;
+        self.moves[a.entry].completed = true;
+        self.moves_changed = true;
+        self.next_move(now_ns);
+    }
+
+    /// Ends the run's cycling: what is recorded is kept, the run answers `reason` once its
+    /// records have closed.
+    fn abort(&mut self, reason: ReplyReason, why: &str) {
+        let Some(run) = self.run.as_mut() else {
+            return;
+        };
+        if let Some(a) = run.active.take() {
+            let e = &mut self.moves[a.entry];
+            if e.started_t_ns.is_none() {
+                e.refused.get_or_insert_with(|| why.to_string());
+                self.records.retain(|r| r.entry != a.entry);
+            }
+            self.moves_changed = true;
+        }
+        if !matches!(run.phase, Phase::Draining { .. }) {
+            run.phase = Phase::Draining { reason };
+        }
+    }
+
+    /// Handles the answer (or timeout) of one controller request.
+    fn resolve(&mut self, o: Outstanding, reason: ReplyReason, reply_t_ns: u64, now_ns: u64) {
+        if reason != ReplyReason::Ok {
+            self.counters.controller_refusals += 1;
+            eprintln!(
+                "trajectory: controller refused {:?} (request {}): {}",
+                o.purpose,
+                o.request_id,
+                reason_name(reason)
+            );
+        }
+        match o.purpose {
+            Purpose::Enable => {
+                let Some(run) = self.run.as_mut() else {
+                    return;
+                };
+                if run.phase != Phase::Enabling {
+                    return;
+                }
+                match reason {
+                    ReplyReason::Ok => self.next_move(now_ns),
+                    ReplyReason::BadState if run.enable_tries < ENABLE_TRIES => {
+                        run.enable_tries += 1;
+                        run.phase = Phase::EnableRetry {
+                            at_ns: now_ns + ENABLE_RETRY_NS,
+                        };
+                    }
+                    r => self.abort(r, "the controller refused Enable"),
+                }
+            }
+            Purpose::StartPlan { plan_id } => {
+                let Some(run) = self.run.as_mut() else {
+                    return;
+                };
+                let Some(a) = run.active.as_mut().filter(|a| a.plan_id == plan_id) else {
+                    return;
+                };
+                if run.phase != Phase::Starting {
+                    return;
+                }
+                match reason {
+                    ReplyReason::Ok => {
+                        a.accepted_t_ns = reply_t_ns;
+                        let duration_ns =
+                            (run.plans[a.plan].len() as f64 * self.settings.dt * 1e9) as u64;
+                        a.play_deadline_ns = now_ns + duration_ns + PLAY_SLACK_NS;
+                        run.phase = Phase::Playing;
+                        let entry = a.entry;
+                        self.counters.moves_started += 1;
+                        let e = &mut self.moves[entry];
+                        e.started_t_ns = Some(reply_t_ns);
+                        let recorder = MoveRecorder::new(
+                            plan_id,
+                            e.target,
+                            self.settings.dt,
+                            self.settings.record_s,
+                        );
+                        self.records.push(OpenRecord {
+                            entry,
+                            recorder,
+                            wall_deadline_ns: now_ns
+                                + (self.settings.record_s * 1e9) as u64
+                                + RECORD_SLACK_NS,
+                        });
+                        self.moves_changed = true;
+                    }
+                    ReplyReason::UnknownPlan if a.start_tries < START_TRIES => {
+                        a.retry_at_ns = Some(now_ns + START_RETRY_NS);
+                        run.phase = Phase::Armed;
+                    }
+                    r => {
+                        let entry = a.entry;
+                        self.moves[entry].refused = Some(format!("StartPlan: {}", reason_name(r)));
+                        self.abort(r, "StartPlan refused");
+                    }
+                }
+            }
+            Purpose::Forward { command_id } => {
+                self.reply(command_id, reason, now_ns);
+            }
+            Purpose::ShutdownStop { command_id } => {
+                // The process exits either way; the controller's answer is only logged.
+                self.reply(command_id, ReplyReason::Ok, now_ns);
+            }
+        }
+    }
+
+    fn finalize(&mut self, r: OpenRecord) {
+        let report = r.recorder.report();
+        let e = &mut self.moves[r.entry];
+        if let Some(t) = r.recorder.start_t_ns() {
+            e.started_t_ns = Some(t);
+        }
+        let m = &report.metrics;
+        eprintln!(
+            "trajectory: move {} {}: m_settle_0.2 {} s, l_settle_0.5 {} s, res_amp {} mm, u_max {} N ({} samples)",
+            e.index,
+            e.direction.name(),
+            fmt_opt(m.m_settle_0_2, 1.0, 3),
+            fmt_opt(m.l_settle_0_5, 1.0, 3),
+            fmt_opt(m.res_amp, 1e3, 3),
+            fmt_opt(m.u_max, 1.0, 0),
+            report.samples
+        );
+        e.metrics = Some(metrics_json(m));
+        e.laser = Some(report.laser);
+        e.record_samples = report.samples;
+        self.moves_changed = true;
+    }
+
+    // ---- sending ----
+
+    fn request(&mut self, kind: ControlRequestKind, purpose: Purpose, now_ns: u64) {
+        self.request_seq += 1;
+        self.request_id += 1;
+        let r = ControlRequest::new(self.request_seq, now_ns, self.request_id, kind);
+        self.pending_requests.push_back(r);
+        self.outstanding.push(Outstanding {
+            request_id: self.request_id,
+            purpose,
+            deadline_ns: now_ns + REPLY_TIMEOUT_NS,
+        });
+    }
+
+    fn reply(&mut self, request_id: u64, reason: ReplyReason, now_ns: u64) {
+        let done = self.run.as_ref().map_or(0, |r| r.moves_done);
+        self.reply_cycles(request_id, reason, done, now_ns);
+    }
+
+    fn reply_cycles(&mut self, request_id: u64, reason: ReplyReason, moves_done: u64, now_ns: u64) {
+        self.reply_seq += 1;
+        let cycles = (moves_done / 2).min(u32::MAX as u64) as u32;
+        let r = SupervisorReply::new(self.reply_seq, now_ns, request_id, reason, cycles);
+        self.pending_replies
+            .push_back((r, now_ns + REPLY_DELIVERY_NS));
+    }
+}
