@@ -113,13 +113,25 @@ fn a_work_cycle_through_three_processes() {
         }
         if outcome == Outcome::Completed {
             let worst = worst_e2e_while_moving(&dir.0);
-            if worst < 2e-3 {
+            // A host stall beyond acceleration feedback's budget (1.35 ms) hands the axis over
+            // to the industrial loop, whose path the offline acceleration-feedback simulation
+            // does not follow: such a run is not clean either.
+            let degraded = read_json(&dir.0.join("events.json"))
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|e| e["kind"] == "degraded");
+            if worst < 2e-3 && !degraded {
                 completed = Some(dir);
                 break;
             }
-            // Completed, but the host stalled the loop while moving: keep it in case no attempt
-            // runs clean, and try again for the strict physics checks.
-            attempts.push(format!("completed with a {:.1} ms stall", worst * 1e3));
+            // Completed, but the host stalled the loop: keep it in case no attempt runs clean,
+            // and try again for the strict physics checks.
+            attempts.push(format!(
+                "completed with a {:.1} ms stall{}",
+                worst * 1e3,
+                if degraded { ", degraded" } else { "" }
+            ));
             stalled = Some(dir);
             continue;
         }
