@@ -91,78 +91,100 @@ fn drive_transitions(dir: &Path) -> Vec<(f64, String)> {
         .collect()
 }
 
-/// Peak |x2 - x2_ref| and |u| over `[from, to]` s from `trace.csv`.
-fn peaks(dir: &Path, from: f64, to: f64) -> (Option<f64>, Option<f64>) {
-    let Ok(text) = std::fs::read_to_string(dir.join("trace.csv")) else {
-        return (None, None);
-    };
-    let mut lines = text.lines();
-    let Some(header) = lines.next() else {
-        return (None, None);
-    };
-    let col = |name: &str| header.split(',').position(|h| h == name);
-    let (Some(it), Some(ix2), Some(iu), Some(ir)) = (col("t"), col("x2"), col("u"), col("x2_ref"))
-    else {
-        return (None, None);
-    };
-    let (mut ex, mut force): (Option<f64>, Option<f64>) = (None, None);
-    for l in lines {
-        let f: Vec<&str> = l.split(',').collect();
-        let num = |i: usize| f.get(i).and_then(|s| s.parse::<f64>().ok());
-        let Some(t) = num(it) else { continue };
-        if t < from || t > to {
-            continue;
-        }
-        if let (Some(x2), Some(r)) = (num(ix2), num(ir)) {
-            if x2.is_finite() && r.is_finite() {
-                ex = Some(ex.unwrap_or(0.0).max((x2 - r).abs()));
+/// A run's `trace.csv`, read once: its header and its rows as text fields (empty when the file
+/// is missing or unreadable).
+struct Trace {
+    header: Vec<String>,
+    rows: Vec<Vec<String>>,
+}
+
+impl Trace {
+    fn load(dir: &Path) -> Self {
+        let text = std::fs::read_to_string(dir.join("trace.csv")).unwrap_or_default();
+        let mut lines = text.lines();
+        let header = lines
+            .next()
+            .map(|h| h.split(',').map(String::from).collect())
+            .unwrap_or_default();
+        let rows = lines
+            .map(|l| l.split(',').map(String::from).collect())
+            .collect();
+        Self { header, rows }
+    }
+
+    fn col(&self, name: &str) -> Option<usize> {
+        self.header.iter().position(|h| h == name)
+    }
+
+    fn num(row: &[String], i: usize) -> Option<f64> {
+        row.get(i).and_then(|s| s.parse::<f64>().ok())
+    }
+
+    /// The rows whose `t` lies in `[from, to]` s.
+    fn rows_in(&self, from: f64, to: f64) -> impl Iterator<Item = &Vec<String>> {
+        let it = self.col("t");
+        self.rows.iter().filter(move |r| {
+            it.and_then(|i| Self::num(r, i))
+                .is_some_and(|t| t >= from && t <= to)
+        })
+    }
+
+    /// Column `column` of the first row at or after `t` s.
+    fn at(&self, t: f64, column: &str) -> Option<String> {
+        let (it, ic) = (self.col("t")?, self.col(column)?);
+        self.rows
+            .iter()
+            .find(|r| Self::num(r, it).is_some_and(|ts| ts >= t))
+            .and_then(|r| r.get(ic).cloned())
+    }
+
+    /// Peak |x2 - x2_ref| and |u| over `[from, to]` s.
+    fn peaks(&self, from: f64, to: f64) -> (Option<f64>, Option<f64>) {
+        let (Some(ix2), Some(iu), Some(ir)) = (self.col("x2"), self.col("u"), self.col("x2_ref"))
+        else {
+            return (None, None);
+        };
+        let (mut ex, mut force): (Option<f64>, Option<f64>) = (None, None);
+        for r in self.rows_in(from, to) {
+            if let (Some(x2), Some(x2_ref)) = (Self::num(r, ix2), Self::num(r, ir)) {
+                if x2.is_finite() && x2_ref.is_finite() {
+                    ex = Some(ex.unwrap_or(0.0).max((x2 - x2_ref).abs()));
+                }
             }
-        }
-        if let Some(u) = num(iu) {
-            if u.is_finite() {
+            if let Some(u) = Self::num(r, iu).filter(|u| u.is_finite()) {
                 force = Some(force.unwrap_or(0.0).max(u.abs()));
             }
         }
+        (ex, force)
     }
-    (ex, force)
-}
 
-/// Column `column` of the first trace row at or after `t` s.
-fn trace_at(dir: &Path, t: f64, column: &str) -> Option<String> {
-    let text = std::fs::read_to_string(dir.join("trace.csv")).ok()?;
-    let mut lines = text.lines();
-    let header = lines.next()?;
-    let is = header.split(',').position(|h| h == column)?;
-    lines.find_map(|l| {
-        let f: Vec<&str> = l.split(',').collect();
-        let ts: f64 = f.first()?.parse().ok()?;
-        (ts >= t)
-            .then(|| f.get(is).map(|s| s.to_string()))
-            .flatten()
-    })
-}
-
-/// Median latency the controller used over `[from, to]` s: max(sensor_age, e2e) of each
-/// trace row, ns.
-fn median_latency_ns(dir: &Path, from: f64, to: f64) -> Option<f64> {
-    let text = std::fs::read_to_string(dir.join("trace.csv")).ok()?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next()?.split(',').collect();
-    let col = |n: &str| header.iter().position(|h| *h == n);
-    let (it, ia, ie) = (col("t")?, col("sensor_age_ns")?, col("e2e_ns")?);
-    let mut values: Vec<f64> = lines
-        .filter_map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            let num = |i: usize| f.get(i).and_then(|s| s.parse::<f64>().ok());
-            let t = num(it)?;
-            (t >= from && t <= to).then(|| num(ia).unwrap_or(0.0).max(num(ie).unwrap_or(0.0)))
-        })
-        .collect();
-    if values.is_empty() {
-        return None;
+    /// Median latency the controller used over `[from, to]` s: max(sensor_age, e2e) of each
+    /// row, ns.
+    fn median_latency_ns(&self, from: f64, to: f64) -> Option<f64> {
+        let (ia, ie) = (self.col("sensor_age_ns")?, self.col("e2e_ns")?);
+        let mut values: Vec<f64> = self
+            .rows_in(from, to)
+            .map(|r| {
+                Self::num(r, ia)
+                    .unwrap_or(0.0)
+                    .max(Self::num(r, ie).unwrap_or(0.0))
+            })
+            .collect();
+        if values.is_empty() {
+            return None;
+        }
+        values.sort_by(f64::total_cmp);
+        Some(values[values.len() / 2])
     }
-    values.sort_by(f64::total_cmp);
-    Some(values[values.len() / 2])
+
+    /// The median latency during `fault` (onset `tf`) and over the 0.3 s before it, ns: a
+    /// fault that delays the loop shifts the median; the host's stalls do not.
+    fn median_latency_around(&self, tf: f64, fault: &Fault) -> Option<(f64, f64)> {
+        Some((
+            self.median_latency_ns(tf, tf + fault.duration_s)?,
+            self.median_latency_ns(tf - 0.3, tf)?,
+        ))
+    }
 }
 
 /// Faults that make the controller's frames late or absent.
@@ -315,7 +337,8 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, ride_through_m: f64)
     let tf = t0 + fault.at_s;
     // A run whose axis had already stopped (a host stall before the onset) says nothing about
     // the fault.
-    if let Some(state) = trace_at(dir, tf, "axis_state") {
+    let trace = Trace::load(dir);
+    if let Some(state) = trace.at(tf, "axis_state") {
         if matches!(state.as_str(), "fault" | "stopped" | "stopping" | "idle") {
             row.reaction = "not injected";
             row.note = format!("the axis was already {state} at the onset");
@@ -419,13 +442,9 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, ride_through_m: f64)
     // A hog that delayed the controller shows as a shift of its median latency (the host's
     // stalls, counted above as such, do not move the median).
     if fault.kind == FaultKind::CpuHog {
-        let during = median_latency_ns(dir, tf, tf + fault.duration_s);
-        let before = median_latency_ns(dir, tf - 0.3, tf);
-        if let (Some(d), Some(b)) = (during, before) {
-            if d - b > HOG_MEDIAN_SHIFT_NS {
-                if reaction == Reaction::Continue {
-                    reaction = Reaction::Degrade;
-                }
+        if let Some((d, b)) = trace.median_latency_around(tf, fault) {
+            if d - b > HOG_MEDIAN_SHIFT_NS && reaction == Reaction::Continue {
+                reaction = Reaction::Degrade;
             }
             row.note = format!(
                 "{} median latency {:.2} ms during the hog, {:.2} ms before",
@@ -438,7 +457,7 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, ride_through_m: f64)
     // Degraded before the onset (a host stall broke acceleration feedback's budget): the fault
     // cannot degrade the axis again. It passes if it was seen and ran on the industrial loop:
     // the accelerometer's fault reported, or the injected latency over accfb's maximum.
-    let law_at_onset = trace_at(dir, tf, "law");
+    let law_at_onset = trace.at(tf, "law");
     if fault.expect == Reaction::Degrade
         && reaction == Reaction::Continue
         && law_at_onset.as_deref() == Some("industrial")
@@ -460,11 +479,9 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, ride_through_m: f64)
         } else if timing && fault.magnitude > 0.0 {
             // The injected latency shifts the median by about its magnitude (half of it for
             // jitter); the host's own stalls do not move the median.
-            let during = median_latency_ns(dir, tf, tf + fault.duration_s);
-            let before = median_latency_ns(dir, tf - 0.3, tf);
             let accfb_max = accfb_max_ns.unwrap_or(f64::INFINITY);
-            match (during, before) {
-                (Some(d), Some(b)) if d - b >= 0.25 * fault.magnitude * 1e9 => {
+            match trace.median_latency_around(tf, fault) {
+                Some((d, b)) if d - b >= 0.25 * fault.magnitude * 1e9 => {
                     Some(format!(
                         "the injected latency was seen: median {:.2} ms during the fault, {:.2} ms before (accfb maximum {:.2} ms)",
                         d * 1e-6,
@@ -494,7 +511,7 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, ride_through_m: f64)
         }
     }
     row.reaction = reaction.name();
-    let (ex, force) = peaks(dir, tf, t_end);
+    let (ex, force) = trace.peaks(tf, t_end);
     row.peak_excursion_m = ex;
     row.peak_force_n = force;
     let mut pass = reaction == fault.expect;
