@@ -246,6 +246,7 @@ fn run(plant: PlantParams, latency_ns: u64, budget: BudgetLimits, record_s: f64)
             ax.on_request(&ControlRequest::new(k + 1, t, k + 1, kind));
         }
         let timing = CycleTiming {
+            sample_ns: t,
             scheduled_ns: t,
             woke_ns: t,
             missed: 0,

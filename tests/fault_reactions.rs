@@ -79,7 +79,7 @@ fn config() -> &'static Config {
 
 fn budget_limits() -> BudgetLimits {
     static B: OnceLock<BudgetLimits> = OnceLock::new();
-    *B.get_or_init(|| budget::resolve(config(), 10))
+    *B.get_or_init(|| budget::resolve(config(), 10).expect("the default budget resolves"))
 }
 
 fn plan_chunks() -> &'static [PlanChunk] {
@@ -592,6 +592,11 @@ impl VirtualRuntime {
             }
         };
         let timing = CycleTiming {
+            sample_ns: {
+                let (period, phase) = (period_ns(self.cfg), phase_ns(self.cfg));
+                let deadline = wake.scheduled_ns + wake.missed * period;
+                EPOCH_NS + (deadline - EPOCH_NS - phase) / period * period
+            },
             scheduled_ns: wake.scheduled_ns,
             woke_ns: wake.woke_ns,
             missed: wake.missed.min(u32::MAX as u64) as u32,

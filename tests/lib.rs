@@ -1,1 +1,22 @@
 //! Shared fixtures of the cross-crate tests.
+
+use std::io::Write;
+
+/// File (in the test build's temporary folder) where every check skipped because the host
+/// stalled is counted, one line each; `.ci/run` prints it after the tests.
+pub const SKIPPED_FILE: &str = "flexaxis-skipped-checks.txt";
+
+/// Reports a check `what` of test `test` as skipped, with `why`: written straight to the
+/// process's stderr (the test harness captures only `eprintln!`, so this shows even for a test
+/// that passes) and appended to [`SKIPPED_FILE`] under `tmp_dir`. Never a silent pass.
+pub fn report_skipped(tmp_dir: &std::path::Path, test: &str, what: &str, why: &str) {
+    let line = format!("SKIPPED (host stalled): {test}: {what}: {why}");
+    let _ = writeln!(std::io::stderr().lock(), "{line}");
+    if let Ok(mut f) = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(tmp_dir.join(SKIPPED_FILE))
+    {
+        let _ = writeln!(f, "{line}");
+    }
+}

@@ -45,24 +45,20 @@ fn config() -> ipc_types::Config {
     // budget rightly answers with a stop. Wider limits let the run go through such a stall.
     cfg.runtime.watchdog_ms = 100.0;
     cfg.runtime.sensor_stale_us = 50_000.0;
-    // Acceleration feedback keeps its derived budget (its margin is a few ms: a stall beyond it
-    // must hand over to the industrial loop, which tolerates four times more); the industrial
-    // loop is allowed to ride through a stall instead of stopping.
-    cfg.budget.industrial_max_us = Some(50_000.0);
+    // Both laws keep their derived budgets (a stall beyond acceleration feedback's hands over to
+    // the industrial loop, which tolerates four times more); misses in a row are left to them.
     cfg.budget.max_consecutive_misses = 100;
     cfg
 }
 
 fn run_once(dir: &Path) -> Outcome {
-    run::run(RunRequest {
-        config: config(),
-        cycles: Some(1),
-        duration: None,
-        out: dir.to_path_buf(),
-        status_line: false,
-        exe: PathBuf::from(env!("CARGO_BIN_EXE_flexaxis-under-test")),
-    })
-    .expect("the run starts and ends")
+    let mut req = RunRequest::new(
+        config(),
+        dir.to_path_buf(),
+        PathBuf::from(env!("CARGO_BIN_EXE_flexaxis-under-test")),
+    );
+    req.cycles = Some(1);
+    run::run(req).expect("the run starts and ends")
 }
 
 fn column(header: &[&str], rows: &[Vec<String>], name: &str) -> Vec<f64> {

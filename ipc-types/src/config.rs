@@ -464,15 +464,28 @@ impl Default for RuntimeSection {
     }
 }
 
+/// Longest drive command watchdog accepted, ms.
+pub const MAX_WATCHDOG_MS: f64 = 1000.0;
+
 impl RuntimeSection {
     fn validate(&self, rate_hz: f64) -> Result<(), ConfigError> {
+        if self.cycles == 0 {
+            return Err(out_of_range(
+                "runtime.cycles",
+                0.0,
+                ">= 1 (a run with no work cycle moves nothing)".to_string(),
+            ));
+        }
         positive("runtime.cycle_period_s", self.cycle_period_s)?;
         positive("runtime.watchdog_ms", self.watchdog_ms)?;
-        if self.watchdog_ms < 2.0 * 1e3 / rate_hz {
+        if self.watchdog_ms < 2.0 * 1e3 / rate_hz || self.watchdog_ms > MAX_WATCHDOG_MS {
             return Err(out_of_range(
                 "runtime.watchdog_ms",
                 self.watchdog_ms,
-                format!(">= two controller periods ({} ms)", 2.0 * 1e3 / rate_hz),
+                format!(
+                    "in [two controller periods ({} ms), {MAX_WATCHDOG_MS} ms]: a drive left longer without commands is not watched",
+                    2.0 * 1e3 / rate_hz
+                ),
             ));
         }
         positive("runtime.quick_stop_decel", self.quick_stop_decel)?;
@@ -495,6 +508,16 @@ impl RuntimeSection {
         }
         positive("runtime.stop_decel", self.stop_decel)?;
         positive("runtime.sensor_stale_us", self.sensor_stale_us)?;
+        if self.sensor_stale_us > self.watchdog_ms * 1e3 {
+            return Err(out_of_range(
+                "runtime.sensor_stale_us",
+                self.sensor_stale_us,
+                format!(
+                    "<= runtime.watchdog_ms ({} ms): a frame the drive's watchdog would outlive is stale",
+                    self.watchdog_ms
+                ),
+            ));
+        }
         self.io.validate("runtime.io.priority", "runtime.io.cpu")?;
         self.controller
             .validate("runtime.controller.priority", "runtime.controller.cpu")?;
@@ -686,6 +709,12 @@ mod tests {
         );
         refused("[budget]\nsafety_factor = 0.5\n", "budget.safety_factor");
         refused("[runtime]\nwatchdog_ms = 0.5\n", "runtime.watchdog_ms");
+        refused("[runtime]\nwatchdog_ms = 1500.0\n", "runtime.watchdog_ms");
+        refused("[runtime]\ncycles = 0\n", "runtime.cycles");
+        refused(
+            "[runtime]\nwatchdog_ms = 5.0\nsensor_stale_us = 6000.0\n",
+            "runtime.sensor_stale_us",
+        );
     }
 
     #[test]

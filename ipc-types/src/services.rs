@@ -301,6 +301,11 @@ pub fn create_node(cfg: &Config, name: &str) -> Result<IpcNode, ServiceError> {
     Ok(node)
 }
 
+/// Creates a run folder `dir` (and missing parents) readable by its owner only (`0700`).
+pub fn create_private_dir(dir: &Path) -> std::io::Result<()> {
+    make_private_dir(dir)
+}
+
 /// Creates `dir` (and missing parents) readable by its owner only, and narrows it to `0700`
 /// if it exists: iceoryx2 keeps the run's node and service descriptions there.
 fn make_private_dir(dir: &Path) -> std::io::Result<()> {

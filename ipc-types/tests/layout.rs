@@ -8,7 +8,7 @@ use std::mem::{align_of, offset_of, size_of};
 fn sizes_and_alignments() {
     assert_eq!(
         (size_of::<SensorFrame>(), align_of::<SensorFrame>()),
-        (112, 8)
+        (120, 8)
     );
     assert_eq!(
         (size_of::<DriveCommand>(), align_of::<DriveCommand>()),
@@ -24,7 +24,7 @@ fn sizes_and_alignments() {
         (size_of::<ControlReply>(), align_of::<ControlReply>()),
         (32, 8)
     );
-    assert_eq!((size_of::<Telemetry>(), align_of::<Telemetry>()), (176, 8));
+    assert_eq!((size_of::<Telemetry>(), align_of::<Telemetry>()), (200, 8));
     assert_eq!((size_of::<AxisEvent>(), align_of::<AxisEvent>()), (48, 8));
     assert_eq!(
         (
@@ -72,12 +72,13 @@ fn sensor_frame_offsets() {
     assert_eq!(offset_of!(SensorFrame, last_cmd_applied_ns), 72);
     assert_eq!(offset_of!(SensorFrame, x2_true), 80);
     assert_eq!(offset_of!(SensorFrame, v2_true), 88);
-    assert_eq!(offset_of!(SensorFrame, drive_status), 96);
-    assert_eq!(offset_of!(SensorFrame, fault), 100);
-    assert_eq!(offset_of!(SensorFrame, v1_valid), 104);
-    assert_eq!(offset_of!(SensorFrame, laser_valid), 105);
-    assert_eq!(offset_of!(SensorFrame, truth_valid), 106);
-    assert_eq!(offset_of!(SensorFrame, _reserved), 107);
+    assert_eq!(offset_of!(SensorFrame, held_cmd_age_ns), 96);
+    assert_eq!(offset_of!(SensorFrame, drive_status), 104);
+    assert_eq!(offset_of!(SensorFrame, fault), 108);
+    assert_eq!(offset_of!(SensorFrame, v1_valid), 112);
+    assert_eq!(offset_of!(SensorFrame, laser_valid), 113);
+    assert_eq!(offset_of!(SensorFrame, truth_valid), 114);
+    assert_eq!(offset_of!(SensorFrame, _reserved), 115);
 }
 
 #[test]
@@ -138,12 +139,15 @@ fn telemetry_and_event_offsets() {
     assert_eq!(offset_of!(Telemetry, u), 104);
     assert_eq!(offset_of!(Telemetry, wake_latency_ns), 112);
     assert_eq!(offset_of!(Telemetry, e2e_ns), 144);
-    assert_eq!(offset_of!(Telemetry, plan_id), 152);
-    assert_eq!(offset_of!(Telemetry, rejected_frames), 168);
-    assert_eq!(offset_of!(Telemetry, law), 172);
-    assert_eq!(offset_of!(Telemetry, axis_state), 173);
-    assert_eq!(offset_of!(Telemetry, laser_valid), 174);
-    assert_eq!(offset_of!(Telemetry, truth_valid), 175);
+    assert_eq!(offset_of!(Telemetry, held_cmd_age_ns), 152);
+    assert_eq!(offset_of!(Telemetry, loop_latency_ns), 160);
+    assert_eq!(offset_of!(Telemetry, plan_id), 168);
+    assert_eq!(offset_of!(Telemetry, rejected_frames), 184);
+    assert_eq!(offset_of!(Telemetry, drive_status), 188);
+    assert_eq!(offset_of!(Telemetry, law), 192);
+    assert_eq!(offset_of!(Telemetry, axis_state), 193);
+    assert_eq!(offset_of!(Telemetry, laser_valid), 194);
+    assert_eq!(offset_of!(Telemetry, truth_valid), 195);
     assert_eq!(offset_of!(AxisEvent, cycle), 16);
     assert_eq!(offset_of!(AxisEvent, value), 24);
     assert_eq!(offset_of!(AxisEvent, limit), 32);
@@ -156,12 +160,12 @@ fn type_names_are_pinned() {
     use iceoryx2::prelude::ZeroCopySend;
     // SAFETY: type_name is only read.
     unsafe {
-        assert_eq!(SensorFrame::type_name(), "flexaxis::SensorFrame/1");
+        assert_eq!(SensorFrame::type_name(), "flexaxis::SensorFrame/2");
         assert_eq!(DriveCommand::type_name(), "flexaxis::DriveCommand/1");
         assert_eq!(PlanChunk::type_name(), "flexaxis::PlanChunk/1");
         assert_eq!(ControlRequest::type_name(), "flexaxis::ControlRequest/1");
         assert_eq!(ControlReply::type_name(), "flexaxis::ControlReply/1");
-        assert_eq!(Telemetry::type_name(), "flexaxis::Telemetry/1");
+        assert_eq!(Telemetry::type_name(), "flexaxis::Telemetry/2");
         assert_eq!(AxisEvent::type_name(), "flexaxis::AxisEvent/1");
         assert_eq!(
             SupervisorCommand::type_name(),

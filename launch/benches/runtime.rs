@@ -273,6 +273,7 @@ fn cycle_costs() -> Vec<(String, Histogram<u64>)> {
         a.begin_cycle(t_ns + 300_000);
         a.on_frame(&f);
         let o = a.cycle(&CycleTiming {
+            sample_ns: t_ns,
             scheduled_ns: t_ns + 300_000,
             woke_ns: t_ns + 300_000,
             now_ns: t_ns + 300_010,
@@ -314,6 +315,7 @@ fn cycle_costs() -> Vec<(String, Histogram<u64>)> {
             a.on_frame(s.payload());
         }
         let o = a.cycle(&CycleTiming {
+            sample_ns: t_ns,
             scheduled_ns: t_ns + 300_000,
             woke_ns: t_ns + 300_000,
             now_ns: t_ns + 300_010,

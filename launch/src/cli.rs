@@ -52,13 +52,15 @@ pub struct RunArgs {
     pub launch: Option<PathBuf>,
     #[command(flatten)]
     pub overrides: ConfigArgs,
-    /// Work cycles to run (out and back each).
-    #[arg(long, value_name = "N", conflicts_with = "duration")]
+    /// Work cycles to run (out and back each), at least 1.
+    #[arg(long, value_name = "N", conflicts_with = "duration",
+          value_parser = clap::value_parser!(u32).range(1..))]
     pub cycles: Option<u32>,
     /// Run the work cycle for this long (e.g. 90, 90s, 5m, 24h), then stop.
     #[arg(long, value_name = "S", value_parser = parse_duration)]
     pub duration: Option<std::time::Duration>,
-    /// Run folder (default: a new folder under runs/).
+    /// Run folder: a new or empty folder (default: a new folder under runs/); a folder that
+    /// holds anything is refused (exit 2).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
     /// No live status line.
@@ -78,6 +80,9 @@ pub struct RunArgs {
 
 #[derive(Args, Debug)]
 pub struct SoakArgs {
+    /// Timing limits of the runtime turns, as for `run` (default `strict`).
+    #[arg(long, value_enum, default_value = "strict")]
+    pub timing: crate::faults::host::TimingMode,
     /// Launch file, as for `run` (default: the embedded one).
     #[arg(value_name = "LAUNCH.toml")]
     pub launch: Option<PathBuf>,
@@ -303,10 +308,10 @@ pub struct SimArgs {
 pub struct MarginArgs {
     #[command(flatten)]
     pub config: ConfigArgs,
-    /// Largest latency examined, us.
+    /// Largest latency examined, us (0 < L <= 1e6, one second).
     #[arg(long = "max-latency-us", default_value_t = 20000.0)]
     pub max_latency_us: f64,
-    /// Linearisation points along the stroke.
+    /// Linearisation points along the stroke (1 ..= 1000).
     #[arg(long = "stroke-points", default_value_t = 10)]
     pub stroke_points: usize,
     /// Print JSON instead of text.
@@ -426,16 +431,28 @@ fn fmt_opt(v: Option<f64>, scale: f64) -> String {
     v.map_or("never".into(), |x| format!("{:.3}", x * scale))
 }
 
+/// Largest `--max-latency-us` of `flexaxis margin`: a second is a thousand samples of delay,
+/// far beyond any loop this analyses (and the state of the delayed loop grows with it).
+pub const MAX_MARGIN_LATENCY_US: f64 = 1e6;
+/// Most `--stroke-points` of `flexaxis margin` (27 model-error scenarios each).
+pub const MAX_STROKE_POINTS: usize = 1000;
+
 fn run_margin(args: MarginArgs) -> anyhow::Result<ExitCode> {
     let cfg = args.config.load()?;
-    if !(args.max_latency_us.is_finite() && args.max_latency_us > 0.0) {
+    if !(args.max_latency_us.is_finite()
+        && args.max_latency_us > 0.0
+        && args.max_latency_us <= MAX_MARGIN_LATENCY_US)
+    {
         anyhow::bail!(
-            "invalid --max-latency-us = {}: must be > 0",
+            "invalid --max-latency-us = {}: must be > 0 and at most {MAX_MARGIN_LATENCY_US} (one second)",
             args.max_latency_us
         );
     }
-    if args.stroke_points == 0 {
-        anyhow::bail!("invalid --stroke-points = 0: must be >= 1");
+    if !(1..=MAX_STROKE_POINTS).contains(&args.stroke_points) {
+        anyhow::bail!(
+            "invalid --stroke-points = {}: must be in 1 ..= {MAX_STROKE_POINTS}",
+            args.stroke_points
+        );
     }
     let plant = cfg.plant.params();
     let scenarios = margin::scenarios(&plant, args.stroke_points);
@@ -518,17 +535,12 @@ fn run_runtime(args: RunArgs) -> anyhow::Result<ExitCode> {
     };
     let cfg = args.overrides.apply(cfg)?;
     let out = args.out.clone().unwrap_or_else(crate::run::default_out_dir);
-    let cfg = if args.timing == crate::faults::host::TimingMode::Strict {
-        cfg
+    let (cfg, timing) = if args.timing == crate::faults::host::TimingMode::Strict {
+        (cfg, None)
     } else {
         let (profile, widened) = crate::faults::host::choose(args.timing, &cfg);
         eprintln!("flexaxis run: {}", profile.describe());
-        std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-        std::fs::write(
-            out.join(crate::faults::host::PROFILE_FILE),
-            serde_json::to_string_pretty(&profile)? + "\n",
-        )?;
-        widened
+        (widened, Some(profile))
     };
     let faults = match &args.faults {
         Some(p) => Some(
@@ -546,6 +558,8 @@ fn run_runtime(args: RunArgs) -> anyhow::Result<ExitCode> {
             // SAFETY: isatty has no preconditions.
             status_line: !args.quiet && unsafe { libc::isatty(2) } == 1,
             exe: std::env::current_exe().context("locating the flexaxis executable")?,
+            timing,
+            resume_after_stop: false,
         },
         faults,
     )?;

@@ -1,12 +1,20 @@
 //! Ctrl-C and SIGTERM for the launcher's long-running commands (`run`, `soak`, `faults`): one
-//! process-wide flag set by the signal handler and read by the supervising loops.
+//! process-wide flag set by the signal handler and read by the supervising loops, and a count
+//! (a second Ctrl-C during a stop asks for the drive's quick stop).
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+static COUNT: AtomicU32 = AtomicU32::new(0);
 
 extern "C" fn on_interrupt(_: libc::c_int) {
     INTERRUPTED.store(true, Ordering::SeqCst);
+    COUNT.fetch_add(1, Ordering::SeqCst);
+}
+
+/// Ctrl-C / SIGTERM received since the program started.
+pub fn count() -> u32 {
+    COUNT.load(Ordering::SeqCst)
 }
 
 /// Installs the handler for SIGINT and SIGTERM (idempotent).

@@ -67,7 +67,7 @@ impl AxisState {
 /// What the controller measured, referenced, commanded and how long it took, in one cycle.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("flexaxis::Telemetry/1")]
+#[type_name("flexaxis::Telemetry/2")]
 pub struct Telemetry {
     /// Strictly increasing from 1.
     pub seq: u64,
@@ -105,8 +105,15 @@ pub struct Telemetry {
     pub period_ns: u64,
     /// Wake-up instant minus the sensor frame's sample instant, ns.
     pub sensor_age_ns: u64,
-    /// Command sent minus the frame's sample instant, ns.
+    /// End-to-end latency of the last command the drive applied: applied minus the sample
+    /// instant it was computed from, ns (as the drive reported it).
     pub e2e_ns: u64,
+    /// The drive's held-command age of the frame used ([`super::SensorFrame::held_cmd_age_ns`]),
+    /// ns.
+    pub held_cmd_age_ns: u64,
+    /// The loop latency the jitter budget checked this cycle, ns (0: not checked): the largest
+    /// of the frame's age at use, `e2e_ns` and `held_cmd_age_ns` minus one sample period.
+    pub loop_latency_ns: u64,
     /// Plan being tracked (0: none).
     pub plan_id: u32,
     /// Index of the reference sample used.
@@ -117,6 +124,8 @@ pub struct Telemetry {
     pub events: u32,
     /// Sensor frames rejected since the loop started.
     pub rejected_frames: u32,
+    /// [`super::DriveStatus`] bits of the frame used.
+    pub drive_status: u32,
     /// [`LawCode`] in use.
     pub law: u8,
     /// [`AxisState`] code.
@@ -168,6 +177,11 @@ unsafe impl Message for Telemetry {
         self.axis_state()?;
         check_flag("laser_valid", self.laser_valid)?;
         check_flag("truth_valid", self.truth_valid)?;
+        super::check_bits(
+            "drive_status",
+            self.drive_status,
+            super::DriveStatus::DEFINED,
+        )?;
         Ok(())
     }
 }

@@ -64,7 +64,7 @@ impl FaultFlags {
 /// Writers put 0.0 in float fields whose `*_valid` flag is 0: every float must be finite.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("flexaxis::SensorFrame/1")]
+#[type_name("flexaxis::SensorFrame/2")]
 pub struct SensorFrame {
     /// Strictly increasing from 1.
     pub seq: u64,
@@ -90,6 +90,12 @@ pub struct SensorFrame {
     pub x2_true: f64,
     /// True load velocity of the simulated plant, m/s. Verification only: NEVER used for control.
     pub v2_true: f64,
+    /// Largest age of the command the drive was holding, seen at its own cycles since the
+    /// previous frame (this sample instant included), before taking new commands, ns: the drive
+    /// cycle's instant minus the sample instant the held command was computed from (0: no
+    /// command held). In steady state it is one sample period plus the loop latency; a late
+    /// controller makes it grow by its lateness, whatever the frames it reads.
+    pub held_cmd_age_ns: u64,
     /// [`DriveStatus`] bits.
     pub drive_status: u32,
     /// [`FaultFlags`] bits.
@@ -119,6 +125,7 @@ impl Default for SensorFrame {
             last_cmd_applied_ns: 0,
             x2_true: 0.0,
             v2_true: 0.0,
+            held_cmd_age_ns: 0,
             drive_status: 0,
             fault: 0,
             v1_valid: 0,

@@ -22,6 +22,12 @@ pub enum SupervisorCommandKind {
     SetLaw { law: LawCode },
     /// Stop, then exit the trajectory process cleanly.
     Shutdown,
+    /// Clear the controller's latched stop or fault (forwarded as its Reset); the next
+    /// StartCycles enables the drive again.
+    Reset,
+    /// Take the power stage off now (forwarded as the controller's Disable): the drive makes
+    /// its own quick stop to standstill, then removes torque and engages the brake.
+    Disable,
 }
 
 impl SupervisorCommandKind {
@@ -30,6 +36,8 @@ impl SupervisorCommandKind {
     pub const HOLD: u32 = 3;
     pub const SET_LAW: u32 = 4;
     pub const SHUTDOWN: u32 = 5;
+    pub const RESET: u32 = 6;
+    pub const DISABLE: u32 = 7;
 
     pub fn code(self) -> u32 {
         match self {
@@ -38,6 +46,8 @@ impl SupervisorCommandKind {
             SupervisorCommandKind::Hold => Self::HOLD,
             SupervisorCommandKind::SetLaw { .. } => Self::SET_LAW,
             SupervisorCommandKind::Shutdown => Self::SHUTDOWN,
+            SupervisorCommandKind::Reset => Self::RESET,
+            SupervisorCommandKind::Disable => Self::DISABLE,
         }
     }
 }
@@ -55,7 +65,7 @@ pub struct SupervisorCommand {
     pub request_id: u64,
     /// Cycles of a StartCycles, else 0.
     pub cycles: u32,
-    /// Kind code, `SupervisorCommandKind::START_CYCLES ..= SHUTDOWN`.
+    /// Kind code, `SupervisorCommandKind::START_CYCLES ..= DISABLE`.
     pub kind: u32,
     /// [`LawCode`] of a SetLaw, else 0.
     pub law: u8,
@@ -102,6 +112,8 @@ impl SupervisorCommand {
                 SupervisorCommandKind::SetLaw { law }
             }
             SupervisorCommandKind::SHUTDOWN => SupervisorCommandKind::Shutdown,
+            SupervisorCommandKind::RESET => SupervisorCommandKind::Reset,
+            SupervisorCommandKind::DISABLE => SupervisorCommandKind::Disable,
             v => {
                 return Err(Reject::BadEnum {
                     field: "kind",

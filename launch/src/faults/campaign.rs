@@ -33,27 +33,23 @@ pub fn run_scenario(
     exe: &Path,
 ) -> anyhow::Result<Vec<Row>> {
     let dir = out.join(name);
-    std::fs::create_dir_all(&dir)?;
-    std::fs::write(dir.join("scenario.toml"), scenario.to_toml_string())?;
-    std::fs::write(
-        dir.join(super::host::PROFILE_FILE),
-        serde_json::to_string_pretty(profile)? + "\n",
-    )?;
     if scenario
         .faults
         .iter()
         .any(|f| f.kind == FaultKind::KillLauncher)
     {
+        std::fs::create_dir_all(&dir)?;
+        std::fs::write(dir.join("scenario.toml"), scenario.to_toml_string())?;
+        std::fs::write(
+            dir.join(super::host::PROFILE_FILE),
+            serde_json::to_string_pretty(profile)? + "\n",
+        )?;
         return launcher_kill(name, scenario, profile, &dir, exe);
     }
-    let req = RunRequest {
-        config: *cfg,
-        cycles: Some(1),
-        duration: None,
-        out: dir.clone(),
-        status_line: false,
-        exe: exe.to_path_buf(),
-    };
+    let mut req = RunRequest::new(*cfg, dir.clone(), exe.to_path_buf());
+    req.cycles = Some(1);
+    req.timing = Some(profile.clone());
+    // The run claims its (new) folder; the scenario's copy goes beside its files after it.
     let result = match run::run_with_faults(req, Some(scenario.clone())) {
         Ok(o) => RunResult::Ended {
             outcome: o.describe(),
@@ -62,6 +58,8 @@ pub fn run_scenario(
             error: format!("{e:#}"),
         },
     };
+    std::fs::create_dir_all(&dir)?;
+    std::fs::write(dir.join("scenario.toml"), scenario.to_toml_string())?;
     Ok(scenario
         .faults
         .iter()

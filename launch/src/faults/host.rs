@@ -6,8 +6,10 @@
 //! in a quick stop whatever was injected. Before the campaign a probe measures the host (the
 //! controller's period, CPU and priority, [`PROBE_S`] seconds); when its worst wake-up exceeds
 //! a tenth of the drive watchdog the limits a host stall trips are widened ([`widen`]) and the table
-//! says so. Acceleration feedback's budget is never widened: it is the stability margin, and
-//! its breach by the host is reported as such by the verdict.
+//! says so: the drive watchdog, the stale-frame limit and the deadline misses in a row. No law's
+//! jitter budget is ever widened: each stays at most its stability margin / safety factor (the
+//! budget refuses more), and a host stall that breaks it degrades or stops the axis as it would
+//! on any host.
 
 use flexaxis_rt::clock::Periodic;
 use ipc_types::Config;
@@ -21,8 +23,6 @@ pub const PROBE_S: f64 = 3.0;
 pub const TOLERANT_WATCHDOG_MS: f64 = 100.0;
 /// Stale-frame limit of the widened profile, us.
 pub const TOLERANT_STALE_US: f64 = 50_000.0;
-/// Industrial loop's latency maximum of the widened profile, us.
-pub const TOLERANT_INDUSTRIAL_MAX_US: f64 = 50_000.0;
 /// Deadline misses in a row that stop the axis in the widened profile.
 pub const TOLERANT_MAX_MISSES: u32 = 100;
 /// Load excursion accepted for a fault the axis rides through in the widened profile, m: the
@@ -63,7 +63,6 @@ pub struct TimingProfile {
     pub probe: Option<HostProbe>,
     pub watchdog_ms: f64,
     pub sensor_stale_us: f64,
-    pub industrial_max_us: Option<f64>,
     pub max_consecutive_misses: u32,
     /// Load excursion accepted for a fault the axis rides through, m.
     pub ride_through_m: f64,
@@ -117,17 +116,12 @@ pub fn host_trips_watchdog(p: &HostProbe, watchdog_ms: f64) -> bool {
 }
 
 /// `cfg` with the limits a host stall trips widened (never narrowed): drive watchdog, stale
-/// frames, the industrial loop's maximum and the deadline misses in a row.
+/// frames and the deadline misses in a row. The laws' budgets are left alone: a margin is not a
+/// host's to widen.
 pub fn widen(cfg: &Config) -> Config {
     let mut c = *cfg;
     c.runtime.watchdog_ms = c.runtime.watchdog_ms.max(TOLERANT_WATCHDOG_MS);
     c.runtime.sensor_stale_us = c.runtime.sensor_stale_us.max(TOLERANT_STALE_US);
-    c.budget.industrial_max_us = Some(
-        c.budget
-            .industrial_max_us
-            .unwrap_or(0.0)
-            .max(TOLERANT_INDUSTRIAL_MAX_US),
-    );
     c.budget.max_consecutive_misses = c.budget.max_consecutive_misses.max(TOLERANT_MAX_MISSES);
     c
 }
@@ -180,7 +174,6 @@ pub fn choose(mode: TimingMode, cfg: &Config) -> (TimingProfile, Config) {
             probe: probe_result,
             watchdog_ms: run_cfg.runtime.watchdog_ms,
             sensor_stale_us: run_cfg.runtime.sensor_stale_us,
-            industrial_max_us: run_cfg.budget.industrial_max_us,
             max_consecutive_misses: run_cfg.budget.max_consecutive_misses,
             ride_through_m: if tolerant {
                 TOLERANT_RIDE_THROUGH_EXCURSION_M
@@ -196,17 +189,15 @@ impl TimingProfile {
     /// One paragraph for the table's header.
     pub fn describe(&self) -> String {
         let limits = format!(
-            "drive watchdog {} ms, stale frames {} us, industrial maximum {}, {} deadline misses in a row, ride-through load excursion (fault campaign) {} mm",
+            "drive watchdog {} ms, stale frames {} us, {} deadline misses in a row, ride-through load excursion (fault campaign) {} mm",
             self.watchdog_ms,
             self.sensor_stale_us,
-            self.industrial_max_us
-                .map_or("from the margin".to_string(), |v| format!("{v} us")),
             self.max_consecutive_misses,
             self.ride_through_m * 1e3
         );
         if self.profile == "tolerant" {
             format!(
-                "Timing profile **tolerant** ({}). Limits widened to: {limits}. Acceleration feedback keeps its budget from the stability margin.",
+                "Timing profile **tolerant** ({}). Limits widened to: {limits}. Every law keeps its jitter budget, its stability margin / safety factor.",
                 self.reason
             )
         } else {
@@ -220,14 +211,14 @@ mod tests {
     use super::*;
 
     #[test]
-    fn widening_never_narrows_and_leaves_the_accfb_budget_alone() {
+    fn widening_never_narrows_and_leaves_every_budget_alone() {
         let mut cfg = Config::default();
         cfg.runtime.watchdog_ms = 500.0;
         cfg.budget.accfb_max_us = Some(900.0);
         let w = widen(&cfg);
         assert_eq!(w.runtime.watchdog_ms, 500.0);
         assert_eq!(w.runtime.sensor_stale_us, TOLERANT_STALE_US);
-        assert_eq!(w.budget.industrial_max_us, Some(TOLERANT_INDUSTRIAL_MAX_US));
+        assert_eq!(w.budget.industrial_max_us, None);
         assert_eq!(w.budget.accfb_max_us, Some(900.0));
         assert_eq!(w.budget.safety_factor, cfg.budget.safety_factor);
         w.validate().expect("the widened configuration is valid");

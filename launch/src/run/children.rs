@@ -2,12 +2,15 @@
 //!
 //! Each process is the `flexaxis` executable itself run as `flexaxis proc NAME ARGS`, so the
 //! launcher needs no other binary beside it. A child writes `READY` on stdout once set up; its
-//! stderr goes to `RUN_DIR/NAME.log`. Children get `PR_SET_PDEATHSIG` (they die with the
-//! launcher) and are always reaped, so no dead child looks alive to iceoryx2.
+//! stderr goes to `RUN_DIR/NAME.log`. Children run in their own process group (a terminal's
+//! Ctrl-C goes to the launcher alone) and take SIGINT/SIGTERM only from the launcher while it
+//! lives (`flexaxis_rt::process::install_stop_handlers`); they get `PR_SET_PDEATHSIG` (they die
+//! with the launcher) and are always reaped, so no dead child looks alive to iceoryx2.
 
 use anyhow::{bail, Context};
 use flexaxis_rt::process::ProcessArgs;
 use std::io::{BufRead, BufReader};
+use std::os::unix::process::CommandExt;
 use std::path::Path;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc;
@@ -118,7 +121,10 @@ pub fn spawn(
     let log_path = run_dir.join(format!("{}.log", role.name()));
     let log = std::fs::File::create(&log_path)
         .with_context(|| format!("creating {}", log_path.display()))?;
+    // Its own process group: a terminal's Ctrl-C (SIGINT to the foreground group) reaches the
+    // launcher only, which stops the axis in order before it stops the processes.
     let mut child = Command::new(exe)
+        .process_group(0)
         .arg("proc")
         .arg(role.name())
         .args(args.to_args())

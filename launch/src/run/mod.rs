@@ -1,26 +1,32 @@
 //! `flexaxis run`: the real-time runtime on its (simulated) hardware, from one command.
 //!
-//! Order of a run: check the configuration; derive the jitter budget from the stability margin;
-//! create a fresh iceoryx2 namespace; start the recorder, then the I/O, controller and
-//! trajectory processes, each waited for until ready; run the work cycles; supervise (exit
-//! status and node liveness: a dead process stops the axis first, then ends the run with its
-//! reason); stop motion first, then the processes in reverse order; remove the run's shared
-//! memory; write the run folder (report, trace, latency logs, plots).
+//! Order of a run: check the configuration and the run folder (a new or empty one: a run folder
+//! belongs to one run); derive the jitter budget from the stability margin; create a fresh
+//! iceoryx2 namespace; start the recorder, then the I/O, controller and trajectory processes
+//! (each in its own process group, so a terminal's Ctrl-C reaches only the launcher), each
+//! waited for until ready; run the work cycles; supervise (exit status and node liveness: a dead
+//! process ends the run with its reason); however the run ends, bring the axis to rest and the
+//! drive's power off ([`stop`]), then stop the processes in reverse order; remove the run's
+//! shared memory; write the run folder (report, trace, latency logs, plots).
 
 pub mod children;
 pub mod recorder;
 pub mod report;
 pub mod stale;
+pub mod stop;
 
+use crate::faults::host::TimingProfile;
 use anyhow::Context;
 use children::{ChildProcess, Role};
 use flexaxis_rt::monotonic_ns;
 use flexaxis_rt::process::ProcessArgs;
 use ipc_types::messages::{
-    AxisState, Limits, SeqGate, SupervisorCommand, SupervisorCommandKind, SupervisorReply,
+    AxisState, Limits, ReplyReason, SeqGate, SupervisorCommand, SupervisorCommandKind,
+    SupervisorReply,
 };
 use ipc_types::services::{self, Pub, Sub};
 use ipc_types::Config;
+use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -33,11 +39,11 @@ pub const DEFAULT_LAUNCH: &str = include_str!("../../launch.toml");
 pub enum Outcome {
     /// All requested cycles done (or the requested duration elapsed).
     Completed,
-    /// Ctrl-C: motion stopped, processes stopped.
+    /// Ctrl-C / SIGTERM: the axis stopped, the drive's power off, the processes stopped.
     Interrupted,
-    /// A process died or became unresponsive; the axis was stopped.
+    /// A process died or became unresponsive.
     ProcessDied(String),
-    /// The axis ended in a fault.
+    /// The axis ended in a fault (or did not reach a safe state).
     AxisFault(String),
 }
 
@@ -53,7 +59,9 @@ impl Outcome {
     pub fn describe(&self) -> String {
         match self {
             Outcome::Completed => "completed".into(),
-            Outcome::Interrupted => "interrupted by the user (Ctrl-C)".into(),
+            Outcome::Interrupted => {
+                "interrupted by the user (Ctrl-C or SIGTERM), axis stopped, drive off".into()
+            }
             Outcome::ProcessDied(s) => format!("a process died: {s}"),
             Outcome::AxisFault(s) => format!("axis fault: {s}"),
         }
@@ -67,16 +75,71 @@ pub struct RunRequest {
     /// Work cycles; None with `duration` None: the configuration's `runtime.cycles`.
     pub cycles: Option<u32>,
     pub duration: Option<Duration>,
+    /// The run folder: created, or an existing empty one.
     pub out: PathBuf,
     /// Print the live status line.
     pub status_line: bool,
     /// The program started as each process (`EXE proc NAME ...`): the running `flexaxis`.
     pub exe: PathBuf,
+    /// The timing profile `config` was chosen with (`--timing`), for `timing.json` and the
+    /// report; None: the launch file's limits as they are.
+    pub timing: Option<TimingProfile>,
+    /// After a safe stop (a budget stop, a fault), reset the axis and resume the work cycles
+    /// until the duration is over (the soak's runtime turns), instead of ending the run.
+    pub resume_after_stop: bool,
 }
+
+impl RunRequest {
+    /// `config` into `out`, the configuration's cycles, no status line, strict timing, no
+    /// resume.
+    pub fn new(config: Config, out: PathBuf, exe: PathBuf) -> Self {
+        Self {
+            config,
+            cycles: None,
+            duration: None,
+            out,
+            status_line: false,
+            exe,
+            timing: None,
+            resume_after_stop: false,
+        }
+    }
+}
+
+/// A safe stop the run came back from (`resume_after_stop`), for `resumes.json` and the report.
+#[derive(Debug, Clone, Serialize)]
+pub struct Resume {
+    /// When the work cycles ended (the supervisor's final reply), s after the epoch.
+    pub stopped_at_s: f64,
+    /// The supervisor's reason (`bad_state`: stopped, `faulted`, `timeout`).
+    pub reason: String,
+    /// When the new work cycles were accepted, s after the epoch (None: never).
+    pub resumed_at_s: Option<f64>,
+    pub time_to_resume_s: Option<f64>,
+}
+
+/// The file of a run's resumes.
+pub const RESUMES_FILE: &str = "resumes.json";
 
 /// A new folder under `runs/` named by the time.
 pub fn default_out_dir() -> PathBuf {
     crate::interrupt::new_run_dir("run")
+}
+
+/// Creates the run folder `dir` (0700), or accepts an existing empty one; refuses a folder that
+/// holds anything: an earlier run's files (its `faults.toml`, its trace) must never mix with
+/// this run's.
+pub fn claim_run_dir(dir: &Path) -> anyhow::Result<PathBuf> {
+    if let Ok(mut entries) = std::fs::read_dir(dir) {
+        if entries.next().is_some() {
+            anyhow::bail!(
+                "run folder {} is not empty: a run folder belongs to one run (give a new or empty --out)",
+                dir.display()
+            );
+        }
+    }
+    services::create_private_dir(dir).with_context(|| format!("creating {}", dir.display()))?;
+    Ok(dir.canonicalize()?)
 }
 
 struct Supervisor {
@@ -108,14 +171,21 @@ impl Supervisor {
     }
 }
 
+impl stop::SendCommand for Supervisor {
+    fn send(&mut self, kind: SupervisorCommandKind) -> anyhow::Result<u64> {
+        Supervisor::send(self, kind)
+    }
+}
+
 /// Runs the runtime and writes the run folder; returns how it ended.
 pub fn run(req: RunRequest) -> anyhow::Result<Outcome> {
     run_with_faults(req, None)
 }
 
 /// [`run`] with a fault-injection scenario (`flexaxis run --faults`): its configuration faults
-/// are applied before the configuration check, the scenario goes to `RUN_DIR/faults.toml` for
-/// the processes, and the launcher's faults are fired during the run (see `crate::faults`).
+/// are applied before the configuration check, the scenario goes to `RUN_DIR/faults.toml` and
+/// to the processes as their `--faults` argument, and the launcher's faults are fired during
+/// the run (see `crate::faults`).
 pub fn run_with_faults(
     req: RunRequest,
     faults: Option<ipc_types::faults::Scenario>,
@@ -132,25 +202,34 @@ pub fn run_with_faults(
         crate::faults::inject::apply_to_config(s, &mut cfg);
     }
     cfg.validate().context("configuration refused")?;
-    let out = req.out.clone();
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    let out = out.canonicalize()?;
+    let cycles = match (req.cycles, req.duration) {
+        (Some(0), _) => anyhow::bail!("invalid --cycles = 0: must be >= 1"),
+        (Some(n), _) => n,
+        (None, Some(_)) => u32::MAX,
+        (None, None) => cfg.runtime.cycles,
+    };
+    eprintln!("flexaxis run: deriving the jitter budget from the stability margin ...");
+    let budget = flexaxis_controller::budget::resolve(&cfg, 10).context("configuration refused")?;
+    let out = claim_run_dir(&req.out)?;
     crate::interrupt::install();
 
-    eprintln!("flexaxis run: deriving the jitter budget from the stability margin ...");
-    let budget = flexaxis_controller::budget::resolve(&cfg, 10);
     let mut resolved = cfg;
     resolved.budget.accfb_max_us = Some(budget.accfb.max_ns as f64 * 1e-3);
     resolved.budget.industrial_max_us = Some(budget.industrial.max_ns as f64 * 1e-3);
+    let faults_path = out.join(ipc_types::faults::FAULTS_FILE);
     if let Some(s) = &faults {
-        std::fs::write(out.join(ipc_types::faults::FAULTS_FILE), s.to_toml_string())?;
+        std::fs::write(&faults_path, s.to_toml_string())?;
+    }
+    if let Some(t) = &req.timing {
+        std::fs::write(
+            out.join(crate::faults::host::PROFILE_FILE),
+            serde_json::to_string_pretty(t)? + "\n",
+        )?;
     }
     let config_path = out.join("config.toml");
     std::fs::write(&config_path, resolved.to_toml_string())?;
-    std::fs::write(
-        out.join("budget.json"),
-        serde_json::to_string_pretty(&budget)? + "\n",
-    )?;
+    let budget_path = out.join("budget.json");
+    std::fs::write(&budget_path, serde_json::to_string_pretty(&budget)? + "\n")?;
 
     let namespace = services::new_namespace("run");
     let root = services::default_run_root(&namespace);
@@ -177,6 +256,8 @@ pub fn run_with_faults(
         run_dir: out.clone(),
         epoch_ns,
         parent_pid: Some(std::process::id() as i32),
+        budget: Some(budget_path),
+        faults: faults.as_ref().map(|_| faults_path.clone()),
     };
     let started = Instant::now();
     let mut procs: Vec<ChildProcess> = Vec::new();
@@ -198,36 +279,37 @@ pub fn run_with_faults(
         .as_ref()
         .map(|s| crate::faults::inject::Injector::new(s, &out, &req.exe, &args, &icfg, &cfg));
 
-    let cycles = match (req.cycles, req.duration) {
-        (Some(n), _) => n,
-        (None, Some(_)) => u32::MAX,
-        (None, None) => cfg.runtime.cycles,
+    let mut watch = Watch {
+        supervisor: &mut supervisor,
+        procs: &mut procs,
+        recorder: &recorder,
+        injector: injector.as_mut(),
+        icfg: &icfg,
+        epoch_ns,
+        resumes: Vec::new(),
     };
-    let start_id = supervisor.send(SupervisorCommandKind::StartCycles {
-        cycles: cycles.max(1),
-    })?;
-    let mut outcome = supervise(
-        &mut supervisor,
-        &mut procs,
-        &recorder,
-        start_id,
+    let plan = WorkPlan {
         cycles,
-        req.duration,
-        &cfg,
-        req.status_line,
-        injector.as_mut(),
-        &icfg,
-    )?;
+        duration: req.duration,
+        expected_s: cycles as f64 * cfg.runtime.cycle_period_s,
+        status_line: req.status_line,
+        resume_after_stop: req.resume_after_stop,
+    };
+    let mut outcome = watch.supervise(&plan)?;
+    let resumes = std::mem::take(&mut watch.resumes);
     if let Some(i) = injector.as_mut() {
         i.close(&mut procs);
     }
 
-    // Motion first: a controlled stop, bounded wait for standstill.
-    if !matches!(outcome, Outcome::ProcessDied(_)) || procs.iter_mut().all(|p| p.poll().is_none()) {
-        let _ = supervisor.send(SupervisorCommandKind::Stop);
-        wait_for_standstill(&recorder, Duration::from_secs(3));
-        let _ = supervisor.send(SupervisorCommandKind::Shutdown);
-    }
+    // However the run ended: the axis at rest and the drive's power off, then the processes.
+    let interrupts_at_stop = crate::interrupt::count();
+    let stopped = stop::stop_axis(
+        &mut supervisor,
+        &recorder,
+        &crate::interrupt::count,
+        interrupts_at_stop,
+    );
+    let _ = supervisor.send(SupervisorCommandKind::Shutdown);
     if let Some(t) = recorder.last() {
         if matches!(outcome, Outcome::Completed | Outcome::Interrupted)
             && AxisState::from_code("axis_state", t.axis_state) == Ok(AxisState::Fault)
@@ -239,7 +321,11 @@ pub fn run_with_faults(
     // Then the processes, in reverse start order.
     let mut exits = Vec::new();
     for p in procs.iter_mut().rev() {
-        let grace = if p.role == Role::Trajectory { 3 } else { 2 };
+        let grace = match p.role {
+            Role::Trajectory => 3,
+            Role::Controller => 3,
+            Role::Io => 5,
+        };
         let deadline = Instant::now() + Duration::from_secs(grace);
         while p.poll().is_none() && Instant::now() < deadline && p.role == Role::Trajectory {
             std::thread::sleep(Duration::from_millis(20));
@@ -249,6 +335,13 @@ pub fn run_with_faults(
     }
     drop(procs);
     let recorded = recorder.finish()?;
+    let drive = read_drive_summary(&out);
+    if outcome == Outcome::Interrupted && drive.torque_off != Some(true) {
+        outcome = Outcome::AxisFault(format!(
+            "interrupted, but the drive did not confirm its power stage off (io_summary.json: {})",
+            drive.state.as_deref().unwrap_or("missing")
+        ));
+    }
     if let Outcome::AxisFault(reason) = &mut outcome {
         if let Some(cause) = first_cause(&recorded.events) {
             reason.push_str(&format!("; first cause: {cause}"));
@@ -259,6 +352,10 @@ pub fn run_with_faults(
     let cleaned = services::cleanup_dead_nodes(&icfg).unwrap_or(0);
     drop(guard);
     let leftovers = services::leftover_files_in(&namespace, &root);
+    std::fs::write(
+        out.join(RESUMES_FILE),
+        serde_json::to_string_pretty(&resumes)? + "\n",
+    )?;
 
     let info = report::RunInfo {
         outcome: outcome.describe(),
@@ -269,6 +366,10 @@ pub fn run_with_faults(
         exits,
         stale_nodes_cleaned: cleaned,
         leftover_files: leftovers.iter().map(|p| p.display().to_string()).collect(),
+        faults: faults.map(|s| s.faults).unwrap_or_default(),
+        stop: stopped,
+        drive,
+        resumes,
     };
     report::write(&out, &cfg, &info, &recorded).context("writing the run report")?;
     eprintln!(
@@ -279,119 +380,246 @@ pub fn run_with_faults(
     Ok(outcome)
 }
 
-#[allow(clippy::too_many_arguments)]
-fn supervise(
-    supervisor: &mut Supervisor,
-    procs: &mut [ChildProcess],
-    recorder: &recorder::Recorder,
-    start_id: u64,
+/// The drive's final state as the I/O process wrote it (`io_summary.json`).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct DriveSummary {
+    pub state: Option<String>,
+    pub torque_off: Option<bool>,
+}
+
+fn read_drive_summary(dir: &Path) -> DriveSummary {
+    let v: Option<serde_json::Value> = std::fs::read_to_string(dir.join("io_summary.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
+    let d = v.as_ref().map(|v| &v["drive"]);
+    DriveSummary {
+        state: d.and_then(|d| d["state"].as_str().map(String::from)),
+        torque_off: d.and_then(|d| d["torque_off"].as_bool()),
+    }
+}
+
+/// What the work of a run is.
+struct WorkPlan {
     cycles: u32,
     duration: Option<Duration>,
-    cfg: &Config,
+    expected_s: f64,
     status_line: bool,
-    mut injector: Option<&mut crate::faults::inject::Injector>,
-    icfg: &iceoryx2::config::Config,
-) -> anyhow::Result<Outcome> {
-    let started = Instant::now();
-    let mut last_liveness = Instant::now();
-    let mut last_status = Instant::now() - Duration::from_secs(10);
-    let mut cycles_done = 0u32;
-    let expected_s = cycles as f64 * cfg.runtime.cycle_period_s;
-    loop {
-        if crate::interrupt::requested() {
-            return Ok(Outcome::Interrupted);
-        }
-        // Fault injection: fire what is due; a death it caused is observed until it is done.
-        let mut injection_done = false;
-        if let Some(inj) = injector.as_deref_mut() {
-            injection_done =
-                inj.tick(procs, supervisor, recorder)? == crate::faults::inject::Progress::Done;
-        }
-        for p in procs.iter_mut() {
-            if let Some(status) = p.poll() {
-                if !injection_done && injector.as_deref().is_some_and(|i| i.caused_death(p.role)) {
-                    continue;
-                }
-                return Ok(Outcome::ProcessDied(format!(
-                    "{} exited ({status})",
-                    p.role.name()
-                )));
+    resume_after_stop: bool,
+}
+
+/// Coming back from a safe stop: wait for the axis at rest, Reset, StartCycles again.
+#[derive(Debug, Clone, Copy)]
+enum Resuming {
+    WaitRest { until: Instant },
+    WaitReset { id: u64, until: Instant },
+}
+
+/// What the launcher watches while the work cycles run.
+struct Watch<'a> {
+    supervisor: &'a mut Supervisor,
+    procs: &'a mut [ChildProcess],
+    recorder: &'a recorder::Recorder,
+    injector: Option<&'a mut crate::faults::inject::Injector>,
+    icfg: &'a iceoryx2::config::Config,
+    epoch_ns: u64,
+    resumes: Vec<Resume>,
+}
+
+impl Watch<'_> {
+    fn since_epoch_s(&self) -> f64 {
+        monotonic_ns().saturating_sub(self.epoch_ns) as f64 * 1e-9
+    }
+
+    fn supervise(&mut self, plan: &WorkPlan) -> anyhow::Result<Outcome> {
+        let started = Instant::now();
+        let mut start_id = self.supervisor.send(SupervisorCommandKind::StartCycles {
+            cycles: plan.cycles,
+        })?;
+        let mut cycles_before = 0u32;
+        let mut last_liveness = Instant::now();
+        let mut last_status = Instant::now() - Duration::from_secs(10);
+        let mut cycles_done = 0u32;
+        let mut resuming: Option<Resuming> = None;
+        loop {
+            if crate::interrupt::requested() {
+                return Ok(Outcome::Interrupted);
             }
-        }
-        if injection_done {
-            return Ok(Outcome::Completed);
-        }
-        // iceoryx2's own view: a node whose process is gone (an exit the children's status
-        // has not shown, or a process that is not our child) is a dead peer.
-        if injector.is_none() && last_liveness.elapsed() >= Duration::from_secs(1) {
-            last_liveness = Instant::now();
-            if let Ok(dead) = services::cleanup_dead_nodes(icfg) {
-                if dead > 0 {
+            // Fault injection: fire what is due; a death it caused is observed until it is done.
+            let mut injection_done = false;
+            if let Some(inj) = self.injector.as_deref_mut() {
+                injection_done = inj.tick(self.procs, self.supervisor, self.recorder)?
+                    == crate::faults::inject::Progress::Done;
+            }
+            for p in self.procs.iter_mut() {
+                if let Some(status) = p.poll() {
+                    if !injection_done
+                        && self
+                            .injector
+                            .as_deref()
+                            .is_some_and(|i| i.caused_death(p.role))
+                    {
+                        continue;
+                    }
                     return Ok(Outcome::ProcessDied(format!(
-                        "iceoryx2 reports {dead} dead node(s) in the run's namespace"
+                        "{} exited ({status})",
+                        p.role.name()
                     )));
                 }
             }
-        }
-        for r in supervisor.replies()? {
-            if r.request_id == start_id {
-                cycles_done = r.cycles_done;
-                if r.accepted == 0 {
-                    return Ok(Outcome::AxisFault(format!(
-                        "the work cycles were refused or ended early (reason code {}, {} cycles done)",
-                        r.reason, r.cycles_done
-                    )));
-                }
-                if r.cycles_done >= cycles {
-                    return Ok(Outcome::Completed);
-                }
-            }
-        }
-        if let Some(d) = duration {
-            if started.elapsed() >= d {
+            if injection_done {
                 return Ok(Outcome::Completed);
             }
-        }
-        if status_line && last_status.elapsed() >= Duration::from_millis(500) {
-            last_status = Instant::now();
-            let r = recorder.snapshot();
-            let progress = match duration {
-                Some(d) => format!(
-                    "{:.1}/{:.0} s",
-                    started.elapsed().as_secs_f64(),
-                    d.as_secs_f64()
-                ),
-                None => format!(
-                    "cycle {}/{} ({:.0} s of ~{:.0} s)",
-                    cycles_done,
-                    cycles,
-                    started.elapsed().as_secs_f64(),
-                    expected_s
-                ),
-            };
-            if let Some(t) = r.last {
-                let state = AxisState::from_code("s", t.axis_state).map_or("?", AxisState::name);
-                let law = match t.law {
-                    0 => "accfb",
-                    1 => "industrial",
-                    _ => "stop",
-                };
-                eprint!(
-                    "\r{progress} | {state:<8} {law:<10} x1 {:+.4} m x2 {:+.4} m u {:+7.0} N | sensor age {:4} us e2e {:4} us | {} records, {} lost, {} events   ",
-                    t.x1,
-                    t.x2_true,
-                    t.u,
-                    t.sensor_age_ns / 1000,
-                    t.e2e_ns / 1000,
-                    r.records,
-                    r.lost,
-                    r.events.len()
-                );
-            } else {
-                eprint!("\r{progress} | waiting for telemetry ...");
+            // iceoryx2's own view: a node whose process is gone (an exit the children's status
+            // has not shown, or a process that is not our child) is a dead peer.
+            if self.injector.is_none() && last_liveness.elapsed() >= Duration::from_secs(1) {
+                last_liveness = Instant::now();
+                if let Ok(dead) = services::cleanup_dead_nodes(self.icfg) {
+                    if dead > 0 {
+                        return Ok(Outcome::ProcessDied(format!(
+                            "iceoryx2 reports {dead} dead node(s) in the run's namespace"
+                        )));
+                    }
+                }
             }
+            let time_left = plan.duration.is_none_or(|d| started.elapsed() < d);
+            for r in self.supervisor.replies()? {
+                if r.request_id == start_id {
+                    cycles_done = cycles_before + r.cycles_done;
+                    if r.accepted == 0 {
+                        let reason = r.reason().unwrap_or(ReplyReason::BadRequest);
+                        // A stop or fault during motion (not a refused plan) is resumed.
+                        let resumable = matches!(
+                            reason,
+                            ReplyReason::BadState | ReplyReason::Faulted | ReplyReason::Timeout
+                        );
+                        if plan.resume_after_stop && resumable && time_left {
+                            eprintln!(
+                                "\nflexaxis run: the axis stopped ({}): resuming",
+                                reason_name(reason)
+                            );
+                            self.resumes.push(Resume {
+                                stopped_at_s: self.since_epoch_s(),
+                                reason: reason_name(reason).into(),
+                                resumed_at_s: None,
+                                time_to_resume_s: None,
+                            });
+                            cycles_before = cycles_done;
+                            resuming = Some(Resuming::WaitRest {
+                                until: Instant::now() + stop::LOAD_REST_TIMEOUT,
+                            });
+                            continue;
+                        }
+                        return Ok(Outcome::AxisFault(format!(
+                            "the work cycles were refused or ended early (reason {}, {} cycles done)",
+                            reason_name(reason),
+                            cycles_done
+                        )));
+                    }
+                    if cycles_done >= plan.cycles {
+                        return Ok(Outcome::Completed);
+                    }
+                } else if let Some(Resuming::WaitReset { id, .. }) = resuming {
+                    if r.request_id == id {
+                        if r.accepted == 0 {
+                            return Ok(Outcome::AxisFault(
+                                "the axis could not be reset after a stop".into(),
+                            ));
+                        }
+                        start_id = self.supervisor.send(SupervisorCommandKind::StartCycles {
+                            cycles: plan.cycles.saturating_sub(cycles_before).max(1),
+                        })?;
+                        let now = self.since_epoch_s();
+                        if let Some(last) = self.resumes.last_mut() {
+                            last.resumed_at_s = Some(now);
+                            last.time_to_resume_s = Some(now - last.stopped_at_s);
+                        }
+                        resuming = None;
+                    }
+                }
+            }
+            if let Some(Resuming::WaitRest { until }) = resuming {
+                let at_rest = self.recorder.last().is_some_and(|t| {
+                    matches!(
+                        t.axis_state(),
+                        Ok(AxisState::Stopped | AxisState::Fault | AxisState::Idle)
+                    ) && t.v1_est.abs() < stop::MOTOR_STANDSTILL_SPEED
+                });
+                if at_rest || Instant::now() >= until {
+                    let id = self.supervisor.send(SupervisorCommandKind::Reset)?;
+                    resuming = Some(Resuming::WaitReset {
+                        id,
+                        until: Instant::now() + Duration::from_secs(3),
+                    });
+                }
+            }
+            if let Some(Resuming::WaitReset { until, .. }) = resuming {
+                if Instant::now() >= until {
+                    return Ok(Outcome::AxisFault(
+                        "the reset after a stop was not answered".into(),
+                    ));
+                }
+            }
+            if !time_left {
+                return Ok(Outcome::Completed);
+            }
+            if plan.status_line && last_status.elapsed() >= Duration::from_millis(500) {
+                last_status = Instant::now();
+                self.status_line(plan, started, cycles_done);
+            }
+            std::thread::sleep(Duration::from_millis(20));
         }
-        std::thread::sleep(Duration::from_millis(20));
+    }
+
+    fn status_line(&self, plan: &WorkPlan, started: Instant, cycles_done: u32) {
+        let r = self.recorder.snapshot();
+        let progress = match plan.duration {
+            Some(d) => format!(
+                "{:.1}/{:.0} s",
+                started.elapsed().as_secs_f64(),
+                d.as_secs_f64()
+            ),
+            None => format!(
+                "cycle {}/{} ({:.0} s of ~{:.0} s)",
+                cycles_done,
+                plan.cycles,
+                started.elapsed().as_secs_f64(),
+                plan.expected_s
+            ),
+        };
+        if let Some(t) = r.last {
+            let state = AxisState::from_code("s", t.axis_state).map_or("?", AxisState::name);
+            let law = match t.law {
+                0 => "accfb",
+                1 => "industrial",
+                _ => "stop",
+            };
+            eprint!(
+                "\r{progress} | {state:<8} {law:<10} x1 {:+.4} m x2 {:+.4} m u {:+7.0} N | loop latency {:4} us | {} records, {} lost, {} events, {} resumes   ",
+                t.x1,
+                t.x2_true,
+                t.u,
+                t.loop_latency_ns / 1000,
+                r.records,
+                r.lost,
+                r.events.len(),
+                self.resumes.len()
+            );
+        } else {
+            eprint!("\r{progress} | waiting for telemetry ...");
+        }
+    }
+}
+
+fn reason_name(r: ReplyReason) -> &'static str {
+    match r {
+        ReplyReason::Ok => "ok",
+        ReplyReason::BadState => "bad_state (the controller stopped the move)",
+        ReplyReason::UnknownPlan => "unknown_plan",
+        ReplyReason::PlanInvalid => "plan_invalid",
+        ReplyReason::Busy => "busy",
+        ReplyReason::Faulted => "faulted",
+        ReplyReason::BadRequest => "bad_request (refused)",
+        ReplyReason::Timeout => "timeout",
     }
 }
 
@@ -429,23 +657,6 @@ fn first_cause(events: &[recorder::RecordedEvent]) -> Option<String> {
         "{} then {} at t = {:.3} s (value {}, limit {})",
         cause.kind, reaction.kind, cause.t_s, cause.value, cause.limit
     ))
-}
-
-fn wait_for_standstill(recorder: &recorder::Recorder, timeout: Duration) {
-    let deadline = Instant::now() + timeout;
-    while Instant::now() < deadline {
-        if let Some(t) = recorder.last() {
-            let state = AxisState::from_code("s", t.axis_state);
-            if matches!(
-                state,
-                Ok(AxisState::Stopped | AxisState::Holding | AxisState::Idle | AxisState::Fault)
-            ) && t.v1_ref == 0.0
-            {
-                return;
-            }
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 fn stop_all(procs: &mut [ChildProcess]) {

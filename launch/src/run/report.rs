@@ -19,6 +19,14 @@ pub struct RunInfo {
     pub exits: Vec<(&'static str, String)>,
     pub stale_nodes_cleaned: usize,
     pub leftover_files: Vec<String>,
+    /// The scenario's faults (`--faults`), empty without.
+    pub faults: Vec<ipc_types::faults::Fault>,
+    /// How the axis was brought to rest at the end.
+    pub stop: super::stop::StopReport,
+    /// The drive's final state from `io_summary.json`.
+    pub drive: super::DriveSummary,
+    /// Safe stops the run came back from.
+    pub resumes: Vec<super::Resume>,
 }
 
 fn read_json(path: &Path) -> Option<Value> {
@@ -111,6 +119,68 @@ pub fn write(dir: &Path, cfg: &Config, info: &RunInfo, rec: &Recorded) -> anyhow
         "- telemetry: {} records recorded, {} lost (sequence gaps), {} rejected",
         rec.records, rec.lost, rec.rejected
     )?;
+    if info.faults.is_empty() {
+        writeln!(s, "- faults injected: none")?;
+    } else {
+        let list: Vec<String> = info
+            .faults
+            .iter()
+            .map(|f| {
+                format!(
+                    "`{}` ({}, at {} s for {} s, magnitude {} {})",
+                    f.name,
+                    f.kind.name(),
+                    f.at_s,
+                    f.duration_s,
+                    f.magnitude,
+                    f.kind.magnitude_unit()
+                )
+            })
+            .collect();
+        writeln!(
+            s,
+            "- faults injected: **{}**: {}",
+            info.faults.len(),
+            list.join("; ")
+        )?;
+    }
+    let yes = |b: bool| if b { "yes" } else { "**NO**" };
+    writeln!(
+        s,
+        "- end of the run: motor at standstill {}, load at rest {}{}, drive power off {} (io_summary.json: drive `{}`, torque_off {}), {:.2} s{}",
+        yes(info.stop.standstill),
+        yes(info.stop.load_at_rest),
+        info.stop
+            .last_v2
+            .map_or(String::new(), |v| format!(" (last |v2| {:.1} mm/s)", v.abs() * 1e3)),
+        yes(info.stop.torque_off && info.drive.torque_off == Some(true)),
+        info.drive.state.as_deref().unwrap_or("?"),
+        info.drive
+            .torque_off
+            .map_or("?".to_string(), |b| b.to_string()),
+        info.stop.took_s,
+        if info.stop.quick_stop_requested {
+            "; a second interrupt asked for the drive's quick stop"
+        } else {
+            ""
+        }
+    )?;
+    if !info.resumes.is_empty() {
+        let times: Vec<String> = info
+            .resumes
+            .iter()
+            .map(|r| {
+                r.time_to_resume_s
+                    .map_or("never".into(), |t| format!("{t:.2} s"))
+            })
+            .collect();
+        writeln!(
+            s,
+            "- safe stops resumed: {} (time to resume: {}; see `resumes.json`)",
+            info.resumes.len(),
+            times.join(", ")
+        )?;
+    }
     writeln!(
         s,
         "- shared memory after the run: {}",
@@ -135,8 +205,8 @@ pub fn write(dir: &Path, cfg: &Config, info: &RunInfo, rec: &Recorded) -> anyhow
     )?;
 
     writeln!(s, "## Moves\n")?;
-    writeln!(s, "| # | from | to | m_settle_0.2 [s] | l_settle_0.5 [s] | l_settle_0.2 [s] | res_amp [mm] | laser res_amp [mm] | e1_max [mm] | u_max [N] | note |")?;
-    writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|")?;
+    writeln!(s, "| # | from | to | m_settle_0.2 [s] | l_settle_0.5 [s] | l_settle_0.2 [s] | res_amp [mm] | laser res_amp [mm] | e1_max [mm] | u_max [N] | longest loop latency [ms] | note |")?;
+    writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|")?;
     if let Some(list) = moves.as_array() {
         for (i, m) in list.iter().enumerate() {
             let metrics = &m["metrics"];
@@ -145,8 +215,13 @@ pub fn write(dir: &Path, cfg: &Config, info: &RunInfo, rec: &Recorded) -> anyhow
                 .or_else(|| m.get("laser").and_then(|l| l.get("laser_res_amp")));
             writeln!(
                 s,
-                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                "| {}{} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                 m.get("index").and_then(Value::as_u64).unwrap_or(i as u64),
+                if m["direction"] == "approach" {
+                    " (approach)"
+                } else {
+                    ""
+                },
                 opt_num(m.get("start"), 1.0, 3),
                 opt_num(m.get("target"), 1.0, 3),
                 opt_num(metrics.get("m_settle_0.2"), 1.0, 3),
@@ -156,13 +231,14 @@ pub fn write(dir: &Path, cfg: &Config, info: &RunInfo, rec: &Recorded) -> anyhow
                 opt_num(laser, 1e3, 3),
                 opt_num(metrics.get("e1_max"), 1e3, 3),
                 opt_num(metrics.get("u_max"), 1.0, 0),
+                opt_num(m["timing"].get("loop_latency_max_s"), 1e3, 2),
                 m.get("refused").and_then(Value::as_str).unwrap_or("")
             )?;
         }
     } else {
         writeln!(
             s,
-            "| - | no moves.json from the trajectory process | | | | | | | | | |"
+            "| - | no moves.json from the trajectory process | | | | | | | | | | |"
         )?;
     }
 
@@ -170,7 +246,7 @@ pub fn write(dir: &Path, cfg: &Config, info: &RunInfo, rec: &Recorded) -> anyhow
     let margin = |k: &str| {
         budget[k]
             .as_f64()
-            .map_or("not analysed (overridden)".into(), |m| {
+            .map_or("none (unstable at zero latency)".into(), |m| {
                 format!("{:.1} us", m * 1e6)
             })
     };
@@ -189,13 +265,14 @@ pub fn write(dir: &Path, cfg: &Config, info: &RunInfo, rec: &Recorded) -> anyhow
         us(&budget["industrial"]["percentile_ns"]),
         budget["max_consecutive_misses"]
     )?;
+    writeln!(s, "The budget checks `loop`: every cycle the largest of the frame's age at use (`sensor_age`), the drive's end-to-end latency of the last command it applied (`e2e`) and the age of the command the drive held less one period (see the README's latency definitions).\n")?;
     writeln!(s, "| process | metric | samples | p50 [us] | p99 [us] | p99.9 [us] | p99.99 [us] | max [us] | budget max [us] | within |")?;
     writeln!(s, "|---|---|---|---|---|---|---|---|---|---|")?;
     let accfb_max = budget["accfb"]["max_ns"].as_u64().unwrap_or(0);
     for (process, summaries) in [("controller", &ctrl_lat), ("io", &io_lat)] {
         for m in summaries.as_array().into_iter().flatten() {
             let name = m["name"].as_str().unwrap_or("?");
-            let checked = matches!(name, "sensor_age" | "e2e");
+            let checked = process == "controller" && name == "loop";
             let max = m["max"].as_u64().unwrap_or(0);
             writeln!(
                 s,

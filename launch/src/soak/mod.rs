@@ -296,6 +296,8 @@ pub struct SoakRequest {
     pub status_line: bool,
     /// The `flexaxis` executable (each runtime process is started from it).
     pub exe: PathBuf,
+    /// The timing profile `config` was chosen with (`--timing`); None: strict.
+    pub timing: Option<crate::faults::host::TimingProfile>,
 }
 
 /// How a soak ended, with where its report is.
@@ -321,8 +323,16 @@ pub fn command(args: SoakArgs) -> anyhow::Result<ExitCode> {
         (None, None) => crate::run::load_launch(None)?,
     };
     let config = args.overrides.apply(cfg)?;
+    let (config, timing) = if args.timing == crate::faults::host::TimingMode::Strict {
+        (config, None)
+    } else {
+        let (profile, widened) = crate::faults::host::choose(args.timing, &config);
+        eprintln!("flexaxis soak: {}", profile.describe());
+        (widened, Some(profile))
+    };
     let outcome = run(SoakRequest {
         config,
+        timing,
         duration: args.duration,
         turns: args.turns,
         load: args.load,
@@ -421,6 +431,10 @@ pub fn run(req: SoakRequest) -> anyhow::Result<SoakOutcome> {
                     out: out.clone(),
                     status_line: req.status_line,
                     exe: req.exe.clone(),
+                    timing: req.timing.clone(),
+                    // A safe stop is reset and resumed within the turn, so the turn measures
+                    // the whole of its time.
+                    resume_after_stop: true,
                 });
                 crate::interrupt::install();
                 // A first turn that cannot start is a set-up problem: stop there. A later one

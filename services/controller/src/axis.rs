@@ -80,6 +80,10 @@ impl AxisConfig {
 /// When this cycle ran.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct CycleTiming {
+    /// The sample instant t_k of the deadline this cycle serves, ns: the run's epoch + k Ts for
+    /// the latest deadline that had passed when the loop woke (deadlines it skipped included).
+    /// The plan and the stop ramp are evaluated on this clock, not by counting cycles.
+    pub sample_ns: u64,
     /// The absolute deadline the loop slept until, ns.
     pub scheduled_ns: u64,
     /// When it woke, ns.
@@ -153,12 +157,35 @@ impl PlanBuffer {
     }
 }
 
+/// The controlled stop as a function of time: from `(x0, v0)` at `t0_ns`, constant
+/// deceleration to standstill.
 #[derive(Clone, Copy)]
 struct StopRamp {
-    x: f64,
-    v: f64,
+    x0: f64,
+    v0: f64,
+    /// Sample instant of `(x0, v0)`, ns (0: the ramp starts at the instant it is first played).
+    t0_ns: u64,
     /// Ends in Holding (a Hold request) instead of the latched Stopped.
     then_hold: bool,
+}
+
+impl StopRamp {
+    /// (x, v, a) of a ramp of deceleration `decel` at `t` s after its start, and whether it
+    /// has reached standstill: v = v0 - sign(v0) decel t until |v0| / decel, x its integral.
+    fn at(&self, decel: f64, t: f64) -> (f64, f64, f64, bool) {
+        let (x0, v0) = (self.x0, self.v0);
+        if v0 == 0.0 {
+            return (x0, 0.0, 0.0, true);
+        }
+        let a = -v0.signum() * decel;
+        let t_end = v0.abs() / decel;
+        if t >= t_end {
+            (x0 + 0.5 * v0 * t_end, 0.0, 0.0, true)
+        } else {
+            let t = t.max(0.0);
+            (x0 + v0 * t + 0.5 * a * t * t, v0 + a * t, a, false)
+        }
+    }
 }
 
 /// The controller's per-cycle logic.
@@ -176,12 +203,16 @@ pub struct AxisController {
     accel_fault_reported: bool,
     loading: PlanBuffer,
     active: PlanBuffer,
-    play_index: usize,
+    /// Sample instant of the active plan's index 0, ns (0: fixed by the first cycle that
+    /// plays it).
+    plan_t0_ns: u64,
     /// Index of the plan sample used by the latest cycle.
     current_index: usize,
     hold: RefPoint,
     stop: StopRamp,
     reference: RefPoint,
+    /// Sample instant `reference` belongs to, ns (0: none yet).
+    reference_t_ns: u64,
     frame: SensorFrame,
     have_frame: bool,
     used_frame_seq: u64,
@@ -232,15 +263,17 @@ impl AxisController {
             accel_fault_reported: false,
             loading: PlanBuffer::new(capacity),
             active: PlanBuffer::new(capacity),
-            play_index: 0,
+            plan_t0_ns: 0,
             current_index: 0,
             hold: RefPoint::default(),
             stop: StopRamp {
-                x: 0.0,
-                v: 0.0,
+                x0: 0.0,
+                v0: 0.0,
+                t0_ns: 0,
                 then_hold: false,
             },
             reference: RefPoint::default(),
+            reference_t_ns: 0,
             frame: SensorFrame::default(),
             have_frame: false,
             used_frame_seq: 0,
@@ -358,15 +391,13 @@ impl AxisController {
         let reason = match kind {
             ControlRequestKind::Enable => self.request_enable(),
             ControlRequestKind::Disable => {
-                self.enabled = false;
-                if self.state != AxisState::Fault {
-                    self.state = AxisState::Idle;
-                }
+                self.request_disable();
                 ReplyReason::Ok
             }
             ControlRequestKind::StartPlan { plan_id } => self.request_start(plan_id),
             ControlRequestKind::SetLaw { law } => match (self.state, law.law_kind()) {
-                (AxisState::Moving | AxisState::Stopping, _) => ReplyReason::BadState,
+                // Bumpless both ways, so a move may change law; a stop ramp may not.
+                (AxisState::Stopping, _) => ReplyReason::BadState,
                 (_, Some(kind)) => {
                     self.configured_law = kind;
                     self.switch_law(kind);
@@ -391,6 +422,24 @@ impl AxisController {
             ControlRequestKind::Reset => self.request_reset(),
         };
         self.reply(id, reason);
+    }
+
+    /// Takes the power stage off: from the next cycle every command says enable = 0, on which
+    /// the drive quick-stops to standstill, removes torque and engages the brake. A fault stays
+    /// latched.
+    pub fn request_disable(&mut self) {
+        self.enabled = false;
+        if self.state != AxisState::Fault {
+            self.state = AxisState::Idle;
+        }
+    }
+
+    /// The drive, in the latest frame, has its power stage off (torque off, not braking), or
+    /// there is no frame at all.
+    pub fn drive_off(&self) -> bool {
+        let s = DriveStatus(self.frame.drive_status);
+        !self.have_frame
+            || (s.contains(DriveStatus::TORQUE_OFF) && !s.contains(DriveStatus::QUICK_STOPPING))
     }
 
     fn request_enable(&mut self) -> ReplyReason {
@@ -425,7 +474,7 @@ impl AxisController {
         }
         std::mem::swap(&mut self.loading, &mut self.active);
         self.loading.plan_id = 0;
-        self.play_index = 0;
+        self.plan_t0_ns = 0;
         self.current_index = 0;
         self.state = AxisState::Moving;
         self.event(EventKind::PlanStarted, plan_id as f64, 0.0);
@@ -501,9 +550,12 @@ impl AxisController {
         if !matches!(self.state, AxisState::Moving | AxisState::Holding) {
             return;
         }
+        // The ramp starts from the last reference, at the instant it belonged to: played on
+        // the clock from there, a stop begun after a late cycle is where it would have been.
         self.stop = StopRamp {
-            x: self.reference.x1,
-            v: self.reference.v1,
+            x0: self.reference.x1,
+            v0: self.reference.v1,
+            t0_ns: self.reference_t_ns,
             then_hold,
         };
         self.state = AxisState::Stopping;
@@ -555,15 +607,24 @@ impl AxisController {
         }
     }
 
-    /// The reference of this cycle, advancing the plan or the stop ramp.
-    fn next_reference(&mut self) -> RefPoint {
+    /// The reference at sample instant `t_ns`: the plan's sample of that instant (deadlines
+    /// the loop skipped skip plan samples: the plan follows the clock, not the cycle count),
+    /// the stop ramp at that instant, or the held position.
+    fn next_reference(&mut self, t_ns: u64) -> RefPoint {
+        let period_ns = (self.dt * 1e9).round() as u64;
         match self.state {
             AxisState::Moving => {
-                if self.play_index < self.active.received {
-                    let r = self.active.points[self.play_index];
-                    self.current_index = self.play_index;
-                    self.play_index += 1;
-                    if self.play_index >= self.active.total {
+                if self.plan_t0_ns == 0 {
+                    self.plan_t0_ns = t_ns;
+                }
+                let since = t_ns.saturating_sub(self.plan_t0_ns);
+                let index =
+                    (((since + period_ns / 2) / period_ns) as usize).max(self.current_index);
+                let last = self.active.total.saturating_sub(1);
+                if index.min(last) < self.active.received {
+                    let r = self.active.points[index.min(last)];
+                    self.current_index = index.min(last);
+                    if index >= last {
                         self.hold = RefPoint {
                             v1: 0.0,
                             a1: 0.0,
@@ -573,49 +634,38 @@ impl AxisController {
                         self.event(EventKind::PlanCompleted, self.active.plan_id as f64, 0.0);
                     }
                     self.reference = r;
+                    self.reference_t_ns = t_ns;
                 } else {
-                    self.begin_stop(false, EventKind::PlanRanDry, self.play_index as f64, 0.0);
-                    return self.next_reference();
+                    self.begin_stop(false, EventKind::PlanRanDry, index as f64, 0.0);
+                    return self.next_reference(t_ns);
                 }
             }
             AxisState::Stopping => {
-                let decel = self.cfg.stop_decel;
-                let s = &mut self.stop;
-                let dv = decel * self.dt;
-                let a;
-                if s.v.abs() <= dv {
-                    a = -s.v / self.dt;
-                    s.x += 0.5 * s.v * self.dt;
-                    s.v = 0.0;
-                } else {
-                    a = -decel * s.v.signum();
-                    let v_next = s.v + a * self.dt;
-                    s.x += 0.5 * (s.v + v_next) * self.dt;
-                    s.v = v_next;
+                if self.stop.t0_ns == 0 {
+                    self.stop.t0_ns = t_ns;
                 }
+                let t = t_ns.saturating_sub(self.stop.t0_ns) as f64 * 1e-9;
+                let (x, v, a, done) = self.stop.at(self.cfg.stop_decel, t);
                 self.reference = RefPoint {
-                    x1: s.x,
-                    v1: s.v,
+                    x1: x,
+                    v1: v,
                     a1: a,
-                    x2: s.x,
+                    x2: x,
                 };
-                if s.v == 0.0 {
-                    let x = s.x;
-                    let then_hold = s.then_hold;
-                    self.hold = RefPoint {
-                        x1: x,
-                        v1: 0.0,
-                        a1: 0.0,
-                        x2: x,
-                    };
-                    self.state = if then_hold {
+                self.reference_t_ns = t_ns;
+                if done {
+                    self.hold = self.reference;
+                    self.state = if self.stop.then_hold {
                         AxisState::Holding
                     } else {
                         AxisState::Stopped
                     };
                 }
             }
-            _ => self.reference = self.hold,
+            _ => {
+                self.reference = self.hold;
+                self.reference_t_ns = t_ns;
+            }
         }
         self.reference
     }
@@ -679,12 +729,51 @@ impl AxisController {
         )
     }
 
+    /// The loop latency the budget checks for the frame in hand at `now_ns`, on the scale the
+    /// margin analysis uses (a command's age when it starts to act): the largest of the frame's
+    /// age at use, the end-to-end latency the drive reported for the last command it applied,
+    /// and the age of the command the drive held (which in steady state is one period older
+    /// than its latency, so one period is taken off). A controller that woke late reads the
+    /// time the drive held a stale force; a late I/O process, the age of its frames.
+    fn loop_latency_ns(&self, now_ns: u64) -> u64 {
+        let period_ns = (self.dt * 1e9).round() as u64;
+        let age = now_ns.saturating_sub(self.frame.t_ns);
+        let held = self.frame.held_cmd_age_ns.saturating_sub(period_ns);
+        age.max(self.last_e2e_ns).max(held)
+    }
+
+    /// Acts on a budget verdict: a breach degrades acceleration feedback or stops the axis.
+    fn on_budget(&mut self, verdict: Verdict) {
+        match verdict {
+            Verdict::Ok => {}
+            Verdict::Degrade(b) => {
+                let (k, v, l) = Self::breach_event(b);
+                self.degrade(k, v, l);
+            }
+            Verdict::Stop(b) => {
+                let (k, v, l) = Self::breach_event(b);
+                if self.state != AxisState::Stopping {
+                    self.begin_stop(false, k, v, l);
+                }
+            }
+        }
+    }
+
     /// Runs the cycle on the inputs fed since [`AxisController::begin_cycle`].
     pub fn cycle(&mut self, timing: &CycleTiming) -> CycleOutput<'_> {
-        self.cycle += 1;
+        // The cycle number counts skipped periods: it is the sample grid's index, as time.
+        self.cycle += 1 + timing.missed as u64;
         self.now_ns = timing.now_ns;
-        if timing.missed > 0 {
-            self.deadline_misses = self.deadline_misses.saturating_add(timing.missed);
+        self.deadline_misses = self.deadline_misses.saturating_add(timing.missed);
+        let supervised = matches!(
+            self.state,
+            AxisState::Moving | AxisState::Holding | AxisState::Stopping
+        );
+        // Deadlines skipped count one by one, on every cycle, fresh frame or not: a 50 ms
+        // stall is 50 misses in a row.
+        if supervised {
+            let v = self.budget.on_cycle(timing.missed);
+            self.on_budget(v);
         }
         let fresh = self.have_frame && self.frame.seq != self.used_frame_seq;
         let age_ns = if self.have_frame {
@@ -694,6 +783,7 @@ impl AxisController {
         };
         let mut command = None;
         let mut u = self.last_force;
+        let mut checked_latency_ns = 0;
 
         if self.have_frame && (!fresh || age_ns > self.cfg.sensor_stale_ns) {
             self.stale_cycles += 1;
@@ -709,8 +799,8 @@ impl AxisController {
             {
                 self.fault(EventKind::SensorStale, age_ns as f64);
             }
-            // The plan plays in real time whether or not this cycle could act on it.
-            self.next_reference();
+            // The plan plays on the clock whether or not this cycle could act on it.
+            self.next_reference(timing.sample_ns);
             if self.state == AxisState::Fault {
                 // A controller that has given up keeps telling the drive so, fresh frames or
                 // not: a drive frozen meanwhile reads a disable when it wakes, not a silence
@@ -760,7 +850,9 @@ impl AxisController {
                 periods,
             );
             self.last_v1 = v1;
-            let r = self.next_reference();
+            // The reference of the instant the measurement was sampled: error and feedback
+            // compare like with like even when the frame is a sample late.
+            let r = self.next_reference(self.frame.t_ns);
             let stuck = self.plausibility_checks(&r);
             // An accelerometer fault is never fed back: hand over before this cycle's law step.
             match (faults.contains(FaultFlags::ACCELEROMETER), stuck) {
@@ -772,23 +864,9 @@ impl AxisController {
                 self.state,
                 AxisState::Moving | AxisState::Holding | AxisState::Stopping
             ) {
-                let latency = age_ns.max(self.last_e2e_ns);
-                match self
-                    .budget
-                    .check(latency, timing.missed > 0, self.law.kind())
-                {
-                    Verdict::Ok => {}
-                    Verdict::Degrade(b) => {
-                        let (k, v, l) = Self::breach_event(b);
-                        self.degrade(k, v, l);
-                    }
-                    Verdict::Stop(b) => {
-                        let (k, v, l) = Self::breach_event(b);
-                        if self.state != AxisState::Stopping {
-                            self.begin_stop(false, k, v, l);
-                        }
-                    }
-                }
+                checked_latency_ns = self.loop_latency_ns(timing.now_ns);
+                let v = self.budget.check(checked_latency_ns, self.law.kind());
+                self.on_budget(v);
             }
             let enable = self.enabled && self.state != AxisState::Fault;
             u = if enable {
@@ -852,11 +930,14 @@ impl AxisController {
             },
             sensor_age_ns: age_ns,
             e2e_ns: self.last_e2e_ns,
+            held_cmd_age_ns: f.held_cmd_age_ns,
+            loop_latency_ns: checked_latency_ns,
             plan_id: self.active.plan_id,
             plan_index: self.current_index as u32,
             deadline_misses: self.deadline_misses,
             events: self.events_total,
             rejected_frames: self.frame_gate.rejects.total().min(u32::MAX as u64) as u32,
+            drive_status: f.drive_status,
             law: if self.state == AxisState::Stopping {
                 LawCode::StopRamp.code()
             } else {

@@ -9,10 +9,10 @@
 //! `check` allocates, locks or reads a clock.
 
 use ipc_types::LawKind;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Latency limits of one law, ns.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct LawBudget {
     /// No single cycle may exceed this.
     pub max_ns: u64,
@@ -20,8 +20,8 @@ pub struct LawBudget {
     pub percentile_ns: u64,
 }
 
-/// The configured budget.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+/// The configured budget (`budget.json` of a run folder, which the controller process reads).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct BudgetLimits {
     pub accfb: LawBudget,
     pub industrial: LawBudget,
@@ -31,7 +31,8 @@ pub struct BudgetLimits {
     pub window: usize,
     /// This many deadline misses in a row stop the axis.
     pub max_consecutive_misses: u32,
-    /// The margin the budget was derived from, s (for the report), per law.
+    /// The stability margin of each law, s (None: unstable already at zero latency), which
+    /// bounds its maximum: at most margin / `safety_factor`.
     pub accfb_margin_s: Option<f64>,
     pub industrial_margin_s: Option<f64>,
     /// Safety factor applied to the margin.
@@ -148,10 +149,31 @@ impl JitterBudget {
         BUCKETS as u64 * BUCKET_NS
     }
 
-    /// Records this cycle's loop latency (the larger of the sensor age at use and the last
-    /// end-to-end latency the drive reported) and whether the deadline was missed, and checks the
-    /// budget of the law in use. The percentile check waits for a full window.
-    pub fn check(&mut self, latency_ns: u64, deadline_missed: bool, law: LawKind) -> Verdict {
+    /// Counts the deadlines the loop skipped before this cycle (0: on time), one by one: a
+    /// stall of `n` periods is `n` misses in a row, and a cycle on time ends the run. Call
+    /// every cycle, with or without a fresh frame. This many in a row stop the axis.
+    pub fn on_cycle(&mut self, missed_periods: u32) -> Verdict {
+        self.consecutive_misses = if missed_periods > 0 {
+            self.consecutive_misses.saturating_add(missed_periods)
+        } else {
+            0
+        };
+        if self.consecutive_misses >= self.limits.max_consecutive_misses {
+            let b = BudgetBreach::DeadlineMisses {
+                count: self.consecutive_misses,
+                limit: self.limits.max_consecutive_misses,
+            };
+            // Counted once per run of misses.
+            self.consecutive_misses = 0;
+            return Verdict::Stop(b);
+        }
+        Verdict::Ok
+    }
+
+    /// Records this cycle's loop latency (`AxisController`'s largest of the frame's age at
+    /// use, the drive's end-to-end latency and its held-command age less one period) and
+    /// checks the budget of the law in use. The percentile check waits for a full window.
+    pub fn check(&mut self, latency_ns: u64, law: LawKind) -> Verdict {
         let b = Self::bucket(latency_ns);
         if self.filled == self.ring.len() {
             let old = self.ring[self.head] as usize;
@@ -163,17 +185,6 @@ impl JitterBudget {
         self.buckets[b as usize] += 1;
         self.head = (self.head + 1) % self.ring.len();
 
-        self.consecutive_misses = if deadline_missed {
-            self.consecutive_misses + 1
-        } else {
-            0
-        };
-        if self.consecutive_misses >= self.limits.max_consecutive_misses {
-            return Verdict::Stop(BudgetBreach::DeadlineMisses {
-                count: self.consecutive_misses,
-                limit: self.limits.max_consecutive_misses,
-            });
-        }
         let budget = self.limits.for_law(law);
         let breach = if latency_ns > budget.max_ns {
             Some(BudgetBreach::Max {
@@ -206,10 +217,37 @@ impl JitterBudget {
     }
 }
 
-/// The run's budget from its configuration: the `[budget]` overrides where given, otherwise the
-/// stability margin of each law for the configured plant, gains and sensors (the analysis of
-/// `flexaxis margin`, over `stroke_points` points and the model-error set).
-pub fn resolve(cfg: &ipc_types::Config, stroke_points: usize) -> BudgetLimits {
+/// Why a configuration's budget was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BudgetError {
+    /// An override beyond what the law's stability margin allows.
+    #[error(
+        "invalid `{key}` = {value_us} us: must be at most the {law} loop's stability margin \
+         {margin_us:.1} us / budget.safety_factor {safety_factor} = {limit_us:.1} us"
+    )]
+    AboveMargin {
+        key: &'static str,
+        law: &'static str,
+        value_us: f64,
+        margin_us: f64,
+        safety_factor: f64,
+        limit_us: f64,
+    },
+    /// An override for a law that is unstable already at zero latency.
+    #[error("invalid `{key}` = {value_us} us: the {law} loop is unstable already at zero latency (see `flexaxis margin`), so it may not run at all")]
+    Unstable {
+        key: &'static str,
+        law: &'static str,
+        value_us: f64,
+    },
+}
+
+/// The run's budget from its configuration: for each law the stability margin of `flexaxis
+/// margin` (the configured plant, gains and sensors, over `stroke_points` points and the
+/// model-error set) divided by `budget.safety_factor`, or a `[budget]` override below it. Both
+/// laws are always analysed; an override above margin / safety factor is refused, whatever
+/// timing profile asked for it.
+pub fn resolve(cfg: &ipc_types::Config, stroke_points: usize) -> Result<BudgetLimits, BudgetError> {
     use crate::margin::{latency_limit, scenarios, MarginQuery};
     let plant = cfg.plant.params();
     let margin_of = |law: LawKind, max_s: f64| {
@@ -222,35 +260,56 @@ pub fn resolve(cfg: &ipc_types::Config, stroke_points: usize) -> BudgetLimits {
         latency_limit(&q, &scenarios(&plant, stroke_points.max(1)), max_s).latency_limit_s
     };
     let b = &cfg.budget;
-    // A law whose budget is overridden is not analysed: its margin is reported as absent.
-    let accfb = b
-        .accfb_max_us
-        .is_none()
-        .then(|| margin_of(LawKind::Accfb, 0.02))
-        .flatten();
-    let industrial = b
-        .industrial_max_us
-        .is_none()
-        .then(|| margin_of(LawKind::Industrial, 0.05))
-        .flatten();
+    let accfb = margin_of(LawKind::Accfb, 0.02);
+    let industrial = margin_of(LawKind::Industrial, 0.05);
     let mut limits = BudgetLimits::from_margins(accfb, industrial, b.safety_factor);
-    let overridden = |us: f64| {
+    let overridden = |key: &'static str,
+                      law: LawKind,
+                      us: Option<f64>,
+                      margin_s: Option<f64>|
+     -> Result<Option<LawBudget>, BudgetError> {
+        let Some(us) = us else { return Ok(None) };
+        let Some(m) = margin_s else {
+            return Err(BudgetError::Unstable {
+                key,
+                law: law.name(),
+                value_us: us,
+            });
+        };
+        let limit_us = m / b.safety_factor * 1e6;
+        // The derived maximum itself is written back as an override (config.toml of a run):
+        // allow the rounding to whole ns.
+        if us > limit_us + 1e-3 {
+            return Err(BudgetError::AboveMargin {
+                key,
+                law: law.name(),
+                value_us: us,
+                margin_us: m * 1e6,
+                safety_factor: b.safety_factor,
+                limit_us,
+            });
+        }
         let max_ns = (us * 1e3) as u64;
-        LawBudget {
+        Ok(Some(LawBudget {
             max_ns,
             percentile_ns: max_ns / 2,
-        }
+        }))
     };
-    if let Some(us) = b.accfb_max_us {
-        limits.accfb = overridden(us);
+    if let Some(l) = overridden("budget.accfb_max_us", LawKind::Accfb, b.accfb_max_us, accfb)? {
+        limits.accfb = l;
     }
-    if let Some(us) = b.industrial_max_us {
-        limits.industrial = overridden(us);
+    if let Some(l) = overridden(
+        "budget.industrial_max_us",
+        LawKind::Industrial,
+        b.industrial_max_us,
+        industrial,
+    )? {
+        limits.industrial = l;
     }
     limits.percentile = b.percentile;
     limits.window = b.window as usize;
     limits.max_consecutive_misses = b.max_consecutive_misses;
-    limits
+    Ok(limits)
 }
 
 #[cfg(test)]
@@ -275,7 +334,7 @@ mod tests {
     fn within_budget_is_ok() {
         let mut b = JitterBudget::new(limits());
         for _ in 0..1000 {
-            assert_eq!(b.check(200_000, false, LawKind::Accfb), Verdict::Ok);
+            assert_eq!(b.check(200_000, LawKind::Accfb), Verdict::Ok);
         }
         assert_eq!(b.window_percentile_ns(), 210_000);
     }
@@ -284,17 +343,17 @@ mod tests {
     fn one_sample_over_the_maximum_degrades_accfb_and_stops_industrial() {
         let mut b = JitterBudget::new(limits());
         assert!(matches!(
-            b.check(1_000_001, false, LawKind::Accfb),
+            b.check(1_000_001, LawKind::Accfb),
             Verdict::Degrade(BudgetBreach::Max {
                 latency_ns: 1_000_001,
                 limit_ns: 1_000_000
             })
         ));
         assert!(matches!(
-            b.check(4_000_001, false, LawKind::Industrial),
+            b.check(4_000_001, LawKind::Industrial),
             Verdict::Stop(BudgetBreach::Max { .. })
         ));
-        assert_eq!(b.check(3_000_000, false, LawKind::Industrial), Verdict::Ok);
+        assert_eq!(b.check(3_000_000, LawKind::Industrial), Verdict::Ok);
     }
 
     #[test]
@@ -303,32 +362,41 @@ mod tests {
         // 98 samples at 100 us, then samples at 700 us (below the 1 ms max, above the 500 us p99
         // limit): the p99 of 100 samples is the 99th, so the second slow sample trips it.
         for _ in 0..98 {
-            assert_eq!(b.check(100_000, false, LawKind::Accfb), Verdict::Ok);
+            assert_eq!(b.check(100_000, LawKind::Accfb), Verdict::Ok);
         }
-        assert_eq!(b.check(700_000, false, LawKind::Accfb), Verdict::Ok);
+        assert_eq!(b.check(700_000, LawKind::Accfb), Verdict::Ok);
         assert!(matches!(
-            b.check(700_000, false, LawKind::Accfb),
+            b.check(700_000, LawKind::Accfb),
             Verdict::Degrade(BudgetBreach::Percentile { .. })
         ));
         // Old slow samples leave the window again.
         b.reset_window();
         for _ in 0..200 {
-            assert_eq!(b.check(100_000, false, LawKind::Accfb), Verdict::Ok);
+            assert_eq!(b.check(100_000, LawKind::Accfb), Verdict::Ok);
         }
     }
 
     #[test]
-    fn consecutive_misses_stop() {
+    fn missed_periods_count_one_by_one() {
         let mut b = JitterBudget::new(limits());
-        assert_eq!(b.check(0, true, LawKind::Accfb), Verdict::Ok);
-        assert_eq!(b.check(0, true, LawKind::Accfb), Verdict::Ok);
-        assert_eq!(b.check(0, false, LawKind::Accfb), Verdict::Ok);
-        assert_eq!(b.check(0, true, LawKind::Accfb), Verdict::Ok);
-        assert_eq!(b.check(0, true, LawKind::Accfb), Verdict::Ok);
-        assert!(matches!(
-            b.check(0, true, LawKind::Accfb),
+        // One cycle late by one period, then on time: the run of misses is over.
+        assert_eq!(b.on_cycle(1), Verdict::Ok);
+        assert_eq!(b.on_cycle(0), Verdict::Ok);
+        assert_eq!(b.on_cycle(2), Verdict::Ok);
+        assert_eq!(
+            b.on_cycle(1),
             Verdict::Stop(BudgetBreach::DeadlineMisses { count: 3, limit: 3 })
-        ));
+        );
+        // A single stall of 50 periods is 50 misses in a row, not one.
+        let mut b = JitterBudget::new(limits());
+        assert_eq!(
+            b.on_cycle(50),
+            Verdict::Stop(BudgetBreach::DeadlineMisses {
+                count: 50,
+                limit: 3
+            })
+        );
+        assert_eq!(b.on_cycle(0), Verdict::Ok);
     }
 
     #[test]
@@ -342,7 +410,7 @@ mod tests {
                 .wrapping_add(1442695040888963407);
             let lat = (x >> 33) % 900_000;
             all.push(lat);
-            b.check(lat, false, LawKind::Industrial);
+            b.check(lat, LawKind::Industrial);
         }
         let mut last: Vec<u64> = all[all.len() - 100..].to_vec();
         last.sort_unstable();

@@ -24,7 +24,8 @@ use ipc_types::Config;
 use std::process::ExitCode;
 
 /// Latency metrics the controller records, in [`LatencySample::values`] order.
-pub const METRICS: [&str; 5] = ["wake", "compute", "period", "sensor_age", "e2e"];
+/// `loop` is what the jitter budget checks (see `AxisController`'s loop latency).
+pub const METRICS: [&str; 6] = ["wake", "compute", "period", "sensor_age", "e2e", "loop"];
 
 /// Entry point of `flexaxis-controller` (and of `flexaxis proc controller`).
 pub fn run(args: ProcessArgs) -> ExitCode {
@@ -77,7 +78,16 @@ struct Counters {
 
 fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
     let cfg = Config::load(&args.config).context("loading the run configuration")?;
-    let limits = budget::resolve(&cfg, 10);
+    // The launcher derived the budget once and hands it over; standalone, derive it here.
+    let limits = match &args.budget {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading the budget {}", path.display()))?;
+            serde_json::from_str::<budget::BudgetLimits>(&text)
+                .with_context(|| format!("parsing the budget {}", path.display()))?
+        }
+        None => budget::resolve(&cfg, 10).context("deriving the jitter budget")?,
+    };
     let axis_cfg = AxisConfig::from_config(&cfg, limits);
     let mut axis = AxisController::new(axis_cfg);
 
@@ -95,12 +105,11 @@ fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
     let recorder = LatencyRecorder::start("controller", &METRICS, &args.run_dir)
         .context("starting the latency recorder")?;
     let latency_queue = recorder.queue();
-    // FAULT INJECTION (only with a scenario in the run folder, from `flexaxis run --faults`):
-    // extra latency or jitter between reading the inputs and computing, so the frame ages and
-    // the command leaves late, as with a slow or preempted computation.
-    let faults_path = args.run_dir.join(ipc_types::faults::FAULTS_FILE);
-    let mut injected = if faults_path.exists() {
-        let scenario = ipc_types::faults::Scenario::load(&faults_path)?;
+    // FAULT INJECTION (only with a scenario given, by `flexaxis run --faults`): extra latency
+    // or jitter between reading the inputs and computing, so the frame ages and the command
+    // leaves late, as with a slow or preempted computation.
+    let mut injected = if let Some(faults_path) = &args.faults {
+        let scenario = ipc_types::faults::Scenario::load(faults_path)?;
         let schedule = ipc_types::faults::DelaySchedule::new(
             &scenario,
             ipc_types::faults::FaultKind::ControllerLatency,
@@ -143,11 +152,34 @@ fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
     let mut counters = Counters::default();
     let mut previous_woke = 0u64;
 
-    while !stop_requested() {
+    let clock = LoopClock {
+        epoch_ns: args.epoch_ns,
+        period_ns,
+        phase_ns,
+    };
+    // Asked to stop, the controller takes the power stage off before it goes silent: the
+    // drive brakes to standstill on an enable = 0 instead of tripping its watchdog.
+    let mut disabling_since: Option<u64> = None;
+    loop {
+        if stop_requested() && disabling_since.is_none() {
+            axis.request_disable();
+            disabling_since = Some(monotonic_ns());
+        }
+        if let Some(t) = disabling_since {
+            if axis.drive_off() || monotonic_ns().saturating_sub(t) > DISABLE_WAIT_NS {
+                break;
+            }
+        }
         let wake = periodic.wait();
-        let (commanded, telemetry_ok, compute_ns, telemetry) =
-            cycle(&mut axis, &ports, wake, previous_woke, injected.as_mut())
-                .context("controller cycle")?;
+        let (commanded, telemetry_ok, compute_ns, telemetry) = cycle(
+            &mut axis,
+            &ports,
+            &clock,
+            wake,
+            previous_woke,
+            injected.as_mut(),
+        )
+        .context("controller cycle")?;
         counters.commands += commanded as u64;
         previous_woke = wake.woke_ns;
         counters.cycles += 1;
@@ -166,6 +198,9 @@ fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
         }
         if telemetry.e2e_ns > 0 {
             values[4] = telemetry.e2e_ns;
+        }
+        if telemetry.loop_latency_ns > 0 {
+            values[5] = telemetry.loop_latency_ns;
         }
         latency_queue.push(LatencySample {
             t_ns: wake.woke_ns,
@@ -197,11 +232,33 @@ fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// How long a stopping controller waits for the drive to report its power stage off, ns (a
+/// quick stop from 2 m/s at 4 m/s^2 takes 0.5 s).
+const DISABLE_WAIT_NS: u64 = 1_000_000_000;
+
+/// The loop's grid: deadline k at `epoch + k period + phase` serves the sample instant
+/// `epoch + k period`.
+struct LoopClock {
+    epoch_ns: u64,
+    period_ns: u64,
+    phase_ns: u64,
+}
+
+impl LoopClock {
+    /// The sample instant of the latest deadline passed at a wake-up (skipped ones included).
+    fn sample_ns(&self, wake: &flexaxis_rt::WakeInfo) -> u64 {
+        let deadline = wake.scheduled_ns + wake.missed as u64 * self.period_ns;
+        let k = deadline.saturating_sub(self.epoch_ns + self.phase_ns) / self.period_ns;
+        self.epoch_ns + k * self.period_ns
+    }
+}
+
 /// One real-time cycle: receive everything pending, compute, publish. Returns whether a command
 /// was sent, whether the telemetry was delivered, the compute time and the telemetry record.
 fn cycle(
     axis: &mut AxisController,
     ports: &Ports,
+    clock: &LoopClock,
     wake: flexaxis_rt::WakeInfo,
     previous_woke_ns: u64,
     injected: Option<&mut (
@@ -226,6 +283,7 @@ fn cycle(
         }
     }
     let timing = CycleTiming {
+        sample_ns: clock.sample_ns(&wake),
         scheduled_ns: wake.scheduled_ns,
         woke_ns: wake.woke_ns,
         missed: wake.missed,

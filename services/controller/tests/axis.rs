@@ -251,6 +251,8 @@ impl Rig {
             self.ax.on_request(r);
         }
         let timing = CycleTiming {
+            // The rig's frames are sampled at the cycle's instant; `missed` only counts.
+            sample_ns: t,
             scheduled_ns: t,
             woke_ns: now,
             missed: feed.missed,
@@ -558,7 +560,8 @@ fn start_plan_refusals() {
     let out = r3.ask(X0, ControlRequestKind::StartPlan { plan_id: 8 });
     assert_eq!(out.reason(), ReplyReason::BadState);
 
-    // Within tolerance it starts; a second start while moving is Busy, so is SetLaw refused.
+    // Within tolerance it starts; a second start while moving is Busy; a law change while
+    // moving is taken (bumpless), not while the stop ramp runs.
     r.load(10, &plan, X0);
     let out = r.ask(X0, ControlRequestKind::StartPlan { plan_id: 10 });
     assert_eq!(out.reason(), ReplyReason::Ok);
@@ -572,11 +575,21 @@ fn start_plan_refusals() {
             law: LawCode::Industrial,
         },
     );
-    assert_eq!(out.reason(), ReplyReason::BadState);
-    assert_eq!(r.ax.law(), LawKind::Accfb);
+    assert_eq!(out.reason(), ReplyReason::Ok);
+    assert_eq!(r.ax.law(), LawKind::Industrial);
     let out = r.ask(X0, ControlRequestKind::Reset);
     assert_eq!(out.reason(), ReplyReason::BadState);
     assert_eq!(out.state(), AxisState::Moving);
+    let out = r.ask(X0, ControlRequestKind::Stop);
+    assert_eq!(out.state(), AxisState::Stopping);
+    let out = r.ask(
+        X0,
+        ControlRequestKind::SetLaw {
+            law: LawCode::Accfb,
+        },
+    );
+    assert_eq!(out.reason(), ReplyReason::BadState);
+    assert_eq!(r.ax.law(), LawKind::Industrial);
 }
 
 #[test]
@@ -799,12 +812,12 @@ fn a_latency_over_the_industrial_maximum_makes_a_controlled_stop() {
 // ---- 4. deadline misses ----
 
 #[test]
-fn three_consecutive_deadline_misses_stop_the_axis() {
+fn three_missed_periods_in_a_row_stop_the_axis() {
     let mut r = Rig::holding(config());
     let plan = ramp(X0, X0 + 0.1, 400);
     moving_until(&mut r, &plan, 150);
-    // Two misses, a good cycle, two misses: no stop.
-    for (j, missed) in [1, 1, 0, 2, 1].into_iter().enumerate() {
+    // Two periods missed, a cycle on time, two periods missed at once, on time: no stop.
+    for (j, missed) in [1, 1, 0, 2, 0].into_iter().enumerate() {
         let p = plan[150 + j];
         let f = r.frame(p.x1, p.v1, p.a1);
         let o = r.run(Feed {
@@ -815,11 +828,12 @@ fn three_consecutive_deadline_misses_stop_the_axis() {
         assert_eq!(o.state(), AxisState::Moving, "cycle {j}");
         assert!(o.events.is_empty());
     }
+    // One wake-up three periods late is three misses in a row.
     let p = plan[155];
     let f = r.frame(p.x1, p.v1, p.a1);
     let o = r.run(Feed {
         frames: vec![f],
-        missed: 1,
+        missed: 3,
         ..Feed::default()
     });
     assert_eq!(
@@ -828,7 +842,7 @@ fn three_consecutive_deadline_misses_stop_the_axis() {
     );
     assert_eq!(o.event(EventKind::DeadlineMisses).value, 3.0);
     assert_eq!(o.state(), AxisState::Stopping);
-    assert_eq!(o.telemetry.deadline_misses, 6);
+    assert_eq!(o.telemetry.deadline_misses, 7);
 }
 
 // ---- 5. stop and hold ----
@@ -869,24 +883,30 @@ fn check_ramp(tel: &[Telemetry]) {
         assert!(b.v1_ref <= a.v1_ref && b.v1_ref >= 0.0, "v monotone to 0");
         let dv = a.v1_ref - b.v1_ref;
         assert!(dv <= decel * dt + 1e-12, "decel at most 4 m/s^2: dv {dv}");
-        // Trapezoidal position: continuous, no step beyond the distance at the mean speed.
         let dx = b.x1_ref - a.x1_ref;
-        assert!(
-            (dx - 0.5 * (a.v1_ref + b.v1_ref) * dt).abs() < 1e-12,
-            "dx {dx}"
-        );
         if b.axis_state == AxisState::Stopping.code() {
+            // Constant deceleration: the position is exactly the trapezoid of the speeds.
+            assert!(
+                (dx - 0.5 * (a.v1_ref + b.v1_ref) * dt).abs() < 1e-12,
+                "dx {dx}"
+            );
             assert_eq!(b.a1_ref, -decel);
             assert!((dv - decel * dt).abs() < 1e-12);
+        } else {
+            // The last step stops within the period: v^2 / (2 decel) from where it was.
+            assert!(
+                (dx - a.v1_ref * a.v1_ref / (2.0 * decel)).abs() < 1e-12,
+                "last dx {dx}"
+            );
         }
     }
     let last = tel[tel.len() - 1];
     assert_eq!(last.v1_ref, 0.0);
-    // Distance to rest: v0^2 / (2 decel) in continuous time; the discrete trapezoid with n
-    // steps of dv covers it within v0 dt.
+    // Distance to rest: v0^2 / (2 decel) from the last reference of the plan, exactly (the ramp
+    // is played on the clock, in closed form).
     let d = last.x1_ref - tel[0].x1_ref;
     let d_cont = v0 * v0 / (2.0 * decel);
-    assert!((d - d_cont).abs() < v0 * dt, "{d} vs {d_cont}");
+    assert!((d - d_cont).abs() < 1e-12, "{d} vs {d_cont}");
 }
 
 #[test]

@@ -164,6 +164,7 @@ impl Scenario {
             self.ax.on_request(&q);
         }
         let timing = CycleTiming {
+            sample_ns: t,
             scheduled_ns: t,
             woke_ns: now,
             missed: 0,

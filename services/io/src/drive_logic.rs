@@ -33,6 +33,9 @@
 //!   resume as if nothing happened. The controller, seeing WATCHDOG_TRIPPED, goes to its Fault
 //!   state and sends enable=0 there: one enable=0 acknowledges the latch and the drive goes to
 //!   Disabled. After a Reset the controller sends enable=1 again, which enables the drive.
+//! - The drive's host may ask for its own quick stop ([`DriveLogic::quick_stop`], the I/O process
+//!   shutting down): Enabled -> QuickStopping(Disable) -> Disabled at standstill, as if the
+//!   controller had sent enable=0.
 
 use ipc_types::messages::{DriveCommand, DriveStatus, FaultFlags};
 use ipc_types::Config;
@@ -265,6 +268,18 @@ impl DriveLogic {
             applied_ns: now_ns,
         };
         CommandOutcome::Accepted(transition)
+    }
+
+    /// The drive's own quick stop, asked by its host: from Enabled, brake to standstill and end
+    /// in Disabled (torque off, brake engaged). Any other state is left as it is (a quick stop
+    /// already runs, or there is no torque to take off).
+    pub fn quick_stop(&mut self) -> Option<Transition> {
+        if self.state != DriveState::Enabled {
+            return None;
+        }
+        self.state = DriveState::QuickStopping(StopCause::Disable);
+        self.counters.quick_stops += 1;
+        Some(Transition::QuickStop(StopCause::Disable))
     }
 
     /// The state that holds at `now_ns` with motor speed `v1` (m/s): at most one transition
@@ -635,6 +650,26 @@ mod tests {
                 "v0 = {v0}: x = {x}, expected {expected}"
             );
         }
+    }
+
+    #[test]
+    fn the_hosts_quick_stop_brakes_then_disables() {
+        let mut d = enabled_at(0, 100.0);
+        assert_eq!(
+            d.quick_stop(),
+            Some(Transition::QuickStop(StopCause::Disable))
+        );
+        assert_eq!(d.update(MS, 1.0).0, -396.0 * 4.0);
+        // enable=1 during it is ignored, as during any quick stop.
+        assert_eq!(
+            d.on_command(2 * MS, &cmd(2, 2 * MS, 9.0, true)),
+            CommandOutcome::Ignored
+        );
+        assert_eq!(d.update(3 * MS, 0.0), (0.0, Some(Transition::Disabled)));
+        assert_eq!(d.fault_bits(), 0);
+        // Nothing to stop any more.
+        assert_eq!(d.quick_stop(), None);
+        assert_eq!(d.state(), DriveState::Disabled);
     }
 
     #[test]

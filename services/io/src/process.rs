@@ -213,6 +213,8 @@ pub struct IoLoop<B: DriveBackend> {
     events: Option<Arc<EventQueue<IoEvent>>>,
     /// Fault injection (none by default) and the drive's own sensor checks (always on).
     faults: IoFaults,
+    /// Largest age of the held command seen at the drive's cycles since the last frame, ns.
+    held_age_max_ns: u64,
 }
 
 impl<B: DriveBackend> IoLoop<B> {
@@ -238,6 +240,7 @@ impl<B: DriveBackend> IoLoop<B> {
             latency,
             events,
             faults: IoFaults::none(),
+            held_age_max_ns: 0,
         }
     }
 
@@ -248,6 +251,13 @@ impl<B: DriveBackend> IoLoop<B> {
 
     pub fn faults(&self) -> &IoFaults {
         &self.faults
+    }
+
+    /// The drive's own quick stop, for a shutdown (see [`DriveLogic::quick_stop`]).
+    pub fn quick_stop_drive(&mut self, now_ns: u64) {
+        if let Some(tr) = self.drive.quick_stop() {
+            self.event(now_ns, IoEventKind::Drive(tr), 0);
+        }
     }
 
     /// Extra sleep the injected I/O timing faults ask for at `now_ns`, ns (0 without them).
@@ -287,9 +297,46 @@ impl<B: DriveBackend> IoLoop<B> {
         }
     }
 
-    /// The loop body for one wake-up: sample and publish if a sample instant passed, drain the
-    /// commands, run the drive, apply its force, record the latencies. Does not allocate,
-    /// block or format.
+    /// The age of the command the drive holds at its cycle `t_ns`, before it takes new ones,
+    /// into the maximum the next frame reports.
+    #[inline]
+    fn note_held_age(&mut self, t_ns: u64) {
+        let cmd = self.drive.last_cmd();
+        if cmd.sensor_seq != 0 {
+            self.held_age_max_ns = self
+                .held_age_max_ns
+                .max(t_ns.saturating_sub(cmd.sensor_t_ns));
+        }
+    }
+
+    /// One of the drive's own cycles at `t_ns` without new commands: watchdog, quick stop,
+    /// brake, force.
+    fn drive_cycle(&mut self, t_ns: u64) {
+        let t = self.timing.secs(t_ns);
+        let v1 = self.backend.motor_velocity(t).unwrap_or(f64::NAN);
+        let (force, transition) = self.drive.update(t_ns, v1);
+        if let Some(tr) = transition {
+            self.event(t_ns, IoEventKind::Drive(tr), 0);
+        }
+        self.backend.apply_force_at(t, force);
+        self.backend.set_holding_brake(matches!(
+            self.drive.state(),
+            DriveState::TorqueOff | DriveState::Disabled
+        ));
+        self.applied_force = force;
+    }
+
+    /// The loop body for one wake-up: the drive's cycles the wake-up came too late for, sample
+    /// and publish if a sample instant passed, drain the commands, run the drive, apply its
+    /// force, record the latencies. Does not allocate, block or format.
+    ///
+    /// A late wake-up (this process stalled) is not a stall of the drive: a servo drive is a
+    /// device of its own and runs every cycle on time. The cycles of the gap run here, in
+    /// order, at their own instants and without the commands that waited meanwhile in this
+    /// process's buffer (a master that stalls delivers none): the drive holds its force, its
+    /// watchdog trips when it is due and its quick stop brakes from that instant, as a real
+    /// axis would. Only the latest sample instant of the gap is published (the frames of a
+    /// stalled master are lost, counted in `frames_missed`).
     pub fn sub_tick<C, F>(&mut self, tick: Tick, commands: &mut C, frames: &mut F)
     where
         C: CommandSource + ?Sized,
@@ -312,10 +359,28 @@ impl<B: DriveBackend> IoLoop<B> {
         // The latest sample instant this wake-up passed, if any. Sampling first keeps the
         // plant's time at t_k, before the commands that arrived after it.
         let sample_index = last - last % timing.ratio;
-        if sample_index >= tick.index {
+        let sampled = sample_index >= tick.index;
+        if sampled {
             let first = tick.index.div_ceil(timing.ratio) * timing.ratio;
             self.counters.frames_missed += (sample_index - first) / timing.ratio;
-            self.sample_and_publish(sample_index, frames);
+        }
+        for j in tick.index..last {
+            self.note_held_age(timing.at(j));
+            if sampled && j == sample_index {
+                self.sample_and_publish(j, frames);
+            }
+            // A drive without torque stays so without commands: the plant then runs on
+            // lazily, to the next instant it is needed at.
+            if !matches!(
+                self.drive.state(),
+                DriveState::Disabled | DriveState::TorqueOff
+            ) {
+                self.drive_cycle(timing.at(j));
+            }
+        }
+        self.note_held_age(tick.woke_ns.max(timing.at(last)));
+        if sampled && sample_index == last {
+            self.sample_and_publish(last, frames);
         }
 
         let mut now = tick.woke_ns.max(scheduled);
@@ -361,18 +426,7 @@ impl<B: DriveBackend> IoLoop<B> {
             }
         }
 
-        let now_s = timing.secs(now);
-        let v1 = self.backend.motor_velocity(now_s).unwrap_or(f64::NAN);
-        let (force, transition) = self.drive.update(now, v1);
-        if let Some(tr) = transition {
-            self.event(now, IoEventKind::Drive(tr), 0);
-        }
-        self.backend.apply_force_at(now_s, force);
-        self.backend.set_holding_brake(matches!(
-            self.drive.state(),
-            DriveState::TorqueOff | DriveState::Disabled
-        ));
-        self.applied_force = force;
+        self.drive_cycle(now);
 
         if let Some(q) = &self.latency {
             let mut values = [u64::MAX; MAX_METRICS];
@@ -413,6 +467,7 @@ impl<B: DriveBackend> IoLoop<B> {
             last_cmd_applied_ns: cmd.applied_ns,
             x2_true: truth.map_or(0.0, |s| s.x2),
             v2_true: truth.map_or(0.0, |s| s.v2),
+            held_cmd_age_ns: std::mem::take(&mut self.held_age_max_ns),
             drive_status: self.drive.status_bits()
                 | if sensor_faults != 0 {
                     ipc_types::messages::DriveStatus::FAULT
@@ -480,6 +535,12 @@ impl<B: DriveBackend> IoLoop<B> {
             },
             "drive": {
                 "state": self.drive.state().name(),
+                // One key for every way a run ends: no torque (disabled, or the latched torque
+                // off of a watchdog trip) and the holding brake engaged.
+                "torque_off": matches!(
+                    self.drive.state(),
+                    DriveState::Disabled | DriveState::TorqueOff
+                ),
                 "status_bits": self.drive.status_bits(),
                 "fault_bits": self.drive.fault_bits(),
                 "enables": d.enables,
@@ -591,6 +652,9 @@ fn log_events(queue: &EventQueue<IoEvent>, epoch_ns: u64) {
     }
 }
 
+/// Longest quick stop the process waits for on its way out, ns (2 m/s at 4 m/s^2 is 0.5 s).
+const SHUTDOWN_STOP_NS: u64 = 3_000_000_000;
+
 /// Runs the I/O process until SIGTERM/SIGINT (or the parent's death): exit 0 after writing
 /// `io_preflight.json`, `io_latency.json`, `io_*.hlog` and `io_summary.json` in the run
 /// folder; exit 1 with a message on a setup error. Makes no assumption about argv[0].
@@ -633,10 +697,9 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     let recorder = LatencyRecorder::start("io", LATENCY_METRICS, &args.run_dir)
         .context("starting the latency recorder")?;
     let events = Arc::new(EventQueue::new(4096));
-    // Fault injection: a scenario in the run folder (written by `flexaxis run --faults`).
-    let faults_path = args.run_dir.join(ipc_types::faults::FAULTS_FILE);
-    let faults = if faults_path.exists() {
-        let scenario = ipc_types::faults::Scenario::load(&faults_path)?;
+    // Fault injection: only a scenario given on the command line (by `flexaxis run --faults`).
+    let faults = if let Some(faults_path) = &args.faults {
+        let scenario = ipc_types::faults::Scenario::load(faults_path)?;
         let clock = ipc_types::faults::StartClock::watch(&args.run_dir)?;
         eprintln!(
             "flexaxis-io: FAULT INJECTION: {} fault(s) of {}",
@@ -687,7 +750,24 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     let mut periodic = Periodic::starting_at(timing.at(first), timing.sub_period_ns);
     announce_ready();
 
-    while !stop_requested() {
+    // Asked to stop while the drive still has torque on (the controller did not take it off):
+    // the drive's own quick stop, then exit at standstill (bounded).
+    let mut shutdown_deadline: Option<u64> = None;
+    loop {
+        if stop_requested() {
+            let now = monotonic_ns();
+            let deadline = *shutdown_deadline.get_or_insert_with(|| {
+                io.quick_stop_drive(now);
+                now + SHUTDOWN_STOP_NS
+            });
+            if matches!(
+                io.drive().state(),
+                DriveState::Disabled | DriveState::TorqueOff
+            ) || now > deadline
+            {
+                break;
+            }
+        }
         let w = periodic.wait();
         // Injected I/O latency or jitter: the loop acts as if it had woken this much later.
         let extra = io.injected_delay_ns(w.woke_ns);

@@ -3,9 +3,13 @@
 //! and the latency recorder that runs beside the real-time loop.
 //!
 //! A process is started as `<program> --config FILE --namespace NS --root DIR --run-dir DIR
-//! --epoch-ns T [--parent-pid P]`. It prints its preflight on stderr, then exactly one line
-//! `READY` on stdout once its ports exist and its real-time setup is done. SIGTERM or SIGINT
-//! asks it to finish: it leaves its loop, writes its files and exits 0.
+//! --epoch-ns T [--parent-pid P] [--budget FILE] [--faults FILE]`. It prints its preflight on
+//! stderr, then exactly one line `READY` on stdout once its ports exist and its real-time setup
+//! is done. SIGTERM or SIGINT from the launcher (or any signal once the launcher is gone) asks it
+//! to finish: it leaves its loop, writes its files and exits 0. While the launcher lives, a
+//! SIGINT or SIGTERM from anyone else (a terminal's Ctrl-C to the process group, a service
+//! manager signalling every process of the unit) is counted and ignored: only the launcher
+//! stops the axis, in order.
 
 use crate::latency::{new_histogram, IntervalLog, Percentiles};
 use crate::EventQueue;
@@ -13,7 +17,7 @@ use hdrhistogram::Histogram;
 use serde::Serialize;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -32,6 +36,11 @@ pub struct ProcessArgs {
     pub epoch_ns: u64,
     /// The launcher's pid: the process exits when it is gone.
     pub parent_pid: Option<i32>,
+    /// The jitter budget the launcher derived (`budget.json`), for the controller.
+    pub budget: Option<PathBuf>,
+    /// A fault-injection scenario (`flexaxis run --faults`): injected only when given here,
+    /// never because a file happens to be in the run folder.
+    pub faults: Option<PathBuf>,
 }
 
 /// Why the arguments were refused.
@@ -60,6 +69,8 @@ impl ProcessArgs {
         let mut run_dir = None;
         let mut epoch_ns = None;
         let mut parent_pid = None;
+        let mut budget = None;
+        let mut faults = None;
         let mut it = args.into_iter();
         while let Some(flag) = it.next() {
             let mut value = || {
@@ -71,6 +82,8 @@ impl ProcessArgs {
                 "--namespace" => namespace = Some(value()?),
                 "--root" => root = Some(PathBuf::from(value()?)),
                 "--run-dir" => run_dir = Some(PathBuf::from(value()?)),
+                "--budget" => budget = Some(PathBuf::from(value()?)),
+                "--faults" => faults = Some(PathBuf::from(value()?)),
                 "--epoch-ns" => {
                     let v = value()?;
                     epoch_ns = Some(v.parse::<u64>().map_err(|_| ArgsError::Invalid {
@@ -97,6 +110,8 @@ impl ProcessArgs {
             run_dir: run_dir.ok_or(ArgsError::Missing("--run-dir"))?,
             epoch_ns: epoch_ns.ok_or(ArgsError::Missing("--epoch-ns"))?,
             parent_pid,
+            budget,
+            faults,
         })
     }
 
@@ -118,6 +133,12 @@ impl ProcessArgs {
             v.push("--parent-pid".into());
             v.push(p.to_string());
         }
+        for (flag, path) in [("--budget", &self.budget), ("--faults", &self.faults)] {
+            if let Some(p) = path {
+                v.push(flag.into());
+                v.push(p.display().to_string());
+            }
+        }
         v
     }
 }
@@ -130,19 +151,39 @@ pub fn announce_ready() {
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
+/// The launcher's pid (0: none given: every stop signal counts).
+static LAUNCHER: AtomicI32 = AtomicI32::new(0);
+static IGNORED_SIGNALS: AtomicU64 = AtomicU64::new(0);
 
-extern "C" fn on_stop_signal(_: libc::c_int) {
-    STOP.store(true, Ordering::SeqCst);
+extern "C" fn on_stop_signal(_: libc::c_int, info: *mut libc::siginfo_t, _: *mut libc::c_void) {
+    let launcher = LAUNCHER.load(Ordering::SeqCst);
+    // SAFETY: the kernel passes a valid siginfo to an SA_SIGINFO handler; si_pid and getppid
+    // are async-signal-safe reads.
+    let (sender, parent) = unsafe { ((*info).si_pid(), libc::getppid()) };
+    // The parent-death signal comes from the dying launcher; after it, the parent is another.
+    if launcher == 0 || sender == launcher || parent != launcher {
+        STOP.store(true, Ordering::SeqCst);
+    } else {
+        IGNORED_SIGNALS.fetch_add(1, Ordering::SeqCst);
+    }
 }
 
-/// Installs SIGTERM/SIGINT handlers that set the stop flag, and asks the kernel to send SIGTERM
+/// Installs SIGTERM/SIGINT handlers that set the stop flag when the signal comes from the
+/// launcher `parent_pid` (or when the launcher is gone), and asks the kernel to send SIGTERM
 /// when the parent dies (`PR_SET_PDEATHSIG`). If the parent is already gone, stops at once.
 pub fn install_stop_handlers(parent_pid: Option<i32>) {
-    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    LAUNCHER.store(parent_pid.unwrap_or(0), Ordering::SeqCst);
+    // SAFETY: the handler only reads the siginfo and stores to atomics (async-signal-safe);
+    // the sigaction struct is fully initialised before use.
     unsafe {
-        let handler = on_stop_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
-        libc::signal(libc::SIGTERM, handler);
-        libc::signal(libc::SIGINT, handler);
+        let mut sa: libc::sigaction = std::mem::zeroed();
+        sa.sa_sigaction = on_stop_signal
+            as extern "C" fn(libc::c_int, *mut libc::siginfo_t, *mut libc::c_void)
+            as libc::sighandler_t;
+        sa.sa_flags = libc::SA_SIGINFO | libc::SA_RESTART;
+        libc::sigemptyset(&mut sa.sa_mask);
+        libc::sigaction(libc::SIGTERM, &sa, std::ptr::null_mut());
+        libc::sigaction(libc::SIGINT, &sa, std::ptr::null_mut());
         libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
     }
     if let Some(p) = parent_pid {
@@ -151,6 +192,11 @@ pub fn install_stop_handlers(parent_pid: Option<i32>) {
             STOP.store(true, Ordering::SeqCst);
         }
     }
+}
+
+/// SIGINT/SIGTERM from someone other than the launcher while it lived, ignored.
+pub fn ignored_stop_signals() -> u64 {
+    IGNORED_SIGNALS.load(Ordering::SeqCst)
 }
 
 /// True once a stop was asked for (signal or parent death). One atomic load: fine in the loop.
@@ -341,6 +387,8 @@ mod tests {
             run_dir: "/tmp/d".into(),
             epoch_ns: 42,
             parent_pid: Some(7),
+            budget: Some("/tmp/d/budget.json".into()),
+            faults: None,
         };
         assert_eq!(ProcessArgs::parse(a.to_args()).unwrap(), a);
         let e = ProcessArgs::parse(["--config".to_string()]).unwrap_err();

@@ -9,7 +9,11 @@
 //! 1. `StartCycles` accepted: both plans of the cycle (out and back) are built first; an
 //!    infeasible one refuses the command with the planner's text (`BadRequest`).
 //! 2. `Enable`, waiting for its reply (`BadState`, i.e. no sensor frame yet, is retried every
-//!    [`ENABLE_RETRY_NS`] up to [`ENABLE_TRIES`] times; any other refusal ends the run).
+//!    [`ENABLE_RETRY_NS`] up to [`ENABLE_TRIES`] times; any other refusal ends the run). Then
+//!    the first telemetry record holding after the reply tells where the axis is; if it is not
+//!    at the cycle's start (a run resumed after a stop), an approach move to the start (same
+//!    limits, profile and mode) runs first, recorded in `moves.json` as direction `approach`
+//!    and not counted as a cycle move.
 //! 3. All chunks of the move's plan are streamed; a chunk the controller's buffer cannot take
 //!    (`UnableToDeliver`, or no subscriber yet) is sent again, unchanged (same `seq`), on the next
 //!    loop. The cycle origin is [`START_LEAD_NS`] after the first plan is delivered; move `n` is
@@ -31,13 +35,16 @@
 //! with the controller's reply to the forwarded request; Hold while cycling (finish the current
 //! move, then stop cycling; the controller holds at the end of every plan) is answered at once;
 //! Hold while idle is forwarded. Shutdown stops a running cycle (Stop to the controller), answers
-//! and exits 0. A command that fails validation is refused (`BadRequest`) and counted; a stale
-//! or repeated `seq` (a duplicate) is counted but not answered, so the first answer stands.
+//! and exits 0. Reset (clear the controller's latched stop or fault) is forwarded and answered
+//! with the controller's reply; refused (`Busy`) while cycling. Disable ends any cycling and is
+//! forwarded: the controller takes the power stage off and the drive quick-stops. A command that
+//! fails validation is refused (`BadRequest`) and counted; a stale or repeated `seq` (a
+//! duplicate) is counted but not answered, so the first answer stands.
 
 use crate::plan::Plan;
 use crate::work_cycle::{
-    chunk, chunk_count, metrics_json, CycleError, Direction, LaserMetrics, MoveRecorder, Pushed,
-    WorkCycle, STANDARD_RECORD_S,
+    chunk, chunk_count, metrics_json, CycleError, Direction, LaserMetrics, MoveRecorder,
+    MoveTiming, Pushed, WorkCycle, STANDARD_RECORD_S,
 };
 use ipc_types::config::Config;
 use ipc_types::messages::{
@@ -68,6 +75,9 @@ pub const ENABLE_RETRY_NS: u64 = 100_000_000;
 pub const ENABLE_TRIES: u32 = 50;
 /// Slack after a plan's duration before a move that never ends is abandoned (`Timeout`), ns.
 pub const PLAY_SLACK_NS: u64 = 2_000_000_000;
+/// An axis holding within this distance of the cycle's start needs no approach move, m (the
+/// controller accepts a plan starting within 1 mm of its hold).
+pub const APPROACH_TOLERANCE: f64 = 0.5e-3;
 /// Slack after a record's length before it is closed without more telemetry, ns.
 pub const RECORD_SLACK_NS: u64 = 1_000_000_000;
 
@@ -153,6 +163,8 @@ pub struct MoveEntry {
     pub metrics: Option<serde_json::Map<String, serde_json::Value>>,
     /// Metrics from the verification laser alone.
     pub laser: Option<LaserMetrics>,
+    /// The loop's timing during the record (stalls that explain a force peak).
+    pub timing: Option<MoveTiming>,
     /// Telemetry records in the record.
     pub record_samples: usize,
     /// Why the move did not run, if it did not.
@@ -208,6 +220,11 @@ enum Phase {
     EnableRetry {
         at_ns: u64,
     },
+    /// Enabled at `since_ns`: waiting for a telemetry record that says where the axis holds.
+    Locating {
+        since_ns: u64,
+        deadline_ns: u64,
+    },
     Streaming,
     Armed,
     Starting,
@@ -220,6 +237,8 @@ enum Phase {
 
 #[derive(Debug, Clone)]
 struct Active {
+    /// The move to the cycle's start before the first cycle move (not counted, not scheduled).
+    approach: bool,
     run_move: u64,
     entry: usize,
     plan_id: u32,
@@ -239,8 +258,9 @@ struct Active {
 struct Run {
     command_id: u64,
     cycle: WorkCycle,
-    /// Plans of the out (0) and back (1) moves: the same every cycle.
-    plans: [Plan; 2],
+    /// Plans of the out (0) and back (1) moves, the same every cycle, and of the approach to
+    /// the start (2) when the axis was elsewhere.
+    plans: Vec<Plan>,
     phase: Phase,
     origin_ns: Option<u64>,
     moves_done: u64,
@@ -421,7 +441,7 @@ impl Supervisor {
                         eprintln!("trajectory: StartCycles refused: move {index}: {e}");
                         let cycle = WorkCycle::new(self.settings.out_move, cycles, 1.0);
                         let params = cycle.map_or(self.settings.out_move, |c| c.params(index));
-                        let entry = self.new_entry(index, &params, None, 0);
+                        let entry = self.new_entry(index, &params, None, 0, Direction::of(index));
                         self.moves[entry].refused = Some(e.to_string());
                         self.reply(id, ReplyReason::BadRequest, now_ns);
                     }
@@ -458,6 +478,32 @@ impl Supervisor {
                 self.counters.commands_accepted += 1;
                 self.request(
                     ControlRequestKind::SetLaw { law },
+                    Purpose::Forward { command_id: id },
+                    now_ns,
+                );
+            }
+            SupervisorCommandKind::Reset => {
+                if self.run.is_some() {
+                    self.counters.commands_refused += 1;
+                    eprintln!("trajectory: Reset refused: the cycles are running");
+                    self.reply(id, ReplyReason::Busy, now_ns);
+                    return;
+                }
+                self.counters.commands_accepted += 1;
+                self.request(
+                    ControlRequestKind::Reset,
+                    Purpose::Forward { command_id: id },
+                    now_ns,
+                );
+            }
+            SupervisorCommandKind::Disable => {
+                self.counters.commands_accepted += 1;
+                if self.run.is_some() {
+                    eprintln!("trajectory: Disable: power stage off, cycling ends");
+                    self.abort(ReplyReason::Ok, "disabled by the supervisor");
+                }
+                self.request(
+                    ControlRequestKind::Disable,
                     Purpose::Forward { command_id: id },
                     now_ns,
                 );
@@ -520,6 +566,12 @@ impl Supervisor {
         let Some(run) = self.run.as_ref() else {
             return;
         };
+        if let Phase::Locating { since_ns, .. } = run.phase {
+            if rec.t_ns >= since_ns && rec.axis_state() == Ok(AxisState::Holding) {
+                self.located(rec.x1_ref, now_ns);
+            }
+            return;
+        }
         let Some(a) = run.active.as_ref() else {
             return;
         };
@@ -626,6 +678,10 @@ impl Supervisor {
                 run.phase = Phase::Enabling;
                 self.request(ControlRequestKind::Enable, Purpose::Enable, now_ns);
             }
+            Phase::Locating { deadline_ns, .. } if now_ns >= deadline_ns => {
+                eprintln!("trajectory: no telemetry after Enable: where the axis is is unknown");
+                self.abort(ReplyReason::Timeout, "no telemetry after Enable");
+            }
             Phase::Streaming => {
                 let Some(a) = run.active.as_mut() else {
                     return;
@@ -652,8 +708,12 @@ impl Supervisor {
                     }
                 }
                 if a.next_chunk == a.n_chunks {
-                    let origin = *run.origin_ns.get_or_insert(now_ns + START_LEAD_NS);
-                    a.due_ns = Some(origin + run.cycle.offset_ns(a.run_move));
+                    a.due_ns = Some(if a.approach {
+                        now_ns + START_LEAD_NS
+                    } else {
+                        let origin = *run.origin_ns.get_or_insert(now_ns + START_LEAD_NS);
+                        origin + run.cycle.offset_ns(a.run_move)
+                    });
                     run.phase = Phase::Armed;
                     self.moves[a.entry].scheduled_t_ns = a.due_ns;
                     self.moves_changed = true;
@@ -714,7 +774,7 @@ impl Supervisor {
         Ok(Run {
             command_id,
             cycle,
-            plans: [out, back],
+            plans: vec![out, back],
             phase: Phase::Enabling,
             origin_ns: None,
             moves_done: 0,
@@ -731,13 +791,14 @@ impl Supervisor {
         m: &MoveParams,
         plan: Option<(usize, f64)>,
         plan_id: u32,
+        direction: Direction,
     ) -> usize {
         let index = self.moves.len();
         self.moves.push(MoveEntry {
             index,
             run_move,
             cycle: run_move / 2,
-            direction: Direction::of(run_move),
+            direction,
             start: m.start,
             target: m.target,
             mode: m.mode.name(),
@@ -752,11 +813,85 @@ impl Supervisor {
             completed: false,
             metrics: None,
             laser: None,
+            timing: None,
             record_samples: 0,
             refused: None,
         });
         self.moves_changed = true;
         index
+    }
+
+    /// The axis holds at `x` (m): the cycles begin, after an approach move to their start if
+    /// the axis is not there.
+    fn located(&mut self, x: f64, now_ns: u64) {
+        let Some(run) = self.run.as_mut() else {
+            return;
+        };
+        let start = run.cycle.params(0).start;
+        if (x - start).abs() <= APPROACH_TOLERANCE {
+            return self.next_move(now_ns);
+        }
+        let m = MoveParams {
+            start: x,
+            target: start,
+            ..run.cycle.params(0)
+        };
+        let plan = match crate::work_cycle::plan_move(&m, &self.settings.plant, self.settings.dt) {
+            Ok(p) => p,
+            Err(e) => {
+                eprintln!("trajectory: the approach move {x:.4} -> {start:.4} m is refused: {e}");
+                let done = run.moves_done;
+                let entry = self.new_entry(done, &m, None, 0, Direction::Approach);
+                self.moves[entry].refused = Some(format!("approach: {e}"));
+                return self.abort(ReplyReason::BadRequest, "approach move refused");
+            }
+        };
+        eprintln!(
+            "trajectory: the axis holds at {x:.4} m: approach move to the start {start:.4} m first"
+        );
+        let (len, peak) = (plan.len(), plan.peak_force);
+        run.plans.truncate(2);
+        run.plans.push(plan);
+        let done = run.moves_done;
+        self.plan_id = self.plan_id.wrapping_add(1).max(1);
+        let plan_id = self.plan_id;
+        let entry = self.new_entry(done, &m, Some((len, peak)), plan_id, Direction::Approach);
+        self.stream(true, done, entry, plan_id, 2, len, now_ns);
+    }
+
+    /// Starts streaming plan `plan` of the run as the active move.
+    #[allow(clippy::too_many_arguments)]
+    fn stream(
+        &mut self,
+        approach: bool,
+        run_move: u64,
+        entry: usize,
+        plan_id: u32,
+        plan: usize,
+        len: usize,
+        now_ns: u64,
+    ) {
+        let first_seq = self.chunk_seq + 1;
+        let Some(run) = self.run.as_mut() else {
+            return;
+        };
+        run.active = Some(Active {
+            approach,
+            run_move,
+            entry,
+            plan_id,
+            plan,
+            n_chunks: chunk_count(len),
+            next_chunk: 0,
+            first_seq,
+            chunk_t_ns: now_ns,
+            due_ns: None,
+            retry_at_ns: None,
+            start_tries: 0,
+            accepted_t_ns: 0,
+            play_deadline_ns: u64::MAX,
+        });
+        run.phase = Phase::Streaming;
     }
 
     /// Takes the next move of the run and starts streaming it; drains the run if none is left.
@@ -779,24 +914,8 @@ impl Supervisor {
         let plan_id = self.plan_id;
         let plan_idx = (m.index % 2) as usize;
         let (len, peak) = (run.plans[plan_idx].len(), run.plans[plan_idx].peak_force);
-        let entry = self.new_entry(m.index, &m.params, Some((len, peak)), plan_id);
-        let run = self.run.as_mut().expect("run checked above");
-        run.active = Some(Active {
-            run_move: m.index,
-            entry,
-            plan_id,
-            plan: plan_idx,
-            n_chunks: chunk_count(len),
-            next_chunk: 0,
-            first_seq: self.chunk_seq + 1,
-            chunk_t_ns: now_ns,
-            due_ns: None,
-            retry_at_ns: None,
-            start_tries: 0,
-            accepted_t_ns: 0,
-            play_deadline_ns: u64::MAX,
-        });
-        run.phase = Phase::Streaming;
+        let entry = self.new_entry(m.index, &m.params, Some((len, peak)), plan_id, m.direction);
+        self.stream(false, m.index, entry, plan_id, plan_idx, len, now_ns);
     }
 
     fn move_completed(&mut self, now_ns: u64) {
@@ -806,9 +925,11 @@ impl Supervisor {
         let Some(a) = run.active.take() else {
             return;
         };
-        run.moves_done += 1;
-        if run.moves_done % 2 == 0 {
-            self.cycles_done_total += 1;
+        if !a.approach {
+            run.moves_done += 1;
+            if run.moves_done % 2 == 0 {
+                self.cycles_done_total += 1;
+            }
         }
         self.counters.moves_completed += 1;
         self.moves[a.entry].completed = true;
@@ -855,7 +976,12 @@ impl Supervisor {
                     return;
                 }
                 match reason {
-                    ReplyReason::Ok => self.next_move(now_ns),
+                    ReplyReason::Ok => {
+                        run.phase = Phase::Locating {
+                            since_ns: reply_t_ns,
+                            deadline_ns: now_ns + REPLY_TIMEOUT_NS,
+                        };
+                    }
                     ReplyReason::BadState if run.enable_tries < ENABLE_TRIES => {
                         run.enable_tries += 1;
                         run.phase = Phase::EnableRetry {
@@ -941,6 +1067,7 @@ impl Supervisor {
         );
         e.metrics = Some(metrics_json(m));
         e.laser = Some(report.laser);
+        e.timing = Some(report.timing);
         e.record_samples = report.samples;
         self.moves_changed = true;
     }

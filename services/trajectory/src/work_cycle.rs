@@ -106,6 +106,9 @@ pub enum Direction {
     Out,
     /// `move.target -> move.start`, half a period later.
     Back,
+    /// From where the axis holds to `move.start`, before the first cycle of a run that did not
+    /// begin there (not part of the cycle).
+    Approach,
 }
 
 impl Direction {
@@ -121,6 +124,7 @@ impl Direction {
         match self {
             Direction::Out => "out",
             Direction::Back => "back",
+            Direction::Approach => "approach",
         }
     }
 }
@@ -188,13 +192,14 @@ impl WorkCycle {
 
     /// The parameters of move `index`, whether or not it is in the sequence.
     pub fn params(&self, index: u64) -> MoveParams {
-        match Direction::of(index) {
-            Direction::Out => self.out,
-            Direction::Back => MoveParams {
+        if Direction::of(index) == Direction::Back {
+            MoveParams {
                 start: self.out.target,
                 target: self.out.start,
                 ..self.out
-            },
+            }
+        } else {
+            self.out
         }
     }
 
@@ -250,11 +255,24 @@ pub struct LaserMetrics {
     pub laser_samples: usize,
 }
 
+/// The loop's timing over one move's record: what explains a force peak the plan does not.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct MoveTiming {
+    /// Largest loop latency the jitter budget checked, s (a controller or I/O stall reads as
+    /// about its length).
+    pub loop_latency_max_s: f64,
+    /// Latest controller wake-up, s.
+    pub wake_latency_max_s: f64,
+    /// Control periods skipped within the record (telemetry cycles that never ran).
+    pub missed_periods: u64,
+}
+
 /// Everything computed from one move's record.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MoveReport {
     pub metrics: MoveMetrics,
     pub laser: LaserMetrics,
+    pub timing: MoveTiming,
     /// Telemetry records in the record.
     pub samples: usize,
 }
@@ -311,6 +329,7 @@ pub struct MoveRecorder {
     u: Vec<f64>,
     a1_ref: Vec<f64>,
     laser: Vec<f64>,
+    timing: MoveTiming,
 }
 
 impl MoveRecorder {
@@ -335,6 +354,7 @@ impl MoveRecorder {
             u: v(),
             a1_ref: v(),
             laser: v(),
+            timing: MoveTiming::default(),
         }
     }
 
@@ -399,6 +419,12 @@ impl MoveRecorder {
             self.closed = true;
             return Pushed::Closed;
         }
+        if let Some(c) = self.last_cycle {
+            self.timing.missed_periods += rec.cycle - c - 1;
+        }
+        let tm = &mut self.timing;
+        tm.loop_latency_max_s = tm.loop_latency_max_s.max(rec.loop_latency_ns as f64 * 1e-9);
+        tm.wake_latency_max_s = tm.wake_latency_max_s.max(rec.wake_latency_ns as f64 * 1e-9);
         self.last_cycle = Some(rec.cycle);
         self.t.push(k as f64 * self.dt);
         self.x1.push(rec.x1);
@@ -439,6 +465,7 @@ impl MoveRecorder {
         MoveReport {
             metrics: m,
             laser,
+            timing: self.timing,
             samples: self.len(),
         }
     }

@@ -73,6 +73,8 @@ fn the_binary_runs_a_cycle_against_a_fake_controller_and_stops_on_sigterm() {
             run_dir: run_dir.clone(),
             epoch_ns: monotonic_ns(),
             parent_pid: None,
+            budget: None,
+            faults: None,
         };
         let mut child = Command::new(env!("CARGO_BIN_EXE_flexaxis-trajectory"))
             .args(args.to_args())

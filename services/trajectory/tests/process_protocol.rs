@@ -54,6 +54,8 @@ struct Harness {
     ev_seq: u64,
     cycle: u64,
     answered: usize,
+    /// Where the axis holds when enabled: the cycle's start unless a test says otherwise.
+    hold_at: f64,
 }
 
 impl Harness {
@@ -68,6 +70,7 @@ impl Harness {
             ev_seq: 0,
             cycle: 0,
             answered: 0,
+            hold_at: cfg.motion.start,
         }
     }
 
@@ -94,21 +97,22 @@ impl Harness {
             .collect()
     }
 
-    /// Answers every request not answered yet with `reason(kind)`.
+    /// Answers every request not answered yet with `reason(kind)`; an accepted Enable is
+    /// followed, as from a controller, by a telemetry record holding at `hold_at`.
     fn answer(&mut self, reason: impl Fn(ControlRequestKind) -> ReplyReason) {
         while self.answered < self.link.requests.len() {
             let (_, r) = self.link.requests[self.answered];
             self.answered += 1;
             self.ctl_seq += 1;
             let state = AxisState::Holding;
-            let reply = ControlReply::new(
-                self.ctl_seq,
-                self.now,
-                r.request_id,
-                reason(r.kind().unwrap()),
-                state,
-            );
+            let kind = r.kind().unwrap();
+            let why = reason(kind);
+            let reply = ControlReply::new(self.ctl_seq, self.now, r.request_id, why, state);
             self.sup.on_control_reply(&reply, self.now);
+            if kind == ControlRequestKind::Enable && why == ReplyReason::Ok {
+                let x = self.hold_at;
+                self.telemetry(0, 0, x, AxisState::Holding);
+            }
         }
     }
 
