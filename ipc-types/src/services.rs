@@ -219,6 +219,38 @@ pub enum ServiceError {
         path: PathBuf,
         source: std::io::Error,
     },
+    /// The per-user run base ([`runs_base`]) is not this user's private folder: it is never
+    /// used, nor repaired.
+    #[error("refusing the run base {path}: {reason}")]
+    RunBase { path: PathBuf, reason: PathRefusal },
+    /// A file or folder of a run whose permissions were to be narrowed (or a run folder to be
+    /// used) is not what it must be; its mode (and its target's, for a symlink) is unchanged.
+    #[error("refusing {path}: {reason}")]
+    Refused { path: PathBuf, reason: PathRefusal },
+}
+
+/// Why a path of a run was refused (the text completes "refusing PATH: ...").
+#[derive(Debug, thiserror::Error)]
+pub enum PathRefusal {
+    #[error("is a symlink")]
+    Symlink,
+    #[error("is not a directory")]
+    NotDirectory,
+    #[error("is not a regular file")]
+    NotRegularFile,
+    #[error("is owned by uid {uid}, not {expected}")]
+    Owner { uid: u32, expected: u32 },
+    #[error("has mode {mode:04o}, must be {required:04o}")]
+    Mode { mode: u32, required: u32 },
+    #[error("cannot be opened or inspected: {0}")]
+    Io(std::io::Error),
+}
+
+/// What a path of a run must be before its mode is changed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FileKind {
+    File,
+    Directory,
 }
 
 /// The configuration of one run: iceoryx2 defaults (no config file is read) with every file
@@ -253,17 +285,222 @@ pub fn new_namespace(tag: &str) -> String {
     format!("fx_{tag}_{}_{}_{n}_", std::process::id(), monotonic_ns())
 }
 
-/// The folder of this user's run folders: `<temp dir>/flexaxis-<uid>` (one per user, since a
-/// run folder and its parents are created owner-only).
-pub fn runs_base() -> PathBuf {
-    // SAFETY: getuid has no preconditions and cannot fail.
-    let uid = unsafe { libc::getuid() };
-    std::env::temp_dir().join(format!("flexaxis-{uid}"))
+/// The mode of the run base and of every folder the runtime creates for a run.
+pub const PRIVATE_DIR_MODE: u32 = 0o700;
+
+/// The folder of this user's run folders, `<temp dir>/flexaxis-<uid>`, checked (and created if
+/// missing) by [`check_run_base`]: one per user, owned by the user, mode `0700`, not a symlink.
+pub fn runs_base() -> Result<PathBuf, ServiceError> {
+    runs_base_in(&std::env::temp_dir())
 }
 
-/// The run folder a namespace uses by default: `<runs_base>/<namespace>`.
-pub fn default_run_root(namespace: &str) -> PathBuf {
-    runs_base().join(namespace)
+/// [`runs_base`] under the temporary folder `temp`: `<temp>/flexaxis-<uid>`, checked.
+pub fn runs_base_in(temp: &Path) -> Result<PathBuf, ServiceError> {
+    let base = runs_base_path_in(temp);
+    check_run_base(&base)?;
+    Ok(base)
+}
+
+/// The path of the run base under `temp`, unchecked.
+fn runs_base_path_in(temp: &Path) -> PathBuf {
+    // SAFETY: getuid has no preconditions and cannot fail.
+    let uid = unsafe { libc::getuid() };
+    temp.join(format!("flexaxis-{uid}"))
+}
+
+/// Checks that `base` is a private folder of this user before any run uses it: not a symlink
+/// (looked at with lstat), a directory, owned by the effective user and of mode exactly `0700`.
+/// A missing `base` is created `0700` (its parent must exist) and checked again; one created
+/// concurrently by another process is checked like any existing one. Anything else is refused
+/// with [`ServiceError::RunBase`] and left as it is: a foreign-owned, symlinked or widened base
+/// is not repaired (another user may have planted it).
+pub fn check_run_base(base: &Path) -> Result<(), ServiceError> {
+    use std::os::unix::fs::DirBuilderExt;
+    let refuse = |reason| ServiceError::RunBase {
+        path: base.to_path_buf(),
+        reason,
+    };
+    match std::fs::symlink_metadata(base) {
+        Ok(_) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            match std::fs::DirBuilder::new()
+                .mode(PRIVATE_DIR_MODE)
+                .create(base)
+            {
+                // Exactly 0700 whatever the umask; never through a symlink.
+                Ok(()) => {
+                    set_mode_nofollow(base, FileKind::Directory, |_| PRIVATE_DIR_MODE)
+                        .map_err(refuse)?;
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+                Err(e) => return Err(refuse(PathRefusal::Io(e))),
+            }
+        }
+        Err(e) => return Err(refuse(PathRefusal::Io(e))),
+    }
+    let meta = std::fs::symlink_metadata(base).map_err(|e| refuse(PathRefusal::Io(e)))?;
+    check_private_dir_meta(&meta).map_err(refuse)
+}
+
+fn check_private_dir_meta(meta: &std::fs::Metadata) -> Result<(), PathRefusal> {
+    use std::os::unix::fs::MetadataExt;
+    if meta.file_type().is_symlink() {
+        return Err(PathRefusal::Symlink);
+    }
+    if !meta.is_dir() {
+        return Err(PathRefusal::NotDirectory);
+    }
+    let expected = euid();
+    if meta.uid() != expected {
+        return Err(PathRefusal::Owner {
+            uid: meta.uid(),
+            expected,
+        });
+    }
+    let mode = meta.mode() & 0o7777;
+    if mode != PRIVATE_DIR_MODE {
+        return Err(PathRefusal::Mode {
+            mode,
+            required: PRIVATE_DIR_MODE,
+        });
+    }
+    Ok(())
+}
+
+fn euid() -> u32 {
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    unsafe { libc::geteuid() }
+}
+
+/// The run folder a namespace uses by default: `<runs_base>/<namespace>`, after checking the
+/// run base.
+pub fn default_run_root(namespace: &str) -> Result<PathBuf, ServiceError> {
+    Ok(runs_base()?.join(namespace))
+}
+
+/// Creates the folder `dir` of a run and its missing parents, each `0700` (exactly, whatever
+/// the umask) and owned by this user; returns whether `dir` was created. A `dir` that exists
+/// already (a folder given with `--out`, even through a symlink) is the user's and is left as
+/// it is, and so is every existing parent; a `dir` that exists but is not a directory is
+/// refused. The one place the runtime creates run folders: launcher output folders, the
+/// processes' run folders, iceoryx2's run root.
+pub fn create_private_dir(dir: &Path) -> Result<bool, ServiceError> {
+    use std::os::unix::fs::DirBuilderExt;
+    let exists = |dir: &Path| -> Result<bool, ServiceError> {
+        match std::fs::metadata(dir) {
+            Ok(m) if m.is_dir() => Ok(true),
+            Ok(_) => Err(ServiceError::Refused {
+                path: dir.to_path_buf(),
+                reason: PathRefusal::NotDirectory,
+            }),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(false),
+            Err(source) => Err(ServiceError::RunFolder {
+                path: dir.to_path_buf(),
+                source,
+            }),
+        }
+    };
+    if exists(dir)? {
+        return Ok(false);
+    }
+    if let Some(parent) = dir.parent().filter(|p| !p.as_os_str().is_empty()) {
+        create_private_dir(parent)?;
+    }
+    match std::fs::DirBuilder::new()
+        .mode(PRIVATE_DIR_MODE)
+        .create(dir)
+    {
+        Ok(()) => {
+            set_mode_nofollow(dir, FileKind::Directory, |_| PRIVATE_DIR_MODE).map_err(
+                |reason| ServiceError::Refused {
+                    path: dir.to_path_buf(),
+                    reason,
+                },
+            )?;
+            Ok(true)
+        }
+        // Created concurrently (someone else's, checked like an existing folder), or a
+        // dangling symlink (refused).
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+            if exists(dir)? {
+                Ok(false)
+            } else {
+                Err(ServiceError::Refused {
+                    path: dir.to_path_buf(),
+                    reason: PathRefusal::Symlink,
+                })
+            }
+        }
+        Err(source) => Err(ServiceError::RunFolder {
+            path: dir.to_path_buf(),
+            source,
+        }),
+    }
+}
+
+/// Changes the permission bits of `path` to `new_mode(current bits)` without ever following a
+/// symlink: `path` is opened with `O_NOFOLLOW | O_CLOEXEC` (read-only and non-blocking for a
+/// file, `O_DIRECTORY` for a folder), the open descriptor is checked with `fstat` to be of
+/// `kind` and owned by this user, and only then changed with `fchmod`. A symlink (or anything
+/// else) at `path` is refused and neither it nor its target changes. Returns the bits set.
+pub fn chmod_nofollow(
+    path: &Path,
+    kind: FileKind,
+    new_mode: impl FnOnce(u32) -> u32,
+) -> Result<u32, ServiceError> {
+    set_mode_nofollow(path, kind, new_mode).map_err(|reason| ServiceError::Refused {
+        path: path.to_path_buf(),
+        reason,
+    })
+}
+
+fn set_mode_nofollow(
+    path: &Path,
+    kind: FileKind,
+    new_mode: impl FnOnce(u32) -> u32,
+) -> Result<u32, PathRefusal> {
+    use std::os::unix::fs::{MetadataExt, OpenOptionsExt, PermissionsExt};
+    let flags = libc::O_NOFOLLOW
+        | libc::O_CLOEXEC
+        | match kind {
+            FileKind::File => libc::O_NONBLOCK | libc::O_NOCTTY,
+            FileKind::Directory => libc::O_DIRECTORY,
+        };
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(flags)
+        .open(path)
+        .map_err(|e| match e.raw_os_error() {
+            // O_NOFOLLOW: ELOOP for a symlink, or ENOTDIR when O_DIRECTORY is checked first.
+            Some(libc::ELOOP | libc::ENOTDIR)
+                if std::fs::symlink_metadata(path).is_ok_and(|m| m.file_type().is_symlink()) =>
+            {
+                PathRefusal::Symlink
+            }
+            Some(libc::ENOTDIR) if kind == FileKind::Directory => PathRefusal::NotDirectory,
+            _ => PathRefusal::Io(e),
+        })?;
+    let meta = file.metadata().map_err(PathRefusal::Io)?;
+    match kind {
+        FileKind::File if !meta.is_file() => return Err(PathRefusal::NotRegularFile),
+        FileKind::Directory if !meta.is_dir() => return Err(PathRefusal::NotDirectory),
+        _ => {}
+    }
+    let expected = euid();
+    if meta.uid() != expected {
+        return Err(PathRefusal::Owner {
+            uid: meta.uid(),
+            expected,
+        });
+    }
+    let mode = meta.mode() & 0o7777;
+    let wanted = new_mode(mode) & 0o7777;
+    if wanted != mode {
+        // File::set_permissions is fchmod on the open descriptor.
+        file.set_permissions(std::fs::Permissions::from_mode(wanted))
+            .map_err(PathRefusal::Io)?;
+    }
+    Ok(wanted)
 }
 
 fn monotonic_ns() -> u64 {
@@ -284,10 +521,7 @@ pub fn create_node(cfg: &Config, name: &str) -> Result<IpcNode, ServiceError> {
         name: name.to_string(),
     })?;
     let root = PathBuf::from(cfg.global.root_path().to_string());
-    make_private_dir(&root).map_err(|source| ServiceError::RunFolder {
-        path: root.clone(),
-        source,
-    })?;
+    make_private_run_root(&root)?;
     let node = NodeBuilder::new()
         .config(cfg)
         .name(&node_name)
@@ -297,43 +531,84 @@ pub fn create_node(cfg: &Config, name: &str) -> Result<IpcNode, ServiceError> {
             name: name.to_string(),
             source,
         })?;
-    restrict_shared_memory(&cfg.global.prefix.to_string());
+    restrict_segments_in(Path::new(SHM_DIR), &cfg.global.prefix.to_string())?;
     Ok(node)
 }
 
-/// Creates `dir` (and missing parents) readable by its owner only, and narrows it to `0700`
-/// if it exists: iceoryx2 keeps the run's node and service descriptions there.
-fn make_private_dir(dir: &Path) -> std::io::Result<()> {
-    use std::os::unix::fs::{DirBuilderExt, PermissionsExt};
-    std::fs::DirBuilder::new()
-        .recursive(true)
-        .mode(0o700)
-        .create(dir)?;
-    std::fs::set_permissions(dir, std::fs::Permissions::from_mode(0o700))
+/// Creates the run folder `root` (and missing parents) owner-only, or narrows an existing one
+/// to `0700`: iceoryx2 keeps the run's node and service descriptions there. A `root` in the
+/// default run base is used only once the base passed [`check_run_base`]; a symlink or a folder
+/// of another user at `root` is refused.
+fn make_private_run_root(root: &Path) -> Result<(), ServiceError> {
+    if root.parent() == Some(runs_base_path_in(&std::env::temp_dir()).as_path()) {
+        runs_base()?;
+    }
+    create_private_dir(root)?;
+    chmod_nofollow(root, FileKind::Directory, |_| PRIVATE_DIR_MODE)?;
+    Ok(())
 }
 
-/// Takes group and other access off every shared-memory segment of the namespace `prefix`.
+/// Takes group and other access off every shared-memory segment in `dir` (`/dev/shm` for a
+/// run) whose name starts with the namespace `prefix`; returns how many it changed.
 /// iceoryx2 creates the data segments `0600` already, but its per-namespace node counter
 /// (`..global_mgmt`) `0666`, so that any user may start a node: a run admits its own user only.
-fn restrict_shared_memory(prefix: &str) {
-    use std::os::unix::fs::PermissionsExt;
-    let Ok(entries) = std::fs::read_dir(SHM_DIR) else {
-        return;
-    };
+/// Every entry is narrowed with [`chmod_nofollow`]: a symlink, a non-regular file or an entry of
+/// another user with the namespace's prefix is not changed (nor its target) and, after every
+/// other entry was narrowed, the first such refusal is returned. An entry that vanished
+/// meanwhile (a node of the run removed it) is skipped.
+pub fn restrict_segments_in(dir: &Path, prefix: &str) -> Result<usize, ServiceError> {
+    use std::os::unix::fs::MetadataExt;
+    let entries = std::fs::read_dir(dir).map_err(|e| ServiceError::Refused {
+        path: dir.to_path_buf(),
+        reason: PathRefusal::Io(e),
+    })?;
+    let mut narrowed = 0;
+    let mut first_refusal = None;
     for e in entries.flatten() {
         if !e.file_name().to_string_lossy().starts_with(prefix) {
             continue;
         }
-        if let Ok(meta) = e.metadata() {
-            let mode = meta.permissions().mode() & 0o777;
-            if mode & 0o077 != 0 {
-                // A segment of another user cannot be changed (and is not ours to change).
-                let _ = std::fs::set_permissions(
-                    e.path(),
-                    std::fs::Permissions::from_mode(mode & 0o700),
-                );
+        let path = e.path();
+        let meta = match std::fs::symlink_metadata(&path) {
+            Ok(m) => m,
+            Err(err) if err.kind() == std::io::ErrorKind::NotFound => continue,
+            Err(err) => {
+                first_refusal.get_or_insert((path, PathRefusal::Io(err)));
+                continue;
+            }
+        };
+        // Refused from lstat already, without opening: a symlink, a device, a FIFO, a folder,
+        // an entry of another user.
+        let refusal = if meta.file_type().is_symlink() {
+            Some(PathRefusal::Symlink)
+        } else if !meta.is_file() {
+            Some(PathRefusal::NotRegularFile)
+        } else if meta.uid() != euid() {
+            Some(PathRefusal::Owner {
+                uid: meta.uid(),
+                expected: euid(),
+            })
+        } else {
+            None
+        };
+        if let Some(r) = refusal {
+            first_refusal.get_or_insert((path, r));
+            continue;
+        }
+        if meta.mode() & 0o077 == 0 {
+            continue;
+        }
+        match set_mode_nofollow(&path, FileKind::File, |m| m & !0o077) {
+            Ok(_) => narrowed += 1,
+            Err(PathRefusal::Io(err)) if err.kind() == std::io::ErrorKind::NotFound => {}
+            Err(r) => {
+                first_refusal.get_or_insert((path, r));
             }
         }
+    }
+    match first_refusal {
+        None => Ok(narrowed),
+        Some((path, reason)) => Err(ServiceError::Refused { path, reason }),
     }
 }
 
@@ -498,9 +773,10 @@ pub fn leftover_files_in(namespace: &str, root: &Path) -> Vec<PathBuf> {
     found
 }
 
-/// [`leftover_files_in`] for the run folder [`default_run_root`]`(namespace)`.
-pub fn leftover_files(namespace: &str) -> Vec<PathBuf> {
-    leftover_files_in(namespace, &default_run_root(namespace))
+/// [`leftover_files_in`] for the run folder [`default_run_root`]`(namespace)` (an unsafe run
+/// base is refused, not listed).
+pub fn leftover_files(namespace: &str) -> Result<Vec<PathBuf>, ServiceError> {
+    Ok(leftover_files_in(namespace, &default_run_root(namespace)?))
 }
 
 fn collect_files(dir: &Path, found: &mut Vec<PathBuf>) {
@@ -589,7 +865,7 @@ impl NamespaceGuard {
     /// A fresh namespace from `tag` with its folder [`default_run_root`].
     pub fn new(tag: &str) -> Result<Self, ServiceError> {
         let namespace = new_namespace(tag);
-        let root = default_run_root(&namespace);
+        let root = default_run_root(&namespace)?;
         Self::with_root(namespace, root)
     }
 

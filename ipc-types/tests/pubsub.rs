@@ -113,7 +113,7 @@ fn nothing_left_after_everything_is_dropped() {
     }
     let left = services::remove_namespace(ns.config(), ns.namespace(), ns.root());
     assert!(left.is_empty(), "left behind: {left:?}");
-    assert!(services::leftover_files(ns.namespace()).is_empty());
+    assert!(services::leftover_files(ns.namespace()).unwrap().is_empty());
     assert!(!ns.root().exists(), "run folder removed");
 }
 
@@ -260,7 +260,7 @@ fn dead_node_is_cleaned_up() {
 
 #[test]
 fn run_config_rejects_bad_namespace_and_root() {
-    let root = services::default_run_root("fx_ok_");
+    let root = services::default_run_root("fx_ok_").unwrap();
     assert!(matches!(
         services::run_config("bad/prefix", &root),
         Err(ServiceError::InvalidNamespace { .. })
@@ -281,5 +281,5 @@ fn namespaces_are_unique() {
     assert_ne!(a, b);
     assert!(a.starts_with("fx_txy_"));
     assert!(a.ends_with('_'));
-    services::run_config(&a, &services::default_run_root(&a)).unwrap();
+    services::run_config(&a, &services::default_run_root(&a).unwrap()).unwrap();
 }

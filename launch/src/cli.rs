@@ -523,7 +523,7 @@ fn run_runtime(args: RunArgs) -> anyhow::Result<ExitCode> {
     } else {
         let (profile, widened) = crate::faults::host::choose(args.timing, &cfg);
         eprintln!("flexaxis run: {}", profile.describe());
-        std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+        ipc_types::services::create_private_dir(&out)?;
         std::fs::write(
             out.join(crate::faults::host::PROFILE_FILE),
             serde_json::to_string_pretty(&profile)? + "\n",

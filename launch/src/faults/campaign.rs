@@ -33,7 +33,7 @@ pub fn run_scenario(
     exe: &Path,
 ) -> anyhow::Result<Vec<Row>> {
     let dir = out.join(name);
-    std::fs::create_dir_all(&dir)?;
+    services::create_private_dir(&dir)?;
     std::fs::write(dir.join("scenario.toml"), scenario.to_toml_string())?;
     std::fs::write(
         dir.join(super::host::PROFILE_FILE),
@@ -354,7 +354,7 @@ pub fn command(args: crate::cli::FaultsArgs) -> anyhow::Result<std::process::Exi
                 .unwrap_or_else(|| "faults".into()),
         )
     });
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    services::create_private_dir(&out)?;
     let out = out.canonicalize()?;
     let exe = std::env::current_exe().context("locating the flexaxis executable")?;
     let started = Instant::now();

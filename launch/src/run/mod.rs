@@ -120,7 +120,7 @@ pub fn run_with_faults(
     req: RunRequest,
     faults: Option<ipc_types::faults::Scenario>,
 ) -> anyhow::Result<Outcome> {
-    let stale = stale::remove_stale_namespaces();
+    let stale = stale::remove_stale_namespaces()?;
     if !stale.removed.is_empty() {
         eprintln!(
             "flexaxis run: removed {} stale namespace(s) of killed launchers",
@@ -133,7 +133,7 @@ pub fn run_with_faults(
     }
     cfg.validate().context("configuration refused")?;
     let out = req.out.clone();
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    services::create_private_dir(&out)?;
     let out = out.canonicalize()?;
     crate::interrupt::install();
 
@@ -153,7 +153,7 @@ pub fn run_with_faults(
     )?;
 
     let namespace = services::new_namespace("run");
-    let root = services::default_run_root(&namespace);
+    let root = services::default_run_root(&namespace)?;
     let guard = services::NamespaceGuard::with_root(namespace.clone(), root.clone())?;
     let icfg = guard.config().clone();
     let limits = Limits::from_plant(&cfg.plant.params());

@@ -76,9 +76,10 @@ pub fn clean_if_dead(namespace: &str, root: &Path) -> Option<Vec<PathBuf>> {
     Some(services::remove_namespace(&cfg, namespace, root))
 }
 
-/// One pass over every run folder of this user ([`services::runs_base`]).
-pub fn remove_stale_namespaces() -> StaleCleanup {
-    let base = services::runs_base();
+/// One pass over every run folder of this user ([`services::runs_base`]); an unsafe run base
+/// (a symlink, another user's, not `0700`) is refused and not looked into.
+pub fn remove_stale_namespaces() -> Result<StaleCleanup, services::ServiceError> {
+    let base = services::runs_base()?;
     let mut out = StaleCleanup::default();
     for (namespace, root) in candidates(&base) {
         match clean_if_dead(&namespace, &root) {
@@ -89,7 +90,7 @@ pub fn remove_stale_namespaces() -> StaleCleanup {
             None => out.alive += 1,
         }
     }
-    out
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -114,13 +115,13 @@ mod tests {
         let _svc = services::sensor_service(&node).unwrap();
         // Owned by this (live) process.
         assert_eq!(clean_if_dead(guard.namespace(), guard.root()), None);
-        let pass = remove_stale_namespaces();
+        let pass = remove_stale_namespaces().unwrap();
         assert!(!pass.removed.iter().any(|n| n == guard.namespace()));
         assert!(!guard.leftover_files().is_empty(), "still in use");
         drop(_svc);
         drop(node);
         let ns = guard.namespace().to_string();
         drop(guard);
-        assert!(services::leftover_files(&ns).is_empty());
+        assert!(services::leftover_files(&ns).unwrap().is_empty());
     }
 }

@@ -354,7 +354,7 @@ pub fn run(req: SoakRequest) -> anyhow::Result<SoakOutcome> {
     let with_ct = matches!(ct, CyclictestStatus::Available(_));
     let turns = req.turns.unwrap_or(if with_ct { DEFAULT_TURNS } else { 1 });
     let turn = split_duration(req.duration, turns)?;
-    std::fs::create_dir_all(&req.out).with_context(|| format!("creating {}", req.out.display()))?;
+    ipc_types::services::create_private_dir(&req.out)?;
     let dir = req.out.canonicalize()?;
     if let CyclictestStatus::Unavailable(why) = &ct {
         eprintln!("flexaxis soak: no cyclictest comparison: {why}");

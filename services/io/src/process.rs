@@ -617,8 +617,7 @@ pub fn run(args: ProcessArgs) -> ExitCode {
 fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     let cfg = Config::load(&args.config)
         .with_context(|| format!("configuration {}", args.config.display()))?;
-    std::fs::create_dir_all(&args.run_dir)
-        .with_context(|| format!("creating run folder {}", args.run_dir.display()))?;
+    services::create_private_dir(&args.run_dir)?;
     let timing = Timing::from_config(&cfg, args.epoch_ns);
 
     // Ports first, on this thread (the loop's): they are not Send.

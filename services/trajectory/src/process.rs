@@ -110,8 +110,7 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     install_stop_handlers(args.parent_pid);
     let cfg = Config::load(&args.config)
         .with_context(|| format!("configuration {}", args.config.display()))?;
-    std::fs::create_dir_all(&args.run_dir)
-        .with_context(|| format!("cannot create run folder {}", args.run_dir.display()))?;
+    services::create_private_dir(&args.run_dir)?;
 
     let section = cfg.runtime.trajectory;
     let applied = RtSetup {

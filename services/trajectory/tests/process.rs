@@ -294,6 +294,6 @@ fn the_binary_runs_a_cycle_against_a_fake_controller_and_stops_on_sigterm() {
     }
     let left = services::remove_namespace(ns.config(), ns.namespace(), ns.root());
     assert!(left.is_empty(), "left behind: {left:?}");
-    assert!(services::leftover_files(ns.namespace()).is_empty());
+    assert!(services::leftover_files(ns.namespace()).unwrap().is_empty());
     std::fs::remove_dir_all(&run_dir).unwrap();
 }
