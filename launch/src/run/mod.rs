@@ -190,7 +190,7 @@ pub fn run_with_faults(
     req: RunRequest,
     faults: Option<ipc_types::faults::Scenario>,
 ) -> anyhow::Result<Outcome> {
-    let stale = stale::remove_stale_namespaces();
+    let stale = stale::remove_stale_namespaces()?;
     if !stale.removed.is_empty() {
         eprintln!(
             "flexaxis run: removed {} stale namespace(s) of killed launchers",
@@ -232,7 +232,7 @@ pub fn run_with_faults(
     std::fs::write(&budget_path, serde_json::to_string_pretty(&budget)? + "\n")?;
 
     let namespace = services::new_namespace("run");
-    let root = services::default_run_root(&namespace);
+    let root = services::default_run_root(&namespace)?;
     let guard = services::NamespaceGuard::with_root(namespace.clone(), root.clone())?;
     let icfg = guard.config().clone();
     let limits = Limits::from_plant(&cfg.plant.params());
