@@ -619,13 +619,14 @@ impl VirtualRuntime {
         }));
         self.rec.replies.extend_from_slice(out.replies);
         let x2_ref = out.telemetry.x2_ref;
-        // The load at this instant: a copy of the plant run on under the force it holds (the
-        // plant itself must not be advanced past a sample instant the I/O loop has yet to take).
-        let x2 = self.io.as_ref().and_then(|p| {
-            let mut plant = p.io.backend().clone();
-            plant.advance_to(p.io.timing().secs(now_ns));
-            plant.truth().map(|s| s.x2)
-        });
+        // The load as the run's trace shows it: the truth of the frame the cycle used, beside
+        // the reference of that frame's sample instant (None once the I/O process, which owns
+        // the plant, died).
+        let x2 = self
+            .io
+            .as_ref()
+            .filter(|_| out.telemetry.truth_valid == 1)
+            .map(|_| out.telemetry.x2_true);
         self.rec.cycles.push(Cycle {
             t_ns: now_ns,
             state: c.axis.state(),
