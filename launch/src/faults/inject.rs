@@ -177,12 +177,7 @@ impl Injector {
             Some(t) => t,
             None => {
                 let started = recorder
-                    .shared
-                    .lock()
-                    .expect("recorder state")
-                    .events
-                    .iter()
-                    .find(|e| e.kind == "plan_started")
+                    .first_event("plan_started")
                     .map(|e| self.epoch_ns + (e.t_s * 1e9) as u64);
                 match started {
                     Some(t) => {

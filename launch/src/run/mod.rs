@@ -250,7 +250,7 @@ pub fn run_with_faults(
     drop(procs);
     let recorded = recorder.finish()?;
     if let Outcome::AxisFault(reason) = &mut outcome {
-        if let Some(cause) = first_cause(&recorded.events) {
+        if let Some(cause) = first_cause(&recorded.events.kept()) {
             reason.push_str(&format!("; first cause: {cause}"));
         }
     }
@@ -354,7 +354,7 @@ fn supervise(
         }
         if status_line && last_status.elapsed() >= Duration::from_millis(500) {
             last_status = Instant::now();
-            let r = recorder.snapshot();
+            let r = recorder.status();
             let progress = match duration {
                 Some(d) => format!(
                     "{:.1}/{:.0} s",
@@ -377,7 +377,7 @@ fn supervise(
                     _ => "stop",
                 };
                 eprint!(
-                    "\r{progress} | {state:<8} {law:<10} x1 {:+.4} m x2 {:+.4} m u {:+7.0} N | sensor age {:4} us e2e {:4} us | {} records, {} lost, {} events   ",
+                    "\r{progress} | {state:<8} {law:<10} x1 {:+.4} m x2 {:+.4} m u {:+7.0} N | sensor age {:4} us e2e {:4} us | {} records, {} lost, {} events ({} lost)   ",
                     t.x1,
                     t.x2_true,
                     t.u,
@@ -385,7 +385,8 @@ fn supervise(
                     t.e2e_ns / 1000,
                     r.records,
                     r.lost,
-                    r.events.len()
+                    r.events,
+                    r.event_gaps
                 );
             } else {
                 eprint!("\r{progress} | waiting for telemetry ...");

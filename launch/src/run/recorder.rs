@@ -1,14 +1,25 @@
 //! The run's recorder: a non-real-time thread of the launcher that subscribes to the controller's
-//! telemetry and events and writes `trace.csv` as they come.
+//! telemetry and events and writes them to the run folder as they come: every record to
+//! `trace.csv` (flushed every second) and every event to `events.jsonl` (flushed after every
+//! batch, so a killed launcher leaves on disk every event it had received). [`Recorder::finish`]
+//! adds `events.json` (read back from `events.jsonl`) and `recorder_summary.json`.
 //!
 //! It never slows the controller: the telemetry service overwrites the oldest record when the
-//! recorder falls behind, and every record lost that way is counted from the sequence gaps and
-//! reported. Rows are flushed every second, so the file is readable even after a kill.
+//! recorder falls behind, and every record or event lost is counted from the sequence gaps and
+//! reported. It must not keep a history that grows with the run: the figures' series is
+//! decimated ([`decimate::Decimator`]), events are counted with only the first ones kept
+//! ([`events::EventSummary`]), and the live status is a copy of counters ([`Status`]).
 
+pub mod decimate;
+pub mod events;
+
+use decimate::Decimator;
+pub use events::RecordedEvent;
+use events::{EventSummary, EventWriter};
 use ipc_types::messages::{AxisEvent, AxisState, EventKind, LawCode, Limits, SeqGate, Telemetry};
 use ipc_types::services;
 use std::io::{BufWriter, Write};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -18,46 +29,197 @@ use std::time::{Duration, Instant};
 /// the controller's estimate and `a2` the accelerometer.
 pub const RUN_TRACE_HEADER: &str = "t,x1,v1,a1,x2,v2,a2,u,x1_ref,v1_ref,a1_ref,x2_ref,laser,laser_valid,law,axis_state,plan_id,plan_index,wake_latency_ns,compute_ns,period_ns,sensor_age_ns,e2e_ns";
 
-/// A recorded event, for the report.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct RecordedEvent {
-    pub t_s: f64,
-    pub cycle: u64,
-    pub kind: String,
-    pub value: f64,
-    pub limit: f64,
+/// Rows of the figures' series at most (6 MiB): a run of up to 131 s keeps every record, a 24 h
+/// run one in 1024.
+pub const SERIES_CAPACITY: usize = 131_072;
+/// The recorder's counters, written by [`Recorder::finish`] beside the trace.
+pub const SUMMARY_FILE: &str = "recorder_summary.json";
+
+/// The recorder's counters and the newest record: what the status line and the launcher's
+/// stop logic read while the run goes on, copied without the history.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct Status {
+    /// Telemetry records accepted.
+    pub records: u64,
+    /// Telemetry records lost (sequence gaps).
+    pub lost: u64,
+    /// Telemetry records and events that failed validation.
+    pub rejected: u64,
+    /// Events accepted.
+    pub events: u64,
+    /// Events lost (sequence gaps).
+    pub event_gaps: u64,
+    pub last: Option<Telemetry>,
 }
 
-/// What the status line and the report read while and after the run.
-#[derive(Debug, Default, Clone)]
+/// What the report reads after the run; bounded whatever the run length.
+#[derive(Debug, Clone)]
 pub struct Recorded {
-    pub records: u64,
-    pub lost: u64,
-    pub rejected: u64,
-    pub last: Option<Telemetry>,
-    pub events: Vec<RecordedEvent>,
-    /// Every record's (t, x1, x2, x1_ref, x2_ref, u) for the figures.
-    pub series: Vec<[f64; 6]>,
+    pub status: Status,
+    pub events: EventSummary,
+    /// (t, x1, x2, x1_ref, x2_ref, u) of the records, decimated, for the figures.
+    pub series: Decimator<[f64; 6]>,
     /// Highest latencies seen, ns (sensor age, e2e).
     pub max_sensor_age_ns: u64,
     pub max_e2e_ns: u64,
 }
 
+impl Default for Recorded {
+    fn default() -> Self {
+        Self {
+            status: Status::default(),
+            events: EventSummary::default(),
+            series: Decimator::new(SERIES_CAPACITY),
+            max_sensor_age_ns: 0,
+            max_e2e_ns: 0,
+        }
+    }
+}
+
+impl Recorded {
+    /// Takes one accepted record (the counters are the gates', set apart).
+    pub fn add_record(&mut self, t: &Telemetry, epoch_ns: u64) {
+        let ts = (t.t_ns.saturating_sub(epoch_ns)) as f64 * 1e-9;
+        let x2 = if t.truth_valid == 1 {
+            t.x2_true
+        } else {
+            f64::NAN
+        };
+        self.series.push([ts, t.x1, x2, t.x1_ref, t.x2_ref, t.u]);
+        self.max_sensor_age_ns = self.max_sensor_age_ns.max(t.sensor_age_ns);
+        self.max_e2e_ns = self.max_e2e_ns.max(t.e2e_ns);
+        self.status.last = Some(*t);
+    }
+
+    /// `recorder_summary.json`.
+    pub fn summary_json(&self) -> serde_json::Value {
+        let s = &self.status;
+        serde_json::json!({
+            "records": s.records,
+            "lost": s.lost,
+            "rejected": s.rejected,
+            "events": s.events,
+            "event_gaps": s.event_gaps,
+            "events_by_kind": self.events.by_kind,
+            "events_file": events::EVENTS_JSONL,
+            "events_in_memory": self.events.first().len(),
+            "series_rows": self.series.len(),
+            "series_stride": self.series.stride(),
+            "series_capacity": self.series.capacity(),
+            "max_sensor_age_ns": self.max_sensor_age_ns,
+            "max_e2e_ns": self.max_e2e_ns,
+        })
+    }
+}
+
+fn to_recorded(e: &AxisEvent, epoch_ns: u64) -> RecordedEvent {
+    RecordedEvent {
+        seq: e.seq,
+        t_s: (e.t_ns.saturating_sub(epoch_ns)) as f64 * 1e-9,
+        cycle: e.cycle,
+        kind: e.kind().map_or("unknown", EventKind::name).to_string(),
+        value: e.value,
+        limit: e.limit,
+    }
+}
+
+/// The recorder thread's work without its subscribers: validates what arrives, writes it to
+/// the trace and `events.jsonl`, and brings the shared [`Recorded`] up to date.
+struct Intake<W: Write> {
+    trace: BufWriter<W>,
+    events: EventWriter,
+    telemetry_gate: SeqGate,
+    event_gate: SeqGate,
+    epoch_ns: u64,
+    limits: Limits,
+    batch: Vec<Telemetry>,
+    new_events: Vec<RecordedEvent>,
+}
+
+impl<W: Write> Intake<W> {
+    fn new(trace: W, events: EventWriter, epoch_ns: u64, limits: Limits) -> std::io::Result<Self> {
+        let mut trace = BufWriter::with_capacity(1 << 20, trace);
+        writeln!(trace, "{RUN_TRACE_HEADER}")?;
+        Ok(Self {
+            trace,
+            events,
+            telemetry_gate: SeqGate::new(),
+            event_gate: SeqGate::new(),
+            epoch_ns,
+            limits,
+            batch: Vec::new(),
+            new_events: Vec::new(),
+        })
+    }
+
+    fn telemetry(&mut self, t: &Telemetry) {
+        if self.telemetry_gate.check(t, &self.limits).is_ok() {
+            self.batch.push(*t);
+        }
+    }
+
+    fn event(&mut self, e: &AxisEvent) {
+        if self.event_gate.check(e, &self.limits).is_ok() {
+            self.new_events.push(to_recorded(e, self.epoch_ns));
+        }
+    }
+
+    /// Writes the batch: trace rows buffered (see [`Intake::flush_trace`]), events flushed.
+    fn write(&mut self) -> std::io::Result<()> {
+        for t in &self.batch {
+            write_row(&mut self.trace, t, self.epoch_ns)?;
+        }
+        for e in &self.new_events {
+            self.events.append(e)?;
+        }
+        if !self.new_events.is_empty() {
+            self.events.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Moves the batch into `r` and copies the counters.
+    fn apply(&mut self, r: &mut Recorded) {
+        for t in self.batch.drain(..) {
+            r.add_record(&t, self.epoch_ns);
+        }
+        for e in self.new_events.drain(..) {
+            r.events.push(e);
+        }
+        let (t, e) = (&self.telemetry_gate, &self.event_gate);
+        r.status.records = t.accepted;
+        r.status.lost = t.gaps;
+        r.status.rejected = t.rejects.total() + e.rejects.total();
+        r.status.events = e.accepted;
+        r.status.event_gaps = e.gaps;
+    }
+
+    fn flush_trace(&mut self) -> std::io::Result<()> {
+        self.trace.flush()
+    }
+}
+
 pub struct Recorder {
-    pub shared: Arc<Mutex<Recorded>>,
+    shared: Arc<Mutex<Recorded>>,
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<anyhow::Result<()>>>,
+    dir: PathBuf,
 }
 
 impl Recorder {
     /// Starts the thread and returns once its subscribers exist (so nothing published after
-    /// this is missed).
+    /// this is missed). `events.jsonl` and the files of [`Recorder::finish`] go beside
+    /// `trace_path`.
     pub fn start(
         cfg: iceoryx2::config::Config,
         trace_path: PathBuf,
         epoch_ns: u64,
         limits: Limits,
     ) -> anyhow::Result<Self> {
+        let dir = trace_path
+            .parent()
+            .map_or_else(|| PathBuf::from("."), Path::to_path_buf);
+        let events_path = dir.join(events::EVENTS_JSONL);
         let shared = Arc::new(Mutex::new(Recorded::default()));
         let stop = Arc::new(AtomicBool::new(false));
         let (tx, rx) = std::sync::mpsc::channel::<Result<(), String>>();
@@ -70,9 +232,10 @@ impl Recorder {
                     let telemetry = services::subscriber(&services::telemetry_service(&node)?)?;
                     let events = services::subscriber(&services::events_service(&node)?)?;
                     let file = std::fs::File::create(&trace_path)?;
-                    Ok((node, telemetry, events, file))
+                    let event_file = EventWriter::create(&events_path)?;
+                    Ok((node, telemetry, events, file, event_file))
                 })();
-                let (_node, telemetry, events, file) = match setup {
+                let (_node, telemetry, events, file, event_file) = match setup {
                     Ok(v) => {
                         let _ = tx.send(Ok(()));
                         v
@@ -82,59 +245,20 @@ impl Recorder {
                         return Err(e);
                     }
                 };
-                let mut out = BufWriter::with_capacity(1 << 20, file);
-                writeln!(out, "{RUN_TRACE_HEADER}")?;
-                let mut telemetry_gate = SeqGate::new();
-                let mut event_gate = SeqGate::new();
+                let mut intake = Intake::new(file, event_file, epoch_ns, limits)?;
                 let mut last_flush = Instant::now();
                 loop {
                     let finishing = st.load(Ordering::SeqCst);
-                    let mut batch: Vec<Telemetry> = Vec::new();
                     while let Some(s) = telemetry.receive()? {
-                        let t = *s.payload();
-                        if telemetry_gate.check(&t, &limits).is_ok() {
-                            batch.push(t);
-                        }
+                        intake.telemetry(s.payload());
                     }
-                    let mut new_events = Vec::new();
                     while let Some(s) = events.receive()? {
-                        let e: AxisEvent = *s.payload();
-                        if event_gate.check(&e, &limits).is_ok() {
-                            new_events.push(RecordedEvent {
-                                t_s: (e.t_ns.saturating_sub(epoch_ns)) as f64 * 1e-9,
-                                cycle: e.cycle,
-                                kind: e.kind().map_or("unknown", EventKind::name).to_string(),
-                                value: e.value,
-                                limit: e.limit,
-                            });
-                        }
+                        intake.event(s.payload());
                     }
-                    for t in &batch {
-                        write_row(&mut out, t, epoch_ns)?;
-                    }
-                    {
-                        let mut r = sh.lock().expect("recorder state");
-                        for t in &batch {
-                            let ts = (t.t_ns.saturating_sub(epoch_ns)) as f64 * 1e-9;
-                            let x2 = if t.truth_valid == 1 {
-                                t.x2_true
-                            } else {
-                                f64::NAN
-                            };
-                            r.series.push([ts, t.x1, x2, t.x1_ref, t.x2_ref, t.u]);
-                            r.max_sensor_age_ns = r.max_sensor_age_ns.max(t.sensor_age_ns);
-                            r.max_e2e_ns = r.max_e2e_ns.max(t.e2e_ns);
-                        }
-                        if let Some(t) = batch.last() {
-                            r.last = Some(*t);
-                        }
-                        r.records = telemetry_gate.accepted;
-                        r.lost = telemetry_gate.gaps;
-                        r.rejected = telemetry_gate.rejects.total() + event_gate.rejects.total();
-                        r.events.extend(new_events);
-                    }
+                    intake.write()?;
+                    intake.apply(&mut sh.lock().expect("recorder state"));
                     if finishing || last_flush.elapsed() > Duration::from_secs(1) {
-                        out.flush()?;
+                        intake.flush_trace()?;
                         last_flush = Instant::now();
                     }
                     if finishing {
@@ -142,7 +266,7 @@ impl Recorder {
                     }
                     std::thread::sleep(Duration::from_millis(10));
                 }
-                out.flush()?;
+                intake.flush_trace()?;
                 Ok(())
             })?;
         match rx.recv_timeout(Duration::from_secs(10)) {
@@ -154,25 +278,53 @@ impl Recorder {
             shared,
             stop,
             thread: Some(thread),
+            dir,
         })
     }
 
-    pub fn snapshot(&self) -> Recorded {
-        self.shared.lock().expect("recorder state").clone()
+    /// The counters and the newest record, now.
+    pub fn status(&self) -> Status {
+        self.shared.lock().expect("recorder state").status
     }
 
     pub fn last(&self) -> Option<Telemetry> {
-        self.shared.lock().expect("recorder state").last
+        self.status().last
     }
 
-    /// Drains what is left, flushes and closes the trace.
+    /// The first event of `kind` received so far.
+    pub fn first_event(&self, kind: &str) -> Option<RecordedEvent> {
+        self.shared
+            .lock()
+            .expect("recorder state")
+            .events
+            .first_of(kind)
+            .cloned()
+    }
+
+    /// Drains what is left, flushes and closes the trace and `events.jsonl`, then writes
+    /// `events.json` from `events.jsonl` and `recorder_summary.json`.
     pub fn finish(mut self) -> anyhow::Result<Recorded> {
         self.stop.store(true, Ordering::SeqCst);
         if let Some(t) = self.thread.take() {
             t.join()
                 .map_err(|_| anyhow::anyhow!("recorder thread panicked"))??;
         }
-        Ok(self.snapshot())
+        let recorded = std::mem::take(&mut *self.shared.lock().expect("recorder state"));
+        let (jsonl, json) = (
+            self.dir.join(events::EVENTS_JSONL),
+            self.dir.join(events::EVENTS_JSON),
+        );
+        let (written, unreadable) = events::write_json_array(&jsonl, &json).map_err(|e| {
+            anyhow::anyhow!("writing {} from {}: {e}", json.display(), jsonl.display())
+        })?;
+        let mut summary = recorded.summary_json();
+        summary["events_json"] =
+            serde_json::json!({ "written": written, "unreadable_lines": unreadable });
+        std::fs::write(
+            self.dir.join(SUMMARY_FILE),
+            serde_json::to_string_pretty(&summary)? + "\n",
+        )?;
+        Ok(recorded)
     }
 }
 
@@ -223,4 +375,99 @@ fn write_row(out: &mut impl Write, t: &Telemetry, epoch_ns: u64) -> std::io::Res
         t.sensor_age_ns,
         t.e2e_ns
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const LIMITS: Limits = Limits {
+        force_limit: 10_000.0,
+        position_min: -0.1,
+        position_max: 1.1,
+        speed_max: 10.0,
+        accel_max: 100.0,
+        plan_len_max: 100_000,
+        plan_dt_min: 1e-4,
+        plan_dt_max: 1e-2,
+    };
+    const EPOCH: u64 = 1_000_000_000;
+
+    fn record(seq: u64) -> Telemetry {
+        Telemetry {
+            seq,
+            t_ns: EPOCH + seq * 1_000_000,
+            x1: seq as f64 * 1e-4,
+            truth_valid: 1,
+            x2_true: 0.5,
+            sensor_age_ns: 300_000 + seq,
+            e2e_ns: 500_000,
+            ..Telemetry::default()
+        }
+    }
+
+    fn event(seq: u64, kind: EventKind) -> AxisEvent {
+        AxisEvent::new(seq, EPOCH + seq * 1_000_000, seq, kind, 1.0, 0.0)
+    }
+
+    #[test]
+    fn counts_gaps_rejects_and_writes_what_it_accepts() {
+        let dir =
+            std::env::temp_dir().join(format!("flexaxis-recorder-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let jsonl = dir.join(events::EVENTS_JSONL);
+        let mut intake = Intake::new(
+            Vec::new(),
+            EventWriter::create(&jsonl).unwrap(),
+            EPOCH,
+            LIMITS,
+        )
+        .unwrap();
+        let mut r = Recorded::default();
+        // Records 3 and 4 lost; a repeated 5 and a NaN record rejected.
+        for seq in [1, 2, 5, 5, 6] {
+            intake.telemetry(&record(seq));
+        }
+        intake.telemetry(&Telemetry {
+            x1: f64::NAN,
+            ..record(7)
+        });
+        // Events 2 and 3 lost.
+        intake.event(&event(1, EventKind::PlanStarted));
+        intake.event(&event(4, EventKind::SensorStale));
+        intake.write().unwrap();
+        intake.apply(&mut r);
+        intake.event(&event(5, EventKind::Degraded));
+        intake.write().unwrap();
+        intake.apply(&mut r);
+
+        let s = r.status;
+        assert_eq!((s.records, s.lost, s.rejected), (4, 2, 2));
+        assert_eq!((s.events, s.event_gaps), (3, 2));
+        assert_eq!(s.last.map(|t| t.seq), Some(6));
+        assert_eq!(r.series.len(), 4);
+        assert_eq!(r.series.rows()[0][0], 1e-3);
+        assert_eq!(r.max_sensor_age_ns, 300_006);
+        assert_eq!(r.events.total, 3);
+        assert_eq!(r.events.first_of("degraded").map(|e| e.seq), Some(5));
+
+        // Every event is on disk as soon as its batch is written (no flush at the end needed).
+        let on_disk: Vec<u64> = events::EventLines::open(&jsonl)
+            .unwrap()
+            .map(|e| e.seq)
+            .collect();
+        assert_eq!(on_disk, [1, 4, 5]);
+        intake.flush_trace().unwrap();
+        let trace = String::from_utf8(intake.trace.get_ref().clone()).unwrap();
+        let lines: Vec<&str> = trace.lines().collect();
+        assert_eq!(lines[0], RUN_TRACE_HEADER);
+        assert_eq!(lines.len(), 5);
+        assert!(lines[3].starts_with("0.005,0.0005,"), "{}", lines[3]);
+
+        let summary = r.summary_json();
+        assert_eq!(summary["lost"], 2);
+        assert_eq!(summary["event_gaps"], 2);
+        assert_eq!(summary["events_by_kind"]["sensor_stale"], 1);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -1,7 +1,7 @@
 //! The run folder's `report.md` and figures, written from what the processes left there
 //! (latency summaries, budget, preflights, moves) and what the recorder saw.
 
-use super::recorder::Recorded;
+use super::recorder::{events, Recorded};
 use crate::plots::{self, Panel, Series};
 use ipc_types::Config;
 use serde_json::Value;
@@ -20,6 +20,9 @@ pub struct RunInfo {
     pub stale_nodes_cleaned: usize,
     pub leftover_files: Vec<String>,
 }
+
+/// Rows of the report's event table (the rest is in the event files).
+const EVENTS_SHOWN: usize = 200;
 
 fn read_json(path: &Path) -> Option<Value> {
     serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()
@@ -109,7 +112,7 @@ pub fn write(dir: &Path, cfg: &Config, info: &RunInfo, rec: &Recorded) -> anyhow
     writeln!(
         s,
         "- telemetry: {} records recorded, {} lost (sequence gaps), {} rejected",
-        rec.records, rec.lost, rec.rejected
+        rec.status.records, rec.status.lost, rec.status.rejected
     )?;
     writeln!(
         s,
@@ -223,30 +226,29 @@ pub fn write(dir: &Path, cfg: &Config, info: &RunInfo, rec: &Recorded) -> anyhow
     }
 
     writeln!(s, "\n## Events\n")?;
-    if rec.events.is_empty() {
+    if rec.events.total == 0 {
         writeln!(s, "None: no budget breach, degradation, stop or fault.")?;
     } else {
         writeln!(s, "| t [s] | cycle | event | value | limit |")?;
         writeln!(s, "|---|---|---|---|---|")?;
-        for e in rec.events.iter().take(200) {
+        let shown = &rec.events.first()[..rec.events.first().len().min(EVENTS_SHOWN)];
+        for e in shown {
             writeln!(
                 s,
                 "| {:.4} | {} | {} | {} | {} |",
                 e.t_s, e.cycle, e.kind, e.value, e.limit
             )?;
         }
-        if rec.events.len() > 200 {
+        if rec.events.total > shown.len() as u64 {
             writeln!(
                 s,
-                "\n{} more events in events.json.",
-                rec.events.len() - 200
+                "\n{} more events in {} (and {}).",
+                rec.events.total - shown.len() as u64,
+                events::EVENTS_JSONL,
+                events::EVENTS_JSON
             )?;
         }
     }
-    std::fs::write(
-        dir.join("events.json"),
-        serde_json::to_string_pretty(&rec.events)? + "\n",
-    )?;
 
     writeln!(s, "\n## Preflight\n")?;
     for (name, rt, warnings) in &realtime {
@@ -266,7 +268,8 @@ pub fn write(dir: &Path, cfg: &Config, info: &RunInfo, rec: &Recorded) -> anyhow
         s,
         "- `*.hlog`: HdrHistogram interval logs (one interval per second) per process and metric"
     )?;
-    writeln!(s, "- `positions.png`, `latency.png`: figures; `config.toml`: the resolved configuration; `budget.json`, `moves.json`, `events.json`")?;
+    writeln!(s, "- `events.jsonl`: every event as it arrived, one JSON object a line (with its `seq`); `events.json`: the same as one array; `recorder_summary.json`: the recorder's counts")?;
+    writeln!(s, "- `positions.png`, `latency.png`: figures; `config.toml`: the resolved configuration; `budget.json`, `moves.json`")?;
     std::fs::write(dir.join("report.md"), s)?;
 
     write_figures(dir, rec, &ctrl_lat, &io_lat, accfb_max)
@@ -280,7 +283,11 @@ fn write_figures(
     budget_ns: u64,
 ) -> anyhow::Result<()> {
     let col = |i: usize, scale: f64| -> Vec<(f64, f64)> {
-        rec.series.iter().map(|r| (r[0], r[i] * scale)).collect()
+        rec.series
+            .rows()
+            .iter()
+            .map(|r| (r[0], r[i] * scale))
+            .collect()
     };
     if !rec.series.is_empty() {
         plots::write_png(
