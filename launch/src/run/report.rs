@@ -1,7 +1,7 @@
 //! The run folder's `report.md` and figures, written from what the processes left there
 //! (latency summaries, budget, preflights, moves) and what the recorder saw.
 
-use super::recorder::{events, Recorded};
+use super::recorder::{events, Recorded, SUMMARY_FILE};
 use crate::plots::{self, Panel, Series};
 use ipc_types::Config;
 use serde_json::Value;
@@ -23,6 +23,104 @@ pub struct RunInfo {
 
 /// Rows of the report's event table (the rest is in the event files).
 const EVENTS_SHOWN: usize = 200;
+
+/// What a run failed to record, as counted by whoever lost it: the recorder's sequence gaps
+/// (`recorder_summary.json`) and the processes' full queues (`controller_summary.json`,
+/// `io_summary.json`, `*_latency.json`).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct RecordLosses {
+    /// Controller events never received (sequence gaps).
+    pub event_gaps: u64,
+    /// Telemetry records never received (sequence gaps).
+    pub telemetry_lost: u64,
+    /// Latency samples the controller's loop could not hand to its recorder.
+    pub controller_latency_dropped: u64,
+    /// The same for the I/O loop.
+    pub io_latency_dropped: u64,
+    /// Drive events (io.log) the I/O loop could not hand over.
+    pub io_events_dropped: u64,
+    /// Counts that could not be read (missing or unreadable file): unknown, not zero.
+    pub unknown: Vec<String>,
+}
+
+impl RecordLosses {
+    pub fn read(dir: &Path) -> Self {
+        let mut unknown = Vec::new();
+        let mut count = |file: &str, keys: &[&str]| -> u64 {
+            let v = read_json(&dir.join(file));
+            let mut n = None;
+            for key in keys {
+                let found = match &v {
+                    // `*_latency.json`: one summary per metric, each with the queue's count.
+                    Some(Value::Array(list)) => list.iter().filter_map(|m| m[key].as_u64()).max(),
+                    Some(v) => v[key].as_u64(),
+                    None => None,
+                };
+                n = n.max(found);
+            }
+            n.unwrap_or_else(|| {
+                unknown.push(format!("{file} ({})", keys.join(", ")));
+                0
+            })
+        };
+        // A process's summary and its `*_latency.json` count the same queue: the larger is
+        // the later reading.
+        let controller = count("controller_summary.json", &["latency_samples_dropped"])
+            .max(count("controller_latency.json", &["dropped"]));
+        let io = count("io_summary.json", &["latency_dropped"])
+            .max(count("io_latency.json", &["dropped"]));
+        Self {
+            event_gaps: count(SUMMARY_FILE, &["event_gaps"]),
+            telemetry_lost: count(SUMMARY_FILE, &["lost"]),
+            controller_latency_dropped: controller,
+            io_latency_dropped: io,
+            io_events_dropped: count("io_summary.json", &["events_dropped"]),
+            unknown,
+        }
+    }
+
+    pub fn latency_samples_dropped(&self) -> u64 {
+        self.controller_latency_dropped + self.io_latency_dropped
+    }
+
+    /// Events of either kind lost: the controller's (gaps) and the I/O's (dropped).
+    pub fn events_lost(&self) -> u64 {
+        self.event_gaps + self.io_events_dropped
+    }
+
+    pub fn is_complete(&self) -> bool {
+        self.events_lost() == 0 && self.telemetry_lost == 0 && self.latency_samples_dropped() == 0
+    }
+
+    /// The report's line: each count, a non-zero one in bold.
+    pub fn line(&self) -> String {
+        let mark = |n: u64, what: &str| {
+            if n == 0 {
+                format!("{n} {what}")
+            } else {
+                format!("**{n} {what}**")
+            }
+        };
+        let mut line = format!(
+            "record: {} ({}, {}, {} (controller {}, io {}), {})",
+            if self.is_complete() {
+                "complete"
+            } else {
+                "**INCOMPLETE**"
+            },
+            mark(self.event_gaps, "event sequence gaps"),
+            mark(self.telemetry_lost, "telemetry records lost"),
+            mark(self.latency_samples_dropped(), "latency samples dropped"),
+            self.controller_latency_dropped,
+            self.io_latency_dropped,
+            mark(self.io_events_dropped, "io events dropped")
+        );
+        if !self.unknown.is_empty() {
+            line.push_str(&format!("; unknown: {}", self.unknown.join(", ")));
+        }
+        line
+    }
+}
 
 fn read_json(path: &Path) -> Option<Value> {
     serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()
@@ -114,6 +212,7 @@ pub fn write(dir: &Path, cfg: &Config, info: &RunInfo, rec: &Recorded) -> anyhow
         "- telemetry: {} records recorded, {} lost (sequence gaps), {} rejected",
         rec.status.records, rec.status.lost, rec.status.rejected
     )?;
+    writeln!(s, "- {}", RecordLosses::read(dir).line())?;
     writeln!(
         s,
         "- shared memory after the run: {}",
@@ -395,4 +494,84 @@ fn write_figures(
         )?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn losses_from_the_run_folder() {
+        let dir = std::env::temp_dir().join(format!("flexaxis-losses-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let put = |f: &str, v: Value| std::fs::write(dir.join(f), v.to_string()).unwrap();
+        put(
+            SUMMARY_FILE,
+            serde_json::json!({"lost": 0, "event_gaps": 0}),
+        );
+        put(
+            "controller_summary.json",
+            serde_json::json!({"latency_samples_dropped": 0}),
+        );
+        put(
+            "controller_latency.json",
+            serde_json::json!([{"name": "wake", "dropped": 0}]),
+        );
+        put(
+            "io_summary.json",
+            serde_json::json!({"latency_dropped": 0, "events_dropped": 0}),
+        );
+        put(
+            "io_latency.json",
+            serde_json::json!([{"name": "wake", "dropped": 0}]),
+        );
+        let clean = RecordLosses::read(&dir);
+        assert!(clean.is_complete() && clean.unknown.is_empty(), "{clean:?}");
+        assert!(clean
+            .line()
+            .starts_with("record: complete (0 event sequence gaps"));
+        assert!(!clean.line().contains("**"));
+
+        put(
+            SUMMARY_FILE,
+            serde_json::json!({"lost": 4, "event_gaps": 3}),
+        );
+        // Both count the controller's one queue: the later, larger reading wins, not the sum.
+        put(
+            "controller_summary.json",
+            serde_json::json!({"latency_samples_dropped": 5}),
+        );
+        put(
+            "controller_latency.json",
+            serde_json::json!([{"name": "wake", "dropped": 7}, {"name": "e2e", "dropped": 7}]),
+        );
+        put(
+            "io_summary.json",
+            serde_json::json!({"latency_dropped": 2, "events_dropped": 1}),
+        );
+        std::fs::remove_file(dir.join("io_latency.json")).unwrap();
+        let l = RecordLosses::read(&dir);
+        assert_eq!(
+            (
+                l.event_gaps,
+                l.telemetry_lost,
+                l.latency_samples_dropped(),
+                l.events_lost()
+            ),
+            (3, 4, 9, 4)
+        );
+        assert!(!l.is_complete());
+        let line = l.line();
+        assert!(line.contains("**INCOMPLETE**"), "{line}");
+        assert!(line.contains("**3 event sequence gaps**"), "{line}");
+        assert!(
+            line.contains("**9 latency samples dropped** (controller 7, io 2)"),
+            "{line}"
+        );
+        assert!(
+            line.contains("unknown: io_latency.json (dropped)"),
+            "{line}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

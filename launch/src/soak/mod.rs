@@ -7,8 +7,9 @@
 //! even and the other way round when odd, each turn D / turns long; stop the load; read every
 //! runtime turn's interval logs and events, every cyclictest histogram; write `soak.md`,
 //! `soak.json` and the figures. A soak is a violation (exit 3) when any runtime turn exceeded
-//! the budget maximum, degraded, stopped, faulted or did not complete. It runs the runtime only
-//! through [`crate::run::run`]; it adds no measurement of its own beside cyclictest's.
+//! the budget maximum, degraded, stopped, faulted, lost part of its record or did not
+//! complete. It runs the runtime only through [`crate::run::run`]; it adds no measurement of
+//! its own beside cyclictest's.
 
 pub mod cyclictest;
 pub mod hlog;
@@ -161,10 +162,18 @@ pub struct RuntimeTurn {
     pub wake: Stats,
     pub e2e: Stats,
     pub sensor_age: Stats,
-    /// Events by kind (events.json).
+    /// Events by kind (events.jsonl).
     pub events: BTreeMap<String, u64>,
     /// Events of [`BUDGET_EVENTS`] kinds.
     pub budget_events: u64,
+    /// Controller events the recorder never received (sequence gaps).
+    pub event_gaps: u64,
+    /// Drive events the I/O process could not hand over (io.log).
+    pub io_events_dropped: u64,
+    /// Telemetry records the recorder never received (sequence gaps).
+    pub telemetry_lost: u64,
+    /// Latency samples the controller's and the I/O's loops could not hand over.
+    pub latency_samples_dropped: u64,
     /// Problems reading the turn's files (missing log, cut-off interval).
     pub notes: Vec<String>,
 }
@@ -219,7 +228,8 @@ pub struct BudgetLimit {
 }
 
 /// The verdict and its reasons from the turns: any runtime turn that did not complete, any
-/// e2e or sensor age above the budget maximum, any budget event, a load that ended early.
+/// e2e or sensor age above the budget maximum, any budget event, any event, telemetry record
+/// or latency sample lost (the record is incomplete), a load that ended early.
 pub fn judge(
     turns: &[RuntimeTurn],
     budget: &BudgetLimit,
@@ -247,6 +257,18 @@ pub fn judge(
                     budget.law
                 ));
             }
+        }
+        let events_lost = t.event_gaps + t.io_events_dropped;
+        if events_lost > 0 || t.latency_samples_dropped > 0 || t.telemetry_lost > 0 {
+            reasons.push(format!(
+                "runtime turn {k} lost {events_lost} events / {} latency samples{}: the record is incomplete",
+                t.latency_samples_dropped,
+                if t.telemetry_lost > 0 {
+                    format!(" / {} telemetry records", t.telemetry_lost)
+                } else {
+                    String::new()
+                }
+            ));
         }
         if t.budget_events > 0 {
             let list: Vec<String> = BUDGET_EVENTS
@@ -546,7 +568,7 @@ fn file_name(p: &Path) -> String {
         .map_or_else(|| p.display().to_string(), |f| f.to_string_lossy().into())
 }
 
-/// Reads a finished runtime turn's interval logs and events.
+/// Reads a finished runtime turn's interval logs, events and counts of what it lost.
 fn read_runtime_turn(
     slot: &Slot,
     dir: &Path,
@@ -580,23 +602,38 @@ fn read_runtime_turn(
     let e2e = log("e2e");
     let sensor_age = log("sensor_age");
     let mut events = BTreeMap::new();
-    match std::fs::read_to_string(dir.join("events.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-    {
-        Some(serde_json::Value::Array(list)) => {
-            for e in list {
-                let mut kind = e["kind"].as_str().unwrap_or("unknown").to_string();
+    let jsonl = dir.join(crate::run::recorder::events::EVENTS_JSONL);
+    match crate::run::recorder::events::EventLines::open(&jsonl) {
+        Ok(mut lines) => {
+            for e in lines.by_ref() {
+                let mut kind = e.kind;
                 // The stop the launcher asks for at the end of every turn is not a breach.
                 if kind == EventKind::ControlledStop.name()
-                    && e["value"].as_f64() == Some(EventKind::ControlledStop.code() as f64)
+                    && e.value == EventKind::ControlledStop.code() as f64
                 {
                     kind = REQUESTED_STOP.to_string();
                 }
                 *events.entry(kind).or_insert(0u64) += 1;
             }
+            if lines.unreadable > 0 {
+                notes.push(format!(
+                    "{}: {} unreadable lines left out",
+                    file_name(&jsonl),
+                    lines.unreadable
+                ));
+            }
+            if let Some(e) = lines.error {
+                notes.push(format!("{}: read error: {e}", file_name(&jsonl)));
+            }
         }
-        _ => notes.push("events.json missing or unreadable".into()),
+        Err(e) => notes.push(format!("{} missing or unreadable: {e}", file_name(&jsonl))),
+    }
+    let losses = crate::run::report::RecordLosses::read(dir);
+    if !losses.unknown.is_empty() {
+        notes.push(format!(
+            "lost records not counted (unknown): {}",
+            losses.unknown.join(", ")
+        ));
     }
     let budget_events = BUDGET_EVENTS
         .iter()
@@ -615,6 +652,10 @@ fn read_runtime_turn(
         sensor_age: Stats::of(&sensor_age.merged()),
         events,
         budget_events,
+        event_gaps: losses.event_gaps,
+        io_events_dropped: losses.io_events_dropped,
+        telemetry_lost: losses.telemetry_lost,
+        latency_samples_dropped: losses.latency_samples_dropped(),
         notes,
     };
     RuntimeData { turn, wake, e2e }
@@ -798,6 +839,10 @@ mod tests {
             sensor_age: stats,
             events: BTreeMap::from([("sensor_stale".to_string(), 4)]),
             budget_events: 0,
+            event_gaps: 0,
+            io_events_dropped: 0,
+            telemetry_lost: 0,
+            latency_samples_dropped: 0,
             notes: Vec::new(),
         }
     }
@@ -843,6 +888,33 @@ mod tests {
             Verdict::Violation
         );
         assert_eq!(judge(&over, &BUDGET, true, None).0, Verdict::Interrupted);
+    }
+
+    #[test]
+    fn verdict_of_an_incomplete_record() {
+        let clean = [clean_turn(0), clean_turn(1), clean_turn(2)];
+        let mut lost = clean.clone();
+        lost[0].event_gaps = 2;
+        lost[0].io_events_dropped = 1;
+        lost[1].latency_samples_dropped = 40;
+        lost[2].telemetry_lost = 5;
+        let (v, r) = judge(&lost, &BUDGET, false, None);
+        assert_eq!(v, Verdict::Violation);
+        assert_eq!(
+            r,
+            [
+                "runtime turn 1 lost 3 events / 0 latency samples: the record is incomplete",
+                "runtime turn 2 lost 0 events / 40 latency samples: the record is incomplete",
+                "runtime turn 3 lost 0 events / 0 latency samples / 5 telemetry records: the record is incomplete",
+            ]
+        );
+        // Counted once per turn, beside its other reasons.
+        let mut both = clean.clone();
+        both[1].event_gaps = 1;
+        both[1].e2e.max = BUDGET.max_ns + 1;
+        let (_, r) = judge(&both, &BUDGET, false, None);
+        assert_eq!(r.len(), 2, "{r:?}");
+        assert!(r.iter().all(|x| x.starts_with("runtime turn 2")), "{r:?}");
     }
 
     #[test]

@@ -222,18 +222,32 @@ pub fn write(
     )?;
 
     writeln!(s, "## Turns, in the order they ran\n")?;
-    writeln!(s, "| # | round | kind | start [s] | wall [s] | samples | wake p50 [us] | p99 [us] | p99.9 [us] | max [us] | e2e max [us] | sensor age max [us] | budget events | outcome |")?;
+    writeln!(s, "| # | round | kind | start [s] | wall [s] | samples | wake p50 [us] | p99 [us] | p99.9 [us] | max [us] | e2e max [us] | sensor age max [us] | budget events | lost events / latency / telemetry | outcome |")?;
     writeln!(
         s,
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     )?;
+    // What the turn's record misses, in bold when anything (the verdict lists it too).
+    let lost = |t: &super::RuntimeTurn| {
+        let cell = format!(
+            "{} / {} / {}",
+            t.event_gaps + t.io_events_dropped,
+            t.latency_samples_dropped,
+            t.telemetry_lost
+        );
+        if t.event_gaps + t.io_events_dropped + t.latency_samples_dropped + t.telemetry_lost > 0 {
+            format!("**{cell}**")
+        } else {
+            cell
+        }
+    };
     let mut rows: Vec<(f64, String)> = Vec::new();
     for d in runtime {
         let t = &d.turn;
         rows.push((
             t.started_s,
             format!(
-                "| {} | {} | runtime ([{}]({}/report.md)) | {:.0} | {:.1} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                "| {} | {} | runtime ([{}]({}/report.md)) | {:.0} | {:.1} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                 t.index + 1,
                 t.round,
                 t.dir,
@@ -248,6 +262,7 @@ pub fn write(
                 us(t.e2e.max),
                 us(t.sensor_age.max),
                 t.budget_events,
+                lost(t),
                 t.outcome
             ),
         ));
@@ -256,7 +271,7 @@ pub fn write(
         rows.push((
             t.started_s,
             format!(
-                "| {} | {} | cyclictest | {:.0} | {:.1} | {} | {} | {} | {} | {} | - | - | - | {} overflows |",
+                "| {} | {} | cyclictest | {:.0} | {:.1} | {} | {} | {} | {} | {} | - | - | - | - | {} overflows |",
                 t.index + 1,
                 t.round,
                 t.started_s,
@@ -366,7 +381,7 @@ pub fn write(
         }
         writeln!(
             s,
-            "\nEach turn's events with their times: `runtime-turn-K/events.json`."
+            "\nEach turn's events with their times: `runtime-turn-K/events.json` (or `events.jsonl`, one a line)."
         )?;
     }
     writeln!(s, "\n## Files\n")?;
