@@ -343,7 +343,7 @@ pub fn run_with_faults(
         ));
     }
     if let Outcome::AxisFault(reason) = &mut outcome {
-        if let Some(cause) = first_cause(&recorded.events) {
+        if let Some(cause) = first_cause(&recorded.events.kept()) {
             reason.push_str(&format!("; first cause: {cause}"));
         }
     }
@@ -571,7 +571,7 @@ impl Watch<'_> {
     }
 
     fn status_line(&self, plan: &WorkPlan, started: Instant, cycles_done: u32) {
-        let r = self.recorder.snapshot();
+        let r = self.recorder.status();
         let progress = match plan.duration {
             Some(d) => format!(
                 "{:.1}/{:.0} s",
@@ -594,14 +594,15 @@ impl Watch<'_> {
                 _ => "stop",
             };
             eprint!(
-                "\r{progress} | {state:<8} {law:<10} x1 {:+.4} m x2 {:+.4} m u {:+7.0} N | loop latency {:4} us | {} records, {} lost, {} events, {} resumes   ",
+                "\r{progress} | {state:<8} {law:<10} x1 {:+.4} m x2 {:+.4} m u {:+7.0} N | loop latency {:4} us | {} records, {} lost, {} events ({} lost), {} resumes   ",
                 t.x1,
                 t.x2_true,
                 t.u,
                 t.loop_latency_ns / 1000,
                 r.records,
                 r.lost,
-                r.events.len(),
+                r.events,
+                r.event_gaps,
                 self.resumes.len()
             );
         } else {
