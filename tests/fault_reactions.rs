@@ -40,37 +40,17 @@
 use flexaxis::faults::catalogue::{self, Entry};
 use flexaxis::faults::inject::SETTLE_S;
 use flexaxis::faults::verdict::RIDE_THROUGH_EXCURSION_M;
-use flexaxis_controller::axis::{
-    AxisConfig, AxisController, CycleTiming, ACCEL_STUCK_CYCLES, ENCODER_FROZEN_CYCLES,
-};
+use flexaxis_controller::axis::{ACCEL_STUCK_CYCLES, ENCODER_FROZEN_CYCLES};
 use flexaxis_controller::budget::{self, BudgetLimits};
-use flexaxis_io::drive_logic::{DriveLogic, DriveLogicParams, DriveState, StopCause};
-use flexaxis_io::faults::IoFaults;
-use flexaxis_io::process::{
-    simulated_backend, CommandSource, FrameSink, IoLoop, PortError, Tick, Timing,
+use flexaxis_io::drive_logic::{DriveState, StopCause};
+use flexaxis_io::DriveBackend;
+use flexaxis_tests::virtual_runtime::{
+    move_start_ns, Cycle, DriveMark, Event, Record, VirtualRuntime,
 };
-use flexaxis_io::{DriveBackend, SimulatedBackend};
-use flexaxis_trajectory::work_cycle::{chunks, plan_move};
-use ipc_types::faults::{DelaySchedule, Fault, FaultKind, Reaction, Scenario, StartClock};
-use ipc_types::messages::{
-    AxisState, ControlReply, ControlRequest, ControlRequestKind, DriveCommand, EventKind, LawCode,
-    Limits, PlanChunk, SensorFrame,
-};
-use ipc_types::services::{self, ServiceSpec};
+use ipc_types::faults::{Fault, FaultKind, Reaction, Scenario};
+use ipc_types::messages::{AxisState, EventKind, LawCode};
 use ipc_types::{Config, LawKind};
-use std::collections::VecDeque;
 use std::sync::OnceLock;
-
-const EPOCH_NS: u64 = 1_000_000_000;
-const MS: u64 = 1_000_000;
-/// When the stub trajectory process sends Enable, the plan, and StartPlan (after the epoch).
-const ENABLE_AT_NS: u64 = 5 * MS;
-const STREAM_AT_NS: u64 = 10 * MS;
-const START_AT_NS: u64 = 200 * MS;
-const PLAN_ID: u32 = 1;
-/// Time a restarted process is away: kill, reap, spawn, set-up until READY (the real launcher
-/// takes tens to hundreds of ms); anything beyond the watchdog gives the same reaction.
-const RESTART_GAP_NS: u64 = 100 * MS;
 
 fn config() -> &'static Config {
     static CFG: OnceLock<Config> = OnceLock::new();
@@ -80,563 +60,6 @@ fn config() -> &'static Config {
 fn budget_limits() -> BudgetLimits {
     static B: OnceLock<BudgetLimits> = OnceLock::new();
     *B.get_or_init(|| budget::resolve(config(), 10).expect("the default budget resolves"))
-}
-
-fn plan_chunks() -> &'static [PlanChunk] {
-    static P: OnceLock<Vec<PlanChunk>> = OnceLock::new();
-    P.get_or_init(|| {
-        let cfg = config();
-        let plan = plan_move(
-            &cfg.motion.params(),
-            &cfg.plant.params(),
-            cfg.controller.params().period(),
-        )
-        .expect("the default move plans");
-        chunks(&plan, PLAN_ID, 1, EPOCH_NS + STREAM_AT_NS).collect()
-    })
-}
-
-fn period_ns(cfg: &Config) -> u64 {
-    (1e9 / cfg.controller.rate_hz).round() as u64
-}
-
-fn phase_ns(cfg: &Config) -> u64 {
-    (cfg.runtime.controller_phase_us * 1e3) as u64
-}
-
-/// The first move's start: the controller cycle that receives StartPlan.
-fn move_start_ns(cfg: &Config) -> u64 {
-    let (period, phase) = (period_ns(cfg), phase_ns(cfg));
-    EPOCH_NS + phase + (START_AT_NS - phase).div_ceil(period) * period
-}
-
-// ---- channels and clocks ----
-
-/// One subscriber's buffer of an iceoryx2 service: with safe overflow a full buffer loses its
-/// oldest sample; without, the send fails.
-struct Channel<T> {
-    buf: VecDeque<T>,
-    capacity: usize,
-    safe_overflow: bool,
-    lost: u64,
-}
-
-impl<T> Channel<T> {
-    fn new(spec: ServiceSpec) -> Self {
-        Self {
-            buf: VecDeque::with_capacity(spec.subscriber_max_buffer_size),
-            capacity: spec.subscriber_max_buffer_size,
-            safe_overflow: spec.safe_overflow,
-            lost: 0,
-        }
-    }
-
-    fn send(&mut self, x: T) -> bool {
-        if self.buf.len() == self.capacity {
-            if !self.safe_overflow {
-                return false;
-            }
-            self.buf.pop_front();
-            self.lost += 1;
-        }
-        self.buf.push_back(x);
-        true
-    }
-
-    fn receive(&mut self) -> Option<T> {
-        self.buf.pop_front()
-    }
-}
-
-impl CommandSource for Channel<DriveCommand> {
-    fn next_command(&mut self) -> Result<Option<DriveCommand>, PortError> {
-        Ok(self.receive())
-    }
-}
-
-impl FrameSink for Channel<SensorFrame> {
-    fn publish(&mut self, frame: &SensorFrame) -> Result<(), PortError> {
-        self.send(*frame);
-        Ok(())
-    }
-}
-
-#[derive(Debug, Clone, Copy)]
-struct Wake {
-    scheduled_ns: u64,
-    woke_ns: u64,
-    missed: u64,
-}
-
-/// `flexaxis_rt::Periodic` on the simulated clock: `wait(now)` is a wait that returns at `now`
-/// (or at the deadline, if later).
-struct Grid {
-    next_ns: u64,
-    period_ns: u64,
-}
-
-impl Grid {
-    fn wait(&mut self, now_ns: u64) -> Wake {
-        let scheduled_ns = self.next_ns;
-        let woke_ns = now_ns.max(scheduled_ns);
-        let missed = (woke_ns - scheduled_ns) / self.period_ns;
-        self.next_ns = scheduled_ns + (missed + 1) * self.period_ns;
-        Wake {
-            scheduled_ns,
-            woke_ns,
-            missed,
-        }
-    }
-}
-
-// ---- the processes ----
-
-struct IoProc {
-    io: IoLoop<SimulatedBackend>,
-    grid: Grid,
-    /// A sub-tick woken, waiting out its injected delay.
-    pending: Option<Tick>,
-    /// When the last step ended.
-    free_ns: u64,
-    /// Its own subscriber of the drive commands.
-    commands: Channel<DriveCommand>,
-}
-
-impl IoProc {
-    /// A fresh I/O process started at `now_ns`, as `flexaxis_io::process::run` starts.
-    fn start(cfg: &Config, scenario: &Scenario, clock: &StartClock, now_ns: u64) -> Self {
-        let timing = Timing::from_config(cfg, EPOCH_NS);
-        let first = if now_ns <= EPOCH_NS {
-            0
-        } else {
-            timing.first_index_after(now_ns)
-        };
-        let backend = simulated_backend(cfg, timing.secs(timing.at(first)));
-        let mut io = IoLoop::new(
-            backend,
-            DriveLogic::new(DriveLogicParams::from_config(cfg)),
-            Limits::from_plant(&cfg.plant.params()),
-            timing,
-            None,
-            None,
-        );
-        io.set_faults(IoFaults::new(scenario, clock.clone(), cfg.sensors.seed));
-        Self {
-            io,
-            grid: Grid {
-                next_ns: timing.at(first),
-                period_ns: timing.sub_period_ns,
-            },
-            pending: None,
-            free_ns: now_ns,
-            commands: Channel::new(services::DRIVE_COMMAND),
-        }
-    }
-
-    fn next_ns(&self) -> u64 {
-        match self.pending {
-            Some(t) => t.woke_ns,
-            None => self.free_ns.max(self.grid.next_ns),
-        }
-    }
-}
-
-struct CtrlProc {
-    axis: AxisController,
-    grid: Grid,
-    delay: DelaySchedule,
-    clock: StartClock,
-    /// A cycle that has received its inputs and waits out its injected delay until `.1`.
-    pending: Option<(Wake, u64)>,
-    previous_woke_ns: u64,
-    free_ns: u64,
-    frames: Channel<SensorFrame>,
-    plan: Channel<PlanChunk>,
-    requests: Channel<ControlRequest>,
-}
-
-impl CtrlProc {
-    /// A fresh controller process started at `now_ns`, as `flexaxis_controller::process` starts.
-    fn start(cfg: &Config, scenario: &Scenario, clock: &StartClock, now_ns: u64) -> Self {
-        let (period, phase) = (period_ns(cfg), phase_ns(cfg));
-        let k = if now_ns < EPOCH_NS {
-            0
-        } else {
-            (now_ns - EPOCH_NS) / period + 1
-        };
-        Self {
-            axis: AxisController::new(AxisConfig::from_config(cfg, budget_limits())),
-            grid: Grid {
-                next_ns: EPOCH_NS + k * period + phase,
-                period_ns: period,
-            },
-            delay: DelaySchedule::new(
-                scenario,
-                FaultKind::ControllerLatency,
-                FaultKind::ControllerJitter,
-                cfg.sensors.seed ^ 0xc0,
-            ),
-            clock: clock.clone(),
-            pending: None,
-            previous_woke_ns: 0,
-            free_ns: now_ns,
-            frames: Channel::new(services::SENSOR),
-            plan: Channel::new(services::PLAN),
-            requests: Channel::new(services::CONTROL_REQUEST),
-        }
-    }
-
-    fn next_ns(&self) -> u64 {
-        match self.pending {
-            Some((_, now)) => now,
-            None => self.free_ns.max(self.grid.next_ns),
-        }
-    }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Role {
-    Io,
-    Controller,
-    Trajectory,
-}
-
-#[derive(Debug, Clone, Copy)]
-enum Action {
-    Kill(Role),
-    Freeze(Role, u64),
-    Spawn(Role),
-}
-
-enum Delivery {
-    Request(ControlRequestKind),
-    Plan,
-}
-
-/// What the drive did, read from its state and counters after each sub-tick.
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum DriveMark {
-    Enabled,
-    WatchdogTripped,
-    LatchCleared,
-    State(DriveState),
-}
-
-#[derive(Debug, Clone, Copy)]
-struct Event {
-    t_ns: u64,
-    kind: EventKind,
-    value: f64,
-}
-
-/// One controller cycle as recorded.
-#[derive(Debug, Clone, Copy)]
-struct Cycle {
-    t_ns: u64,
-    state: AxisState,
-    law: LawKind,
-    /// True load position at `t_ns`, m (None once the I/O process, which owns the plant, died).
-    x2: Option<f64>,
-    x2_ref: f64,
-    /// (enable, law) of the command sent, if any.
-    command: Option<(bool, LawCode)>,
-    /// Which controller instance ran it (0: the first; restarts count up).
-    instance: u32,
-}
-
-/// Everything the run did.
-#[derive(Default)]
-struct Record {
-    events: Vec<Event>,
-    replies: Vec<ControlReply>,
-    drive: Vec<(u64, DriveMark)>,
-    cycles: Vec<Cycle>,
-}
-
-/// The three processes, their channels and the launcher's process faults on one simulated clock.
-struct VirtualRuntime {
-    cfg: &'static Config,
-    scenario: Scenario,
-    clock: StartClock,
-    io: Option<IoProc>,
-    ctrl: Option<CtrlProc>,
-    ctrl_instance: u32,
-    trajectory_alive: bool,
-    /// When each process may run again (SIGSTOP until SIGCONT).
-    frozen_until: [u64; 3],
-    deliveries: VecDeque<(u64, Delivery)>,
-    request_seq: u64,
-    actions: VecDeque<(u64, Action)>,
-    rec: Record,
-}
-
-impl VirtualRuntime {
-    /// The runtime of the default launch file with `scenario`'s faults (the move starts at
-    /// [`move_start_ns`], the faults' t0).
-    fn new(scenario: Scenario) -> Self {
-        let cfg = config();
-        let t0 = move_start_ns(cfg);
-        let clock = StartClock::fixed(t0);
-        let mut actions = Vec::new();
-        for f in &scenario.faults {
-            let at = t0 + f.start_ns();
-            match f.kind {
-                FaultKind::KillIo => actions.push((at, Action::Kill(Role::Io))),
-                FaultKind::KillController => actions.push((at, Action::Kill(Role::Controller))),
-                FaultKind::KillTrajectory => actions.push((at, Action::Kill(Role::Trajectory))),
-                FaultKind::FreezeIo => {
-                    actions.push((at, Action::Freeze(Role::Io, t0 + f.end_ns())))
-                }
-                FaultKind::FreezeController => {
-                    actions.push((at, Action::Freeze(Role::Controller, t0 + f.end_ns())))
-                }
-                FaultKind::FreezeTrajectory => {
-                    actions.push((at, Action::Freeze(Role::Trajectory, t0 + f.end_ns())))
-                }
-                FaultKind::RestartIo
-                | FaultKind::RestartController
-                | FaultKind::RestartTrajectory => {
-                    let role = match f.kind {
-                        FaultKind::RestartIo => Role::Io,
-                        FaultKind::RestartController => Role::Controller,
-                        _ => Role::Trajectory,
-                    };
-                    actions.push((at, Action::Kill(role)));
-                    actions.push((at + RESTART_GAP_NS, Action::Spawn(role)));
-                }
-                _ => {}
-            }
-        }
-        actions.sort_by_key(|a| a.0);
-        let chunks = plan_chunks();
-        assert!(
-            chunks.len() <= services::PLAN.subscriber_max_buffer_size,
-            "the whole plan fits the plan service's buffer"
-        );
-        let deliveries = VecDeque::from(vec![
-            (
-                EPOCH_NS + ENABLE_AT_NS,
-                Delivery::Request(ControlRequestKind::Enable),
-            ),
-            (EPOCH_NS + STREAM_AT_NS, Delivery::Plan),
-            (
-                EPOCH_NS + START_AT_NS,
-                Delivery::Request(ControlRequestKind::StartPlan { plan_id: PLAN_ID }),
-            ),
-        ]);
-        Self {
-            cfg,
-            io: Some(IoProc::start(cfg, &scenario, &clock, EPOCH_NS)),
-            ctrl: Some(CtrlProc::start(cfg, &scenario, &clock, EPOCH_NS)),
-            scenario,
-            clock,
-            ctrl_instance: 0,
-            trajectory_alive: true,
-            frozen_until: [0; 3],
-            deliveries,
-            request_seq: 0,
-            actions: actions.into(),
-            rec: Record::default(),
-        }
-    }
-
-    fn thawed(&self, role: Role, t_ns: u64) -> u64 {
-        t_ns.max(self.frozen_until[role as usize])
-    }
-
-    /// Runs every step due up to `end_ns`, in time order (on a tie: launcher, trajectory, I/O,
-    /// controller).
-    fn run_until(&mut self, end_ns: u64) {
-        loop {
-            let candidates = [
-                self.actions.front().map(|a| a.0),
-                self.deliveries
-                    .front()
-                    .filter(|_| self.trajectory_alive)
-                    .map(|d| self.thawed(Role::Trajectory, d.0)),
-                self.io.as_ref().map(|p| self.thawed(Role::Io, p.next_ns())),
-                self.ctrl
-                    .as_ref()
-                    .map(|p| self.thawed(Role::Controller, p.next_ns())),
-            ];
-            let Some((which, t)) = candidates
-                .iter()
-                .enumerate()
-                .filter_map(|(i, t)| t.map(|t| (i, t)))
-                .min_by_key(|&(i, t)| (t, i))
-            else {
-                return;
-            };
-            if t > end_ns {
-                return;
-            }
-            match which {
-                0 => self.launcher_step(),
-                1 => self.trajectory_step(t),
-                2 => self.io_step(t),
-                _ => self.controller_step(t),
-            }
-        }
-    }
-
-    fn launcher_step(&mut self) {
-        let (t, action) = self.actions.pop_front().expect("an action is due");
-        match action {
-            Action::Kill(Role::Io) => self.io = None,
-            Action::Kill(Role::Controller) => self.ctrl = None,
-            Action::Kill(Role::Trajectory) => self.trajectory_alive = false,
-            Action::Freeze(role, until) => self.frozen_until[role as usize] = until,
-            Action::Spawn(Role::Io) => {
-                self.io = Some(IoProc::start(self.cfg, &self.scenario, &self.clock, t))
-            }
-            Action::Spawn(Role::Controller) => {
-                self.ctrl_instance += 1;
-                self.ctrl = Some(CtrlProc::start(self.cfg, &self.scenario, &self.clock, t));
-            }
-            // A new trajectory process waits for a supervisor command no one sends again.
-            Action::Spawn(Role::Trajectory) => {}
-        }
-    }
-
-    fn trajectory_step(&mut self, t_ns: u64) {
-        let (_, d) = self.deliveries.pop_front().expect("a delivery is due");
-        let Some(ctrl) = self.ctrl.as_mut() else {
-            return;
-        };
-        match d {
-            Delivery::Request(kind) => {
-                self.request_seq += 1;
-                let r = ControlRequest::new(self.request_seq, t_ns, self.request_seq, kind);
-                assert!(ctrl.requests.send(r), "request buffer full");
-            }
-            Delivery::Plan => {
-                for c in plan_chunks() {
-                    assert!(ctrl.plan.send(*c), "plan buffer full");
-                }
-            }
-        }
-    }
-
-    fn io_step(&mut self, t_ns: u64) {
-        let Some(p) = self.io.as_mut() else { return };
-        let tick = match p.pending.take() {
-            Some(tick) => Tick {
-                // Frozen during its injected sleep: it runs when it runs.
-                woke_ns: tick.woke_ns.max(t_ns),
-                ..tick
-            },
-            None => {
-                let w = p.grid.wait(t_ns);
-                // As `flexaxis_io::process::run`: the injected delay is slept after the wake-up.
-                let extra = p.io.injected_delay_ns(w.woke_ns);
-                let timing = *p.io.timing();
-                let tick = Tick {
-                    index: (w.scheduled_ns - timing.epoch_ns) / timing.sub_period_ns,
-                    missed: w.missed,
-                    woke_ns: w.woke_ns + extra,
-                };
-                if extra > 0 {
-                    p.pending = Some(tick);
-                    return;
-                }
-                tick
-            }
-        };
-        let before = (p.io.drive().state(), *p.io.drive().counters());
-        let mut no_subscriber = Channel::new(services::SENSOR);
-        let frames = match self.ctrl.as_mut() {
-            Some(c) => &mut c.frames,
-            None => &mut no_subscriber,
-        };
-        p.io.sub_tick(tick, &mut p.commands, frames);
-        p.free_ns = tick.woke_ns;
-        let (state, counters) = (p.io.drive().state(), *p.io.drive().counters());
-        let t = tick.woke_ns;
-        if counters.enables > before.1.enables {
-            self.rec.drive.push((t, DriveMark::Enabled));
-        }
-        if counters.watchdog_trips > before.1.watchdog_trips {
-            self.rec.drive.push((t, DriveMark::WatchdogTripped));
-        }
-        if counters.latch_clears > before.1.latch_clears {
-            self.rec.drive.push((t, DriveMark::LatchCleared));
-        }
-        if state != before.0 {
-            self.rec.drive.push((t, DriveMark::State(state)));
-        }
-    }
-
-    fn controller_step(&mut self, t_ns: u64) {
-        let Some(c) = self.ctrl.as_mut() else { return };
-        let (wake, now_ns) = match c.pending.take() {
-            Some((wake, now)) => (wake, now.max(t_ns)),
-            None => {
-                // As `flexaxis_controller::process::cycle`: receive, then the injected delay.
-                let wake = c.grid.wait(t_ns);
-                c.axis.begin_cycle(wake.woke_ns);
-                while let Some(f) = c.frames.receive() {
-                    c.axis.on_frame(&f);
-                }
-                while let Some(chunk) = c.plan.receive() {
-                    c.axis.on_chunk(&chunk);
-                }
-                while let Some(r) = c.requests.receive() {
-                    c.axis.on_request(&r);
-                }
-                let extra = c.delay.extra_ns(c.clock.since_start(wake.woke_ns));
-                if extra > 0 {
-                    c.pending = Some((wake, wake.woke_ns + extra));
-                    return;
-                }
-                (wake, wake.woke_ns)
-            }
-        };
-        let timing = CycleTiming {
-            sample_ns: {
-                let (period, phase) = (period_ns(self.cfg), phase_ns(self.cfg));
-                let deadline = wake.scheduled_ns + wake.missed * period;
-                EPOCH_NS + (deadline - EPOCH_NS - phase) / period * period
-            },
-            scheduled_ns: wake.scheduled_ns,
-            woke_ns: wake.woke_ns,
-            missed: wake.missed.min(u32::MAX as u64) as u32,
-            previous_woke_ns: c.previous_woke_ns,
-            now_ns,
-        };
-        c.previous_woke_ns = wake.woke_ns;
-        c.free_ns = now_ns;
-        let out = c.axis.cycle(&timing);
-        let command = out
-            .command
-            .map(|cmd| (cmd.enabled(), cmd.law().expect("a valid law code")));
-        if let (Some(cmd), Some(io)) = (out.command, self.io.as_mut()) {
-            io.commands.send(cmd);
-        }
-        self.rec.events.extend(out.events.iter().map(|e| Event {
-            t_ns: e.t_ns,
-            kind: e.kind().expect("a valid event kind"),
-            value: e.value,
-        }));
-        self.rec.replies.extend_from_slice(out.replies);
-        let x2_ref = out.telemetry.x2_ref;
-        // The load as the run's trace shows it: the truth of the frame the cycle used, beside
-        // the reference of that frame's sample instant (None once the I/O process, which owns
-        // the plant, died).
-        let x2 = self
-            .io
-            .as_ref()
-            .filter(|_| out.telemetry.truth_valid == 1)
-            .map(|_| out.telemetry.x2_true);
-        self.rec.cycles.push(Cycle {
-            t_ns: now_ns,
-            state: c.axis.state(),
-            law: c.axis.law(),
-            x2,
-            x2_ref,
-            command,
-            instance: self.ctrl_instance,
-        });
-    }
 }
 
 // ---- the verdict ----
@@ -684,17 +107,21 @@ impl FaultRun {
         let t0 = move_start_ns(config());
         let onset_ns = t0 + fault.start_ns();
         let end_ns = onset_ns + ((fault.duration_s + SETTLE_S) * 1e9).round() as u64;
-        let mut rt = VirtualRuntime::new(Scenario {
-            faults: vec![fault.clone()],
-        });
+        let mut rt = VirtualRuntime::new(
+            config(),
+            budget_limits(),
+            Scenario {
+                faults: vec![fault.clone()],
+            },
+        );
         rt.run_until(end_ns);
         Self {
             fault,
             onset_ns,
             end_ns,
-            io_drive_state: rt.io.as_ref().map(|p| p.io.drive().state()),
-            io_rejected_commands: rt.io.as_ref().map_or(0, |p| p.io.gate().rejects.total()),
-            final_state: rt.ctrl.as_ref().map(|c| c.axis.state()),
+            io_drive_state: rt.io().map(|io| io.drive().state()),
+            io_rejected_commands: rt.io().map_or(0, |io| io.gate().rejects.total()),
+            final_state: rt.axis().map(|a| a.state()),
             rec: rt.rec,
         }
     }
@@ -972,7 +399,7 @@ fn baseline_without_faults_shows_only_the_move() {
     let cfg = config();
     let t0 = move_start_ns(cfg);
     let end = t0 + ((0.1 + SETTLE_S) * 1e9) as u64;
-    let mut rt = VirtualRuntime::new(Scenario::default());
+    let mut rt = VirtualRuntime::new(cfg, budget_limits(), Scenario::default());
     rt.run_until(end);
     let kinds: Vec<EventKind> = rt.rec.events.iter().map(|e| e.kind).collect();
     assert_eq!(
@@ -991,19 +418,19 @@ fn baseline_without_faults_shows_only_the_move() {
         rt.rec.replies
     );
     assert_eq!(rt.rec.replies.len(), 2);
-    let ctrl = rt.ctrl.as_ref().unwrap();
-    assert_eq!(ctrl.axis.state(), AxisState::Holding);
-    assert_eq!(ctrl.axis.law(), LawKind::Accfb);
+    let axis = rt.axis().unwrap();
+    assert_eq!(axis.state(), AxisState::Holding);
+    assert_eq!(axis.law(), LawKind::Accfb);
     assert_eq!(
-        ctrl.axis.frame_gate().gaps,
+        axis.frame_gate().gaps,
         0,
         "every frame reached the controller"
     );
-    assert_eq!(ctrl.frames.lost, 0);
-    let io = rt.io.as_ref().unwrap();
-    assert_eq!(io.io.drive().state(), DriveState::Enabled);
-    assert_eq!(io.commands.lost, 0);
-    assert_eq!(io.io.drive().counters().watchdog_trips, 0);
+    assert_eq!(rt.frames_lost(), 0);
+    let io = rt.io().unwrap();
+    assert_eq!(io.drive().state(), DriveState::Enabled);
+    assert_eq!(rt.commands_lost(), 0);
+    assert_eq!(io.drive().counters().watchdog_trips, 0);
     let peak = rt
         .rec
         .cycles
@@ -1011,7 +438,7 @@ fn baseline_without_faults_shows_only_the_move() {
         .filter(|c| c.t_ns >= t0)
         .filter_map(|c| c.x2.map(|x2| (x2 - c.x2_ref).abs()))
         .fold(0.0, f64::max);
-    let x2 = io.io.backend().truth().unwrap().x2;
+    let x2 = io.backend().truth().unwrap().x2;
     eprintln!("baseline: peak |x2 - x2_ref| {peak} m, x2 at the end {x2} m");
     assert!(peak < RIDE_THROUGH_EXCURSION_M, "peak {peak}");
     assert!((x2 - cfg.motion.target).abs() < 5e-3, "x2 at the end {x2}");

@@ -1,5 +1,8 @@
 //! Shared fixtures of the cross-crate tests.
 
+#[path = "src/virtual_runtime.rs"]
+pub mod virtual_runtime;
+
 use std::io::Write;
 
 /// File (in the test build's temporary folder) where every check skipped because the host

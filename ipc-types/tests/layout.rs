@@ -148,6 +148,7 @@ fn telemetry_and_event_offsets() {
     assert_eq!(offset_of!(Telemetry, axis_state), 193);
     assert_eq!(offset_of!(Telemetry, laser_valid), 194);
     assert_eq!(offset_of!(Telemetry, truth_valid), 195);
+    assert_eq!(offset_of!(Telemetry, fresh), 196);
     assert_eq!(offset_of!(AxisEvent, cycle), 16);
     assert_eq!(offset_of!(AxisEvent, value), 24);
     assert_eq!(offset_of!(AxisEvent, limit), 32);

@@ -134,6 +134,10 @@ pub struct Telemetry {
     pub laser_valid: u8,
     /// 1 if `x2_true`, `v2_true` are valid.
     pub truth_valid: u8,
+    /// 1 if this cycle acted on a fresh frame: the measurements and the reference belong to the
+    /// same sample instant (0: a stale cycle; the reference is the deadline's, the measurements
+    /// an older frame's).
+    pub fresh: u8,
 }
 
 impl Telemetry {
@@ -177,6 +181,7 @@ unsafe impl Message for Telemetry {
         self.axis_state()?;
         check_flag("laser_valid", self.laser_valid)?;
         check_flag("truth_valid", self.truth_valid)?;
+        check_flag("fresh", self.fresh)?;
         super::check_bits(
             "drive_status",
             self.drive_status,

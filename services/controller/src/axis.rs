@@ -784,6 +784,7 @@ impl AxisController {
         let mut command = None;
         let mut u = self.last_force;
         let mut checked_latency_ns = 0;
+        let mut acted = false;
 
         if self.have_frame && (!fresh || age_ns > self.cfg.sensor_stale_ns) {
             self.stale_cycles += 1;
@@ -811,6 +812,7 @@ impl AxisController {
                 command = Some(self.next_command(timing.now_ns, 0.0, false, code));
             }
         } else if self.have_frame {
+            acted = true;
             self.stale_cycles = 0;
             self.used_frame_seq = self.frame.seq;
             self.e2e_of_last_applied();
@@ -946,6 +948,7 @@ impl AxisController {
             axis_state: self.state.code(),
             laser_valid: f.laser_valid,
             truth_valid: f.truth_valid,
+            fresh: u8::from(acted),
         };
         CycleOutput {
             command,

@@ -133,6 +133,12 @@ impl Timing {
         t_ns.saturating_sub(self.epoch_ns) as f64 * 1e-9
     }
 
+    /// Latest sub-tick at or before `t_ns` (0 before the epoch).
+    #[inline]
+    pub fn index_at_or_before(&self, t_ns: u64) -> u64 {
+        t_ns.saturating_sub(self.epoch_ns) / self.sub_period_ns
+    }
+
     /// First sub-tick strictly after `now_ns` (0 if the epoch is still ahead).
     pub fn first_index_after(&self, now_ns: u64) -> u64 {
         if now_ns < self.epoch_ns {
@@ -215,6 +221,8 @@ pub struct IoLoop<B: DriveBackend> {
     faults: IoFaults,
     /// Largest age of the held command seen at the drive's cycles since the last frame, ns.
     held_age_max_ns: u64,
+    /// First grid index not run yet.
+    next_index: u64,
 }
 
 impl<B: DriveBackend> IoLoop<B> {
@@ -241,6 +249,7 @@ impl<B: DriveBackend> IoLoop<B> {
             events,
             faults: IoFaults::none(),
             held_age_max_ns: 0,
+            next_index: 0,
         }
     }
 
@@ -344,11 +353,16 @@ impl<B: DriveBackend> IoLoop<B> {
     {
         let timing = self.timing;
         let scheduled = timing.at(tick.index);
-        let last = tick.index + tick.missed;
+        // The grid points this wake-up passed: from the first not run yet (a wake-up that ran
+        // late, e.g. through an injected delay, may have run some already) to the latest at or
+        // before the wake-up, whatever the sleeping loop thought it had missed.
+        let first = tick.index.max(self.next_index);
+        let last = (tick.index + tick.missed).max(timing.index_at_or_before(tick.woke_ns));
         self.counters.sub_ticks += 1;
-        if tick.missed > 0 {
-            self.counters.missed_sub_ticks += tick.missed;
-            self.event(tick.woke_ns, IoEventKind::SubTicksMissed, tick.missed);
+        let late = last.saturating_sub(first);
+        if late > 0 {
+            self.counters.missed_sub_ticks += late;
+            self.event(tick.woke_ns, IoEventKind::SubTicksMissed, late);
         }
 
         // Frames held back by an injected delay that are due now go first, in sampling order.
@@ -356,34 +370,40 @@ impl<B: DriveBackend> IoLoop<B> {
             self.publish_frame(&f, frames);
         }
 
-        // The latest sample instant this wake-up passed, if any. Sampling first keeps the
-        // plant's time at t_k, before the commands that arrived after it.
-        let sample_index = last - last % timing.ratio;
-        let sampled = sample_index >= tick.index;
-        if sampled {
-            let first = tick.index.div_ceil(timing.ratio) * timing.ratio;
-            self.counters.frames_missed += (sample_index - first) / timing.ratio;
-        }
-        for j in tick.index..last {
-            self.note_held_age(timing.at(j));
-            if sampled && j == sample_index {
-                self.sample_and_publish(j, frames);
+        if first <= last {
+            // The latest sample instant passed, if any. Sampling at its own instant, before the
+            // drive cycles after it and the commands that arrived since, keeps the plant's time
+            // at t_k.
+            let sample_index = last - last % timing.ratio;
+            let sampled = sample_index >= first;
+            if sampled {
+                let first_sample = first.div_ceil(timing.ratio) * timing.ratio;
+                self.counters.frames_missed += (sample_index - first_sample) / timing.ratio;
             }
-            // A drive without torque stays so without commands: the plant then runs on
-            // lazily, to the next instant it is needed at.
-            if !matches!(
-                self.drive.state(),
-                DriveState::Disabled | DriveState::TorqueOff
-            ) {
-                self.drive_cycle(timing.at(j));
+            for j in first..last {
+                self.note_held_age(timing.at(j));
+                if sampled && j == sample_index {
+                    self.sample_and_publish(j, frames);
+                }
+                // A drive without torque stays so without commands: the plant then runs on
+                // lazily, to the next instant it is needed at.
+                if !matches!(
+                    self.drive.state(),
+                    DriveState::Disabled | DriveState::TorqueOff
+                ) {
+                    self.drive_cycle(timing.at(j));
+                }
             }
-        }
-        self.note_held_age(tick.woke_ns.max(timing.at(last)));
-        if sampled && sample_index == last {
-            self.sample_and_publish(last, frames);
+            self.note_held_age(tick.woke_ns.max(timing.at(last)));
+            if sampled && sample_index == last {
+                self.sample_and_publish(last, frames);
+            }
+            self.next_index = last + 1;
+        } else {
+            self.note_held_age(tick.woke_ns);
         }
 
-        let mut now = tick.woke_ns.max(scheduled);
+        let mut now = tick.woke_ns.max(timing.at(last));
         let seq_before = self.drive.last_cmd().seq;
         for _ in 0..MAX_COMMANDS_PER_TICK {
             match commands.next_command() {
