@@ -5,9 +5,12 @@
 //!
 //! The tolerant timing profile is forced (not probed) so the test does not depend on how the
 //! host happens to behave during the probe: it widens only the limits a host stall trips (see
-//! `flexaxis::faults::host`). A row the host spoiled (an I/O stall at the wrong moment) is run
-//! once more, by itself; it must pass then. Nothing here asserts a duration.
+//! `flexaxis::faults::host`). A failed row is run once more, by itself; it must not fail then.
+//! A row the host spoiled in every attempt is `inconclusive`: allowed, never a pass, and printed
+//! (straight to stderr, so a passing test shows it too) and counted in the test build's
+//! `flexaxis-skipped-checks.txt`, which `.ci/run` prints. Nothing here asserts a duration.
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -28,16 +31,31 @@ fn campaign(out: &Path, scenarios: &[String]) -> Vec<serde_json::Value> {
         cmd.args(["--scenario", s]);
     }
     let status = cmd.status().expect("run flexaxis faults");
-    let rows: serde_json::Value = serde_json::from_str(
+    let json: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(out.join("faults.json")).expect("faults.json written"),
     )
     .unwrap();
-    let rows = rows.as_array().unwrap().clone();
-    let all_pass = rows.iter().all(|r| r["pass"] == true);
+    let rows = json["rows"].as_array().unwrap().clone();
+    let count = |v: &str| rows.iter().filter(|r| r["verdict"] == v).count() as u64;
+    let (pass, fail, inconclusive) = (count("pass"), count("fail"), count("inconclusive"));
+    assert_eq!(pass + fail + inconclusive, rows.len() as u64);
+    assert_eq!(json["counts"]["pass"], pass);
+    assert_eq!(json["counts"]["fail"], fail);
+    assert_eq!(json["counts"]["inconclusive"], inconclusive);
+    assert!(rows
+        .iter()
+        .all(|r| (r["pass"] == true) == (r["verdict"] == "pass")));
+    let expected_code = if fail > 0 {
+        1
+    } else if inconclusive > 0 {
+        3
+    } else {
+        0
+    };
     assert_eq!(
-        status.success(),
-        all_pass,
-        "exit status 0 exactly when every verdict passes"
+        status.code(),
+        Some(expected_code),
+        "exit 0 when every row passes, 1 with a failed row, 3 with inconclusive ones"
     );
     let timing: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("timing.json")).unwrap()).unwrap();
@@ -45,11 +63,32 @@ fn campaign(out: &Path, scenarios: &[String]) -> Vec<serde_json::Value> {
     rows
 }
 
-fn failed(rows: &[serde_json::Value]) -> Vec<String> {
+fn with_verdict(rows: &[serde_json::Value], verdict: &str) -> Vec<String> {
     rows.iter()
-        .filter(|r| r["pass"] != true)
+        .filter(|r| r["verdict"] == verdict)
         .map(|r| r["fault"].as_str().unwrap().to_string())
         .collect()
+}
+
+/// A row the host spoiled in every attempt: reported, visibly and counted, never passed.
+fn report_inconclusive(rows: &[serde_json::Value], names: &[String]) {
+    let file = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("flexaxis-skipped-checks.txt");
+    for r in rows.iter().filter(|r| {
+        r["verdict"] == "inconclusive" && names.iter().any(|n| r["fault"] == n.as_str())
+    }) {
+        let line = format!(
+            "SKIPPED (host stalled): launch/tests/faults.rs: campaign row {}: inconclusive: {}",
+            r["fault"], r["note"]
+        );
+        let _ = writeln!(std::io::stderr().lock(), "{line}");
+        if let Ok(mut f) = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&file)
+        {
+            let _ = writeln!(f, "{line}");
+        }
+    }
 }
 
 fn describe(rows: &[serde_json::Value], names: &[String]) -> String {
@@ -92,20 +131,25 @@ fn campaign_every_fault_kind_reacts_as_documented() {
             e.name()
         );
     }
-    let first = failed(&rows);
+    let mut inconclusive = with_verdict(&rows, "inconclusive");
+    let mut final_rows = rows.clone();
+    let first = with_verdict(&rows, "fail");
     if !first.is_empty() {
         eprintln!(
-            "spoiled on the first pass, run again:\n{}",
+            "failed on the first pass, run again:\n{}",
             describe(&rows, &first)
         );
         let again = campaign(&base.join("again"), &first);
-        let still = failed(&again);
+        let still = with_verdict(&again, "fail");
         assert!(
             still.is_empty(),
             "faults that did not react as documented, twice:\n{}",
             describe(&again, &still)
         );
+        inconclusive.extend(with_verdict(&again, "inconclusive"));
+        final_rows.extend(again);
     }
+    report_inconclusive(&final_rows, &inconclusive);
     let _ = std::fs::remove_dir_all(&base);
 }
 

@@ -11,7 +11,7 @@
 use super::catalogue::Entry;
 use super::host::TimingProfile;
 use super::inject::{process_alive, PIDS_FILE};
-use super::verdict::{self, Row, RunResult};
+use super::verdict::{self, Judging, Row, RunResult, Verdict};
 use crate::run::{self, stale, RunRequest};
 use anyhow::Context;
 use ipc_types::faults::{FaultKind, Reaction, Scenario};
@@ -19,6 +19,9 @@ use ipc_types::{services, Config};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
+
+/// Exit code of a campaign without a failed row but with inconclusive ones.
+pub const EXIT_INCONCLUSIVE: u8 = 3;
 
 /// Bound on the children's exit after the launcher was killed.
 pub const ORPHAN_TIMEOUT: Duration = Duration::from_secs(10);
@@ -63,7 +66,7 @@ pub fn run_scenario(
     Ok(scenario
         .faults
         .iter()
-        .map(|f| verdict::judge(&dir, f, &result, profile.ride_through_m))
+        .map(|f| verdict::judge(&dir, f, &result, &Judging::new(cfg, profile.ride_through_m)))
         .collect())
 }
 
@@ -97,18 +100,8 @@ fn launcher_kill(
         .status()
         .context("starting the launcher to kill")?;
     let killed_at = Instant::now();
-    let mut row = Row {
-        fault: name.to_string(),
-        kind: fault.kind.name(),
-        expect: fault.expect.name(),
-        detected_after_ms: None,
-        detected_by: "-".into(),
-        reaction: "none",
-        peak_excursion_m: None,
-        peak_force_n: None,
-        pass: false,
-        note: String::new(),
-    };
+    let mut row = Row::new(fault);
+    row.fault = name.to_string();
     use std::os::unix::process::ExitStatusExt;
     if status.signal() != Some(libc::SIGKILL) {
         row.note = format!(
@@ -171,12 +164,17 @@ fn launcher_kill(
         after.len(),
         if left.is_empty() { String::new() } else { format!("; STILL RUNNING: {}", left.join(", ")) }
     );
-    row.pass = ok && fault.expect == Reaction::Shutdown;
+    row.set(if ok && fault.expect == Reaction::Shutdown {
+        Verdict::Pass
+    } else {
+        Verdict::Fail
+    });
     Ok(vec![row])
 }
 
-/// Attempts of a scenario whose first move never started (on a loaded host the axis can fault
-/// on stale frames before the fault was injected: that run says nothing about the fault).
+/// Attempts of a scenario whose run could not tell (inconclusive: the first move never started,
+/// the host broke the budget during a fault that is not about timing, a degrade row not on
+/// acceleration feedback at the onset).
 pub const ATTEMPTS: usize = 3;
 
 /// Runs every entry, returns the rows.
@@ -197,11 +195,16 @@ pub fn run_entries(
         );
         let mut attempt = 1;
         let mut these = run_scenario(e.name(), &e.scenario, cfg, profile, out, exe)?;
-        while attempt < ATTEMPTS && these.iter().all(|r| r.reaction == "not injected") {
+        while attempt < ATTEMPTS && these.iter().any(|r| r.verdict == Verdict::Inconclusive) {
             attempt += 1;
             eprintln!(
-                "flexaxis faults: {}: not injected, attempt {attempt}",
-                e.name()
+                "flexaxis faults: {}: inconclusive ({}), attempt {attempt}",
+                e.name(),
+                these
+                    .iter()
+                    .map(|r| r.note.as_str())
+                    .collect::<Vec<_>>()
+                    .join("; ")
             );
             let _ = std::fs::remove_dir_all(out.join(e.name()));
             these = run_scenario(e.name(), &e.scenario, cfg, profile, out, exe)?;
@@ -218,7 +221,7 @@ pub fn run_entries(
                 r.fault,
                 r.reaction,
                 r.expect,
-                if r.pass { "PASS" } else { "FAIL" }
+                r.verdict.name().to_uppercase()
             );
         }
     }
@@ -234,13 +237,13 @@ pub fn markdown(rows: &[Row]) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "| fault | kind | detected after [ms] | detected by | reaction | expected | peak load excursion [mm] | peak force [N] | verdict | note |"
+        "| fault | kind | detected after [ms] | detected by | reaction | expected | peak load excursion [mm] | peak force [N] | travel to rest / expected [mm] | verdict | note |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|");
     for r in rows {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             r.fault,
             r.kind,
             opt(r.detected_after_ms, 1.0, 1),
@@ -249,11 +252,34 @@ pub fn markdown(rows: &[Row]) -> String {
             r.expect,
             opt(r.peak_excursion_m, 1e3, 3),
             opt(r.peak_force_n, 1.0, 0),
-            if r.pass { "PASS" } else { "**FAIL**" },
+            match (r.travel_m, r.expected_travel_m) {
+                (None, None) => "-".to_string(),
+                (t, e) => format!("{} / {}", opt(t, 1e3, 0), opt(e, 1e3, 0)),
+            },
+            match r.verdict {
+                Verdict::Pass => "PASS",
+                Verdict::Fail => "**FAIL**",
+                Verdict::Inconclusive => "*inconclusive*",
+            },
             r.note.replace('|', "/")
         );
     }
     s
+}
+
+/// (pass, fail, inconclusive) counts.
+pub fn counts(rows: &[Row]) -> (usize, usize, usize) {
+    let n = |v: Verdict| rows.iter().filter(|r| r.verdict == v).count();
+    (n(Verdict::Pass), n(Verdict::Fail), n(Verdict::Inconclusive))
+}
+
+/// The counts line of the table.
+pub fn summary_line(rows: &[Row]) -> String {
+    let (p, f, i) = counts(rows);
+    format!(
+        "{} faults: {p} pass, {f} fail, {i} inconclusive (an inconclusive row is one the host spoiled in every attempt: never a pass).",
+        rows.len()
+    )
 }
 
 /// The table's header: the timing profile and what it means for the faults.
@@ -270,17 +296,21 @@ fn header(profile: &TimingProfile) -> String {
 
 /// Writes `faults.md`, `faults.json` (the rows) and `timing.json` (the profile) in `out`.
 pub fn write(out: &Path, rows: &[Row], profile: &TimingProfile) -> anyhow::Result<()> {
-    let passed = rows.iter().filter(|r| r.pass).count();
+    let (pass, fail, inconclusive) = counts(rows);
     let text = format!(
-        "# Fault campaign\n\n{passed} of {} faults reacted as expected.\n\n{}\n\n{}",
-        rows.len(),
+        "# Fault campaign\n\n{}\n\n{}\n\n{}",
+        summary_line(rows),
         header(profile),
         markdown(rows)
     );
     std::fs::write(out.join("faults.md"), text)?;
+    let json = serde_json::json!({
+        "counts": { "pass": pass, "fail": fail, "inconclusive": inconclusive },
+        "rows": rows,
+    });
     std::fs::write(
         out.join("faults.json"),
-        serde_json::to_string_pretty(rows)? + "\n",
+        serde_json::to_string_pretty(&json)? + "\n",
     )?;
     std::fs::write(
         out.join(super::host::PROFILE_FILE),
@@ -361,17 +391,19 @@ pub fn command(args: crate::cli::FaultsArgs) -> anyhow::Result<std::process::Exi
         rows.extend(run_scenario("file", s, &cfg, &profile, &out, &exe)?);
     }
     write(&out, &rows, &profile)?;
-    let passed = rows.iter().filter(|r| r.pass).count();
+    let (_, fail, inconclusive) = counts(&rows);
     println!("{}", markdown(&rows));
     println!(
-        "{passed} of {} faults reacted as expected ({:.0} s); wrote {}/faults.md and faults.json",
-        rows.len(),
+        "{} ({:.0} s); wrote {}/faults.md and faults.json",
+        summary_line(&rows),
         started.elapsed().as_secs_f64(),
         out.display()
     );
-    Ok(if passed == rows.len() {
-        std::process::ExitCode::SUCCESS
-    } else {
+    Ok(if fail > 0 {
         std::process::ExitCode::from(1)
+    } else if inconclusive > 0 {
+        std::process::ExitCode::from(EXIT_INCONCLUSIVE)
+    } else {
+        std::process::ExitCode::SUCCESS
     })
 }

@@ -26,6 +26,9 @@ use std::time::{Duration, Instant};
 
 /// Observation after the last fault has ended, s.
 pub const SETTLE_S: f64 = 1.2;
+/// A fault expected to degrade acceleration feedback gets it asked for this long before its
+/// onset, ns.
+pub const ACCFB_LEAD_NS: u64 = 50_000_000;
 /// Longest wait for the first move to start, s.
 pub const START_TIMEOUT_S: f64 = 20.0;
 /// Name of the injector's log in the run folder.
@@ -97,6 +100,10 @@ pub struct Injector {
     hog: Option<(Arc<AtomicBool>, std::thread::JoinHandle<u64>)>,
     killed: Vec<Role>,
     log: Vec<LogEntry>,
+    /// When to ask for acceleration feedback, ns after t0 (a fault expected to degrade needs
+    /// it at its onset; a host stall may have degraded the axis before), and whether it was.
+    accfb_at_ns: Option<u64>,
+    accfb_asked: bool,
 }
 
 impl Injector {
@@ -134,6 +141,13 @@ impl Injector {
             hog: None,
             killed: Vec::new(),
             log: Vec::new(),
+            accfb_at_ns: scenario
+                .faults
+                .iter()
+                .filter(|f| f.expect == ipc_types::faults::Reaction::Degrade)
+                .map(|f| f.start_ns().saturating_sub(ACCFB_LEAD_NS))
+                .min(),
+            accfb_asked: false,
         }
     }
 
@@ -197,6 +211,30 @@ impl Injector {
             }
         };
         let since = now.saturating_sub(t0);
+        if self
+            .accfb_at_ns
+            .is_some_and(|at| !self.accfb_asked && since >= at)
+        {
+            self.accfb_asked = true;
+            let seq = supervisor.next_seq();
+            let cmd = SupervisorCommand::new(
+                seq,
+                now,
+                seq,
+                SupervisorCommandKind::SetLaw {
+                    law: LawCode::Accfb,
+                },
+            );
+            let result = supervisor.send_raw(&cmd);
+            self.note(
+                "-",
+                "SetLaw accfb before the onset (the degrade must be seen)",
+                format!(
+                    "{} ms before the onset: {result:?}",
+                    ACCFB_LEAD_NS / 1_000_000
+                ),
+            );
+        }
         for i in 0..self.armed.len() {
             let (start, end, started, ended) = {
                 let a = &self.armed[i];

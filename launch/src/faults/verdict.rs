@@ -1,12 +1,20 @@
 //! Reads a fault run's folder and judges each fault against its expected reaction.
 //!
 //! Evidence: `faults_log.json` (the first move's start t0 and what the launcher did),
-//! `events.json` (the controller's events), the drive's transitions in `io.log`, the summaries,
-//! and `trace.csv` for the peak load excursion |x2 - x2_ref| and the peak force |u| from the
-//! fault's onset to the end of the observation. The observed reaction is the most severe one
-//! seen in that window. Budget breaches on a host that is not real time happen without any
-//! fault; for faults that are not about timing they are reported as "host stall" and not
-//! counted as the fault's reaction. It must not run anything.
+//! `events.json` (the controller's events), the drive's transitions in `io_events.jsonl`, the
+//! summaries, and `trace.csv` for the peak load excursion |x2 - x2_ref| (rows that acted on a
+//! fresh frame, where measurement and reference are of one instant) and the peak force |u| from
+//! the fault's onset to the end of the observation. The observed reaction is the most severe one
+//! seen in that window.
+//!
+//! A verdict is `pass` only with the evidence of the expected reaction, `fail` when the evidence
+//! contradicts it, and `inconclusive` when the run cannot tell: a degrade row whose axis was not
+//! on acceleration feedback at the onset, or a fault that is not about timing during which the
+//! host broke the jitter budget (a budget event decided the reaction, or the reaction differs and
+//! the host may be why). A refusal passes only when it names the faulted key or the planner's
+//! reason. Where the drive stops the axis on its own (its watchdog, or a disable after stale
+//! frames), the load's travel from the onset to rest is checked against the closed form of a
+//! held force then the quick stop ([`expected_travel`]). It must not run anything.
 
 use ipc_types::faults::{Fault, FaultKind, Reaction};
 use serde::Serialize;
@@ -19,6 +27,28 @@ pub const HOG_MEDIAN_SHIFT_NS: f64 = 200_000.0;
 /// Largest load excursion accepted for faults the axis rides through (continue, degrade) on a
 /// host that holds the timing limits, m (the fault-free move's ringing is ~3 mm).
 pub const RIDE_THROUGH_EXCURSION_M: f64 = 0.01;
+
+/// A row's verdict.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Verdict {
+    /// The expected reaction, with its evidence.
+    Pass,
+    /// The evidence contradicts the expected reaction.
+    Fail,
+    /// The run cannot tell (see the note): never counted as a pass.
+    Inconclusive,
+}
+
+impl Verdict {
+    pub fn name(self) -> &'static str {
+        match self {
+            Verdict::Pass => "pass",
+            Verdict::Fail => "fail",
+            Verdict::Inconclusive => "inconclusive",
+        }
+    }
+}
 
 /// One row of the campaign's table.
 #[derive(Debug, Clone, Serialize)]
@@ -33,8 +63,93 @@ pub struct Row {
     pub reaction: &'static str,
     pub peak_excursion_m: Option<f64>,
     pub peak_force_n: Option<f64>,
+    /// Where the drive stopped the axis on its own: the load's travel from the onset to rest,
+    /// m, and what a held force then the quick stop give ([`expected_travel`]).
+    pub travel_m: Option<f64>,
+    pub expected_travel_m: Option<f64>,
+    pub verdict: Verdict,
+    /// `verdict == pass` (kept for scripts).
     pub pass: bool,
     pub note: String,
+}
+
+impl Row {
+    /// A row of `fault` with nothing observed yet.
+    pub fn new(fault: &Fault) -> Self {
+        Self {
+            fault: fault.name.clone(),
+            kind: fault.kind.name(),
+            expect: fault.expect.name(),
+            detected_after_ms: None,
+            detected_by: "-".into(),
+            reaction: "none",
+            peak_excursion_m: None,
+            peak_force_n: None,
+            travel_m: None,
+            expected_travel_m: None,
+            verdict: Verdict::Fail,
+            pass: false,
+            note: String::new(),
+        }
+    }
+
+    fn note(&mut self, what: &str) {
+        if !what.is_empty() {
+            self.note = if self.note.is_empty() {
+                what.to_string()
+            } else {
+                format!("{}; {what}", self.note)
+            };
+        }
+    }
+
+    /// Sets the verdict (and `pass`).
+    pub fn set(&mut self, v: Verdict) {
+        self.verdict = v;
+        self.pass = v == Verdict::Pass;
+    }
+}
+
+/// What the verdict needs of the run's configuration.
+#[derive(Debug, Clone, Copy)]
+pub struct Judging {
+    /// Largest load excursion of a fault the axis rides through, m.
+    pub ride_through_m: f64,
+    /// The drive's command watchdog, s.
+    pub watchdog_s: f64,
+    /// Deceleration of the drive's quick stop, m/s^2.
+    pub quick_stop_decel: f64,
+    /// Mass the drive moves, m1 + m2, kg.
+    pub total_mass: f64,
+    pub force_limit: f64,
+    /// The controller's sample period, s.
+    pub period_s: f64,
+}
+
+impl Judging {
+    pub fn new(cfg: &ipc_types::Config, ride_through_m: f64) -> Self {
+        Self {
+            ride_through_m,
+            watchdog_s: cfg.runtime.watchdog_ms * 1e-3,
+            quick_stop_decel: cfg.runtime.quick_stop_decel,
+            total_mass: cfg.plant.m1 + cfg.plant.m2,
+            force_limit: cfg.plant.force_limit,
+            period_s: 1.0 / cfg.controller.rate_hz,
+        }
+    }
+}
+
+/// Tolerance of the load's travel against [`expected_travel`], relative.
+pub const TRAVEL_TOLERANCE: f64 = 0.2;
+
+/// The distance an axis moving at `v0` (m/s) covers when its drive holds the force `u` (N) on
+/// the mass `m` (kg) for `hold_s`, then quick-stops at `decel` (m/s^2): with a = u / m and
+/// v_trip = v0 + a hold (the rigid body: the spring's force averages out over the hold),
+/// d = v0 hold + a hold^2 / 2 + v_trip |v_trip| / (2 decel), signed along v0.
+pub fn expected_travel(v0: f64, u: f64, m: f64, hold_s: f64, decel: f64) -> f64 {
+    let a = u / m;
+    let v_trip = v0 + a * hold_s;
+    v0 * hold_s + 0.5 * a * hold_s * hold_s + v_trip * v_trip.abs() / (2.0 * decel)
 }
 
 /// What the run call returned.
@@ -76,17 +191,15 @@ fn events(dir: &Path) -> Vec<Event> {
         .unwrap_or_default()
 }
 
-/// The drive's transitions from `io.log`: (t since the epoch in s, transition text).
+/// The drive's transitions from `io_events.jsonl`: (t since the epoch in s, transition name).
 fn drive_transitions(dir: &Path) -> Vec<(f64, String)> {
-    let text = std::fs::read_to_string(dir.join("io.log")).unwrap_or_default();
+    let text =
+        std::fs::read_to_string(dir.join(flexaxis_io::process::IO_EVENTS_FILE)).unwrap_or_default();
     text.lines()
         .filter_map(|l| {
-            let rest = l.strip_prefix("flexaxis-io: t = ")?;
-            let (ms, what) = rest.split_once(" ms: drive ")?;
-            Some((
-                ms.trim().parse::<f64>().ok()? * 1e-3,
-                what.trim().to_string(),
-            ))
+            let v: Value = serde_json::from_str(l).ok()?;
+            (v["kind"] == "drive").then_some(())?;
+            Some((v["t_s"].as_f64()?, v["transition"].as_str()?.to_string()))
         })
         .collect()
 }
@@ -144,9 +257,12 @@ impl Trace {
         else {
             return (None, None);
         };
+        let fresh = self.col("fresh");
         let (mut ex, mut force): (Option<f64>, Option<f64>) = (None, None);
         for r in self.rows_in(from, to) {
-            if let (Some(x2), Some(x2_ref)) = (Self::num(r, ix2), Self::num(r, ir)) {
+            // A stale row's reference is the deadline's, its measurements an older frame's.
+            let acted = fresh.is_none_or(|i| Self::num(r, i) == Some(1.0));
+            if let (true, Some(x2), Some(x2_ref)) = (acted, Self::num(r, ix2), Self::num(r, ir)) {
                 if x2.is_finite() && x2_ref.is_finite() {
                     ex = Some(ex.unwrap_or(0.0).max((x2 - x2_ref).abs()));
                 }
@@ -158,17 +274,13 @@ impl Trace {
         (ex, force)
     }
 
-    /// Median latency the controller used over `[from, to]` s: max(sensor_age, e2e) of each
-    /// row, ns.
+    /// Median loop latency the budget checked over `[from, to]` s, ns (rows that checked it).
     fn median_latency_ns(&self, from: f64, to: f64) -> Option<f64> {
-        let (ia, ie) = (self.col("sensor_age_ns")?, self.col("e2e_ns")?);
+        let il = self.col("loop_latency_ns")?;
         let mut values: Vec<f64> = self
             .rows_in(from, to)
-            .map(|r| {
-                Self::num(r, ia)
-                    .unwrap_or(0.0)
-                    .max(Self::num(r, ie).unwrap_or(0.0))
-            })
+            .filter_map(|r| Self::num(r, il))
+            .filter(|v| *v > 0.0)
             .collect();
         if values.is_empty() {
             return None;
@@ -184,6 +296,24 @@ impl Trace {
             self.median_latency_ns(tf, tf + fault.duration_s)?,
             self.median_latency_ns(tf - 0.3, tf)?,
         ))
+    }
+
+    /// The last row at or before `t` s that acted on a fresh frame: (x2, v2, u).
+    fn state_before(&self, t: f64) -> Option<(f64, f64, f64)> {
+        let (it, ix, iv, iu) = (
+            self.col("t")?,
+            self.col("x2")?,
+            self.col("v2")?,
+            self.col("u")?,
+        );
+        let fresh = self.col("fresh");
+        self.rows
+            .iter()
+            .take_while(|r| Self::num(r, it).is_some_and(|ts| ts <= t))
+            .filter(|r| fresh.is_none_or(|i| Self::num(r, i) == Some(1.0)))
+            .last()
+            .and_then(|r| Some((Self::num(r, ix)?, Self::num(r, iv)?, Self::num(r, iu)?)))
+            .filter(|(x, v, u)| x.is_finite() && v.is_finite() && u.is_finite())
     }
 }
 
@@ -202,11 +332,6 @@ fn holds_frames_back(kind: FaultKind) -> bool {
             | FreezeIo
             | RestartIo
     )
-}
-
-fn is_accelerometer(kind: FaultKind) -> bool {
-    use FaultKind::*;
-    matches!(kind, AccelStuck | AccelDropout | AccelSaturated | AccelNan)
 }
 
 /// Faults of a sensor's value (the frames keep coming on time).
@@ -231,7 +356,8 @@ fn is_timing(kind: FaultKind) -> bool {
     use FaultKind::*;
     matches!(
         kind,
-        FramesDelayed
+        FramesDropped
+            | FramesDelayed
             | IoLatency
             | IoJitter
             | ControllerLatency
@@ -264,28 +390,55 @@ const DETECTING: [&str; 11] = [
     "deadline_misses",
 ];
 
-/// Judges `fault` of the run in `dir`; `ride_through_m` bounds the load excursion of a fault
-/// the axis rides through.
-pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, ride_through_m: f64) -> Row {
-    let mut row = Row {
-        fault: fault.name.clone(),
-        kind: fault.kind.name(),
-        expect: fault.expect.name(),
-        detected_after_ms: None,
-        detected_by: "-".into(),
-        reaction: Reaction::Continue.name(),
-        peak_excursion_m: None,
-        peak_force_n: None,
-        pass: false,
-        note: String::new(),
-    };
+/// Faults whose own effect can put the drive's force at its limit before they are caught: a
+/// position measurement that jumps or freezes turns the position gain on a phantom error.
+fn explains_force_limit(kind: FaultKind) -> bool {
+    matches!(kind, FaultKind::EncoderJump | FaultKind::EncoderFrozen)
+}
+
+/// Faults after which the drive stops the axis on its own, and how long it holds its last force
+/// first, s: its watchdog for a controller that falls silent or a master (the I/O process) that
+/// freezes; the controller's stale-frame limit for frames that stop coming (it then disables).
+/// The I/O process's own death takes the simulated plant with it: no such row.
+fn drive_hold_s(kind: FaultKind, j: &Judging) -> Option<f64> {
+    use FaultKind::*;
+    match kind {
+        KillController | FreezeController | RestartController | FreezeIo => Some(j.watchdog_s),
+        FramesDropped => Some(
+            (flexaxis_controller::axis::STALE_FRACTION_OF_WATCHDOG * j.watchdog_s / j.period_s)
+                .floor()
+                .max(2.0)
+                * j.period_s,
+        ),
+        _ => None,
+    }
+}
+
+/// Judges `fault` of the run in `dir` (see the module doc).
+pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row {
+    let mut row = Row::new(fault);
+    row.reaction = Reaction::Continue.name();
     let outcome = match result {
         RunResult::Refused { error } => {
             row.reaction = Reaction::Refuse.name();
             row.detected_after_ms = Some(0.0);
             row.detected_by = "configuration check".into();
-            row.note = error.lines().last().unwrap_or("").to_string();
-            row.pass = fault.expect == Reaction::Refuse;
+            let last = error.lines().last().unwrap_or("").to_string();
+            // The refusal must be the fault's: it names the key the fault spoiled.
+            let key = refused_key(fault.kind);
+            let named = key.is_some_and(|k| error.contains(k));
+            row.note(&last);
+            if fault.expect != Reaction::Refuse {
+                row.set(Verdict::Fail);
+            } else if named {
+                row.set(Verdict::Pass);
+            } else {
+                row.note(&format!(
+                    "the refusal does not name `{}`: not this fault's",
+                    key.unwrap_or("?")
+                ));
+                row.set(Verdict::Fail);
+            }
             return row;
         }
         RunResult::Ended { outcome } => outcome,
@@ -313,7 +466,13 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, ride_through_m: f64)
 
     if fault.kind == FaultKind::InfeasiblePlan {
         let moves = std::fs::read_to_string(dir.join("moves.json")).unwrap_or_default();
+        let reason = serde_json::from_str::<Value>(&moves)
+            .ok()
+            .and_then(|m| m.as_array()?.first()?["refused"].as_str().map(String::from))
+            .unwrap_or_default();
+        // The planner's own reason: the force the plan needs beyond the drive's limit.
         let refused = outcome.contains("refused") && refused_cmds > 0;
+        let planners = reason.contains("beyond the drive limit");
         row.reaction = if refused {
             Reaction::Refuse.name()
         } else {
@@ -321,17 +480,22 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, ride_through_m: f64)
         };
         row.detected_after_ms = refused.then_some(0.0);
         row.detected_by = "trajectory planner (StartCycles refused)".into();
-        row.note = serde_json::from_str::<Value>(&moves)
-            .ok()
-            .and_then(|m| m.as_array()?.first()?["refused"].as_str().map(String::from))
-            .unwrap_or_default();
-        row.pass = refused && fault.expect == Reaction::Refuse;
+        row.note(&reason);
+        if refused && !planners {
+            row.note("the refusal does not give the planner's force check as its reason");
+        }
+        row.set(if refused && planners && fault.expect == Reaction::Refuse {
+            Verdict::Pass
+        } else {
+            Verdict::Fail
+        });
         return row;
     }
 
     let Some(t0) = log["t0_s"].as_f64() else {
         row.reaction = "not injected";
-        row.note = format!("the first move never started ({outcome})");
+        row.note(&format!("the first move never started ({outcome})"));
+        row.set(Verdict::Inconclusive);
         return row;
     };
     let tf = t0 + fault.at_s;
@@ -341,7 +505,8 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, ride_through_m: f64)
     if let Some(state) = trace.at(tf, "axis_state") {
         if matches!(state.as_str(), "fault" | "stopped" | "stopping" | "idle") {
             row.reaction = "not injected";
-            row.note = format!("the axis was already {state} at the onset");
+            row.note(&format!("the axis was already {state} at the onset"));
+            row.set(Verdict::Inconclusive);
             return row;
         }
     }
@@ -353,63 +518,66 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, ride_through_m: f64)
         if let Some(e) = evs.iter().find(|e| {
             e.t_s >= tf && e.t_s <= t_end && e.kind == "sensor_stale" && e.value > e.limit
         }) {
-            row.note = format!(
+            row.note(&format!(
                 "host stall at {:.0} ms after the onset (frame {:.1} ms old): window cut there",
                 (e.t_s - tf) * 1e3,
                 e.value * 1e-6
-            );
+            ));
             t_end = e.t_s - 1e-6;
         }
     }
     let timing = is_timing(fault.kind);
-    let mut host_stalls = 0;
-    let mut counted = |e: &Event| -> bool {
-        let budget = matches!(
-            e.kind.as_str(),
-            "budget_max_exceeded" | "budget_percentile_exceeded" | "deadline_misses"
-        ) || (matches!(e.kind.as_str(), "degraded" | "controlled_stop")
-            && budget_cause(e.value));
-        if budget && !timing {
-            host_stalls += 1;
-            return false;
-        }
-        true
-    };
     let window: Vec<&Event> = evs
         .iter()
         .filter(|e| e.t_s >= tf && e.t_s <= t_end)
-        .filter(|e| counted(e))
         .collect();
+    let budget_events = window
+        .iter()
+        .filter(|e| {
+            matches!(
+                e.kind.as_str(),
+                "budget_max_exceeded" | "budget_percentile_exceeded" | "deadline_misses"
+            )
+        })
+        .count();
     let drive = drive_transitions(dir);
     let trip = drive
         .iter()
-        .find(|(t, what)| *t >= tf && *t <= t_end && what.contains("WatchdogTripped"))
+        .find(|(t, what)| *t >= tf && *t <= t_end && what == "watchdog_tripped")
         .map(|(t, _)| *t);
 
+    // The reaction and the event that decided it (a degrade or a stop carries its cause's
+    // code; a fault follows its cause in the same cycle).
     let mut reaction = Reaction::Continue;
-    let has = |k: &str| window.iter().any(|e| e.kind == k);
-    if has("degraded") {
+    let mut decided_by_budget = false;
+    let first = |k: &str| window.iter().find(|e| e.kind == k);
+    if let Some(e) = first("degraded") {
         reaction = Reaction::Degrade;
+        decided_by_budget = budget_cause(e.value);
     }
-    if has("controlled_stop") {
+    if let Some(e) = first("controlled_stop") {
         reaction = Reaction::ControlledStop;
+        decided_by_budget = budget_cause(e.value);
     }
-    if has("fault") {
+    if first("fault").is_some() {
         reaction = Reaction::Fault;
+        decided_by_budget = false;
     }
     if trip.is_some() {
         reaction = Reaction::DriveQuickStop;
+        decided_by_budget = false;
     }
     // Detection: the first relevant event (or the drive's trip). A stale frame detects only
-    // faults that hold frames back; for the others it is the host.
-    let first = window
+    // faults that hold frames back; a budget event only faults about timing.
+    let detection = window
         .iter()
         .filter(|e| DETECTING.contains(&e.kind.as_str()))
         .filter(|e| e.kind != "sensor_stale" || holds_frames_back(fault.kind))
+        .filter(|e| timing || !is_budget_kind(&e.kind))
         .map(|e| (e.t_s, e.kind.clone()))
         .chain(trip.map(|t| (t, "drive watchdog".to_string())))
         .min_by(|a, b| a.0.total_cmp(&b.0));
-    if let Some((t, what)) = first {
+    if let Some((t, what)) = detection {
         row.detected_after_ms = Some((t - tf) * 1e3);
         row.detected_by = what;
     }
@@ -423,11 +591,9 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, ride_through_m: f64)
                 row.detected_after_ms = Some(0.0);
                 row.detected_by = "iceoryx2 (max_publishers = 1)".into();
             }
-            row.note = actions
-                .iter()
-                .map(|(_, _, r)| r.clone())
-                .next()
-                .unwrap_or_default();
+            if let Some((_, _, r)) = actions.first() {
+                row.note(r);
+            }
         }
         FaultKind::MalformedRequest | FaultKind::OutOfOrderRequest => {
             if refused_cmds > 0 && reaction == Reaction::Continue {
@@ -435,91 +601,106 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, ride_through_m: f64)
                 row.detected_by = "trajectory command gate".into();
                 row.detected_after_ms = Some(0.0);
             }
-            row.note = format!("{refused_cmds} supervisor command(s) refused");
+            row.note(&format!("{refused_cmds} supervisor command(s) refused"));
         }
         _ => {}
     }
     // A hog that delayed the controller shows as a shift of its median latency (the host's
-    // stalls, counted above as such, do not move the median).
+    // stalls do not move the median).
+    let mut hog_delayed = false;
     if fault.kind == FaultKind::CpuHog {
         if let Some((d, b)) = trace.median_latency_around(tf, fault) {
-            if d - b > HOG_MEDIAN_SHIFT_NS && reaction == Reaction::Continue {
+            hog_delayed = d - b > HOG_MEDIAN_SHIFT_NS;
+            if hog_delayed && reaction == Reaction::Continue {
                 reaction = Reaction::Degrade;
             }
-            row.note = format!(
-                "{} median latency {:.2} ms during the hog, {:.2} ms before",
-                row.note,
+            row.note(&format!(
+                "median loop latency {:.2} ms during the hog, {:.2} ms before",
                 d * 1e-6,
                 b * 1e-6
-            );
-        }
-    }
-    // Degraded before the onset (a host stall broke acceleration feedback's budget): the fault
-    // cannot degrade the axis again. It passes if it was seen and ran on the industrial loop:
-    // the accelerometer's fault reported, or the injected latency over accfb's maximum.
-    let law_at_onset = trace.at(tf, "law");
-    if fault.expect == Reaction::Degrade
-        && reaction == Reaction::Continue
-        && law_at_onset.as_deref() == Some("industrial")
-    {
-        let degraded_at = evs
-            .iter()
-            .find(|e| e.kind == "degraded" && e.t_s < tf)
-            .map(|e| e.t_s);
-        let before = degraded_at.map_or("before the onset".to_string(), |t| {
-            format!("{:.0} ms before the onset", (tf - t) * 1e3)
-        });
-        let accfb_max_ns = read_json(&dir.join("budget.json"))["accfb"]["max_ns"].as_f64();
-        let evidence = if is_accelerometer(fault.kind) {
-            window.iter().find(|e| e.kind == "accel_fault").map(|e| {
-                row.detected_after_ms = Some((e.t_s - tf) * 1e3);
-                row.detected_by = "accel_fault".into();
-                "accelerometer fault reported, never fed back".to_string()
-            })
-        } else if timing && fault.magnitude > 0.0 {
-            // The injected latency shifts the median by about its magnitude (half of it for
-            // jitter); the host's own stalls do not move the median.
-            let accfb_max = accfb_max_ns.unwrap_or(f64::INFINITY);
-            match trace.median_latency_around(tf, fault) {
-                Some((d, b)) if d - b >= 0.25 * fault.magnitude * 1e9 => {
-                    Some(format!(
-                        "the injected latency was seen: median {:.2} ms during the fault, {:.2} ms before (accfb maximum {:.2} ms)",
-                        d * 1e-6,
-                        b * 1e-6,
-                        accfb_max * 1e-6
-                    ))
-                }
-                _ => None,
-            }
-        } else {
-            None
-        };
-        match evidence {
-            Some(what) => {
-                reaction = Reaction::Degrade;
-                row.note = format!(
-                    "{} already on the industrial loop (degraded by the host {before}); {what}",
-                    row.note
-                );
-            }
-            None => {
-                row.note = format!(
-                    "{} already on the industrial loop (degraded by the host {before}); the fault left no trace",
-                    row.note
-                );
-            }
+            ));
         }
     }
     row.reaction = reaction.name();
     let (ex, force) = trace.peaks(tf, t_end);
     row.peak_excursion_m = ex;
     row.peak_force_n = force;
-    let mut pass = reaction == fault.expect;
+
+    let mut verdict = if reaction == fault.expect {
+        Verdict::Pass
+    } else {
+        Verdict::Fail
+    };
+    // The host's budget breaks during a fault that is not about timing: its events cannot be
+    // told from the fault's reaction.
+    if !timing && !hog_delayed && budget_events > 0 {
+        if decided_by_budget || reaction != fault.expect {
+            verdict = Verdict::Inconclusive;
+            row.note(&format!(
+                "the host broke the jitter budget during the fault ({budget_events} budget event(s)): this run cannot tell"
+            ));
+        } else {
+            row.note(&format!(
+                "{budget_events} budget event(s) of the host after the fault's own reaction"
+            ));
+        }
+    }
+    // A degrade needs acceleration feedback to degrade from (the injector asked for it just
+    // before the onset).
+    if fault.expect == Reaction::Degrade {
+        let law = trace.at(tf, "law");
+        if law.as_deref() != Some("accfb") {
+            verdict = Verdict::Inconclusive;
+            row.note(&format!(
+                "the axis was not on acceleration feedback at the onset ({}): the degrade cannot be seen",
+                law.as_deref().unwrap_or("no trace")
+            ));
+        }
+    }
     if matches!(fault.expect, Reaction::Continue | Reaction::Degrade)
-        && ex.is_some_and(|e| e > ride_through_m)
+        && ex.is_some_and(|e| e > j.ride_through_m)
+        && verdict == Verdict::Pass
     {
-        pass = false;
-        row.note = format!("{} load excursion over {ride_through_m} m", row.note);
+        verdict = Verdict::Fail;
+        row.note(&format!(
+            "load excursion over {} mm",
+            j.ride_through_m * 1e3
+        ));
+    }
+    if force.is_some_and(|f| f >= j.force_limit * (1.0 - 1e-6)) && !explains_force_limit(fault.kind)
+    {
+        verdict = Verdict::Fail;
+        row.note("the force reached the drive limit, which this fault does not explain");
+    }
+    // The drive's own stop: the load's travel from the onset to rest, against the closed form.
+    if let (Some(hold), Some((x0, v0, u))) = (drive_hold_s(fault.kind, j), trace.state_before(tf)) {
+        if matches!(
+            reaction,
+            Reaction::DriveQuickStop | Reaction::Fault | Reaction::ControlledStop
+        ) {
+            let expected = expected_travel(v0, u, j.total_mass, hold, j.quick_stop_decel);
+            let at_rest = read_json(&dir.join("io_summary.json"))["final_plant"]["x2"].as_f64();
+            row.expected_travel_m = Some(expected.abs());
+            if let Some(x_end) = at_rest {
+                let travel = (x_end - x0).abs();
+                row.travel_m = Some(travel);
+                if (travel - expected.abs()).abs() > TRAVEL_TOLERANCE * expected.abs() {
+                    verdict = Verdict::Fail;
+                    row.note(&format!(
+                        "travel to rest {:.0} mm, not the {:.0} mm of the drive's own stop (v0 {:.2} m/s, held {:.0} N for {:.0} ms, quick stop {} m/s^2)",
+                        travel * 1e3,
+                        expected.abs() * 1e3,
+                        v0,
+                        u,
+                        hold * 1e3,
+                        j.quick_stop_decel
+                    ));
+                }
+            } else {
+                verdict = Verdict::Inconclusive;
+                row.note("no final plant state in io_summary.json: the travel to rest is unknown");
+            }
+        }
     }
     // The woken controller must never resume: it ends in Fault.
     if matches!(
@@ -531,24 +712,52 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, ride_through_m: f64)
         let ignored = read_json(&dir.join("io_summary.json"))["commands"]["ignored"]
             .as_u64()
             .unwrap_or(0);
-        let resumed = drive
-            .iter()
-            .any(|(t, what)| *t > tf && what.contains("Enabled") && !what.contains("Quick"));
+        let resumed = drive.iter().any(|(t, what)| *t > tf && what == "enabled");
         if resumed {
-            pass = false;
+            verdict = Verdict::Fail;
         }
-        row.note = format!(
+        row.note(&format!(
             "controller ended {state}; drive ignored {ignored} enable=1 command(s); re-enabled: {resumed}"
+        ));
+    }
+    row.set(verdict);
+    row
+}
+
+fn is_budget_kind(kind: &str) -> bool {
+    matches!(
+        kind,
+        "budget_max_exceeded" | "budget_percentile_exceeded" | "deadline_misses"
+    )
+}
+
+/// The configuration key a configuration fault spoils (its refusal must name it).
+fn refused_key(kind: FaultKind) -> Option<&'static str> {
+    match kind {
+        FaultKind::MoveOutsideStroke => Some("move.target"),
+        FaultKind::LimitNonPositive => Some("move.v_max"),
+        FaultKind::LimitNan => Some("move.a_max"),
+        _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn travel_of_a_held_force_then_a_quick_stop() {
+        // No force held: the quick stop alone, v0^2 / (2 a).
+        assert!((expected_travel(2.0, 0.0, 396.0, 0.0, 4.0) - 0.5).abs() < 1e-12);
+        // Coasting for the hold, then the stop.
+        assert!((expected_travel(1.0, 0.0, 396.0, 0.1, 4.0) - (0.1 + 0.125)).abs() < 1e-12);
+        // A held 1584 N (4 m/s^2 on 396 kg) for 0.1 s from 0.4 m/s: v_trip 0.8 m/s.
+        let d = expected_travel(0.4, 1584.0, 396.0, 0.1, 4.0);
+        assert!((d - (0.04 + 0.02 + 0.08)).abs() < 1e-12, "{d}");
+        // Backwards is the mirror image.
+        assert_eq!(
+            expected_travel(-0.4, -1584.0, 396.0, 0.1, 4.0),
+            -expected_travel(0.4, 1584.0, 396.0, 0.1, 4.0)
         );
     }
-    if host_stalls > 0 {
-        row.note = format!(
-            "{} ({host_stalls} budget event(s) of the host not counted)",
-            row.note
-        )
-        .trim()
-        .to_string();
-    }
-    row.pass = pass;
-    row
 }

@@ -91,6 +91,21 @@ pub enum Transition {
     LatchCleared,
 }
 
+impl Transition {
+    /// Stable name (the I/O process's `io_events.jsonl`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Transition::Enabled => "enabled",
+            Transition::QuickStop(StopCause::Disable) => "quick_stop",
+            Transition::QuickStop(StopCause::Watchdog) => "quick_stop_watchdog",
+            Transition::WatchdogTripped => "watchdog_tripped",
+            Transition::Disabled => "disabled",
+            Transition::TorqueOff => "torque_off",
+            Transition::LatchCleared => "latch_cleared",
+        }
+    }
+}
+
 /// What the drive did with one command.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum CommandOutcome {

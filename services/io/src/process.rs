@@ -591,8 +591,10 @@ pub fn simulated_backend(cfg: &Config, t0: f64) -> SimulatedBackend {
     )
 }
 
-/// The non-RT thread that turns [`IoEvent`]s into log lines on stderr: drive transitions one
-/// by one, the frequent kinds (rejects, ignored commands, misses) as counts per interval.
+/// The non-RT thread that turns [`IoEvent`]s into log lines on stderr (drive transitions one
+/// by one, the frequent kinds (rejects, ignored commands, misses) as counts per interval) and
+/// the drive's transitions into typed records, one JSON object a line, in
+/// `RUN_DIR/`[`IO_EVENTS_FILE`] (flushed every interval), which tools read instead of the log.
 struct EventLogger {
     done: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
@@ -601,14 +603,21 @@ struct EventLogger {
 impl EventLogger {
     const INTERVAL: Duration = Duration::from_millis(100);
 
-    fn start(queue: Arc<EventQueue<IoEvent>>, epoch_ns: u64) -> std::io::Result<Self> {
+    fn start(
+        queue: Arc<EventQueue<IoEvent>>,
+        epoch_ns: u64,
+        run_dir: &Path,
+    ) -> std::io::Result<Self> {
         let done = Arc::new(AtomicBool::new(false));
         let d = done.clone();
+        let mut file =
+            std::io::BufWriter::new(std::fs::File::create(run_dir.join(IO_EVENTS_FILE))?);
         let thread = std::thread::Builder::new()
             .name("io-events".into())
             .spawn(move || loop {
                 let finishing = d.load(Ordering::SeqCst);
-                log_events(&queue, epoch_ns);
+                log_events(&queue, epoch_ns, &mut file);
+                let _ = std::io::Write::flush(&mut file);
                 if finishing {
                     break;
                 }
@@ -628,14 +637,19 @@ impl EventLogger {
     }
 }
 
-fn log_events(queue: &EventQueue<IoEvent>, epoch_ns: u64) {
+/// The I/O process's typed event records in a run folder.
+pub const IO_EVENTS_FILE: &str = "io_events.jsonl";
+
+fn log_events(queue: &EventQueue<IoEvent>, epoch_ns: u64, file: &mut impl std::io::Write) {
     let mut rejected = [0u64; RejectKind::COUNT];
     let (mut ignored, mut missed, mut publish, mut receive) = (0u64, 0u64, 0u64, 0u64);
     queue.drain(|e| match e.kind {
-        IoEventKind::Drive(tr) => eprintln!(
-            "flexaxis-io: t = {:.3} ms: drive {tr:?}",
-            e.t_ns.saturating_sub(epoch_ns) as f64 * 1e-6
-        ),
+        IoEventKind::Drive(tr) => {
+            let t_s = e.t_ns.saturating_sub(epoch_ns) as f64 * 1e-9;
+            eprintln!("flexaxis-io: t = {:.3} ms: drive {tr:?}", t_s * 1e3);
+            let record = json!({ "t_s": t_s, "kind": "drive", "transition": tr.name(), "value": e.value });
+            let _ = writeln!(file, "{record}");
+        }
         IoEventKind::CommandRejected(k) => rejected[k as usize] += 1,
         IoEventKind::CommandIgnored => ignored += 1,
         IoEventKind::SubTicksMissed => missed += e.value,
@@ -729,8 +743,8 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     } else {
         IoFaults::none()
     };
-    let logger =
-        EventLogger::start(events.clone(), args.epoch_ns).context("starting the event logger")?;
+    let logger = EventLogger::start(events.clone(), args.epoch_ns, &args.run_dir)
+        .context("starting the event logger")?;
 
     let priority = cfg.runtime.io.priority;
     let rt = RtSetup {
