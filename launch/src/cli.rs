@@ -133,6 +133,10 @@ pub struct FaultsArgs {
     /// `strict` keeps the launch file's; `tolerant` always widens.
     #[arg(long, value_enum, default_value = "auto")]
     pub timing: crate::faults::host::TimingMode,
+    /// Runs of a scenario at most while the host leaves it inconclusive (1 ..= 10).
+    #[arg(long, value_name = "N", default_value_t = crate::faults::campaign::DEFAULT_ATTEMPTS,
+          value_parser = clap::value_parser!(u32).range(1..=10))]
+    pub attempts: u32,
 }
 
 /// Parses `90`, `90s`, `1.5m`, `2h` into a duration.

@@ -22,7 +22,7 @@ fn exe() -> PathBuf {
 fn campaign(out: &Path, scenarios: &[String]) -> Vec<serde_json::Value> {
     let _ = std::fs::remove_dir_all(out);
     let mut cmd = Command::new(exe());
-    cmd.args(["faults", "--timing", "tolerant", "--out"])
+    cmd.args(["faults", "--timing", "tolerant", "--attempts", "2", "--out"])
         .arg(out);
     if scenarios.is_empty() {
         cmd.arg("--all");

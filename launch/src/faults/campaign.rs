@@ -175,16 +175,21 @@ fn launcher_kill(
 /// Attempts of a scenario whose run could not tell (inconclusive: the first move never started,
 /// the host broke the budget during a fault that is not about timing, a degrade row not on
 /// acceleration feedback at the onset).
-pub const ATTEMPTS: usize = 3;
+pub const DEFAULT_ATTEMPTS: u32 = 3;
+
+/// How a campaign runs its entries.
+pub struct Campaign<'a> {
+    pub cfg: &'a Config,
+    pub profile: &'a TimingProfile,
+    pub out: &'a Path,
+    pub exe: &'a Path,
+    /// Runs of a scenario at most, while it is inconclusive.
+    pub attempts: u32,
+}
 
 /// Runs every entry, returns the rows.
-pub fn run_entries(
-    entries: &[Entry],
-    cfg: &Config,
-    profile: &TimingProfile,
-    out: &Path,
-    exe: &Path,
-) -> anyhow::Result<Vec<Row>> {
+pub fn run_entries(entries: &[Entry], c: &Campaign) -> anyhow::Result<Vec<Row>> {
+    let (cfg, profile, out, exe) = (c.cfg, c.profile, c.out, c.exe);
     let mut rows = Vec::new();
     for (i, e) in entries.iter().enumerate() {
         eprintln!(
@@ -195,7 +200,7 @@ pub fn run_entries(
         );
         let mut attempt = 1;
         let mut these = run_scenario(e.name(), &e.scenario, cfg, profile, out, exe)?;
-        while attempt < ATTEMPTS && these.iter().any(|r| r.verdict == Verdict::Inconclusive) {
+        while attempt < c.attempts && these.iter().any(|r| r.verdict == Verdict::Inconclusive) {
             attempt += 1;
             eprintln!(
                 "flexaxis faults: {}: inconclusive ({}), attempt {attempt}",
@@ -386,7 +391,14 @@ pub fn command(args: crate::cli::FaultsArgs) -> anyhow::Result<std::process::Exi
     let out = out.canonicalize()?;
     let exe = std::env::current_exe().context("locating the flexaxis executable")?;
     let started = Instant::now();
-    let mut rows = run_entries(&entries, &cfg, &profile, &out, &exe)?;
+    let campaign = Campaign {
+        cfg: &cfg,
+        profile: &profile,
+        out: &out,
+        exe: &exe,
+        attempts: args.attempts,
+    };
+    let mut rows = run_entries(&entries, &campaign)?;
     if let Some(s) = &file {
         rows.extend(run_scenario("file", s, &cfg, &profile, &out, &exe)?);
     }

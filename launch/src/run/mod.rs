@@ -107,7 +107,7 @@ impl RunRequest {
 }
 
 /// A safe stop the run came back from (`resume_after_stop`), for `resumes.json` and the report.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct Resume {
     /// When the work cycles ended (the supervisor's final reply), s after the epoch.
     pub stopped_at_s: f64,
@@ -115,7 +115,37 @@ pub struct Resume {
     pub reason: String,
     /// When the new work cycles were accepted, s after the epoch (None: never).
     pub resumed_at_s: Option<f64>,
+    /// The controller's stop (`controlled_stop` or `fault` event) the cycles ended on, and the
+    /// first move started after the resume (`plan_started`), s after the epoch.
+    pub stop_event_s: Option<f64>,
+    pub moving_again_s: Option<f64>,
+    /// `moving_again_s - stop_event_s`: the axis's time out of work.
     pub time_to_resume_s: Option<f64>,
+}
+
+/// Fills each resume's stop event and first move after it from the run's events.
+fn time_resumes(resumes: &mut [Resume], events_file: &Path) {
+    let Ok(lines) = recorder::events::EventLines::open(events_file) else {
+        return;
+    };
+    let events: Vec<(f64, String)> = lines.map(|e| (e.t_s, e.kind)).collect();
+    for r in resumes.iter_mut() {
+        r.stop_event_s = events
+            .iter()
+            .filter(|(t, k)| *t <= r.stopped_at_s && (k == "controlled_stop" || k == "fault"))
+            .map(|(t, _)| *t)
+            .next_back();
+        r.moving_again_s = r.resumed_at_s.and_then(|from| {
+            events
+                .iter()
+                .find(|(t, k)| *t >= from && k == "plan_started")
+                .map(|(t, _)| *t)
+        });
+        r.time_to_resume_s = match (r.stop_event_s, r.moving_again_s) {
+            (Some(a), Some(b)) => Some(b - a),
+            _ => None,
+        };
+    }
 }
 
 /// The file of a run's resumes.
@@ -296,7 +326,7 @@ pub fn run_with_faults(
         resume_after_stop: req.resume_after_stop,
     };
     let mut outcome = watch.supervise(&plan)?;
-    let resumes = std::mem::take(&mut watch.resumes);
+    let mut resumes = std::mem::take(&mut watch.resumes);
     if let Some(i) = injector.as_mut() {
         i.close(&mut procs);
     }
@@ -311,7 +341,10 @@ pub fn run_with_faults(
     );
     let _ = supervisor.send(SupervisorCommandKind::Shutdown);
     if let Some(t) = recorder.last() {
+        // A run that resumes after stops ends its time in whatever stop it is in.
+        let resuming = req.resume_after_stop && !resumes.is_empty();
         if matches!(outcome, Outcome::Completed | Outcome::Interrupted)
+            && !resuming
             && AxisState::from_code("axis_state", t.axis_state) == Ok(AxisState::Fault)
         {
             outcome =
@@ -352,6 +385,7 @@ pub fn run_with_faults(
     let cleaned = services::cleanup_dead_nodes(&icfg).unwrap_or(0);
     drop(guard);
     let leftovers = services::leftover_files_in(&namespace, &root);
+    time_resumes(&mut resumes, &out.join(recorder::events::EVENTS_JSONL));
     std::fs::write(
         out.join(RESUMES_FILE),
         serde_json::to_string_pretty(&resumes)? + "\n",
@@ -501,6 +535,8 @@ impl Watch<'_> {
                                 stopped_at_s: self.since_epoch_s(),
                                 reason: reason_name(reason).into(),
                                 resumed_at_s: None,
+                                stop_event_s: None,
+                                moving_again_s: None,
                                 time_to_resume_s: None,
                             });
                             cycles_before = cycles_done;
@@ -531,7 +567,6 @@ impl Watch<'_> {
                         let now = self.since_epoch_s();
                         if let Some(last) = self.resumes.last_mut() {
                             last.resumed_at_s = Some(now);
-                            last.time_to_resume_s = Some(now - last.stopped_at_s);
                         }
                         resuming = None;
                     }

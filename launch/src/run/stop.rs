@@ -77,7 +77,12 @@ fn torque_off(t: &Telemetry) -> bool {
     s.contains(DriveStatus::TORQUE_OFF) && !s.contains(DriveStatus::QUICK_STOPPING)
 }
 
-/// Waits until `ok` holds of the newest telemetry for [`HOLD_FOR`], or `timeout`, or `abort`.
+/// Telemetry older than this means the controller is silent (dead or frozen): nothing can be
+/// watched through it, and the wait ends.
+pub const SILENT_CONTROLLER: Duration = Duration::from_millis(200);
+
+/// Waits until `ok` holds of the newest telemetry for [`HOLD_FOR`], or `timeout`, or `abort`,
+/// or the controller falls silent.
 fn wait_until(
     recorder: &Recorder,
     timeout: Duration,
@@ -87,6 +92,12 @@ fn wait_until(
     let deadline = Instant::now() + timeout;
     let mut since: Option<Instant> = None;
     while Instant::now() < deadline && !abort() {
+        let silent = recorder.last().is_none_or(|t| {
+            flexaxis_rt::monotonic_ns().saturating_sub(t.t_ns) > SILENT_CONTROLLER.as_nanos() as u64
+        });
+        if silent {
+            return false;
+        }
         match recorder.last() {
             Some(t) if ok(&t) => {
                 let s = *since.get_or_insert_with(Instant::now);

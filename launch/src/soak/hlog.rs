@@ -29,8 +29,14 @@ pub struct IntervalLog {
 impl IntervalLog {
     /// Every interval added into one histogram with the runtime's bounds.
     pub fn merged(&self) -> Histogram<u64> {
+        self.merged_within(f64::INFINITY)
+    }
+
+    /// The intervals that start within the first `seconds` of the log, merged (a turn's
+    /// samples on the same length of time as another kind of turn).
+    pub fn merged_within(&self, seconds: f64) -> Histogram<u64> {
         let mut total = flexaxis_rt::latency::new_histogram();
-        for i in &self.intervals {
+        for i in self.intervals.iter().filter(|i| i.start_s < seconds) {
             // Values were recorded with the same bounds (1 ns .. 1 s), so `add` cannot overflow.
             let _ = total.add(&i.histogram);
         }

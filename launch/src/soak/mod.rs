@@ -162,6 +162,12 @@ pub struct RuntimeTurn {
     pub wake: Stats,
     pub e2e: Stats,
     pub sensor_age: Stats,
+    /// The loop latency the jitter budget checked (`controller_loop.hlog`).
+    pub loop_latency: Stats,
+    /// Safe stops the turn was reset and resumed from (`resumes.json`).
+    pub safe_stops: u64,
+    /// Time from each stop to the work cycles accepted again, s.
+    pub time_to_resume_s: Vec<f64>,
     /// Events by kind (events.jsonl).
     pub events: BTreeMap<String, u64>,
     /// Events of [`BUDGET_EVENTS`] kinds.
@@ -230,11 +236,23 @@ pub struct BudgetLimit {
 /// The verdict and its reasons from the turns: any runtime turn that did not complete, any
 /// e2e or sensor age above the budget maximum, any budget event, any event, telemetry record
 /// or latency sample lost (the record is incomplete), a load that ended early.
+/// The runtime's wake-up samples must be within this fraction of cyclictest's, so both are
+/// compared on equal time.
+pub const EQUAL_TIME_TOLERANCE: f64 = 0.1;
+
+/// Wake-up samples of both kinds over the soak, each turn taken over its first turn length.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EqualTime {
+    pub runtime: u64,
+    pub cyclictest: u64,
+}
+
 pub fn judge(
     turns: &[RuntimeTurn],
     budget: &BudgetLimit,
     interrupted: bool,
     load_problem: Option<&str>,
+    wake_samples: Option<EqualTime>,
 ) -> (Verdict, Vec<String>) {
     let mut reasons = Vec::new();
     let us = |ns: u64| ns as f64 / 1e3;
@@ -248,7 +266,7 @@ pub fn judge(
                 "runtime turn {k} recorded no controller latency samples"
             ));
         }
-        for (name, s) in [("e2e", &t.e2e), ("sensor_age", &t.sensor_age)] {
+        for (name, s) in [("loop latency", &t.loop_latency)] {
             if s.max > budget.max_ns {
                 reasons.push(format!(
                     "runtime turn {k}: {name} max {:.1} us > budget maximum {:.1} us ({})",
@@ -284,6 +302,19 @@ pub fn judge(
     }
     if let Some(p) = load_problem {
         reasons.push(p.to_string());
+    }
+    if let Some(EqualTime {
+        runtime: rt,
+        cyclictest: ct,
+    }) = wake_samples.filter(|e| e.cyclictest > 0)
+    {
+        let ratio = rt as f64 / ct as f64;
+        if (ratio - 1.0).abs() > EQUAL_TIME_TOLERANCE && !interrupted {
+            reasons.push(format!(
+                "the runtime turns recorded {rt} wake-ups against cyclictest's {ct} ({:.0} %): not compared on equal time",
+                ratio * 100.0
+            ));
+        }
     }
     let verdict = if interrupted {
         Verdict::Interrupted
@@ -548,11 +579,19 @@ pub fn run(req: SoakRequest) -> anyhow::Result<SoakOutcome> {
     }
 
     let budget = read_budget(&dir, &runtime, req.config.controller.law)?;
+    let wake_samples = (!cyclic.is_empty()).then(|| EqualTime {
+        runtime: runtime
+            .iter()
+            .map(|d| d.wake.merged_within(turn.as_secs_f64()).len())
+            .sum(),
+        cyclictest: cyclic.iter().map(|c| c.0.wake.count).sum(),
+    });
     let (verdict, reasons) = judge(
         &runtime.iter().map(|d| d.turn.clone()).collect::<Vec<_>>(),
         &budget,
         interrupted,
         load_problem.as_deref(),
+        wake_samples,
     );
     let info = report::SoakInfo {
         verdict,
@@ -615,6 +654,12 @@ fn read_runtime_turn(
     let wake = log("wake");
     let e2e = log("e2e");
     let sensor_age = log("sensor_age");
+    let loop_latency = log("loop");
+    let resumes: Vec<crate::run::Resume> =
+        std::fs::read_to_string(dir.join(crate::run::RESUMES_FILE))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or_default();
     let mut events = BTreeMap::new();
     let jsonl = dir.join(crate::run::recorder::events::EVENTS_JSONL);
     match crate::run::recorder::events::EventLines::open(&jsonl) {
@@ -664,6 +709,9 @@ fn read_runtime_turn(
         wake: Stats::of(&wake.merged()),
         e2e: Stats::of(&e2e.merged()),
         sensor_age: Stats::of(&sensor_age.merged()),
+        loop_latency: Stats::of(&loop_latency.merged()),
+        safe_stops: resumes.len() as u64,
+        time_to_resume_s: resumes.iter().filter_map(|r| r.time_to_resume_s).collect(),
         events,
         budget_events,
         event_gaps: losses.event_gaps,
@@ -851,6 +899,9 @@ mod tests {
             wake: stats,
             e2e: stats,
             sensor_age: stats,
+            loop_latency: stats,
+            safe_stops: 0,
+            time_to_resume_s: Vec::new(),
             events: BTreeMap::from([("sensor_stale".to_string(), 4)]),
             budget_events: 0,
             event_gaps: 0,
@@ -870,38 +921,47 @@ mod tests {
     #[test]
     fn verdict_of_clean_and_broken_soaks() {
         let clean = [clean_turn(0), clean_turn(1)];
-        assert_eq!(judge(&clean, &BUDGET, false, None), (Verdict::Pass, vec![]));
+        assert_eq!(
+            judge(&clean, &BUDGET, false, None, None),
+            (Verdict::Pass, vec![])
+        );
 
         let mut over = clean.clone();
-        over[1].e2e.max = BUDGET.max_ns + 1;
-        let (v, r) = judge(&over, &BUDGET, false, None);
+        over[1].loop_latency.max = BUDGET.max_ns + 1;
+        let (v, r) = judge(&over, &BUDGET, false, None, None);
         assert_eq!(v, Verdict::Violation);
         assert_eq!(r.len(), 1);
-        assert!(r[0].contains("turn 2") && r[0].contains("e2e"), "{r:?}");
+        assert!(
+            r[0].contains("turn 2") && r[0].contains("loop latency"),
+            "{r:?}"
+        );
 
         // Exactly at the maximum is within the budget (the controller breaches on >).
         let mut at = clean.clone();
-        at[0].sensor_age.max = BUDGET.max_ns;
-        assert_eq!(judge(&at, &BUDGET, false, None).0, Verdict::Pass);
+        at[0].loop_latency.max = BUDGET.max_ns;
+        assert_eq!(judge(&at, &BUDGET, false, None, None).0, Verdict::Pass);
 
         let mut degraded = clean.clone();
         degraded[0].events.insert("degraded".into(), 1);
         degraded[0].events.insert("controlled_stop".into(), 1);
         degraded[0].budget_events = 2;
-        let (v, r) = judge(&degraded, &BUDGET, false, None);
+        let (v, r) = judge(&degraded, &BUDGET, false, None, None);
         assert_eq!(v, Verdict::Violation);
         assert!(r[0].contains("degraded x1, controlled_stop x1"), "{r:?}");
 
         let mut died = clean.clone();
         died[0].completed = false;
         died[0].wake.count = 0;
-        assert_eq!(judge(&died, &BUDGET, false, None).1.len(), 2);
+        assert_eq!(judge(&died, &BUDGET, false, None, None).1.len(), 2);
 
         assert_eq!(
-            judge(&clean, &BUDGET, false, Some("load ended")).0,
+            judge(&clean, &BUDGET, false, Some("load ended"), None).0,
             Verdict::Violation
         );
-        assert_eq!(judge(&over, &BUDGET, true, None).0, Verdict::Interrupted);
+        assert_eq!(
+            judge(&over, &BUDGET, true, None, None).0,
+            Verdict::Interrupted
+        );
     }
 
     #[test]
@@ -912,7 +972,7 @@ mod tests {
         lost[0].io_events_dropped = 1;
         lost[1].latency_samples_dropped = 40;
         lost[2].telemetry_lost = 5;
-        let (v, r) = judge(&lost, &BUDGET, false, None);
+        let (v, r) = judge(&lost, &BUDGET, false, None, None);
         assert_eq!(v, Verdict::Violation);
         assert_eq!(
             r,
@@ -925,10 +985,43 @@ mod tests {
         // Counted once per turn, beside its other reasons.
         let mut both = clean.clone();
         both[1].event_gaps = 1;
-        both[1].e2e.max = BUDGET.max_ns + 1;
-        let (_, r) = judge(&both, &BUDGET, false, None);
+        both[1].loop_latency.max = BUDGET.max_ns + 1;
+        let (_, r) = judge(&both, &BUDGET, false, None, None);
         assert_eq!(r.len(), 2, "{r:?}");
         assert!(r.iter().all(|x| x.starts_with("runtime turn 2")), "{r:?}");
+    }
+
+    #[test]
+    fn the_runtime_and_cyclictest_are_compared_on_equal_time() {
+        // Two turns of 1000 wake-ups against 2100 of cyclictest: 95 %, within 10 %.
+        let turns = [clean_turn(0), clean_turn(1)];
+        assert_eq!(
+            judge(
+                &turns,
+                &BUDGET,
+                false,
+                None,
+                Some(EqualTime {
+                    runtime: 2000,
+                    cyclictest: 2100
+                })
+            )
+            .0,
+            Verdict::Pass
+        );
+        // A runtime that stopped early covers 2000 of 3000: refused as unequal time.
+        let (v, r) = judge(
+            &turns,
+            &BUDGET,
+            false,
+            None,
+            Some(EqualTime {
+                runtime: 2000,
+                cyclictest: 3000,
+            }),
+        );
+        assert_eq!(v, Verdict::Violation);
+        assert!(r[0].contains("not compared on equal time"), "{r:?}");
     }
 
     #[test]

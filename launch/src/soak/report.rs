@@ -77,11 +77,12 @@ pub fn write(
     runtime: &[RuntimeData],
     cyclic: &[(CyclictestTurn, Histogram<u64>)],
 ) -> anyhow::Result<()> {
-    let rt_wake_h = merged(
-        runtime
-            .iter()
-            .flat_map(|d| d.wake.intervals.iter().map(|i| &i.histogram)),
-    );
+    // Each runtime turn's first `turn_s` seconds (its start-up and its work cycles; not the
+    // stop at its end): the same time as a cyclictest turn.
+    let mut rt_wake_h = flexaxis_rt::latency::new_histogram();
+    for d in runtime {
+        let _ = rt_wake_h.add(&d.wake.merged_within(info.turn_s));
+    }
     let rt_e2e_h = merged(
         runtime
             .iter()
@@ -119,6 +120,19 @@ pub fn write(
         }
     }
     let max_of = |f: fn(&RuntimeData) -> u64| runtime.iter().map(f).max().unwrap_or(0);
+    // Safe stops resumed within the turns, per hour of runtime, and how long each took.
+    let stops: u64 = runtime.iter().map(|d| d.turn.safe_stops).sum();
+    let resume_times: Vec<f64> = runtime
+        .iter()
+        .flat_map(|d| d.turn.time_to_resume_s.iter().copied())
+        .collect();
+    let runtime_s = info.turn_s * runtime.len() as f64;
+    let stops_per_hour = (runtime_s > 0.0).then(|| stops as f64 * 3600.0 / runtime_s);
+    let resume_mean = (!resume_times.is_empty())
+        .then(|| resume_times.iter().sum::<f64>() / resume_times.len() as f64);
+    let resume_max = resume_times.iter().copied().reduce(f64::max);
+    let equal_time = (!cyclic.is_empty() && ct_wake.count > 0)
+        .then(|| rt_wake.count as f64 / ct_wake.count as f64);
     let e2e_max = max_of(|d| d.turn.e2e.max);
     let age_max = max_of(|d| d.turn.sensor_age.max);
 
@@ -156,6 +170,16 @@ pub fn write(
             "wake": (!cyclic.is_empty()).then_some(ct_wake),
         },
         "comparison": comparison,
+        "safe_stops": {
+            "count": stops,
+            "per_hour": stops_per_hour,
+            "time_to_resume_s": { "mean": resume_mean, "max": resume_max },
+        },
+        "equal_time": {
+            "runtime_wake_samples": rt_wake.count,
+            "cyclictest_wake_samples": (!cyclic.is_empty()).then_some(ct_wake.count),
+            "ratio": equal_time,
+        },
         "events": events,
     });
     std::fs::write(
@@ -263,7 +287,11 @@ pub fn write(
                 us(t.sensor_age.max),
                 t.budget_events,
                 lost(t),
-                t.outcome
+                if t.safe_stops > 0 {
+                    format!("{}, {} safe stops resumed", t.outcome, t.safe_stops)
+                } else {
+                    t.outcome.clone()
+                }
             ),
         ));
     }
@@ -295,6 +323,32 @@ pub fn write(
         }
     }
 
+    writeln!(s, "\n## Safe stops and coverage\n")?;
+    writeln!(
+        s,
+        "- safe stops (a budget stop or a fault, reset and resumed within the turn): {stops}{}{}",
+        stops_per_hour.map_or(String::new(), |p| format!(", {p:.0} per hour of runtime")),
+        match (resume_mean, resume_max) {
+            (Some(m), Some(x)) => format!(", time to resume mean {m:.2} s, max {x:.2} s"),
+            _ => String::new(),
+        }
+    )?;
+    match equal_time {
+        Some(r) => writeln!(
+            s,
+            "- equal time: the runtime's controller woke {} times, cyclictest {} times ({:.1} %; the verdict asks for 100 +- {:.0} %)",
+            rt_wake.count,
+            ct_wake.count,
+            r * 100.0,
+            super::EQUAL_TIME_TOLERANCE * 100.0
+        )?,
+        None => writeln!(
+            s,
+            "- equal time: no cyclictest samples to compare the runtime's {} wake-ups with",
+            rt_wake.count
+        )?,
+    }
+
     writeln!(
         s,
         "\n## Wake-up latency: the runtime's loop against the machine's own limit\n"
@@ -303,7 +357,7 @@ pub fn write(
         Some(_) => {
             writeln!(
                 s,
-                "Controller wake-up latency (deadline to wake-up, all runtime turns merged, {} samples) against \
+                "Controller wake-up latency (deadline to wake-up, the first turn length of every runtime turn merged, {} samples) against \
                  cyclictest's ({} samples, {}: one thread, same CPU, priority and period {} us, \
                  `{}`). Ratio = runtime / cyclictest: 1 means the runtime's loop wakes as well as the machine allows.\n",
                 rt_wake.count,
