@@ -232,3 +232,57 @@ fn timing_profile_is_one_of_three_names_for_run_and_faults() {
         }
     }
 }
+
+/// Bad input to `run` and `margin` is refused before anything starts, naming what and why.
+#[test]
+fn bad_run_and_margin_input_is_refused_naming_it() {
+    let tmp = TempDir::new("bad-input");
+    // Zero work cycles, on the command line and in the launch file.
+    let e = flexaxis(&["run", "--cycles", "0"]).unwrap_err();
+    assert!(e.contains("--cycles") && e.contains('0'), "{e}");
+    let launch = tmp.path("zero.toml");
+    std::fs::write(&launch, "[runtime]\ncycles = 0\n").unwrap();
+    let e = flexaxis(&["run", launch.to_str().unwrap()]).unwrap_err();
+    assert!(e.contains("runtime.cycles"), "{e}");
+    // A drive watchdog beyond a second is no watchdog.
+    std::fs::write(&launch, "[runtime]\nwatchdog_ms = 5000.0\n").unwrap();
+    let e = flexaxis(&["run", launch.to_str().unwrap()]).unwrap_err();
+    assert!(
+        e.contains("runtime.watchdog_ms") && e.contains("5000"),
+        "{e}"
+    );
+    // A budget override above the law's margin / safety factor names the key and the margin.
+    std::fs::write(&launch, "[budget]\nindustrial_max_us = 50000.0\n").unwrap();
+    let e = flexaxis(&[
+        "run",
+        launch.to_str().unwrap(),
+        "--out",
+        tmp.path("never").to_str().unwrap(),
+    ])
+    .unwrap_err();
+    assert!(
+        e.contains("budget.industrial_max_us") && e.contains("margin"),
+        "{e}"
+    );
+    assert!(!tmp.path("never").exists(), "nothing was created");
+    // A run folder that holds anything is refused, named.
+    let used = tmp.path("used");
+    std::fs::create_dir_all(&used).unwrap();
+    std::fs::write(used.join("faults.toml"), "# an earlier run's\n").unwrap();
+    let e = flexaxis(&["run", "--out", used.to_str().unwrap()]).unwrap_err();
+    assert!(
+        e.contains("not empty") && e.contains(used.to_str().unwrap()),
+        "{e}"
+    );
+    // margin's search range and stroke points are bounded.
+    for (flag, v) in [
+        ("--max-latency-us", "0"),
+        ("--max-latency-us", "2e6"),
+        ("--max-latency-us", "NaN"),
+        ("--stroke-points", "0"),
+        ("--stroke-points", "5000"),
+    ] {
+        let e = flexaxis(&["margin", flag, v]).unwrap_err();
+        assert!(e.contains(flag), "{flag} {v}: {e}");
+    }
+}

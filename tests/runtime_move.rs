@@ -1,14 +1,21 @@
 //! A move through all three processes of the runtime, in its own iceoryx2 namespace.
 //!
 //! Checks what the system did, never how fast: the load reaches the target, the recorded trace
-//! agrees with the offline simulator of the same move, the latency histograms hold samples, and
-//! nothing is left in shared memory. This shared 2-core machine can stall a process for tens of
-//! milliseconds; if a run ends in a safe stop because of such a stall, the test checks that the
-//! stop was safe and reported, and runs once more for the physics checks.
+//! agrees with the offline simulator of the same move, the plan follows the sample clock, no
+//! move reaches the drive's limit, the latency histograms hold samples, the run ends with the
+//! axis at rest and the drive's power off, and nothing is left in shared memory. This shared
+//! 2-core machine can stall a process for tens of milliseconds; if a run ends in a safe stop
+//! because of such a stall, the test checks that the stop was safe and reported, and runs once
+//! more for the physics checks. When every attempt was stalled, the physics checks are reported
+//! as skipped (straight to stderr and counted in the test build's `flexaxis-skipped-checks.txt`,
+//! which `.ci/run` prints), never passed silently; the same physics is checked on the simulated
+//! clock, whatever the host, by `stall_physics.rs`.
+
+use flexaxis_tests::report_skipped;
 
 use flexaxis::run::{self, Outcome, RunRequest};
 use flexaxis::sim::{simulate, SimSpec};
-use ipc_types::SensorModel;
+use ipc_types::{LawKind, SensorModel};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
@@ -68,20 +75,38 @@ fn column(header: &[&str], rows: &[Vec<String>], name: &str) -> Vec<f64> {
         .collect()
 }
 
-/// Largest end-to-end latency while the axis was moving, s.
-fn worst_e2e_while_moving(dir: &Path) -> f64 {
+/// The first move's compared window (1.4 s from its start): the law if it stayed the same
+/// throughout (a law changed by the budget mid-move follows no offline path), and the largest
+/// loop latency in it, s.
+fn first_move_window(dir: &Path) -> (Option<LawKind>, f64) {
     let text = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let (state, e2e) = (
-        header.iter().position(|h| *h == "axis_state").unwrap(),
-        header.iter().position(|h| *h == "e2e_ns").unwrap(),
-    );
-    lines
-        .map(|l| l.split(',').collect::<Vec<_>>())
-        .filter(|r| r[state] == "moving")
-        .map(|r| r[e2e].parse::<f64>().unwrap_or(0.0) * 1e-9)
-        .fold(0.0, f64::max)
+    let rows: Vec<Vec<String>> = lines
+        .map(|l| l.split(',').map(String::from).collect())
+        .collect();
+    let plan_id = column(&header, &rows, "plan_id");
+    let plan_index = column(&header, &rows, "plan_index");
+    let latency = column(&header, &rows, "loop_latency_ns");
+    let il = header.iter().position(|h| *h == "law").unwrap();
+    let Some(start) = (0..rows.len()).find(|&i| plan_id[i] == 1.0 && plan_index[i] == 0.0) else {
+        return (None, f64::INFINITY);
+    };
+    let end = (start + 1400).min(rows.len());
+    let first = rows[start][il].clone();
+    let same = rows[start..end].iter().all(|r| r[il] == first);
+    let law = match (same, first.as_str()) {
+        (true, "accfb") => Some(LawKind::Accfb),
+        (true, "industrial") => Some(LawKind::Industrial),
+        _ => None,
+    };
+    let worst = latency[start..end]
+        .iter()
+        .copied()
+        .filter(|v| v.is_finite())
+        .fold(0.0f64, f64::max)
+        * 1e-9;
+    (law, worst)
 }
 
 #[test]
@@ -107,18 +132,15 @@ fn a_work_cycle_through_three_processes() {
         ] {
             assert!(dir.0.join(f).exists(), "{f} missing");
         }
+        check_what_the_system_did(&dir.0);
         if outcome == Outcome::Completed {
-            let worst = worst_e2e_while_moving(&dir.0);
-            // A host stall beyond acceleration feedback's budget (1.35 ms) hands the axis over
-            // to the industrial loop, whose path the offline acceleration-feedback simulation
-            // does not follow: such a run is not clean either.
-            let degraded = read_json(&dir.0.join("events.json"))
-                .as_array()
-                .unwrap()
-                .iter()
-                .any(|e| e["kind"] == "degraded");
-            if worst < 2e-3 && !degraded {
-                completed = Some(dir);
+            // The offline path of the law that ran, when one law ran the whole compared window
+            // (a host stall beyond acceleration feedback's budget hands the axis over to the
+            // industrial loop mid-move, and then neither offline path is its own) and the host
+            // did not stall it beyond 2 ms.
+            let (law, worst) = first_move_window(&dir.0);
+            if let (Some(law), true) = (law, worst < 2e-3) {
+                completed = Some((dir, law));
                 break;
             }
             // Completed, but the host stalled the loop: keep it in case no attempt runs clean,
@@ -126,9 +148,13 @@ fn a_work_cycle_through_three_processes() {
             attempts.push(format!(
                 "completed with a {:.1} ms stall{}",
                 worst * 1e3,
-                if degraded { ", degraded" } else { "" }
+                if law.is_none() {
+                    ", the law changed during the move"
+                } else {
+                    ""
+                }
             ));
-            stalled = Some(dir);
+            stalled = Some((dir, LawKind::Accfb));
             continue;
         }
         // A stall of the machine: the axis must have been stopped safely and the cause recorded.
@@ -159,13 +185,17 @@ fn a_work_cycle_through_three_processes() {
         attempts.push(format!("{outcome:?}: {kinds:?}"));
     }
     let strict = completed.is_some();
-    let dir = completed
+    let (dir, law) = completed
         .or(stalled)
         .unwrap_or_else(|| panic!("no run completed: {attempts:?}"));
     let d = &dir.0;
+    let tmp = Path::new(env!("CARGO_TARGET_TMPDIR"));
     if !strict {
-        eprintln!(
-            "every attempt saw a host stall while moving ({attempts:?}): strict checks skipped"
+        report_skipped(
+            tmp,
+            "runtime_move",
+            "settling, residual vibration and path against the offline simulator",
+            &format!("every attempt saw a host stall while moving: {attempts:?}"),
         );
     }
 
@@ -240,20 +270,35 @@ fn a_work_cycle_through_three_processes() {
         .fold(0.0f64, f64::max)
         * 1e-9;
     let cfg = config();
-    let mut spec = SimSpec::from_config(&cfg);
+    let mut spec = SimSpec::from_config(&cfg).with_law(law);
     spec.latency_s = median_latency;
     spec.duration_s = 1.4;
     let sim = simulate(&spec).unwrap();
-    let n = sim.trace.len().min(rows.len() - start);
-    let (mut dx1, mut dx2) = (0.0f64, 0.0f64);
-    for k in 0..n {
-        dx1 = dx1.max((x1[start + k] - sim.trace.x1[k]).abs());
-        dx2 = dx2.max((x2[start + k] - sim.trace.x2[k]).abs());
+    // Each fresh row's measurement is of its own sample instant: compare it with the offline
+    // sample of that instant (rows a stalled loop never produced are simply absent).
+    let sample_t = column(&header, &rows, "sample_t");
+    let fresh = column(&header, &rows, "fresh");
+    let s0 = sample_t[start];
+    let (mut dx1, mut dx2, mut n) = (0.0f64, 0.0f64, 0usize);
+    let (mut end1, mut end2) = (f64::NAN, f64::NAN);
+    for r in start..rows.len() {
+        let k = ((sample_t[r] - s0) * 1e3).round();
+        if fresh[r] != 1.0 || k < 0.0 || k as usize >= sim.trace.len() {
+            continue;
+        }
+        let k = k as usize;
+        n += 1;
+        let (e1, e2) = (
+            (x1[r] - sim.trace.x1[k]).abs(),
+            (x2[r] - sim.trace.x2[k]).abs(),
+        );
+        dx1 = dx1.max(e1);
+        dx2 = dx2.max(e2);
+        (end1, end2) = (e1, e2);
     }
-    let end1 = (x1[start + n - 1] - sim.trace.x1[n - 1]).abs();
-    let end2 = (x2[start + n - 1] - sim.trace.x2[n - 1]).abs();
     eprintln!(
-        "runtime vs offline ({n} samples, offline latency {:.0} us): max |dx1| {:.3} mm, max |dx2| {:.3} mm, at 1.4 s |dx1| {:.4} mm |dx2| {:.4} mm",
+        "runtime vs offline {} ({n} samples, offline latency {:.0} us): max |dx1| {:.3} mm, max |dx2| {:.3} mm, at 1.4 s |dx1| {:.4} mm |dx2| {:.4} mm",
+        law.name(),
         median_latency * 1e6,
         dx1 * 1e3,
         dx2 * 1e3,
@@ -268,10 +313,15 @@ fn a_work_cycle_through_three_processes() {
             dx1 < 5e-3 && dx2 < 5e-3,
             "trace differs from the offline simulation: {dx1} m, {dx2} m"
         );
-    } else {
-        eprintln!(
-            "the host stalled the loop by {:.1} ms during the move: path agreement not checked",
-            worst_e2e * 1e3
+    } else if strict {
+        report_skipped(
+            tmp,
+            "runtime_move",
+            "path against the offline simulator",
+            &format!(
+                "the host stalled the loop by {:.1} ms during the move",
+                worst_e2e * 1e3
+            ),
         );
     }
     if strict {
@@ -280,4 +330,77 @@ fn a_work_cycle_through_three_processes() {
             "final positions differ: {end1} m, {end2} m"
         );
     }
+}
+
+/// What every run must show, stalled or not: the plan followed the sample clock (within each
+/// move, the plan index and the time of the row at most one sample apart), no move reached the
+/// drive's limit without a stall long enough to explain it, and the run ended with the axis at
+/// rest and the drive's power off.
+fn check_what_the_system_did(d: &Path) {
+    let text = std::fs::read_to_string(d.join("trace.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let rows: Vec<Vec<String>> = lines
+        .map(|l| l.split(',').map(String::from).collect())
+        .collect();
+    let t = column(&header, &rows, "t");
+    let sample_t = column(&header, &rows, "sample_t");
+    let plan_id = column(&header, &rows, "plan_id");
+    let plan_index = column(&header, &rows, "plan_index");
+    let is = header.iter().position(|h| *h == "axis_state").unwrap();
+    let mut start: Option<(f64, f64, f64, f64)> = None;
+    let mut worst_against_t = 0.0f64;
+    for k in 0..rows.len() {
+        if rows[k][is] != "moving" {
+            start = None;
+            continue;
+        }
+        match start {
+            Some((id, t0, s0, i0)) if id == plan_id[k] => {
+                // The plan index is the sample clock's, exactly (skipped deadlines skip plan
+                // samples) ...
+                let off = (sample_t[k] - s0) * 1e3 - (plan_index[k] - i0);
+                assert!(
+                    off.abs() < 1e-3,
+                    "row {k}: plan index {} at sample instant {} s, {off} samples off the sample clock",
+                    plan_index[k],
+                    sample_t[k]
+                );
+                // ... and the row's time follows it within a sample (the loop's own latency).
+                worst_against_t =
+                    worst_against_t.max(((t[k] - t0) * 1e3 - (plan_index[k] - i0)).abs());
+                let age = (t[k] - sample_t[k]) - (t0 - s0);
+                assert!(
+                    ((t[k] - t0) * 1e3 - (plan_index[k] - i0)).abs() <= 1.0 + age.abs() * 1e3,
+                    "row {k}: plan index {} at t = {} s",
+                    plan_index[k],
+                    t[k]
+                );
+            }
+            _ => start = Some((plan_id[k], t[k], sample_t[k], plan_index[k])),
+        }
+    }
+    eprintln!("plan index against the row's time: at most {worst_against_t:.2} samples apart");
+    let moves = read_json(&d.join("moves.json"));
+    let force_limit = config().plant.force_limit;
+    for m in moves.as_array().unwrap() {
+        let u_max = m["metrics"]["u_max"].as_f64().unwrap_or(0.0);
+        let stall = m["timing"]["loop_latency_max_s"].as_f64().unwrap_or(0.0);
+        // The stall physics (stall_physics.rs) keeps a 9 ms stall under 4 kN.
+        assert!(
+            u_max < 0.999 * force_limit || stall > 0.02,
+            "move {} reached the drive limit ({u_max} N) with a longest loop latency of {stall} s",
+            m["index"]
+        );
+    }
+    let report = std::fs::read_to_string(d.join("report.md")).unwrap();
+    assert!(
+        report.contains("motor at standstill yes") && report.contains("drive power off yes"),
+        "the run must end at rest with the drive off: {report}"
+    );
+    assert_eq!(
+        read_json(&d.join("io_summary.json"))["drive"]["torque_off"],
+        true
+    );
+    assert!(report.contains("faults injected: none"), "{report}");
 }

@@ -65,7 +65,6 @@ struct StallRun {
     samples: Vec<(f64, PlantState)>,
     /// Every force the controller commanded during the record, N.
     forces: Vec<f64>,
-    stall_from_s: f64,
     stall_to_s: f64,
     final_state: Option<AxisState>,
 }
@@ -102,7 +101,6 @@ fn run(cfg: &Config, budget: BudgetLimits, role: Role, at_s: f64, stall_ms: f64)
     StallRun {
         samples,
         forces,
-        stall_from_s: at_s,
         stall_to_s: at_s + stall_ms * 1e-3,
         final_state: rt.axis().map(|a| a.state()),
     }
@@ -255,11 +253,7 @@ fn stalls_with_the_real_budget_never_hit_the_drive_limit() {
                 } else {
                     AxisState::Holding
                 };
-                assert_eq!(
-                    r.final_state,
-                    Some(expect),
-                    "{role:?} {ms} ms at {phase}"
-                );
+                assert_eq!(r.final_state, Some(expect), "{role:?} {ms} ms at {phase}");
             }
         }
     }
@@ -302,7 +296,11 @@ fn the_budget_reads_a_constant_latency_and_a_stall_on_one_scale() {
     assert!(steady.len() > 250, "{} cycles", steady.len());
     for t in &steady {
         let held = t.held_cmd_age_ns.saturating_sub(period_ns);
-        for (name, v) in [("e2e", t.e2e_ns), ("held - Ts", held), ("loop", t.loop_latency_ns)] {
+        for (name, v) in [
+            ("e2e", t.e2e_ns),
+            ("held - Ts", held),
+            ("loop", t.loop_latency_ns),
+        ] {
             assert!(
                 v >= l_ns && v <= l_ns + drive_cycle_ns,
                 "{name} {v} ns for a latency of {l_ns} ns (cycle {})",

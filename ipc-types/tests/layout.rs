@@ -24,7 +24,7 @@ fn sizes_and_alignments() {
         (size_of::<ControlReply>(), align_of::<ControlReply>()),
         (32, 8)
     );
-    assert_eq!((size_of::<Telemetry>(), align_of::<Telemetry>()), (200, 8));
+    assert_eq!((size_of::<Telemetry>(), align_of::<Telemetry>()), (208, 8));
     assert_eq!((size_of::<AxisEvent>(), align_of::<AxisEvent>()), (48, 8));
     assert_eq!(
         (
@@ -141,14 +141,15 @@ fn telemetry_and_event_offsets() {
     assert_eq!(offset_of!(Telemetry, e2e_ns), 144);
     assert_eq!(offset_of!(Telemetry, held_cmd_age_ns), 152);
     assert_eq!(offset_of!(Telemetry, loop_latency_ns), 160);
-    assert_eq!(offset_of!(Telemetry, plan_id), 168);
-    assert_eq!(offset_of!(Telemetry, rejected_frames), 184);
-    assert_eq!(offset_of!(Telemetry, drive_status), 188);
-    assert_eq!(offset_of!(Telemetry, law), 192);
-    assert_eq!(offset_of!(Telemetry, axis_state), 193);
-    assert_eq!(offset_of!(Telemetry, laser_valid), 194);
-    assert_eq!(offset_of!(Telemetry, truth_valid), 195);
-    assert_eq!(offset_of!(Telemetry, fresh), 196);
+    assert_eq!(offset_of!(Telemetry, sample_ns), 168);
+    assert_eq!(offset_of!(Telemetry, plan_id), 176);
+    assert_eq!(offset_of!(Telemetry, rejected_frames), 192);
+    assert_eq!(offset_of!(Telemetry, drive_status), 196);
+    assert_eq!(offset_of!(Telemetry, law), 200);
+    assert_eq!(offset_of!(Telemetry, axis_state), 201);
+    assert_eq!(offset_of!(Telemetry, laser_valid), 202);
+    assert_eq!(offset_of!(Telemetry, truth_valid), 203);
+    assert_eq!(offset_of!(Telemetry, fresh), 204);
     assert_eq!(offset_of!(AxisEvent, cycle), 16);
     assert_eq!(offset_of!(AxisEvent, value), 24);
     assert_eq!(offset_of!(AxisEvent, limit), 32);

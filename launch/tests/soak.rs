@@ -1,8 +1,10 @@
-//! `flexaxis soak` end to end through the binary, as in CI: 60 s of the runtime in three turns
+//! `flexaxis soak` end to end through the binary, as in CI: 30 s of the runtime in three turns
 //! alternating with three cyclictest turns (when cyclictest is installed), under the CPU load
-//! of stress-ng (when installed), about 2.5 minutes. The machine is shared and not real-time,
-//! so the verdict may go either way; what is checked is that the report says what happened and
-//! that the exit code agrees with it.
+//! of stress-ng (when installed), with the timing profile the host probe picks (`--timing
+//! auto`), about 1.5 minutes. The machine is shared and not real-time, so the verdict may go
+//! either way; what is checked is that the report says what happened, that the exit code agrees
+//! with it, and that every runtime turn covered its time (a safe stop is reset and resumed
+//! within the turn), so the runtime and cyclictest are compared on equal time.
 
 use serde_json::Value;
 use std::path::Path;
@@ -14,7 +16,7 @@ fn on_path(program: &str) -> bool {
 }
 
 #[test]
-fn soak_of_a_minute_writes_a_report_that_matches_its_exit_code() {
+fn soak_of_half_a_minute_covers_its_time_and_writes_a_report_that_matches_its_exit_code() {
     const TURNS: usize = 3;
     let out = std::env::temp_dir().join(format!("flexaxis-soak-test-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
@@ -23,9 +25,11 @@ fn soak_of_a_minute_writes_a_report_that_matches_its_exit_code() {
     cmd.args([
         "soak",
         "--duration",
-        "60s",
+        "30s",
         "--turns",
         "3",
+        "--timing",
+        "auto",
         "--quiet",
         "--out",
     ])
@@ -87,20 +91,30 @@ fn soak_of_a_minute_writes_a_report_that_matches_its_exit_code() {
             .is_some_and(|c| c.contains("stress-ng")));
     }
 
-    // Every runtime turn, 20 s each, with controller samples of each.
+    // Every runtime turn, 10 s each, with controller samples of each, run to its end.
     let turns = doc["runtime_turns"].as_array().unwrap();
     assert_eq!(turns.len(), TURNS);
-    assert_eq!(doc["turn_s"].as_f64(), Some(20.0));
+    assert_eq!(doc["turn_s"].as_f64(), Some(10.0));
+    let stops: u64 = turns
+        .iter()
+        .map(|t| t["safe_stops"].as_u64().unwrap())
+        .sum();
+    assert_eq!(doc["safe_stops"]["count"].as_u64(), Some(stops));
+    assert!(md.contains("## Safe stops and coverage"), "{md}");
     for (k, t) in turns.iter().enumerate() {
         assert_eq!(t["index"].as_u64(), Some(k as u64));
         assert_eq!(
             t["dir"].as_str(),
             Some(format!("runtime-turn-{}", k + 1).as_str())
         );
-        // Only an early end may leave a turn without samples, and that is a stated reason.
-        if t["completed"] == Value::Bool(true) {
-            assert!(t["wake"]["count"].as_u64().unwrap() > 1000, "{t}");
-        }
+        // A safe stop is resumed within the turn: the turn runs to its end.
+        assert_eq!(t["completed"], Value::Bool(true), "{t}");
+        assert!(t["wake"]["count"].as_u64().unwrap() > 1000, "{t}");
+        assert_eq!(
+            t["time_to_resume_s"].as_array().unwrap().len() as u64,
+            t["safe_stops"].as_u64().unwrap(),
+            "every stop resumed: {t}"
+        );
         let w = &t["wake"];
         if w["count"].as_u64().unwrap() > 0 {
             assert!(w["p50"].as_u64() <= w["p99"].as_u64());
@@ -126,9 +140,9 @@ fn soak_of_a_minute_writes_a_report_that_matches_its_exit_code() {
             }
         }
         for t in ct_turns {
-            // 20 s at 1 ms: about 20000 wake-ups, fewer when the host stalls.
+            // 10 s at 1 ms: about 10000 wake-ups, fewer when the host stalls.
             let n = t["wake"]["count"].as_u64().unwrap();
-            assert!(n > 1000 && n <= 20001, "{t}");
+            assert!(n > 1000 && n <= 10001, "{t}");
             assert!(out.join(t["histfile"].as_str().unwrap()).is_file());
         }
         let cmp = &doc["comparison"];
@@ -146,6 +160,9 @@ fn soak_of_a_minute_writes_a_report_that_matches_its_exit_code() {
             );
         }
         assert!(md.contains("| p99.9 |") && md.contains("cyclictest [us]"));
+        // Equal time: the runtime's wake-ups within 10 % of cyclictest's.
+        let ratio = doc["equal_time"]["ratio"].as_f64().unwrap();
+        assert!((ratio - 1.0).abs() <= 0.1, "{}", doc["equal_time"]);
         assert!(ct["command"].as_str().unwrap().contains("--histfile="));
     } else {
         // Not installed, or it could not run here: the report says why.

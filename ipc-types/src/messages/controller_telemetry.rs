@@ -114,6 +114,10 @@ pub struct Telemetry {
     /// The loop latency the jitter budget checked this cycle, ns (0: not checked): the largest
     /// of the frame's age at use, `e2e_ns` and `held_cmd_age_ns` minus one sample period.
     pub loop_latency_ns: u64,
+    /// CLOCK_MONOTONIC ns of the sample instant the reference belongs to: the frame's on a
+    /// cycle that acted on a fresh frame, the deadline's otherwise (the plan is played on this
+    /// clock).
+    pub sample_ns: u64,
     /// Plan being tracked (0: none).
     pub plan_id: u32,
     /// Index of the reference sample used.

@@ -27,7 +27,7 @@ use std::time::{Duration, Instant};
 /// Header of the runtime's `trace.csv`: the offline simulator's columns, then what only the
 /// runtime has. `x2`, `v2` are the simulated plant's truth; `a1` is not measured (NaN); `v1` is
 /// the controller's estimate and `a2` the accelerometer.
-pub const RUN_TRACE_HEADER: &str = "t,x1,v1,a1,x2,v2,a2,u,x1_ref,v1_ref,a1_ref,x2_ref,laser,laser_valid,law,axis_state,plan_id,plan_index,wake_latency_ns,compute_ns,period_ns,sensor_age_ns,e2e_ns,held_cmd_age_ns,loop_latency_ns,fresh,drive_status";
+pub const RUN_TRACE_HEADER: &str = "t,x1,v1,a1,x2,v2,a2,u,x1_ref,v1_ref,a1_ref,x2_ref,laser,laser_valid,law,axis_state,plan_id,plan_index,wake_latency_ns,compute_ns,period_ns,sensor_age_ns,e2e_ns,held_cmd_age_ns,loop_latency_ns,fresh,drive_status,sample_t";
 
 /// Rows of the figures' series at most (6 MiB): a run of up to 131 s keeps every record, a 24 h
 /// run one in 1024.
@@ -352,7 +352,7 @@ fn write_row(out: &mut impl Write, t: &Telemetry, epoch_ns: u64) -> std::io::Res
     let state = AxisState::from_code("axis_state", t.axis_state).map_or("unknown", AxisState::name);
     writeln!(
         out,
-        "{ts},{},{},NaN,{x2},{v2},{},{},{},{},{},{},{},{},{law},{state},{},{},{},{},{},{},{},{},{},{},{}",
+        "{ts},{},{},NaN,{x2},{v2},{},{},{},{},{},{},{},{},{law},{state},{},{},{},{},{},{},{},{},{},{},{},{}",
         t.x1,
         t.v1_est,
         t.a2,
@@ -377,7 +377,8 @@ fn write_row(out: &mut impl Write, t: &Telemetry, epoch_ns: u64) -> std::io::Res
         t.held_cmd_age_ns,
         t.loop_latency_ns,
         t.fresh,
-        t.drive_status
+        t.drive_status,
+        t.sample_ns.saturating_sub(epoch_ns) as f64 * 1e-9
     )
 }
 

@@ -934,6 +934,7 @@ impl AxisController {
             e2e_ns: self.last_e2e_ns,
             held_cmd_age_ns: f.held_cmd_age_ns,
             loop_latency_ns: checked_latency_ns,
+            sample_ns: self.reference_t_ns,
             plan_id: self.active.plan_id,
             plan_index: self.current_index as u32,
             deadline_misses: self.deadline_misses,
