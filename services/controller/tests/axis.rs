@@ -1554,3 +1554,85 @@ fn a_stopping_budget_breach_reports_its_limit() {
     let e = last.unwrap().event(EventKind::DeadlineMisses);
     assert_eq!((e.value, e.limit), (3.0, 3.0));
 }
+
+// ---- the plan follows the clock ----
+
+/// A cycle that comes late (deadlines skipped) plays the plan's sample of its own sample
+/// instant: the skipped samples are skipped, the plan is not shifted back in time.
+#[test]
+fn a_late_cycle_plays_the_plan_at_its_own_sample_instant() {
+    let mut r = Rig::holding(config());
+    let plan = ramp(X0, X0 + 0.1, 400);
+    let o = moving_until(&mut r, &plan, 50);
+    assert_eq!(o.telemetry.plan_index, 49);
+    // Four deadlines pass without a cycle (a 4 ms stall), then one runs.
+    r.k += 4;
+    let p = plan[53];
+    let o = r.step(p.x1, p.v1, p.a1);
+    assert_eq!(o.telemetry.plan_index, 54, "the sample of this instant");
+    assert_eq!(o.telemetry.x1_ref, plan[54].x1);
+    assert_eq!(o.telemetry.sample_ns, T0 + (r.k - 1) * TS);
+    let p = plan[54];
+    let o = r.step(p.x1, p.v1, p.a1);
+    assert_eq!(o.telemetry.plan_index, 55);
+    assert_eq!(o.state(), AxisState::Moving);
+}
+
+/// The stop ramp is played on the same clock: after a late cycle it is where its constant
+/// deceleration has brought it since it began.
+#[test]
+fn the_stop_ramp_follows_the_clock_through_a_late_cycle() {
+    let mut r = Rig::holding(config());
+    let plan = ramp(X0, X0 + 0.1, 400);
+    let before = moving_until(&mut r, &plan, 200);
+    let (x0, v0) = (before.telemetry.x1_ref, before.telemetry.v1_ref);
+    let p = plan[199];
+    let f = r.frame(p.x1, p.v1, p.a1);
+    let q = r.request(ControlRequestKind::Stop);
+    let o = r.run(Feed {
+        frames: vec![f],
+        requests: vec![q],
+        ..Feed::default()
+    });
+    assert_eq!(o.state(), AxisState::Stopping);
+    // Three deadlines skipped: this cycle is 5 periods after the ramp's origin.
+    r.k += 3;
+    let o = r.step(p.x1, 0.0, 0.0);
+    let (decel, t) = (4.0, 5e-3);
+    assert!((o.telemetry.v1_ref - (v0 - decel * t)).abs() < 1e-12);
+    let x = x0 + v0 * t - 0.5 * decel * t * t;
+    assert!(
+        (o.telemetry.x1_ref - x).abs() < 1e-12,
+        "{} vs {x}",
+        o.telemetry.x1_ref
+    );
+}
+
+/// The drive's held-command age, less one period, is a loop latency the budget checks: a
+/// controller that woke late to a fresh frame is caught by it.
+#[test]
+fn a_held_command_older_than_the_budget_degrades_accfb() {
+    let mut r = Rig::holding(config());
+    let mut f = r.frame(X0, 0.0, 0.0);
+    // The drive held the last command 3.5 ms past its sample: 2.5 ms of loop latency.
+    f.held_cmd_age_ns = 3_500_000;
+    let o = r.run(Feed {
+        frames: vec![f],
+        ..Feed::default()
+    });
+    let b = o.event(EventKind::BudgetMaxExceeded);
+    assert_eq!((b.value, b.limit), (2_500_000.0, ACCFB_MAX_NS as f64));
+    assert!(o.has(EventKind::Degraded));
+    assert_eq!(o.telemetry.loop_latency_ns, 2_500_000);
+    // One period of held age is the steady state: no latency beyond the frame's age.
+    let mut f = r.frame(X0, 0.0, 0.0);
+    f.held_cmd_age_ns = TS + 200;
+    let o = r.run(Feed {
+        frames: vec![f],
+        ..Feed::default()
+    });
+    assert_eq!(
+        o.telemetry.loop_latency_ns,
+        AGE.max(o.telemetry.e2e_ns).max(200)
+    );
+}

@@ -514,3 +514,77 @@ fn shutdown_stops_a_running_cycle_and_asks_to_exit() {
         ReplyReason::BadState
     );
 }
+
+/// Cycles started where the axis is not at their start (a run resumed after a stop) begin with
+/// an approach move to the start, recorded as such and not counted as a cycle move.
+#[test]
+fn cycles_started_away_from_the_start_approach_it_first() {
+    let cfg = Config::default();
+    let mut h = Harness::new(&cfg);
+    h.hold_at = 0.35;
+    let id = h.command(SupervisorCommandKind::StartCycles { cycles: 1 });
+    h.tick();
+    h.answer(ok);
+    h.run_until(500, ok, |h| {
+        !h.requests_of(ControlRequestKind::START_PLAN).is_empty()
+    });
+    let x = h.plan_x1(1);
+    assert_eq!((x[0], *x.last().unwrap()), (0.35, cfg.motion.start));
+    assert_eq!(h.sup.moves()[0].direction.name(), "approach");
+    h.play(1, 0.2);
+    // Then the cycle's own moves, on their schedule from then on.
+    h.run_until(2000, ok, |h| {
+        h.requests_of(ControlRequestKind::START_PLAN).len() == 2
+    });
+    let x = h.plan_x1(2);
+    assert_eq!(
+        (x[0], *x.last().unwrap()),
+        (cfg.motion.start, cfg.motion.target)
+    );
+    h.play(2, 0.2);
+    h.run_until(4000, ok, |h| {
+        h.requests_of(ControlRequestKind::START_PLAN).len() == 3
+    });
+    h.play(3, 1.5);
+    h.run_until(1000, ok, |h| h.replies_to(id).len() == 2);
+    let last = h.replies_to(id)[1];
+    assert!(last.accepted());
+    assert_eq!(last.cycles_done, 1, "the approach is not a cycle move");
+    let dirs: Vec<&str> = h.sup.moves().iter().map(|m| m.direction.name()).collect();
+    assert_eq!(dirs, ["approach", "out", "back"]);
+}
+
+/// Reset is forwarded and answered with the controller's reply, refused while cycling; Disable
+/// ends cycling and is forwarded.
+#[test]
+fn reset_and_disable_are_forwarded() {
+    let mut h = Harness::new(&Config::default());
+    let r = h.command(SupervisorCommandKind::Reset);
+    h.tick();
+    assert_eq!(h.requests_of(ControlRequestKind::RESET).len(), 1);
+    h.answer(ok);
+    h.tick();
+    assert!(h.replies_to(r)[0].accepted());
+
+    let id = h.command(SupervisorCommandKind::StartCycles { cycles: 3 });
+    h.tick();
+    h.answer(ok);
+    let refused = h.command(SupervisorCommandKind::Reset);
+    h.tick();
+    assert_eq!(
+        h.replies_to(refused)[0].reason().unwrap(),
+        ReplyReason::Busy
+    );
+    assert!(h.sup.is_cycling());
+    let off = h.command(SupervisorCommandKind::Disable);
+    h.run_until(2000, ok, |h| {
+        h.replies_to(id).len() == 2 && !h.replies_to(off).is_empty()
+    });
+    assert_eq!(h.requests_of(ControlRequestKind::DISABLE).len(), 1);
+    assert!(h.replies_to(off)[0].accepted());
+    assert!(
+        h.replies_to(id)[1].accepted(),
+        "cycling ended by the supervisor"
+    );
+    assert!(!h.sup.is_cycling());
+}

@@ -1,0 +1,159 @@
+//! The simulated drive is a device of its own: when the I/O process wakes late (a host stall,
+//! a freeze), the drive's cycles it slept through run first, at their own instants, without the
+//! commands that waited in the process's buffer. Its watchdog trips when it is due, its quick
+//! stop brakes from there, and the axis ends where a real drive would have stopped it.
+
+use flexaxis_io::drive_logic::{DriveLogic, DriveLogicParams, Transition};
+use flexaxis_io::process::{
+    simulated_backend, CommandSource, FrameSink, IoEvent, IoEventKind, IoLoop, PortError, Tick,
+    Timing,
+};
+use flexaxis_io::DriveBackend;
+use flexaxis_rt::EventQueue;
+use ipc_types::messages::{DriveCommand, LawCode, Limits, SensorFrame};
+use ipc_types::Config;
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+#[derive(Default)]
+struct Commands(VecDeque<DriveCommand>);
+
+impl CommandSource for Commands {
+    fn next_command(&mut self) -> Result<Option<DriveCommand>, PortError> {
+        Ok(self.0.pop_front())
+    }
+}
+
+#[derive(Default)]
+struct Frames(Vec<SensorFrame>);
+
+impl FrameSink for Frames {
+    fn publish(&mut self, frame: &SensorFrame) -> Result<(), PortError> {
+        self.0.push(*frame);
+        Ok(())
+    }
+}
+
+const EPOCH: u64 = 1_000_000_000;
+
+#[test]
+fn a_stalled_io_process_leaves_the_drive_to_trip_and_stop_on_time() {
+    let cfg = Config::default();
+    let timing = Timing::from_config(&cfg, EPOCH);
+    let events = Arc::new(EventQueue::<IoEvent>::new(1024));
+    let mut io = IoLoop::new(
+        simulated_backend(&cfg, 0.0),
+        DriveLogic::new(DriveLogicParams::from_config(&cfg)),
+        Limits::from_plant(&cfg.plant.params()),
+        timing,
+        None,
+        Some(events.clone()),
+    );
+    let (mut commands, mut frames) = (Commands::default(), Frames::default());
+    let mass = cfg.plant.m1 + cfg.plant.m2;
+    let force = 1000.0;
+    // 100 ms of a controller commanding 1 kN every sample, 300 us after it, from each frame.
+    let mut seq = 0;
+    let mut last_applied = 0;
+    for j in 0..400u64 {
+        if j % timing.ratio == 2 {
+            if let Some(f) = frames.0.last() {
+                seq += 1;
+                let t = f.t_ns + 300_000;
+                commands.0.push_back(DriveCommand::new(
+                    seq,
+                    t,
+                    force,
+                    true,
+                    LawCode::Industrial,
+                    f.seq,
+                    f.t_ns,
+                ));
+                last_applied = timing.at(j);
+            }
+        }
+        io.sub_tick(
+            Tick {
+                index: j,
+                missed: 0,
+                woke_ns: timing.at(j),
+            },
+            &mut commands,
+            &mut frames,
+        );
+    }
+    let before = io.backend().truth().unwrap();
+    let frames_before = frames.0.len();
+    // A command that came meanwhile waits in the buffer: a stalled master never delivers it.
+    seq += 1;
+    commands.0.push_back(DriveCommand::new(
+        seq,
+        timing.at(401),
+        force,
+        true,
+        LawCode::Industrial,
+        frames.0.last().unwrap().seq,
+        frames.0.last().unwrap().t_ns,
+    ));
+    // The process stalls for 600 ms and wakes once (it thought it had missed nothing).
+    let woke = timing.at(400) + 600_000_000;
+    io.sub_tick(
+        Tick {
+            index: 400,
+            missed: 0,
+            woke_ns: woke,
+        },
+        &mut commands,
+        &mut frames,
+    );
+    let mut trip = None;
+    let mut torque_off = None;
+    events.drain(|e| match e.kind {
+        IoEventKind::Drive(Transition::WatchdogTripped) => trip = Some(e.t_ns),
+        IoEventKind::Drive(Transition::TorqueOff) => torque_off = Some(e.t_ns),
+        _ => {}
+    });
+    let watchdog = (cfg.runtime.watchdog_ms * 1e6) as u64;
+    let trip = trip.expect("the watchdog tripped during the stall");
+    // At the drive's first cycle at or after its last command + the watchdog.
+    assert!(
+        trip >= last_applied + watchdog && trip < last_applied + watchdog + timing.sub_period_ns,
+        "tripped at {} ns after the last command",
+        trip - last_applied
+    );
+    let torque_off = torque_off.expect("the quick stop ended in torque off during the stall");
+    assert!(torque_off < woke);
+    // The axis where the drive's own stop left it: the held force for the watchdog time from
+    // the speed at the last command, then the quick stop, d = v0 T + a T^2 / 2 + v^2 / (2 a_q).
+    let after = io.backend().truth().unwrap();
+    let t_hold = (trip - timing.at(399)) as f64 * 1e-9;
+    let a = force / mass;
+    let v_trip = before.v1 + a * t_hold;
+    let expected = before.v1 * t_hold
+        + 0.5 * a * t_hold * t_hold
+        + v_trip * v_trip / (2.0 * cfg.runtime.quick_stop_decel);
+    let travel = after.x1 - before.x1;
+    assert!(
+        (travel - expected).abs() < 0.02 * expected,
+        "travel {travel} m, expected {expected} m"
+    );
+    // Braked: only the load, ringing on its spring, still moves the motor a little.
+    assert!(
+        after.v1.abs() < 5e-3 && after.v2.abs() < 0.05,
+        "at rest: {after:?}"
+    );
+    // Only the latest sample instant of the gap is published, and it reports the command the
+    // drive held all the while.
+    assert_eq!(frames.0.len(), frames_before + 1);
+    let f = frames.0.last().unwrap();
+    assert_eq!(f.t_ns, timing.at(timing.index_at_or_before(woke) / 4 * 4));
+    assert!(
+        f.held_cmd_age_ns > 600_000_000 - 2_000_000,
+        "{}",
+        f.held_cmd_age_ns
+    );
+    // 601 sample instants in the 600 ms, one published.
+    assert_eq!(io.counters().frames_missed, 600);
+    // The command that waited is taken only now, by a latched drive: ignored.
+    assert_eq!(io.drive().counters().ignored, 1);
+}
