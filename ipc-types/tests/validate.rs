@@ -301,12 +301,12 @@ proptest! {
     }
 
     #[test]
-    fn supervisor_kind_codes(kind in 0u32..8, cycles in 0u32..3, law in 0u8..4) {
+    fn supervisor_kind_codes(kind in 0u32..10, cycles in 0u32..3, law in 0u8..4) {
         let c = SupervisorCommand { seq: 3, t_ns: 1, request_id: 1, cycles, kind, law, ..Default::default() };
         let ok = match kind {
             SupervisorCommandKind::START_CYCLES => cycles != 0 && law == 0,
             SupervisorCommandKind::SET_LAW => cycles == 0 && law <= 1,
-            2 | 3 | 5 => cycles == 0 && law == 0,
+            2 | 3 | 5 | 6 | 7 => cycles == 0 && law == 0,
             _ => false,
         };
         prop_assert_eq!(c.validate(LAST, &limits()).is_ok(), ok);
@@ -387,10 +387,10 @@ proptest! {
 
 #[test]
 fn from_bytes_refuses_wrong_length() {
-    assert!(SensorFrame::from_bytes(&[0u8; 111]).is_none());
-    assert!(SensorFrame::from_bytes(&[0u8; 113]).is_none());
+    assert!(SensorFrame::from_bytes(&[0u8; 119]).is_none());
+    assert!(SensorFrame::from_bytes(&[0u8; 121]).is_none());
     assert_eq!(
-        SensorFrame::from_bytes(&[0u8; 112]),
+        SensorFrame::from_bytes(&[0u8; 120]),
         Some(SensorFrame::default())
     );
 }
