@@ -68,34 +68,58 @@ fn run_once(dir: &Path) -> Outcome {
     run::run(req).expect("the run starts and ends")
 }
 
-fn column(header: &[&str], rows: &[Vec<String>], name: &str) -> Vec<f64> {
-    let i = header.iter().position(|h| *h == name).unwrap();
-    rows.iter()
-        .map(|r| r[i].parse::<f64>().unwrap_or(f64::NAN))
-        .collect()
+/// A run's `trace.csv`: its columns by name.
+struct Trace {
+    header: Vec<String>,
+    rows: Vec<Vec<String>>,
+}
+
+impl Trace {
+    fn load(dir: &Path) -> Self {
+        let text = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
+        let mut lines = text.lines();
+        let header = lines.next().unwrap().split(',').map(String::from).collect();
+        let rows = lines
+            .map(|l| l.split(',').map(String::from).collect())
+            .collect();
+        Self { header, rows }
+    }
+
+    fn index(&self, name: &str) -> usize {
+        self.header.iter().position(|h| h == name).unwrap()
+    }
+
+    fn column(&self, name: &str) -> Vec<f64> {
+        let i = self.index(name);
+        self.rows
+            .iter()
+            .map(|r| r[i].parse::<f64>().unwrap_or(f64::NAN))
+            .collect()
+    }
+
+    fn text(&self, name: &str) -> Vec<&str> {
+        let i = self.index(name);
+        self.rows.iter().map(|r| r[i].as_str()).collect()
+    }
 }
 
 /// The first move's compared window (1.4 s from its start): the law if it stayed the same
 /// throughout (a law changed by the budget mid-move follows no offline path), and the largest
 /// loop latency in it, s.
 fn first_move_window(dir: &Path) -> (Option<LawKind>, f64) {
-    let text = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let rows: Vec<Vec<String>> = lines
-        .map(|l| l.split(',').map(String::from).collect())
-        .collect();
-    let plan_id = column(&header, &rows, "plan_id");
-    let plan_index = column(&header, &rows, "plan_index");
-    let latency = column(&header, &rows, "loop_latency_ns");
-    let il = header.iter().position(|h| *h == "law").unwrap();
-    let Some(start) = (0..rows.len()).find(|&i| plan_id[i] == 1.0 && plan_index[i] == 0.0) else {
+    let trace = Trace::load(dir);
+    let plan_id = trace.column("plan_id");
+    let plan_index = trace.column("plan_index");
+    let latency = trace.column("loop_latency_ns");
+    let law_col = trace.text("law");
+    let Some(start) = (0..plan_id.len()).find(|&i| plan_id[i] == 1.0 && plan_index[i] == 0.0)
+    else {
         return (None, f64::INFINITY);
     };
-    let end = (start + 1400).min(rows.len());
-    let first = rows[start][il].clone();
-    let same = rows[start..end].iter().all(|r| r[il] == first);
-    let law = match (same, first.as_str()) {
+    let end = (start + 1400).min(law_col.len());
+    let first = law_col[start];
+    let same = law_col[start..end].iter().all(|l| *l == first);
+    let law = match (same, first) {
         (true, "accfb") => Some(LawKind::Accfb),
         (true, "industrial") => Some(LawKind::Industrial),
         _ => None,
@@ -241,18 +265,13 @@ fn a_work_cycle_through_three_processes() {
     }
 
     // The recorded trace agrees with the offline simulator of the same move.
-    let text = std::fs::read_to_string(d.join("trace.csv")).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let rows: Vec<Vec<String>> = lines
-        .map(|l| l.split(',').map(String::from).collect())
-        .collect();
-    let plan_id = column(&header, &rows, "plan_id");
-    let plan_index = column(&header, &rows, "plan_index");
-    let x1 = column(&header, &rows, "x1");
-    let x2 = column(&header, &rows, "x2");
-    let e2e = column(&header, &rows, "e2e_ns");
-    let start = (0..rows.len())
+    let trace = Trace::load(d);
+    let plan_id = trace.column("plan_id");
+    let plan_index = trace.column("plan_index");
+    let x1 = trace.column("x1");
+    let x2 = trace.column("x2");
+    let e2e = trace.column("e2e_ns");
+    let start = (0..plan_id.len())
         .find(|&i| plan_id[i] == 1.0 && plan_index[i] == 0.0)
         .expect("move 1 starts");
     let mut e2e_move: Vec<f64> = e2e[start..start + 1000]
@@ -276,12 +295,12 @@ fn a_work_cycle_through_three_processes() {
     let sim = simulate(&spec).unwrap();
     // Each fresh row's measurement is of its own sample instant: compare it with the offline
     // sample of that instant (rows a stalled loop never produced are simply absent).
-    let sample_t = column(&header, &rows, "sample_t");
-    let fresh = column(&header, &rows, "fresh");
+    let sample_t = trace.column("sample_t");
+    let fresh = trace.column("fresh");
     let s0 = sample_t[start];
     let (mut dx1, mut dx2, mut n) = (0.0f64, 0.0f64, 0usize);
     let (mut end1, mut end2) = (f64::NAN, f64::NAN);
-    for r in start..rows.len() {
+    for r in start..sample_t.len() {
         let k = ((sample_t[r] - s0) * 1e3).round();
         if fresh[r] != 1.0 || k < 0.0 || k as usize >= sim.trace.len() {
             continue;
@@ -337,21 +356,16 @@ fn a_work_cycle_through_three_processes() {
 /// drive's limit without a stall long enough to explain it, and the run ended with the axis at
 /// rest and the drive's power off.
 fn check_what_the_system_did(d: &Path) {
-    let text = std::fs::read_to_string(d.join("trace.csv")).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let rows: Vec<Vec<String>> = lines
-        .map(|l| l.split(',').map(String::from).collect())
-        .collect();
-    let t = column(&header, &rows, "t");
-    let sample_t = column(&header, &rows, "sample_t");
-    let plan_id = column(&header, &rows, "plan_id");
-    let plan_index = column(&header, &rows, "plan_index");
-    let is = header.iter().position(|h| *h == "axis_state").unwrap();
+    let trace = Trace::load(d);
+    let t = trace.column("t");
+    let sample_t = trace.column("sample_t");
+    let plan_id = trace.column("plan_id");
+    let plan_index = trace.column("plan_index");
+    let state = trace.text("axis_state");
     let mut start: Option<(f64, f64, f64, f64)> = None;
     let mut worst_against_t = 0.0f64;
-    for k in 0..rows.len() {
-        if rows[k][is] != "moving" {
+    for k in 0..state.len() {
+        if state[k] != "moving" {
             start = None;
             continue;
         }

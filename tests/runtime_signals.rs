@@ -170,58 +170,54 @@ fn check_stopped_in_order(dir: &Path, code: Option<i32>, load_at_rest: bool) {
     }
 }
 
+/// `signal_mid_move`, with the runs that say nothing about the signal reported as skipped:
+/// the exit code of a run signalled mid-move whose axis the host had not stopped first.
+fn signalled(
+    dir: &Path,
+    signal: libc::c_int,
+    second: Option<libc::c_int>,
+    what: &str,
+) -> Option<Option<i32>> {
+    let tmp = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    match signal_mid_move(dir, signal, second) {
+        Sent::TooLate(why) => {
+            report_skipped(tmp, "runtime_signals", what, &why);
+            None
+        }
+        Sent::MidMove(code) => match stopped_by_the_host(dir) {
+            Some(host) => {
+                report_skipped(
+                    tmp,
+                    "runtime_signals",
+                    &format!("{what} (the stop seen was the host's)"),
+                    &host,
+                );
+                None
+            }
+            None => Some(code),
+        },
+    }
+}
+
 #[test]
 fn ctrl_c_to_the_process_group_mid_move_stops_the_axis_and_exits_0() {
     let dir = TempDir::new("int");
-    match signal_mid_move(&dir.0, libc::SIGINT, None) {
-        Sent::TooLate(why) => report_skipped(
-            Path::new(env!("CARGO_TARGET_TMPDIR")),
-            "runtime_signals",
-            "Ctrl-C mid-move",
-            &why,
-        ),
-        Sent::MidMove(code) => {
-            if let Some(host) = stopped_by_the_host(&dir.0) {
-                report_skipped(
-                    Path::new(env!("CARGO_TARGET_TMPDIR")),
-                    "runtime_signals",
-                    "Ctrl-C mid-move (the stop seen was the host's)",
-                    &host,
-                );
-                return;
-            }
-            check_stopped_in_order(&dir.0, code, true);
-        }
+    if let Some(code) = signalled(&dir.0, libc::SIGINT, None, "Ctrl-C mid-move") {
+        check_stopped_in_order(&dir.0, code, true);
     }
 }
 
 #[test]
 fn sigterm_twice_asks_for_the_drives_quick_stop_and_still_ends_with_the_drive_off() {
     let dir = TempDir::new("term");
-    match signal_mid_move(&dir.0, libc::SIGTERM, Some(libc::SIGTERM)) {
-        Sent::TooLate(why) => report_skipped(
-            Path::new(env!("CARGO_TARGET_TMPDIR")),
-            "runtime_signals",
-            "SIGTERM twice mid-move",
-            &why,
-        ),
-        Sent::MidMove(code) => {
-            if let Some(host) = stopped_by_the_host(&dir.0) {
-                report_skipped(
-                    Path::new(env!("CARGO_TARGET_TMPDIR")),
-                    "runtime_signals",
-                    "SIGTERM twice mid-move (the stop seen was the host's)",
-                    &host,
-                );
-                return;
-            }
-            // The drive's own quick stop: the load may still ring when the processes end.
-            check_stopped_in_order(&dir.0, code, false);
-            let report = std::fs::read_to_string(dir.0.join("report.md")).unwrap();
-            assert!(
-                report.contains("a second interrupt asked for the drive's quick stop"),
-                "{report}"
-            );
-        }
+    let what = "SIGTERM twice mid-move";
+    if let Some(code) = signalled(&dir.0, libc::SIGTERM, Some(libc::SIGTERM), what) {
+        // The drive's own quick stop: the load may still ring when the processes end.
+        check_stopped_in_order(&dir.0, code, false);
+        let report = std::fs::read_to_string(dir.0.join("report.md")).unwrap();
+        assert!(
+            report.contains("a second interrupt asked for the drive's quick stop"),
+            "{report}"
+        );
     }
 }

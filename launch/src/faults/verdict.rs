@@ -242,15 +242,6 @@ impl Trace {
         })
     }
 
-    /// Column `column` of the first row at or after `t` s.
-    fn at(&self, t: f64, column: &str) -> Option<String> {
-        let (it, ic) = (self.col("t")?, self.col(column)?);
-        self.rows
-            .iter()
-            .find(|r| Self::num(r, it).is_some_and(|ts| ts >= t))
-            .and_then(|r| r.get(ic).cloned())
-    }
-
     /// Peak |x2 - x2_ref| and |u| over `[from, to]` s.
     fn peaks(&self, from: f64, to: f64) -> (Option<f64>, Option<f64>) {
         let (Some(ix2), Some(iu), Some(ir)) = (self.col("x2"), self.col("u"), self.col("x2_ref"))
@@ -296,6 +287,17 @@ impl Trace {
             self.median_latency_ns(tf, tf + fault.duration_s)?,
             self.median_latency_ns(tf - 0.3, tf)?,
         ))
+    }
+
+    /// Column `column` of the last row at or before `t` s (what held when something happened
+    /// at `t`).
+    fn before(&self, t: f64, column: &str) -> Option<String> {
+        let (it, ic) = (self.col("t")?, self.col(column)?);
+        self.rows
+            .iter()
+            .take_while(|r| Self::num(r, it).is_some_and(|ts| ts <= t))
+            .last()
+            .and_then(|r| r.get(ic).cloned())
     }
 
     /// The last row at or before `t` s that acted on a fresh frame: (x2, v2, u).
@@ -502,7 +504,7 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
     // A run whose axis had already stopped (a host stall before the onset) says nothing about
     // the fault.
     let trace = Trace::load(dir);
-    if let Some(state) = trace.at(tf, "axis_state") {
+    if let Some(state) = trace.before(tf, "axis_state") {
         if matches!(state.as_str(), "fault" | "stopped" | "stopping" | "idle") {
             row.reaction = "not injected";
             row.note(&format!("the axis was already {state} at the onset"));
@@ -648,7 +650,7 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
     // A degrade needs acceleration feedback to degrade from (the injector asked for it just
     // before the onset).
     if fault.expect == Reaction::Degrade {
-        let law = trace.at(tf, "law");
+        let law = trace.before(tf, "law");
         if law.as_deref() != Some("accfb") {
             verdict = Verdict::Inconclusive;
             row.note(&format!(
