@@ -1,7 +1,8 @@
 //! The I/O loop body does not allocate: 120 000 sub-ticks (30 s of 4 kHz drive cycles) of
 //! [`IoLoop::sub_tick`] against real iceoryx2 ports in a private namespace, with this test
 //! acting as the controller on the same thread (reading frames, sending commands, going silent
-//! to trip the watchdog, acknowledging, sending a bad command now and then). Times are
+//! to trip the watchdog, acknowledging, sending a bad command now and then), and the loop waking
+//! 3 ms late now and then (the drive's cycles of the gap). Times are
 //! synthetic, nothing sleeps. Allocations are counted per thread, and only inside the body.
 //!
 //! One exception is pinned rather than hidden: iceoryx2 0.10's `Publisher::loan_uninit` heap-
@@ -98,7 +99,13 @@ fn io_loop_body_does_not_allocate_in_steady_state() {
         let x_ref = cfg.motion.start + 0.01;
 
         for j in 0..SUB_TICKS {
-            let woke = timing.at(j) + (j * 7919) % 40_000;
+            // Now and then a wake-up 3 ms late (a host stall): the drive runs the cycles of
+            // the gap by itself, and the sub-ticks after it find their grid points done.
+            let woke = if j % 5_000 == 4_321 {
+                timing.at(j) + 3_000_000
+            } else {
+                timing.at(j) + (j * 7919) % 40_000
+            };
             // The controller, one sub-tick after each sample instant.
             if j % timing.ratio == 1 {
                 while let Some(s) = frames_in.receive().unwrap() {
@@ -174,8 +181,10 @@ fn io_loop_body_does_not_allocate_in_steady_state() {
         // The loop did the work, not nothing.
         let c = io.counters();
         assert_eq!(c.sub_ticks, SUB_TICKS);
-        assert_eq!(c.frames_published, SUB_TICKS / timing.ratio);
-        assert_eq!(io.frame_seq(), SUB_TICKS / timing.ratio);
+        // Every sample instant is published but those a late wake-up passed (counted).
+        assert!(c.frames_missed > 0);
+        assert_eq!(c.frames_published + c.frames_missed, SUB_TICKS / timing.ratio);
+        assert_eq!(io.frame_seq(), c.frames_published);
         assert!(frame_gate.accepted > SUB_TICKS / timing.ratio / 2);
         assert_eq!(c.commands_received, commands_sent);
         assert_eq!(io.gate().rejects.get(RejectKind::NonFinite), nan_sent);
