@@ -248,17 +248,18 @@ pub fn write(dir: &Path, cfg: &Config, info: &RunInfo, rec: &Recorded) -> anyhow
     let yes = |b: bool| if b { "yes" } else { "**NO**" };
     writeln!(
         s,
-        "- end of the run: motor at standstill {}, load at rest {}{}, drive power off {} (io_summary.json: drive `{}`, torque_off {}), {:.2} s{}",
+        "- end of the run: motor at standstill {}, load at rest {}{}, drive power off {} (io_summary.json: drive `{}`, torque_off {}; seen in the stop sequence: {}), {:.2} s{}",
         yes(info.stop.standstill),
         yes(info.stop.load_at_rest),
         info.stop
             .last_v2
             .map_or(String::new(), |v| format!(" (last |v2| {:.1} mm/s)", v.abs() * 1e3)),
-        yes(info.stop.torque_off && info.drive.torque_off == Some(true)),
+        yes(info.drive.torque_off == Some(true)),
         info.drive.state.as_deref().unwrap_or("?"),
         info.drive
             .torque_off
             .map_or("?".to_string(), |b| b.to_string()),
+        if info.stop.torque_off { "yes" } else { "no" },
         info.stop.took_s,
         if info.stop.quick_stop_requested {
             "; a second interrupt asked for the drive's quick stop"

@@ -81,7 +81,7 @@ pub fn write(
     // stop at its end): the same time as a cyclictest turn.
     let mut rt_wake_h = flexaxis_rt::latency::new_histogram();
     for d in runtime {
-        let _ = rt_wake_h.add(&d.wake.merged_within(info.turn_s));
+        let _ = rt_wake_h.add(d.wake.merged_within(info.turn_s));
     }
     let rt_e2e_h = merged(
         runtime

@@ -72,6 +72,8 @@ struct Counters {
     chunks_rejected: u64,
     requests_rejected: u64,
     latency_samples_dropped: u64,
+    /// SIGINT/SIGTERM from someone other than the launcher while it lived, ignored.
+    ignored_stop_signals: u64,
     final_state: String,
     final_law: String,
 }
@@ -214,6 +216,7 @@ fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
     counters.chunks_rejected = axis.chunk_gate().rejects.total();
     counters.requests_rejected = axis.request_gate().rejects.total();
     counters.latency_samples_dropped = latency_queue.dropped();
+    counters.ignored_stop_signals = flexaxis_rt::process::ignored_stop_signals();
     counters.final_state = axis.state().name().to_string();
     counters.final_law = axis.law().name().to_string();
     drop(applied);

@@ -574,6 +574,7 @@ impl<B: DriveBackend> IoLoop<B> {
             "final_plant": plant,
             "faults": self.faults.summary(),
             "events_dropped": self.events.as_ref().map_or(0, |q| q.dropped()),
+            "ignored_stop_signals": flexaxis_rt::process::ignored_stop_signals(),
             "latency_dropped": self.latency.as_ref().map_or(0, |q| q.dropped()),
         })
     }

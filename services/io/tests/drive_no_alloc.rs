@@ -183,7 +183,10 @@ fn io_loop_body_does_not_allocate_in_steady_state() {
         assert_eq!(c.sub_ticks, SUB_TICKS);
         // Every sample instant is published but those a late wake-up passed (counted).
         assert!(c.frames_missed > 0);
-        assert_eq!(c.frames_published + c.frames_missed, SUB_TICKS / timing.ratio);
+        assert_eq!(
+            c.frames_published + c.frames_missed,
+            SUB_TICKS / timing.ratio
+        );
         assert_eq!(io.frame_seq(), c.frames_published);
         assert!(frame_gate.accepted > SUB_TICKS / timing.ratio / 2);
         assert_eq!(c.commands_received, commands_sent);
