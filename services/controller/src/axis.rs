@@ -852,6 +852,16 @@ impl AxisController {
                 periods,
             );
             self.last_v1 = v1;
+            // Idle, nothing is tracked: the reference shows where the axis is.
+            if self.state == AxisState::Idle {
+                let x = self.frame.x1;
+                self.hold = RefPoint {
+                    x1: x,
+                    v1: 0.0,
+                    a1: 0.0,
+                    x2: x,
+                };
+            }
             // The reference of the instant the measurement was sampled: error and feedback
             // compare like with like even when the frame is a sample late.
             let r = self.next_reference(self.frame.t_ns);
