@@ -387,8 +387,8 @@ pub fn command(args: crate::cli::FaultsArgs) -> anyhow::Result<std::process::Exi
                 .unwrap_or_else(|| "faults".into()),
         )
     });
-    services::create_private_dir(&out)?;
-    let out = out.canonicalize()?;
+    // A campaign folder belongs to one campaign, as a run folder to one run.
+    let out = run::claim_run_dir(&out)?;
     let exe = std::env::current_exe().context("locating the flexaxis executable")?;
     let started = Instant::now();
     let campaign = Campaign {

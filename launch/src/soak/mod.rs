@@ -417,8 +417,8 @@ pub fn run(req: SoakRequest) -> anyhow::Result<SoakOutcome> {
     let with_ct = matches!(ct, CyclictestStatus::Available(_));
     let turns = req.turns.unwrap_or(if with_ct { DEFAULT_TURNS } else { 1 });
     let turn = split_duration(req.duration, turns)?;
-    ipc_types::services::create_private_dir(&req.out)?;
-    let dir = req.out.canonicalize()?;
+    // A soak folder belongs to one soak, as a run folder to one run.
+    let dir = crate::run::claim_run_dir(&req.out)?;
     if let CyclictestStatus::Unavailable(why) = &ct {
         eprintln!("flexaxis soak: no cyclictest comparison: {why}");
     }
