@@ -417,7 +417,9 @@ pub struct RuntimeSection {
     pub cycle_period_s: f64,
     /// The drive's command watchdog: no valid command for this long and it quick-stops, ms. Default 5.
     pub watchdog_ms: f64,
-    /// Deceleration of the drive's own quick stop, m/s^2. Default 4.
+    /// Deceleration of the drive's own quick stop, m/s^2. Default 10: from the move's 2 m/s it
+    /// stops in 0.2 m (at 4 m/s^2 it took 0.5 m, more than the stroke leaves beyond the move);
+    /// at least `move.a_max`, so a quick stop is never longer than the planned deceleration.
     pub quick_stop_decel: f64,
     /// Rate at which the drive polls for commands (its own cycle), Hz; a multiple of the
     /// controller rate. Default 4000.
@@ -443,7 +445,7 @@ impl Default for RuntimeSection {
             cycles: 2,
             cycle_period_s: 3.0,
             watchdog_ms: 5.0,
-            quick_stop_decel: 4.0,
+            quick_stop_decel: 10.0,
             drive_rate_hz: 4000.0,
             controller_phase_us: 300.0,
             stop_decel: 4.0,
@@ -629,6 +631,16 @@ impl Config {
         self.sensors.validate(self.controller.rate_hz)?;
         validate_move(&self.motion.params(), &self.plant.params())?;
         self.runtime.validate(self.controller.rate_hz)?;
+        // The drive's own stop, from any speed of the move, must be no longer than the move's
+        // planned deceleration: else a trip near the end of a move runs past its target, and
+        // maybe out of the stroke.
+        if self.runtime.quick_stop_decel < self.motion.a_max {
+            return Err(out_of_range(
+                "runtime.quick_stop_decel",
+                self.runtime.quick_stop_decel,
+                format!(">= move.a_max = {} m/s^2", self.motion.a_max),
+            ));
+        }
         self.budget.validate()
     }
 
@@ -711,6 +723,10 @@ mod tests {
         refused("[runtime]\nwatchdog_ms = 0.5\n", "runtime.watchdog_ms");
         refused("[runtime]\nwatchdog_ms = 1500.0\n", "runtime.watchdog_ms");
         refused("[runtime]\ncycles = 0\n", "runtime.cycles");
+        refused(
+            "[runtime]\nquick_stop_decel = 3.0\n",
+            "runtime.quick_stop_decel",
+        );
         refused(
             "[runtime]\nwatchdog_ms = 5.0\nsensor_stale_us = 6000.0\n",
             "runtime.sensor_stale_us",

@@ -448,6 +448,9 @@ impl AxisController {
             _ if !self.have_frame => ReplyReason::BadState,
             AxisState::Idle => {
                 self.enabled = true;
+                // The power stage comes on: the law starts from where the axis is, with no
+                // integral or transfer offset left from before.
+                self.law.restart(self.law.kind());
                 self.hold_here(self.frame.x1);
                 self.state = AxisState::Holding;
                 ReplyReason::Ok
@@ -516,6 +519,18 @@ impl AxisController {
 
     fn switch_law(&mut self, kind: LawKind) {
         if self.law.kind() == kind {
+            return;
+        }
+        if !self.enabled {
+            // No force is applied: nothing to be bumpless with (and the reference may be a
+            // stale one, e.g. where a fault left it, far from the axis).
+            self.law.restart(kind);
+            self.budget.reset_window();
+            self.event(
+                EventKind::LawChanged,
+                LawCode::from(kind).code() as f64,
+                0.0,
+            );
             return;
         }
         let r = Reference {

@@ -240,6 +240,13 @@ impl BumplessSwitch {
         self.law = Law::new(kind, &self.params);
         self.offset = last_force - self.law.output(r, m);
     }
+
+    /// Starts `kind` afresh: integral cleared, no offset. For a power stage that is off, where
+    /// there is no applied force to be continuous with.
+    pub fn restart(&mut self, kind: LawKind) {
+        self.law = Law::new(kind, &self.params);
+        self.offset = 0.0;
+    }
 }
 
 #[cfg(test)]

@@ -236,7 +236,7 @@ fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
 }
 
 /// How long a stopping controller waits for the drive to report its power stage off, ns (a
-/// quick stop from 2 m/s at 4 m/s^2 takes 0.5 s).
+/// quick stop from 2 m/s at the default 10 m/s^2 takes 0.2 s).
 const DISABLE_WAIT_NS: u64 = 1_000_000_000;
 
 /// The loop's grid: deadline k at `epoch + k period + phase` serves the sample instant

@@ -1636,3 +1636,36 @@ fn a_held_command_older_than_the_budget_degrades_accfb() {
         AGE.max(o.telemetry.e2e_ns).max(200)
     );
 }
+
+/// A reset after a fault far from where the axis stopped (the drive's quick stop ran on after
+/// the fault) must not carry a transfer offset from the stale reference into the next enable.
+#[test]
+fn re_enabling_after_a_fault_commands_no_force_from_the_old_reference() {
+    let mut r = Rig::holding(config());
+    let plan = ramp(X0, X0 + 0.1, 400);
+    moving_until(&mut r, &plan, 100);
+    // Degraded, then an encoder fault: Fault, holding its reference where it faulted.
+    let mut f = r.frame(X0, 0.0, 0.0);
+    f.fault = ipc_types::messages::FaultFlags::ACCELEROMETER;
+    r.run(Feed {
+        frames: vec![f],
+        ..Feed::default()
+    });
+    let mut f = r.frame(X0, 0.0, 0.0);
+    f.fault = ipc_types::messages::FaultFlags::ENCODER;
+    let o = r.run(Feed {
+        frames: vec![f],
+        ..Feed::default()
+    });
+    assert_eq!(o.state(), AxisState::Fault);
+    // The drive stopped the axis 0.4 m further on.
+    let far = X0 + 0.4;
+    let o = r.ask(far, ControlRequestKind::Reset);
+    assert_eq!(o.state(), AxisState::Idle);
+    let o = r.ask(far, ControlRequestKind::Enable);
+    assert_eq!(o.state(), AxisState::Holding);
+    for _ in 0..20 {
+        let o = r.step(far, 0.0, 0.0);
+        assert!(o.u().abs() < 1.0, "holding where it is: u = {} N", o.u());
+    }
+}

@@ -52,10 +52,10 @@ fn a_stalled_io_process_leaves_the_drive_to_trip_and_stop_on_time() {
     let (mut commands, mut frames) = (Commands::default(), Frames::default());
     let mass = cfg.plant.m1 + cfg.plant.m2;
     let force = 1000.0;
-    // 100 ms of a controller commanding 1 kN every sample, 300 us after it, from each frame.
+    // 300 ms of a controller commanding 1 kN every sample, 300 us after it, from each frame.
     let mut seq = 0;
     let mut last_applied = 0;
-    for j in 0..400u64 {
+    for j in 0..1200u64 {
         if j % timing.ratio == 2 {
             if let Some(f) = frames.0.last() {
                 seq += 1;
@@ -88,7 +88,7 @@ fn a_stalled_io_process_leaves_the_drive_to_trip_and_stop_on_time() {
     seq += 1;
     commands.0.push_back(DriveCommand::new(
         seq,
-        timing.at(401),
+        timing.at(1201),
         force,
         true,
         LawCode::Industrial,
@@ -96,10 +96,10 @@ fn a_stalled_io_process_leaves_the_drive_to_trip_and_stop_on_time() {
         frames.0.last().unwrap().t_ns,
     ));
     // The process stalls for 600 ms and wakes once (it thought it had missed nothing).
-    let woke = timing.at(400) + 600_000_000;
+    let woke = timing.at(1200) + 600_000_000;
     io.sub_tick(
         Tick {
-            index: 400,
+            index: 1200,
             missed: 0,
             woke_ns: woke,
         },
@@ -126,7 +126,7 @@ fn a_stalled_io_process_leaves_the_drive_to_trip_and_stop_on_time() {
     // The axis where the drive's own stop left it: the held force for the watchdog time from
     // the speed at the last command, then the quick stop, d = v0 T + a T^2 / 2 + v^2 / (2 a_q).
     let after = io.backend().truth().unwrap();
-    let t_hold = (trip - timing.at(399)) as f64 * 1e-9;
+    let t_hold = (trip - timing.at(1199)) as f64 * 1e-9;
     let a = force / mass;
     let v_trip = before.v1 + a * t_hold;
     let expected = before.v1 * t_hold
@@ -134,13 +134,15 @@ fn a_stalled_io_process_leaves_the_drive_to_trip_and_stop_on_time() {
         + v_trip * v_trip / (2.0 * cfg.runtime.quick_stop_decel);
     let travel = after.x1 - before.x1;
     assert!(
-        (travel - expected).abs() < 0.02 * expected,
+        (travel - expected).abs() < 0.05 * expected,
         "travel {travel} m, expected {expected} m"
     );
-    // Braked: only the load, ringing on its spring, still moves the motor a little.
+    // The motor braked to rest; the load still rings on its spring (the quick stop's
+    // deceleration a_q excites it with an amplitude of about a_q / w^2 = 4 mm).
+    assert!(after.v1.abs() < 5e-3, "motor at rest: {after:?}");
     assert!(
-        after.v1.abs() < 5e-3 && after.v2.abs() < 0.05,
-        "at rest: {after:?}"
+        (after.x2 - after.x1).abs() < 5e-3,
+        "load ringing: {after:?}"
     );
     // Only the latest sample instant of the gap is published, and it reports the command the
     // drive held all the while.

@@ -836,7 +836,12 @@ impl Supervisor {
             target: start,
             ..run.cycle.params(0)
         };
-        let plan = match crate::work_cycle::plan_move(&m, &self.settings.plant, self.settings.dt) {
+        // The axis may have stopped a little beyond the stroke (the drive's quick stop ran on):
+        // the way back in starts from where it is, within the measurement margin.
+        let mut plant = self.settings.plant;
+        plant.stroke_min -= Limits::POSITION_MARGIN;
+        plant.stroke_max += Limits::POSITION_MARGIN;
+        let plan = match crate::work_cycle::plan_move(&m, &plant, self.settings.dt) {
             Ok(p) => p,
             Err(e) => {
                 eprintln!("trajectory: the approach move {x:.4} -> {start:.4} m is refused: {e}");

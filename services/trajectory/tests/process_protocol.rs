@@ -588,3 +588,21 @@ fn reset_and_disable_are_forwarded() {
     );
     assert!(!h.sup.is_cycling());
 }
+
+/// An axis the drive's quick stop left a little beyond the stroke is brought back in: the
+/// approach starts where it is, within the measurement margin.
+#[test]
+fn an_approach_may_start_just_beyond_the_stroke() {
+    let cfg = Config::default();
+    let mut h = Harness::new(&cfg);
+    h.hold_at = cfg.plant.stroke_min - 0.004;
+    h.command(SupervisorCommandKind::StartCycles { cycles: 1 });
+    h.tick();
+    h.answer(ok);
+    h.run_until(500, ok, |h| {
+        !h.requests_of(ControlRequestKind::START_PLAN).is_empty()
+    });
+    let x = h.plan_x1(1);
+    assert_eq!((x[0], *x.last().unwrap()), (h.hold_at, cfg.motion.start));
+    assert!(h.sup.moves()[0].refused.is_none());
+}
