@@ -110,11 +110,12 @@ fn soak_of_half_a_minute_covers_its_time_and_writes_a_report_that_matches_its_ex
         // A safe stop is resumed within the turn: the turn runs to its end.
         assert_eq!(t["completed"], Value::Bool(true), "{t}");
         assert!(t["wake"]["count"].as_u64().unwrap() > 1000, "{t}");
-        assert_eq!(
+        // Every stop resumed, but one the turn's end may have cut short.
+        let (resumed, stops) = (
             t["time_to_resume_s"].as_array().unwrap().len() as u64,
             t["safe_stops"].as_u64().unwrap(),
-            "every stop resumed: {t}"
         );
+        assert!(resumed == stops || resumed + 1 == stops, "{t}");
         let w = &t["wake"];
         if w["count"].as_u64().unwrap() > 0 {
             assert!(w["p50"].as_u64() <= w["p99"].as_u64());
