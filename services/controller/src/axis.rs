@@ -50,6 +50,16 @@ pub struct AxisConfig {
     pub plan_capacity: usize,
 }
 
+/// A reference at rest at `x` (motor and load), m.
+fn at_rest(x: f64) -> RefPoint {
+    RefPoint {
+        x1: x,
+        v1: 0.0,
+        a1: 0.0,
+        x2: x,
+    }
+}
+
 /// Stale frames for this fraction of the drive watchdog fault the axis.
 pub const STALE_FRACTION_OF_WATCHDOG: f64 = 0.8;
 
@@ -507,12 +517,7 @@ impl AxisController {
     }
 
     fn hold_here(&mut self, x: f64) {
-        self.hold = RefPoint {
-            x1: x,
-            v1: 0.0,
-            a1: 0.0,
-            x2: x,
-        };
+        self.hold = at_rest(x);
         self.reference = self.hold;
         self.velocity.reset(x);
     }
@@ -588,13 +593,7 @@ impl AxisController {
         self.state = AxisState::Fault;
         self.enabled = false;
         // Nothing is tracked any more: the reference shows where the axis was when it faulted.
-        let x = self.frame.x1;
-        self.hold = RefPoint {
-            x1: x,
-            v1: 0.0,
-            a1: 0.0,
-            x2: x,
-        };
+        self.hold = at_rest(self.frame.x1);
         self.reference = self.hold;
     }
 
@@ -869,13 +868,7 @@ impl AxisController {
             self.last_v1 = v1;
             // Idle, nothing is tracked: the reference shows where the axis is.
             if self.state == AxisState::Idle {
-                let x = self.frame.x1;
-                self.hold = RefPoint {
-                    x1: x,
-                    v1: 0.0,
-                    a1: 0.0,
-                    x2: x,
-                };
+                self.hold = at_rest(self.frame.x1);
             }
             // The reference of the instant the measurement was sampled: error and feedback
             // compare like with like even when the frame is a sample late.
