@@ -342,6 +342,19 @@ pub fn check_run_base(base: &Path) -> Result<(), ServiceError> {
     check_private_dir_meta(&meta).map_err(refuse)
 }
 
+/// A file or folder that is ours (the effective uid's).
+fn check_owner(meta: &std::fs::Metadata) -> Result<(), PathRefusal> {
+    use std::os::unix::fs::MetadataExt;
+    let expected = euid();
+    if meta.uid() != expected {
+        return Err(PathRefusal::Owner {
+            uid: meta.uid(),
+            expected,
+        });
+    }
+    Ok(())
+}
+
 fn check_private_dir_meta(meta: &std::fs::Metadata) -> Result<(), PathRefusal> {
     use std::os::unix::fs::MetadataExt;
     if meta.file_type().is_symlink() {
@@ -350,13 +363,7 @@ fn check_private_dir_meta(meta: &std::fs::Metadata) -> Result<(), PathRefusal> {
     if !meta.is_dir() {
         return Err(PathRefusal::NotDirectory);
     }
-    let expected = euid();
-    if meta.uid() != expected {
-        return Err(PathRefusal::Owner {
-            uid: meta.uid(),
-            expected,
-        });
-    }
+    check_owner(meta)?;
     let mode = meta.mode() & 0o7777;
     if mode != PRIVATE_DIR_MODE {
         return Err(PathRefusal::Mode {
@@ -486,13 +493,7 @@ fn set_mode_nofollow(
         FileKind::Directory if !meta.is_dir() => return Err(PathRefusal::NotDirectory),
         _ => {}
     }
-    let expected = euid();
-    if meta.uid() != expected {
-        return Err(PathRefusal::Owner {
-            uid: meta.uid(),
-            expected,
-        });
-    }
+    check_owner(&meta)?;
     let mode = meta.mode() & 0o7777;
     let wanted = new_mode(mode) & 0o7777;
     if wanted != mode {
