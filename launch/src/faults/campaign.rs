@@ -104,10 +104,23 @@ fn launcher_kill(
     row.fault = name.to_string();
     use std::os::unix::process::ExitStatusExt;
     if status.signal() != Some(libc::SIGKILL) {
-        row.note = format!(
+        let outcome = format!(
             "the launcher was not killed ({status}) after {:.1} s",
             started.elapsed().as_secs_f64()
         );
+        // A launcher that ended on its own before the onset (its axis faulted on a host stall)
+        // could not be killed: the attempt tells nothing. One that ran past it and lived fails.
+        match verdict::not_injected(&run_dir, fault, &outcome) {
+            Some(why) => {
+                row.reaction = "not injected";
+                row.note = why;
+                row.set(Verdict::Inconclusive);
+            }
+            None => {
+                row.note = outcome;
+                row.set(Verdict::Fail);
+            }
+        }
         return Ok(vec![row]);
     }
     let pids: serde_json::Value =

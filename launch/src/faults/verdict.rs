@@ -319,6 +319,18 @@ impl Trace {
     }
 }
 
+/// Why the run in `dir` says nothing about `fault`, if it does not: its first move never started,
+/// or its axis had already stopped (a host stall) before the fault's onset.
+pub fn not_injected(dir: &Path, fault: &Fault, outcome: &str) -> Option<String> {
+    let log = read_json(&dir.join(super::inject::LOG_FILE));
+    let Some(t0) = log["t0_s"].as_f64() else {
+        return Some(format!("the first move never started ({outcome})"));
+    };
+    let state = Trace::load(dir).before(t0 + fault.at_s, "axis_state")?;
+    matches!(state.as_str(), "fault" | "stopped" | "stopping" | "idle")
+        .then(|| format!("the axis was already {state} at the onset ({outcome})"))
+}
+
 /// Faults that make the controller's frames late or absent.
 fn holds_frames_back(kind: FaultKind) -> bool {
     use FaultKind::*;
@@ -494,24 +506,15 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
         return row;
     }
 
-    let Some(t0) = log["t0_s"].as_f64() else {
+    if let Some(why) = not_injected(dir, fault, outcome) {
         row.reaction = "not injected";
-        row.note(&format!("the first move never started ({outcome})"));
+        row.note(&why);
         row.set(Verdict::Inconclusive);
         return row;
-    };
-    let tf = t0 + fault.at_s;
-    // A run whose axis had already stopped (a host stall before the onset) says nothing about
-    // the fault.
-    let trace = Trace::load(dir);
-    if let Some(state) = trace.before(tf, "axis_state") {
-        if matches!(state.as_str(), "fault" | "stopped" | "stopping" | "idle") {
-            row.reaction = "not injected";
-            row.note(&format!("the axis was already {state} at the onset"));
-            row.set(Verdict::Inconclusive);
-            return row;
-        }
     }
+    let t0 = log["t0_s"].as_f64().unwrap_or(f64::NAN);
+    let tf = t0 + fault.at_s;
+    let trace = Trace::load(dir);
     let mut t_end = tf + fault.duration_s + super::inject::SETTLE_S;
     let evs = events(dir);
     // A sensor fault leaves the frames flowing: a frame older than the stale limit during it
@@ -746,6 +749,41 @@ fn refused_key(kind: FaultKind) -> Option<&'static str> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn kill_launcher_at(at_s: f64) -> Fault {
+        Fault {
+            name: "kill_launcher".into(),
+            kind: FaultKind::KillLauncher,
+            at_s,
+            duration_s: 0.0,
+            magnitude: 0.0,
+            expect: Reaction::Shutdown,
+        }
+    }
+
+    #[test]
+    fn a_run_spoiled_before_the_onset_is_not_injected() {
+        let dir = std::env::temp_dir().join(format!("fx_not_injected_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let fault = kill_launcher_at(0.1);
+        // No first move: nothing was injected.
+        assert!(not_injected(&dir, &fault, "x")
+            .unwrap()
+            .contains("never started"));
+        std::fs::write(dir.join(super::super::inject::LOG_FILE), r#"{"t0_s": 1.0}"#).unwrap();
+        let trace = |state_at_onset: &str| {
+            let rows = format!("t,axis_state\n0.9,moving\n1.05,{state_at_onset}\n1.2,fault\n");
+            std::fs::write(dir.join("trace.csv"), rows).unwrap();
+        };
+        trace("fault");
+        assert!(not_injected(&dir, &fault, "x")
+            .unwrap()
+            .contains("already fault"));
+        // Moving at the onset (1.1 s): the fault was injected, whatever came after.
+        trace("moving");
+        assert_eq!(not_injected(&dir, &fault, "x"), None);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn travel_of_a_held_force_then_a_quick_stop() {

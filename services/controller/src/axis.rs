@@ -756,6 +756,17 @@ impl AxisController {
         age.max(self.last_e2e_ns).max(held)
     }
 
+    /// Whether the loop the jitter budget guards is closed: the axis under a law and the drive,
+    /// by its newest frame, enabled (applying our forces). Before the drive follows an enable,
+    /// or once it brakes on its own, no force of ours acts: a late cycle then risks nothing.
+    fn loop_closed(&self) -> bool {
+        matches!(
+            self.state,
+            AxisState::Moving | AxisState::Holding | AxisState::Stopping
+        ) && self.have_frame
+            && DriveStatus(self.frame.drive_status).contains(DriveStatus::ENABLED)
+    }
+
     /// Acts on a budget verdict: a breach degrades acceleration feedback or stops the axis.
     fn on_budget(&mut self, verdict: Verdict) {
         match verdict {
@@ -779,10 +790,7 @@ impl AxisController {
         self.cycle += 1 + timing.missed as u64;
         self.now_ns = timing.now_ns;
         self.deadline_misses = self.deadline_misses.saturating_add(timing.missed);
-        let supervised = matches!(
-            self.state,
-            AxisState::Moving | AxisState::Holding | AxisState::Stopping
-        );
+        let supervised = self.loop_closed();
         // Deadlines skipped count one by one, on every cycle, fresh frame or not: a 50 ms
         // stall is 50 misses in a row.
         if supervised {
@@ -880,10 +888,7 @@ impl AxisController {
                 (false, Some(cycles)) => self.accel_fault(cycles as f64, ACCEL_STUCK_CYCLES as f64),
                 (false, None) => self.accel_fault_reported = false,
             }
-            if matches!(
-                self.state,
-                AxisState::Moving | AxisState::Holding | AxisState::Stopping
-            ) {
+            if self.loop_closed() {
                 checked_latency_ns = self.loop_latency_ns(timing.now_ns);
                 let v = self.budget.check(checked_latency_ns, self.law.kind());
                 self.on_budget(v);

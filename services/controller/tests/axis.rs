@@ -1637,6 +1637,29 @@ fn a_held_command_older_than_the_budget_degrades_accfb() {
     );
 }
 
+/// The budget guards the loop through an enabled drive only: a late frame while the drive has
+/// not yet followed the enable (no force of ours acts) is no breach; the same frame once the
+/// drive reports enabled is.
+#[test]
+fn latency_before_the_drive_is_enabled_is_not_a_breach() {
+    let mut r = Rig::holding(config());
+    let late = |r: &mut Rig, status| {
+        let mut f = r.frame(X0, 0.0, 0.0);
+        f.drive_status = status;
+        f.held_cmd_age_ns = 9_000_000;
+        r.run(Feed {
+            frames: vec![f],
+            ..Feed::default()
+        })
+    };
+    let o = late(&mut r, DriveStatus::TORQUE_OFF);
+    assert!(!o.has(EventKind::BudgetMaxExceeded));
+    assert_eq!(o.telemetry.loop_latency_ns, 0, "not checked");
+    assert_eq!(o.state(), AxisState::Holding);
+    let o = late(&mut r, DriveStatus::ENABLED);
+    assert_eq!(o.event(EventKind::BudgetMaxExceeded).value, 8_000_000.0);
+}
+
 /// A reset after a fault far from where the axis stopped (the drive's quick stop ran on after
 /// the fault) must not carry a transfer offset from the stale reference into the next enable.
 #[test]

@@ -307,11 +307,13 @@ impl<B: DriveBackend> IoLoop<B> {
     }
 
     /// The age of the command the drive holds at its cycle `t_ns`, before it takes new ones,
-    /// into the maximum the next frame reports.
+    /// into the maximum the next frame reports. Only an enabled drive applies the command it
+    /// holds: disabled, torque off or braking on its own, no loop runs through it and a held
+    /// command's age is no loop latency.
     #[inline]
     fn note_held_age(&mut self, t_ns: u64) {
         let cmd = self.drive.last_cmd();
-        if cmd.sensor_seq != 0 {
+        if cmd.sensor_seq != 0 && self.drive.state() == DriveState::Enabled {
             self.held_age_max_ns = self
                 .held_age_max_ns
                 .max(t_ns.saturating_sub(cmd.sensor_t_ns));

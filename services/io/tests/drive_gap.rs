@@ -144,14 +144,15 @@ fn a_stalled_io_process_leaves_the_drive_to_trip_and_stop_on_time() {
         (after.x2 - after.x1).abs() < 5e-3,
         "load ringing: {after:?}"
     );
-    // Only the latest sample instant of the gap is published, and it reports the command the
-    // drive held all the while.
+    // Only the latest sample instant of the gap is published, and it reports the age of the
+    // command the drive held while it applied it: up to the trip (braking on its own, the drive
+    // no longer applies it).
     assert_eq!(frames.0.len(), frames_before + 1);
     let f = frames.0.last().unwrap();
     assert_eq!(f.t_ns, timing.at(timing.index_at_or_before(woke) / 4 * 4));
     assert!(
-        f.held_cmd_age_ns > 600_000_000 - 2_000_000,
-        "{}",
+        f.held_cmd_age_ns >= watchdog && f.held_cmd_age_ns < watchdog + 5_000_000,
+        "held {} ns, watchdog {watchdog} ns",
         f.held_cmd_age_ns
     );
     // 601 sample instants in the 600 ms, one published.
