@@ -7,6 +7,7 @@
 
 pub mod config;
 pub mod faults;
+pub mod machine;
 pub mod messages;
 pub mod params;
 pub mod services;
