@@ -21,9 +21,26 @@ pub enum ConfigError {
         value: String,
         limit: String,
     },
+    /// A bad value inside one `[[axis]]` table (`inner` names the key within it).
+    #[error("[[axis]] `{axis}`: {inner}")]
+    Axis {
+        axis: String,
+        inner: Box<ConfigError>,
+    },
+    /// A key of a machine file whose name is built from axis names (`move.target.y`).
+    #[error("invalid `{key}` = {value}: must be {limit}")]
+    Named {
+        key: String,
+        value: String,
+        limit: String,
+    },
 }
 
-fn out_of_range(key: &'static str, value: impl ToString, limit: impl ToString) -> ConfigError {
+pub(crate) fn out_of_range(
+    key: &'static str,
+    value: impl ToString,
+    limit: impl ToString,
+) -> ConfigError {
     ConfigError::OutOfRange {
         key,
         value: value.to_string(),
@@ -31,7 +48,7 @@ fn out_of_range(key: &'static str, value: impl ToString, limit: impl ToString) -
     }
 }
 
-fn positive(key: &'static str, v: f64) -> Result<(), ConfigError> {
+pub(crate) fn positive(key: &'static str, v: f64) -> Result<(), ConfigError> {
     if v.is_finite() && v > 0.0 {
         Ok(())
     } else {
@@ -39,7 +56,7 @@ fn positive(key: &'static str, v: f64) -> Result<(), ConfigError> {
     }
 }
 
-fn non_negative(key: &'static str, v: f64) -> Result<(), ConfigError> {
+pub(crate) fn non_negative(key: &'static str, v: f64) -> Result<(), ConfigError> {
     if v.is_finite() && v >= 0.0 {
         Ok(())
     } else {
@@ -47,7 +64,7 @@ fn non_negative(key: &'static str, v: f64) -> Result<(), ConfigError> {
     }
 }
 
-fn finite(key: &'static str, v: f64) -> Result<(), ConfigError> {
+pub(crate) fn finite(key: &'static str, v: f64) -> Result<(), ConfigError> {
     if v.is_finite() {
         Ok(())
     } else {
@@ -112,7 +129,7 @@ impl PlantSection {
         }
     }
 
-    fn validate(&self) -> Result<(), ConfigError> {
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
         positive("plant.m1", self.m1)?;
         positive("plant.m2", self.m2)?;
         positive("plant.k0", self.k0)?;
@@ -200,7 +217,7 @@ impl SensorsSection {
         }
     }
 
-    fn validate(&self, rate_hz: f64) -> Result<(), ConfigError> {
+    pub(crate) fn validate(&self, rate_hz: f64) -> Result<(), ConfigError> {
         positive("sensors.encoder_resolution", self.encoder_resolution)?;
         positive("sensors.velocity_cutoff_hz", self.velocity_cutoff_hz)?;
         if self.velocity_cutoff_hz >= rate_hz / 2.0 {
@@ -280,7 +297,7 @@ impl ControllerSection {
         }
     }
 
-    fn validate(&self) -> Result<(), ConfigError> {
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
         positive("controller.rate_hz", self.rate_hz)?;
         if self.rate_hz > 20_000.0 {
             return Err(out_of_range("controller.rate_hz", self.rate_hz, "<= 20000"));
@@ -470,7 +487,7 @@ impl Default for RuntimeSection {
 pub const MAX_WATCHDOG_MS: f64 = 1000.0;
 
 impl RuntimeSection {
-    fn validate(&self, rate_hz: f64) -> Result<(), ConfigError> {
+    pub(crate) fn validate(&self, rate_hz: f64) -> Result<(), ConfigError> {
         if self.cycles == 0 {
             return Err(out_of_range(
                 "runtime.cycles",
@@ -561,7 +578,7 @@ impl Default for BudgetSection {
 }
 
 impl BudgetSection {
-    fn validate(&self) -> Result<(), ConfigError> {
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
         if !(self.safety_factor.is_finite() && self.safety_factor >= 1.0) {
             return Err(out_of_range(
                 "budget.safety_factor",

@@ -8,6 +8,7 @@
 pub mod config;
 pub mod faults;
 pub mod machine;
+pub mod machine_config;
 pub mod messages;
 pub mod params;
 pub mod services;
