@@ -213,6 +213,35 @@ impl PathParams {
     }
 }
 
+impl AxisParams {
+    /// A single-axis plant whose k(x2) over its stroke spans exactly the stiffness this axis
+    /// has in `machine` (what a margin analysis linearises over): its own plant for k by alpha;
+    /// for Eq. 3, k0 + b - s y20 + s y over the stroke of the axis it follows. None for a
+    /// rigid axis.
+    pub fn stiffness_span_plant(&self, machine: &MachineParams) -> Option<PlantParams> {
+        let AxisPlant::Flexible { plant, stiffness } = self.plant else {
+            return None;
+        };
+        Some(match stiffness {
+            StiffnessLaw::OwnLoad => plant,
+            StiffnessLaw::Coupled {
+                source,
+                origin,
+                offset,
+            } => {
+                let (lo, hi) = machine.axes[source].plant.stroke();
+                PlantParams {
+                    k0: plant.k0 + offset - plant.stiffness_slope * origin,
+                    alpha: 1.0,
+                    stroke_min: lo,
+                    stroke_max: hi,
+                    ..plant
+                }
+            }
+        })
+    }
+}
+
 /// The whole machine: its axes and the move they make.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MachineParams {

@@ -281,17 +281,43 @@ fn parse_error(e: impl ToString) -> ConfigError {
     }
 }
 
+/// A launch file as written, in either form (parsed, not validated: command-line overrides
+/// apply to it before [`LaunchFile::resolve`]).
+#[derive(Debug, Clone, PartialEq)]
+pub enum LaunchFile {
+    Single(Config),
+    Machine(MachineFile),
+}
+
+impl LaunchFile {
+    /// A file with `[[axis]]` tables is a machine file; any other, the single-axis form.
+    pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
+        let table: toml::Table = toml::from_str(text).map_err(parse_error)?;
+        if table.contains_key("axis") {
+            Ok(LaunchFile::Machine(
+                toml::from_str(text).map_err(parse_error)?,
+            ))
+        } else {
+            Ok(LaunchFile::Single(Config::from_toml_str(text)?))
+        }
+    }
+
+    /// Validates and resolves.
+    pub fn resolve(&self) -> Result<MachineConfig, ConfigError> {
+        match self {
+            LaunchFile::Single(cfg) => {
+                cfg.validate()?;
+                Ok(MachineConfig::from_single(cfg))
+            }
+            LaunchFile::Machine(file) => file.resolve(),
+        }
+    }
+}
+
 impl MachineConfig {
     /// Parses and validates either form.
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
-        let table: toml::Table = toml::from_str(text).map_err(parse_error)?;
-        if !table.contains_key("axis") {
-            let cfg = Config::from_toml_str(text)?;
-            cfg.validate()?;
-            return Ok(Self::from_single(&cfg));
-        }
-        let file: MachineFile = toml::from_str(text).map_err(parse_error)?;
-        file.resolve()
+        LaunchFile::from_toml_str(text)?.resolve()
     }
 
     /// Reads, parses and validates a file.

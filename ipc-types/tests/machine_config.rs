@@ -173,3 +173,27 @@ fn per_axis_mode_and_limits() {
     };
     assert!(e.to_string().starts_with("[[axis]] `y`: "));
 }
+
+/// The plant a margin analysis linearises over spans the coupled stiffness exactly.
+#[test]
+fn the_stiffness_span_of_a_coupled_axis_is_its_source_stroke() {
+    let text = robot_with(
+        "stiffness_from = \"y\"",
+        "stiffness_from = \"y\"\nstiffness_origin = 0.1\nstiffness_offset = 2.0e3",
+    );
+    let m = MachineConfig::from_toml_str(&text).unwrap().machine;
+    let x = &m.axes[0];
+    let span = x.stiffness_span_plant(&m).unwrap();
+    assert_eq!((span.stroke_min, span.stroke_max), (0.0, 0.5));
+    let AxisPlant::Flexible { plant, stiffness } = x.plant else {
+        unreachable!()
+    };
+    for y in [0.0, 0.13, 0.5] {
+        let mut loads = [0.0; MAX_AXES];
+        loads[1] = y;
+        let k = stiffness.stiffness(&plant, 0.77, &loads);
+        assert!((span.stiffness(y) - k).abs() < 1e-9, "{y}: {} vs {k}", span.stiffness(y));
+        assert!((k - (1.27e5 - 1.56e5 * (y - 0.1) + 2.0e3)).abs() < 1e-9);
+    }
+    assert!(m.axes[1].stiffness_span_plant(&m).is_none(), "rigid");
+}
