@@ -537,8 +537,10 @@ impl AxisSection {
         controller.validate()?;
         self.sensors.validate(controller.rate_hz)?;
         self.limits.validate()?;
+        // One mode for all applies to the flexible axes; a rigid axis has no load of its own.
         let mode = match &motion.mode {
-            ModeSpec::All(m) => *m,
+            ModeSpec::All(m) if plant.is_flexible() => *m,
+            ModeSpec::All(_) => MoveMode::Motor,
             ModeSpec::PerAxis(map) => map.get(&self.name).copied().unwrap_or_default(),
         };
         if mode == MoveMode::Load && !plant.is_flexible() {

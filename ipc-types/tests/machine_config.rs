@@ -192,7 +192,11 @@ fn the_stiffness_span_of_a_coupled_axis_is_its_source_stroke() {
         let mut loads = [0.0; MAX_AXES];
         loads[1] = y;
         let k = stiffness.stiffness(&plant, 0.77, &loads);
-        assert!((span.stiffness(y) - k).abs() < 1e-9, "{y}: {} vs {k}", span.stiffness(y));
+        assert!(
+            (span.stiffness(y) - k).abs() < 1e-9,
+            "{y}: {} vs {k}",
+            span.stiffness(y)
+        );
         assert!((k - (1.27e5 - 1.56e5 * (y - 0.1) + 2.0e3)).abs() < 1e-9);
     }
     assert!(m.axes[1].stiffness_span_plant(&m).is_none(), "rigid");

@@ -5,6 +5,7 @@ use crate::{sim_output, table};
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use flexaxis_controller::margin::{self, MarginQuery};
+use ipc_types::machine_config::{AxisModel, LaunchFile, MachineConfig, MachineFile, ModeSpec};
 use ipc_types::{Config, LawKind, MoveMode, ProfileKind, SensorModel};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -253,6 +254,65 @@ impl ConfigArgs {
         self.apply(cfg)
     }
 
+    /// The launch file in either form (or the defaults) with the overrides applied, validated:
+    /// a single-axis file as a machine of one axis `x`. On a machine file the law and the mode
+    /// apply to its flexible axes, the profile and jerk to the path, the sensors to every axis.
+    pub fn load_machine(&self) -> anyhow::Result<MachineConfig> {
+        let Some(path) = &self.config else {
+            return Ok(MachineConfig::from_single(&self.load()?));
+        };
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading configuration {}", path.display()))?;
+        let file = LaunchFile::from_toml_str(&text)
+            .with_context(|| format!("in configuration {}", path.display()))?;
+        match file {
+            LaunchFile::Single(cfg) => Ok(MachineConfig::from_single(&self.apply(cfg)?)),
+            LaunchFile::Machine(mut f) => {
+                self.apply_to_machine(&mut f)?;
+                f.resolve()
+                    .with_context(|| format!("configuration {} refused", path.display()))
+            }
+        }
+    }
+
+    fn apply_to_machine(&self, f: &mut MachineFile) -> anyhow::Result<()> {
+        let set = |t: &mut Option<toml::Table>, key: &str, v: toml::Value| {
+            t.get_or_insert_with(toml::Table::new).insert(key.into(), v);
+        };
+        for a in &mut f.axis {
+            if a.model == AxisModel::Flexible {
+                if let Some(v) = self.controller {
+                    set(&mut a.controller, "law", LawKind::from(v).name().into());
+                }
+            }
+            if let Some(v) = self.sensors {
+                a.sensors.model = v.into();
+            }
+            if let Some(v) = self.seed {
+                a.sensors.seed = v;
+            }
+        }
+        if let Some(v) = self.mode {
+            f.motion.mode = ModeSpec::All(match v {
+                ModeArg::Motor => MoveMode::Motor,
+                ModeArg::Load => MoveMode::Load,
+            });
+        }
+        if let Some(v) = self.jerk {
+            f.motion.j_max = v;
+        }
+        if let Some(v) = self.profile {
+            f.motion.profile = match v {
+                ProfileArg::Scurve => ProfileKind::Scurve,
+                ProfileArg::Smooth => ProfileKind::Smooth,
+            };
+        }
+        if let Some(v) = self.smooth_ms {
+            f.motion.smooth_ms = v;
+        }
+        Ok(())
+    }
+
     /// `cfg` with the command-line overrides applied, validated.
     pub fn apply(&self, mut cfg: Config) -> anyhow::Result<Config> {
         if let Some(v) = self.controller {
@@ -442,7 +502,7 @@ pub const MAX_MARGIN_LATENCY_US: f64 = 1e6;
 pub const MAX_STROKE_POINTS: usize = 1000;
 
 fn run_margin(args: MarginArgs) -> anyhow::Result<ExitCode> {
-    let cfg = args.config.load()?;
+    let machine = args.config.load_machine()?;
     if !(args.max_latency_us.is_finite()
         && args.max_latency_us > 0.0
         && args.max_latency_us <= MAX_MARGIN_LATENCY_US)
@@ -458,40 +518,116 @@ fn run_margin(args: MarginArgs) -> anyhow::Result<ExitCode> {
             args.stroke_points
         );
     }
-    let plant = cfg.plant.params();
-    let scenarios = margin::scenarios(&plant, args.stroke_points);
-    let mut results = Vec::new();
-    for law in [LawKind::Accfb, LawKind::Industrial] {
-        let q = MarginQuery {
-            plant,
-            controller: cfg.controller.params(),
-            sensors: cfg.sensors.params(),
-            law,
-        };
-        results.push(margin::latency_limit(
-            &q,
-            &scenarios,
-            args.max_latency_us * 1e-6,
-        ));
+    // Each flexible axis over the stiffness range it sees in the machine (for Eq. 3, the
+    // stroke of the axis it follows).
+    let m = &machine.machine;
+    let analyses: Vec<AxisMargin> = m
+        .axes
+        .iter()
+        .filter_map(|a| {
+            let plant = a.stiffness_span_plant(m)?;
+            let scenarios = margin::scenarios(&plant, args.stroke_points);
+            let results = [LawKind::Accfb, LawKind::Industrial]
+                .into_iter()
+                .map(|law| {
+                    let q = MarginQuery {
+                        plant,
+                        controller: a.controller,
+                        sensors: a.sensors,
+                        law,
+                    };
+                    margin::latency_limit(&q, &scenarios, args.max_latency_us * 1e-6)
+                })
+                .collect();
+            Some(AxisMargin {
+                axis: a,
+                plant,
+                scenarios: scenarios.len(),
+                results,
+            })
+        })
+        .collect();
+    if analyses.is_empty() {
+        anyhow::bail!("the machine has no flexible axis: nothing for the margin analysis");
     }
+    let single = machine.single.is_some();
     if args.json {
-        let v = serde_json::json!({
-            "sensors": cfg.sensors.model,
-            "rate_hz": cfg.controller.rate_hz,
-            "scenarios": scenarios.len(),
-            "laws": results,
-        });
+        let one = |a: &AxisMargin| {
+            serde_json::json!({
+                "sensors": a.axis.sensors.model,
+                "rate_hz": a.axis.controller.rate_hz,
+                "scenarios": a.scenarios,
+                "stiffness_range": [a.plant.min_stiffness_over_stroke(),
+                    a.plant.stiffness(a.plant.stroke_min).max(a.plant.stiffness(a.plant.stroke_max))],
+                "laws": a.results,
+            })
+        };
+        let v = if single {
+            one(&analyses[0])
+        } else {
+            serde_json::Value::Object(
+                [(
+                    "axes".to_string(),
+                    serde_json::Value::Object(
+                        analyses
+                            .iter()
+                            .map(|a| (a.axis.name.clone(), one(a)))
+                            .collect(),
+                    ),
+                )]
+                .into_iter()
+                .collect(),
+            )
+        };
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(ExitCode::SUCCESS);
     }
+    for a in &analyses {
+        if !single {
+            let k = |x: f64| a.plant.stiffness(x);
+            println!(
+                "Axis `{}`: k from {:.4e} to {:.4e} N/m over [{}, {}] m{}.",
+                a.axis.name,
+                k(a.plant.stroke_min),
+                k(a.plant.stroke_max),
+                a.plant.stroke_min,
+                a.plant.stroke_max,
+                match &a.axis.plant {
+                    ipc_types::machine::AxisPlant::Flexible {
+                        stiffness: ipc_types::machine::StiffnessLaw::Coupled { source, .. },
+                        ..
+                    } => format!(" of `{}` (Eq. 3)", m.axes[*source].name),
+                    _ => " of its own load".to_string(),
+                }
+            );
+        }
+        print_margin(a, args.stroke_points);
+        if !single {
+            println!();
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The margin analysis of one flexible axis.
+struct AxisMargin<'a> {
+    axis: &'a ipc_types::machine::AxisParams,
+    /// The single-axis plant spanning its stiffness.
+    plant: ipc_types::PlantParams,
+    scenarios: usize,
+    results: Vec<margin::LawMargin>,
+}
+
+fn print_margin(a: &AxisMargin, stroke_points: usize) {
+    let results = &a.results;
     println!(
         "Sampled closed loop at {} Hz, {:?} sensors, {} scenarios ({} stroke points x masses +-25 % x stiffness +-15 %).",
-        cfg.controller.rate_hz,
-        cfg.sensors.model,
-        scenarios.len(),
-        args.stroke_points
+        a.axis.controller.rate_hz,
+        a.axis.sensors.model,
+        a.scenarios,
+        stroke_points
     );
-    for r in &results {
+    for r in results {
         match r.latency_limit_s {
             Some(l) => println!(
                 "  {:<10} stable for every scenario up to a latency of {:.1} us (worst scenario: {})",
@@ -526,7 +662,6 @@ fn run_margin(args: MarginArgs) -> anyhow::Result<ExitCode> {
             .collect();
         println!("| {:.0} | {} |", lat * 1e6, cells.join(" | "));
     }
-    Ok(ExitCode::SUCCESS)
 }
 
 fn run_runtime(args: RunArgs) -> anyhow::Result<ExitCode> {
