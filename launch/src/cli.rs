@@ -1,7 +1,8 @@
 //! Command-line interface: options, configuration overrides, and the `sim` and `margin` commands.
 
 use crate::sim::{simulate, SimSpec};
-use crate::{sim_output, table};
+use crate::machine_sim::{simulate_machine, MachineSpec};
+use crate::{machine_output, sim_output, table};
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use flexaxis_controller::margin::{self, MarginQuery};
@@ -421,6 +422,10 @@ fn spec_from(args: &SimArgs) -> anyhow::Result<SimSpec> {
 }
 
 fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
+    let machine = args.config.load_machine()?;
+    if machine.single.is_none() {
+        return run_machine_sim(&args, machine);
+    }
     let spec = spec_from(&args)?;
     if args.table {
         let started = std::time::Instant::now();
@@ -486,6 +491,71 @@ fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
     );
     println!(
         "wrote {0}/trace.csv, {0}/metrics.json, {0}/positions.png, {0}/zoom.png, {0}/force.png",
+        args.out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `sim` of a machine file: every axis in one loop on the straight path.
+fn run_machine_sim(args: &SimArgs, machine: MachineConfig) -> anyhow::Result<ExitCode> {
+    if args.table {
+        anyhow::bail!(
+            "--table runs the paper's experiment matrix on a single-axis file; for a machine \
+             file it is not built yet (run `flexaxis sim --table` on the X axis alone)"
+        );
+    }
+    let spec = MachineSpec {
+        machine: machine.machine,
+        latency_s: args.latency_us * 1e-6,
+        duration_s: args.duration,
+    };
+    let main = simulate_machine(&spec)?;
+    let compare = if args.no_compare {
+        None
+    } else {
+        let mut other = spec.clone();
+        for a in &mut other.machine.axes {
+            if a.plant.is_flexible() {
+                a.controller.law = match a.controller.law {
+                    LawKind::Accfb => LawKind::Industrial,
+                    LawKind::Industrial => LawKind::Accfb,
+                };
+            }
+        }
+        Some(simulate_machine(&other)?)
+    };
+    machine_output::write_machine_run(&args.out, &main, compare.as_ref())?;
+    for (i, a) in spec.machine.axes.iter().enumerate() {
+        let m = main.metrics(i);
+        println!(
+            "axis {}: {} {} / {} reference: m_settle_0.2 = {} s, l_settle_0.5 = {} s, e1_max = {} mm, u_max = {:.0} N{}",
+            a.name,
+            if a.plant.is_flexible() { "flexible" } else { "rigid" },
+            a.controller.law.name(),
+            a.mode.name(),
+            fmt_opt(m.m_settle_0_2, 1.0),
+            fmt_opt(m.l_settle_0_5, 1.0),
+            fmt_opt(m.e1_max, 1e3),
+            m.u_max.unwrap_or(f64::NAN),
+            if main.saturated_samples[i] > 0 {
+                format!(" ({} samples saturated)", main.saturated_samples[i])
+            } else {
+                String::new()
+            }
+        );
+    }
+    let e = main.path_error();
+    println!(
+        "path {:.4} m in {:.3} s: largest distance from the straight line {:.4} mm (motors, t = {:.3} s), {:.4} mm (loads, t = {:.3} s)",
+        main.plan.length,
+        main.plan.t_end,
+        e.motor_max * 1e3,
+        e.motor_at_t,
+        e.load_max * 1e3,
+        e.load_at_t
+    );
+    println!(
+        "wrote {0}/trace.csv, {0}/metrics.json, {0}/path.png and <axis>_positions.png, _zoom.png, _force.png per axis",
         args.out.display()
     );
     Ok(ExitCode::SUCCESS)

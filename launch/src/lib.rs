@@ -6,6 +6,8 @@
 //! control of its own.
 
 pub mod cli;
+pub mod machine_output;
+pub mod machine_sim;
 pub mod faults;
 pub mod interrupt;
 pub mod plots;

@@ -52,6 +52,8 @@ impl SimSpec {
 pub enum SimError {
     #[error("the move cannot be planned: {0}")]
     Plan(PlanError),
+    #[error("the machine model refused the machine: {0}")]
+    Machine(String),
     #[error("invalid `{key}` = {value}: must be {limit}")]
     Invalid {
         key: &'static str,
@@ -87,7 +89,7 @@ pub struct Trace {
 pub const TRACE_HEADER: &str = "t,x1,v1,a1,x2,v2,a2,u,x1_ref,v1_ref,a1_ref,x2_ref";
 
 impl Trace {
-    fn with_capacity(n: usize) -> Self {
+    pub(crate) fn with_capacity(n: usize) -> Self {
         let v = || Vec::with_capacity(n);
         Self {
             t: v(),
@@ -107,6 +109,27 @@ impl Trace {
 
     pub fn len(&self) -> usize {
         self.t.len()
+    }
+
+    /// Appends the sample at `t` of an axis of a machine and its reference.
+    pub(crate) fn push(
+        &mut self,
+        t: f64,
+        s: &crate::machine_sim::AxisSample,
+        r: &flexaxis_trajectory::RefSample,
+    ) {
+        self.t.push(t);
+        self.x1.push(s.state.x1);
+        self.v1.push(s.state.v1);
+        self.a1.push(s.a1);
+        self.x2.push(s.state.x2);
+        self.v2.push(s.state.v2);
+        self.a2.push(s.a2);
+        self.u.push(s.u);
+        self.x1_ref.push(r.x1);
+        self.v1_ref.push(r.v1);
+        self.a1_ref.push(r.a1);
+        self.x2_ref.push(r.x2);
     }
 
     pub fn is_empty(&self) -> bool {

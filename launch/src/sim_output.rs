@@ -1,7 +1,7 @@
 //! What `flexaxis sim` leaves in its folder: `trace.csv`, `metrics.json` and the figures.
 
 use crate::plots::{self, Panel, Series};
-use crate::sim::SimResult;
+use crate::sim::{SimResult, Trace};
 use anyhow::Context;
 use serde_json::{json, Map, Value};
 use std::path::Path;
@@ -95,12 +95,49 @@ fn describe(r: &SimResult) -> String {
     )
 }
 
+/// One run of one axis as its figures need it.
+pub struct FigureRun<'a> {
+    pub trace: &'a Trace,
+    /// Legend of its measured series (the law's name).
+    pub label: String,
+    pub color: plotters::style::RGBColor,
+    /// The move's target, m.
+    pub target: f64,
+    pub force_limit: f64,
+    /// When the reference ended, s.
+    pub t_ref_end: f64,
+    /// What the titles say of the run.
+    pub what: String,
+}
+
+impl<'a> FigureRun<'a> {
+    fn of(r: &'a SimResult) -> Self {
+        let law = r.spec.controller.law;
+        Self {
+            trace: &r.trace,
+            label: law.name().to_string(),
+            color: plots::law_color(law),
+            target: r.spec.motion.target,
+            force_limit: r.spec.plant.force_limit,
+            t_ref_end: r.metrics().t_ref_end.unwrap_or(r.plan_duration_s),
+            what: describe(r),
+        }
+    }
+}
+
 /// positions.png, zoom.png and force.png for one or more runs of the same move.
 pub fn write_figures(dir: &Path, runs: &[&SimResult]) -> anyhow::Result<()> {
-    let first = runs[0];
-    let tr = &first.trace;
-    let target = first.spec.motion.target;
-    let what = describe(first);
+    let runs: Vec<FigureRun> = runs.iter().map(|r| FigureRun::of(r)).collect();
+    write_axis_figures(dir, "", &runs)
+}
+
+/// `{prefix}positions.png`, `{prefix}zoom.png` and `{prefix}force.png` of one axis, for one or
+/// more runs of its move.
+pub fn write_axis_figures(dir: &Path, prefix: &str, runs: &[FigureRun]) -> anyhow::Result<()> {
+    let first = &runs[0];
+    let tr = first.trace;
+    let target = first.target;
+    let what = &first.what;
 
     let mut motor = vec![Series::new(
         "reference x1_ref",
@@ -115,23 +152,22 @@ pub fn write_figures(dir: &Path, runs: &[&SimResult]) -> anyhow::Result<()> {
         3,
     )];
     for r in runs {
-        let law = r.spec.controller.law;
-        let c = plots::law_color(law);
+        let c = r.color;
         motor.push(Series::new(
-            format!("{} x1", law.name()),
+            format!("{} x1", r.label),
             points(&r.trace.t, &r.trace.x1, 1.0, 0.0),
             c,
             1,
         ));
         load.push(Series::new(
-            format!("{} x2", law.name()),
+            format!("{} x2", r.label),
             points(&r.trace.t, &r.trace.x2, 1.0, 0.0),
             c,
             1,
         ));
     }
     plots::write_png(
-        &dir.join("positions.png"),
+        &dir.join(format!("{prefix}positions.png")),
         1100,
         420,
         &[
@@ -155,7 +191,7 @@ pub fn write_figures(dir: &Path, runs: &[&SimResult]) -> anyhow::Result<()> {
     )?;
 
     // Zoom on the residual vibration: from shortly before the reference ends to the record's end.
-    let t_ref_end = first.metrics().t_ref_end.unwrap_or(first.plan_duration_s);
+    let t_ref_end = first.t_ref_end;
     let t0 = (t_ref_end - 0.1).max(0.0);
     // Scale the zoom to the residual after the reference has ended, not to the approach.
     let residual_mm = runs
@@ -184,23 +220,22 @@ pub fn write_figures(dir: &Path, runs: &[&SimResult]) -> anyhow::Result<()> {
         3,
     )];
     for r in runs {
-        let law = r.spec.controller.law;
-        let c = plots::law_color(law);
+        let c = r.color;
         zoom_load.push(Series::new(
-            format!("{} x2 - D", law.name()),
+            format!("{} x2 - D", r.label),
             points_in(&r.trace.t, &r.trace.x2, 1e3, target, t0),
             c,
             1,
         ));
         zoom_motor.push(Series::new(
-            format!("{} x1 - D", law.name()),
+            format!("{} x1 - D", r.label),
             points_in(&r.trace.t, &r.trace.x1, 1e3, target, t0),
             c,
             1,
         ));
     }
     plots::write_png(
-        &dir.join("zoom.png"),
+        &dir.join(format!("{prefix}zoom.png")),
         1100,
         380,
         &[
@@ -225,15 +260,14 @@ pub fn write_figures(dir: &Path, runs: &[&SimResult]) -> anyhow::Result<()> {
 
     let mut force = Vec::new();
     for r in runs {
-        let law = r.spec.controller.law;
         force.push(Series::new(
-            format!("{} u", law.name()),
+            format!("{} u", r.label),
             points(&r.trace.t, &r.trace.u, 1e-3, 0.0),
-            plots::law_color(law),
+            r.color,
             1,
         ));
     }
-    let limit = first.spec.plant.force_limit * 1e-3;
+    let limit = first.force_limit * 1e-3;
     let t_end = *tr.t.last().unwrap_or(&1.0);
     force.push(Series::new(
         "drive limit",
@@ -248,7 +282,7 @@ pub fn write_figures(dir: &Path, runs: &[&SimResult]) -> anyhow::Result<()> {
         1,
     ));
     plots::write_png(
-        &dir.join("force.png"),
+        &dir.join(format!("{prefix}force.png")),
         1100,
         380,
         &[Panel {

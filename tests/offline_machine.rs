@@ -1,0 +1,165 @@
+//! The paper's robot offline: X flexible with its stiffness following the Y load (Eq. 3), Y
+//! rigid under its PI loop, on one straight path. Along a straight line Eq. 3 is the alpha
+//! model of Eq. 7 (alpha = Dy / Dx), so the coupled machine must reproduce the single-axis
+//! model of the same X move, up to what Y's tracking error does to X's stiffness; and one
+//! time law on the path keeps the tool on the line.
+
+use flexaxis::machine_sim::{simulate_machine, MachineResult, MachineSpec};
+use flexaxis::sim::{simulate, SimResult, SimSpec};
+use ipc_types::machine_config::MachineConfig;
+use ipc_types::Config;
+
+/// X and Y of the paper's robot, the diagonal 0 -> (0.9, 0.4) m.
+fn xy(mode: &str, profile: &str) -> String {
+    xy_to(mode, profile, 0.4)
+}
+
+/// X and Y, the line 0 -> (0.9, y) m.
+fn xy_to(mode: &str, profile: &str, y: f64) -> String {
+    format!(
+        r#"
+[[axis]]
+name = "x"
+model = "flexible"
+[axis.plant]
+stiffness_from = "y"
+[axis.controller]
+law = "accfb"
+
+[[axis]]
+name = "y"
+model = "rigid"
+
+[move]
+mode = "{mode}"
+profile = "{profile}"
+smooth_ms = 20.0
+j_max = 500.0
+[move.start]
+x = 0.0
+y = 0.0
+[move.target]
+x = 0.9
+y = {y}
+"#
+    )
+}
+
+fn machine_run(text: &str) -> MachineResult {
+    let m = MachineConfig::from_toml_str(text).unwrap();
+    simulate_machine(&MachineSpec {
+        machine: m.machine,
+        latency_s: 0.0,
+        duration_s: 4.5,
+    })
+    .unwrap()
+}
+
+/// The single-axis alpha model of the machine's X move: alpha = Dy / Dx, the X projection of
+/// the path's limits.
+fn alpha_model(r: &MachineResult, alpha: f64) -> SimResult {
+    let m = &r.spec.machine;
+    let limits = m.path.effective_limits(&m.axes);
+    let ux = m.path.direction()[0];
+    let x = &m.axes[0];
+    let mut cfg = Config::default();
+    cfg.plant.alpha = alpha;
+    cfg.motion.mode = x.mode;
+    cfg.motion.profile = m.path.profile;
+    cfg.motion.smooth_ms = m.path.smooth_ms;
+    cfg.motion.start = 0.0;
+    cfg.motion.target = 0.9;
+    cfg.motion.v_max = limits.v_max * ux;
+    cfg.motion.a_max = limits.a_max * ux;
+    cfg.motion.j_max = limits.j_max * ux;
+    cfg.controller.law = x.controller.law;
+    cfg.validate().unwrap();
+    simulate(&SimSpec::from_config(&cfg)).unwrap()
+}
+
+fn within_percent(what: &str, a: Option<f64>, b: Option<f64>, pct: f64) {
+    let (a, b) = (a.expect(what), b.expect(what));
+    assert!(
+        (a - b).abs() <= pct / 100.0 * b.abs(),
+        "{what}: machine {a} s vs alpha model {b} s"
+    );
+}
+
+fn compare(mode: &str, profile: &str) -> (MachineResult, SimResult) {
+    let r = machine_run(&xy(mode, profile));
+    let single = alpha_model(&r, 0.4 / 0.9);
+    let (m, s) = (r.metrics(0), single.metrics());
+    for (what, a, b) in [
+        ("m_t95", m.m_t95, s.m_t95),
+        ("l_t95", m.l_t95, s.l_t95),
+        ("m_settle_0.2", m.m_settle_0_2, s.m_settle_0_2),
+        ("l_settle_0.5", m.l_settle_0_5, s.l_settle_0_5),
+        ("t_ref_end", m.t_ref_end, s.t_ref_end),
+    ] {
+        within_percent(what, a, b, 1.0);
+    }
+    (r, single)
+}
+
+#[test]
+fn the_coupled_diagonal_is_the_alpha_model_in_motor_mode_and_stays_on_the_line() {
+    let (r, single) = compare("motor", "scurve");
+    // The references are the same move.
+    let dx: f64 = r.traces[0]
+        .x1_ref
+        .iter()
+        .zip(&single.trace.x1_ref)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(dx < 1e-9, "X reference differs by {dx} m");
+    let e = r.path_error();
+    assert!(
+        e.motor_max < 0.5e-3,
+        "motors {:.4} mm from the line at t = {} s",
+        e.motor_max * 1e3,
+        e.motor_at_t
+    );
+    // Y's PI tracks: its own error stays well inside the path tolerance.
+    let ey = r.metrics(1).e1_max.unwrap();
+    assert!(ey < 0.5e-3, "Y error {ey} m");
+    // It reaches its target.
+    let y_end = *r.traces[1].x1.last().unwrap();
+    assert!((y_end - 0.4).abs() < 50e-6, "Y ends at {y_end} m");
+}
+
+#[test]
+fn the_coupled_diagonal_is_the_alpha_model_in_load_mode() {
+    let (r, _) = compare("load", "smooth");
+    // In load mode the loads follow the line (the X motor leads by the spring's deflection).
+    let e = r.path_error();
+    assert!(
+        e.load_max < 0.5e-3,
+        "loads {:.4} mm from the line at t = {} s",
+        e.load_max * 1e3,
+        e.load_at_t
+    );
+}
+
+/// Largest |x2| difference of X between a machine run and a single-axis run, m.
+fn load_difference(r: &MachineResult, s: &SimResult) -> f64 {
+    r.traces[0]
+        .x2
+        .iter()
+        .zip(&s.trace.x2)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max)
+}
+
+/// The X stiffness the machine integrates follows Y: on the line to (0.9, 0.2) m, X moves as
+/// the alpha model with alpha = 0.2 / 0.9, not as the default alpha = 0.444 of its own plant
+/// table.
+#[test]
+fn x_feels_where_y_is() {
+    let r = machine_run(&xy_to("motor", "scurve", 0.2));
+    let coupled = load_difference(&r, &alpha_model(&r, 0.2 / 0.9));
+    let own_alpha = load_difference(&r, &alpha_model(&r, 0.444));
+    assert!(
+        coupled * 5.0 < own_alpha,
+        "X load differs by {coupled} m from the alpha = 0.222 model and by {own_alpha} m from alpha = 0.444"
+    );
+}
