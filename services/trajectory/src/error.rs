@@ -43,6 +43,34 @@ pub enum PlanError {
         at_t: f64,
         mode: MoveMode,
     },
+    /// The machine of a path plan is malformed (axis count, path vectors, names, indices).
+    #[error("invalid machine: {0}")]
+    InvalidMachine(String),
+    /// A path position lies outside its axis's stroke.
+    #[error("invalid {field} = {value}: must be inside the stroke [{min}, {max}] m")]
+    OutOfStroke {
+        field: &'static str,
+        value: f64,
+        min: f64,
+        max: f64,
+    },
+    /// One axis of a path plan was refused: `error` says why.
+    #[error("axis {axis}: {error}")]
+    Axis {
+        /// The axis's name.
+        axis: String,
+        error: Box<PlanError>,
+    },
+}
+
+impl PlanError {
+    /// This error, attributed to the axis named `axis`.
+    pub fn on_axis(self, axis: &str) -> PlanError {
+        PlanError::Axis {
+            axis: axis.to_string(),
+            error: Box::new(self),
+        }
+    }
 }
 
 /// `Ok` if `value` is finite and > 0, else `InvalidLimit` naming `field`.

@@ -16,7 +16,7 @@
 //! samples.
 
 use crate::error::{positive, PlanError};
-use crate::inversion::LoadInversion;
+use crate::inversion::{LoadInversion, Reference, StiffnessSchedule};
 use crate::load::DrivenLoad;
 use crate::scurve::{Kinematics, KNOT_TOL};
 use crate::smooth::Profile;
@@ -40,7 +40,8 @@ pub struct RefSample {
 }
 
 impl RefSample {
-    fn rest(x: f64) -> Self {
+    /// At rest at `x` (motor and load), force 0.
+    pub fn rest(x: f64) -> Self {
         Self {
             x1: x,
             x2: x,
@@ -81,8 +82,8 @@ impl Plan {
         check_plant(plant, m)?;
         let profile = Profile::from_move(m)?;
         let built = match m.mode {
-            MoveMode::Motor => sample_motor_mode(&profile, plant, dt),
-            MoveMode::Load => sample_load_mode(&profile, plant, dt)?,
+            MoveMode::Motor => sample_motor_mode(&profile, &profile, plant, *plant, dt),
+            MoveMode::Load => sample_load_mode(&profile, &profile, plant, *plant, dt)?,
         };
         let (mut samples, peak, t_end) = built;
         if let Some(last) = samples.last_mut() {
@@ -126,6 +127,16 @@ impl Plan {
 }
 
 fn check_plant(plant: &PlantParams, m: &MoveParams) -> Result<(), PlanError> {
+    check_plant_constants(plant)?;
+    // k is affine in x2 and every profile is monotone, so its ends bound k along the move.
+    for x in [m.start, m.target] {
+        check_stiffness(plant.stiffness(x))?;
+    }
+    Ok(())
+}
+
+/// Masses and force limit finite and > 0, damping finite and >= 0.
+pub(crate) fn check_plant_constants(plant: &PlantParams) -> Result<(), PlanError> {
     let bad = |field, value, limit| {
         Err(PlanError::InvalidPlant {
             field,
@@ -145,25 +156,31 @@ fn check_plant(plant: &PlantParams, m: &MoveParams) -> Result<(), PlanError> {
     if !(plant.c.is_finite() && plant.c >= 0.0) {
         return bad("c", plant.c, "finite and >= 0");
     }
-    // k is affine in x2 and every profile is monotone, so its ends bound k along the move.
-    for x in [m.start, m.target] {
-        let k = plant.stiffness(x);
-        if !(k.is_finite() && k > 0.0) {
-            return bad("stiffness k(x2) along the move", k, "finite and > 0");
-        }
-    }
     Ok(())
+}
+
+/// A stiffness the move reaches: finite and > 0 (NOTES "Keep k(x2) positive").
+pub(crate) fn check_stiffness(k: f64) -> Result<(), PlanError> {
+    if k.is_finite() && k > 0.0 {
+        Ok(())
+    } else {
+        Err(PlanError::InvalidPlant {
+            field: "stiffness k(x2) along the move",
+            value: k,
+            limit: "finite and > 0",
+        })
+    }
 }
 
 /// Largest |force| seen and when.
 #[derive(Debug, Clone, Copy, Default)]
-struct Peak {
-    value: f64,
-    t: f64,
+pub(crate) struct Peak {
+    pub(crate) value: f64,
+    pub(crate) t: f64,
 }
 
 impl Peak {
-    fn see(&mut self, t: f64, force: f64) {
+    pub(crate) fn see(&mut self, t: f64, force: f64) {
         // NaN counts as a violation.
         if force.is_nan() || force.abs() > self.value {
             self.value = if force.is_nan() {
@@ -177,19 +194,24 @@ impl Peak {
 }
 
 /// Index of the first sample at or after `t_end`.
-fn last_index(t_end: f64, dt: f64) -> usize {
+pub(crate) fn last_index(t_end: f64, dt: f64) -> usize {
     ((t_end - KNOT_TOL) / dt).ceil().max(0.0) as usize
 }
 
-fn sample_motor_mode(
+/// Motor mode: the motor follows `motor` (whose time law is `profile`: duration, kind), the
+/// load responds with the stiffness `stiffness`; samples to the first at or after the
+/// profile's end, the peak force over the substeps, and that end.
+pub(crate) fn sample_motor_mode<R: Reference, S: StiffnessSchedule>(
     profile: &Profile,
+    motor: &R,
     plant: &PlantParams,
+    stiffness: S,
     dt: f64,
 ) -> (Vec<RefSample>, Peak, f64) {
     let (m1, m2) = (plant.m1, plant.m2);
     let t_end = profile.duration();
     let n = last_index(t_end, dt) + 1;
-    let mut load = DrivenLoad::new(profile, plant);
+    let mut load = DrivenLoad::with_stiffness(motor, plant, stiffness);
     let mut peak = Peak::default();
     let mut samples = Vec::with_capacity(n);
     for k in 0..n {
@@ -212,9 +234,14 @@ fn sample_motor_mode(
     (samples, peak, t_end)
 }
 
-fn sample_load_mode(
+/// Load mode: the load follows `load_ref` (whose time law is `profile`), the motor reference by
+/// inversion with the stiffness `stiffness`; samples until the deflection has decayed (see
+/// [`Plan::t_end`]), the peak force over the substeps, and that end.
+pub(crate) fn sample_load_mode<R: Reference, S: StiffnessSchedule>(
     profile: &Profile,
+    load_ref: &R,
     plant: &PlantParams,
+    stiffness: S,
     dt: f64,
 ) -> Result<(Vec<RefSample>, Peak, f64), PlanError> {
     let (m1, m2) = (plant.m1, plant.m2);
@@ -230,7 +257,7 @@ fn sample_load_mode(
         });
     }
     let force = |load: &Kinematics, a1: f64| m1 * a1 + m2 * load.a;
-    let mut inv = LoadInversion::new(profile, plant);
+    let mut inv = LoadInversion::with_stiffness(load_ref, plant, stiffness);
     let mut peak = Peak::default();
     let mut samples = Vec::with_capacity(last_index(duration, dt) + 32);
     let mut t_end = (duration <= KNOT_TOL).then_some(duration.max(0.0));
@@ -242,7 +269,7 @@ fn sample_load_mode(
             // At rest at the target the ODE is c e' + k e = 0: e decays exponentially.
             let e = inv.motor().e.abs();
             let decay = if e > DEFLECTION_END_TOL {
-                plant.c / plant.stiffness(profile.target()) * (e / DEFLECTION_END_TOL).ln()
+                plant.c / inv.stiffness().k * (e / DEFLECTION_END_TOL).ln()
             } else {
                 0.0
             };
