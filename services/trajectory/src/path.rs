@@ -35,7 +35,9 @@ use crate::plan::{
 };
 use crate::scurve::{Kinematics, Limits, Scurve};
 use crate::smooth::{Profile, Smooth};
-use ipc_types::machine::{AxisParams, AxisPlant, MachineParams, StiffnessLaw, MAX_AXES};
+use ipc_types::machine::{
+    AxisParams, AxisPlant, MachineParams, PathParams, StiffnessLaw, MAX_AXES,
+};
 use ipc_types::{MoveMode, PlantParams, ProfileKind};
 
 /// Every axis of a machine sampled along one straight-line move.
@@ -369,14 +371,18 @@ fn validate(machine: &MachineParams, dt: f64) -> Result<(), PlanError> {
     for x in path.start.iter().chain(&path.target) {
         finite("path position", *x)?;
     }
+    // Every axis's positions and limits first: the stiffness checks read the other axes' ends.
     for (i, a) in axes.iter().enumerate() {
-        validate_axis(a, i, machine).map_err(|e| e.on_axis(&a.name))?;
+        validate_axis_move(a, i, path).map_err(|e| e.on_axis(&a.name))?;
+    }
+    for (i, a) in axes.iter().enumerate() {
+        validate_axis_plant(a, i, machine).map_err(|e| e.on_axis(&a.name))?;
     }
     Ok(())
 }
 
-fn validate_axis(a: &AxisParams, i: usize, machine: &MachineParams) -> Result<(), PlanError> {
-    let path = &machine.path;
+/// The axis's ends inside its stroke, its own limits > 0 (or infinite).
+fn validate_axis_move(a: &AxisParams, i: usize, path: &PathParams) -> Result<(), PlanError> {
     let (lo, hi) = a.plant.stroke();
     for (field, x) in [
         ("path.start", path.start[i]),
@@ -405,6 +411,12 @@ fn validate_axis(a: &AxisParams, i: usize, machine: &MachineParams) -> Result<()
             });
         }
     }
+    Ok(())
+}
+
+/// The axis's plant, its mode, and (flexible) its stiffness source and sign along the move.
+fn validate_axis_plant(a: &AxisParams, i: usize, machine: &MachineParams) -> Result<(), PlanError> {
+    let path = &machine.path;
     match a.plant {
         AxisPlant::Rigid(r) => {
             for (field, value, limit) in [
