@@ -10,10 +10,12 @@
 pub mod backend;
 pub mod drive_logic;
 pub mod faults;
+pub mod machine;
 pub mod plant;
 pub mod process;
 pub mod sensors;
 
 pub use backend::{DriveBackend, SimulatedBackend};
+pub use machine::{Machine, MachineError};
 pub use plant::{Drive, Plant, PlantState, Saturated, MAX_SUBSTEP};
 pub use sensors::{Accelerometer, Encoder, Laser, SensorReading, Sensors};
