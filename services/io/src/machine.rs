@@ -255,10 +255,11 @@ impl Machine {
     }
 
     /// (x1'', x2''), m/s^2, of every axis in the joint state `states` under `forces` (N), with
-    /// the current brakes, into `out`:
-    /// flexible, m1 x1'' = k (x2 - x1) + c (x2' - x1') + u - brake x1', m2 x2'' = k (x1 - x2)
-    /// + c (x1' - x2'), k by its law from `states`' load positions; rigid, m x'' = u - viscous
-    /// x' - brake x' (its x1' is used and x1'' == x2''). Does not allocate.
+    /// the current brakes, into `out`. Flexible axis:
+    ///     m1 x1'' = k (x2 - x1) + c (x2' - x1') + u - brake x1',
+    ///     m2 x2'' = k (x1 - x2) + c (x1' - x2'),
+    /// k by its law from `states`' load positions. Rigid axis: m x'' = u - viscous x' - brake x'
+    /// (from its x1'; x1'' == x2''). Does not allocate.
     ///
     /// # Panics
     /// If `states`, `forces` or `out` is not one per axis.
@@ -318,9 +319,9 @@ impl Machine {
         }
     }
 
-    /// Mechanical energy, J: the sum over flexible axes of 1/2 m1 v1^2 + 1/2 m2 v2^2
-    /// + 1/2 k (x1 - x2)^2 with k at the current load positions, and over rigid ones of
-    /// 1/2 m v^2.
+    /// Mechanical energy, J: the sum over flexible axes of
+    /// 1/2 m1 v1^2 + 1/2 m2 v2^2 + 1/2 k (x1 - x2)^2, with k at the current load positions, and
+    /// over rigid ones of 1/2 m v^2.
     ///
     /// Conserved only with constant stiffnesses, no damping, brake or force. Without damping,
     /// brake and rigid friction its rate is sum u v1 + 1/2 (dk/dt) (x1 - x2)^2: a varying
