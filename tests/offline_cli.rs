@@ -286,3 +286,98 @@ fn bad_run_and_margin_input_is_refused_naming_it() {
         assert!(e.contains(flag), "{flag} {v}: {e}");
     }
 }
+
+const ROBOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../launch/robot.toml");
+
+/// A machine file: one trace with the first axis's columns then `<name>.<column>`, metrics
+/// with the first axis at the top level and every axis under `axes`, figures per axis and the
+/// path's.
+#[test]
+fn sim_of_a_machine_file_writes_every_axis() {
+    let tmp = TempDir::new("machine");
+    let out = tmp.path("run");
+    flexaxis(&["sim", "--config", ROBOT, "--out", out.to_str().unwrap()]).unwrap();
+    let text = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    let header = text.lines().next().unwrap();
+    assert!(
+        header.starts_with(&format!("{TRACE_HEADER},y.x1,y.v1,")),
+        "{header}"
+    );
+    assert!(header.ends_with(",z.a1_ref,z.x2_ref"), "{header}");
+    let columns = header.split(',').count();
+    assert_eq!(columns, 12 + 2 * 11);
+    assert_eq!(text.lines().count(), 4502);
+    let last: Vec<f64> = text
+        .lines()
+        .last()
+        .unwrap()
+        .split(',')
+        .map(|f| f.parse().unwrap())
+        .collect();
+    assert_eq!(last.len(), columns);
+    assert!(
+        (last[1] - 0.9).abs() < 1e-3 && (last[12] - 0.4).abs() < 1e-3,
+        "{last:?}"
+    );
+
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    for key in notes_metric_keys() {
+        assert!(m.get(&key).is_some(), "top-level `{key}` (the first axis)");
+        for axis in ["x", "y", "z"] {
+            assert!(m["axes"][axis].get(&key).is_some(), "axes.{axis}.{key}");
+        }
+    }
+    assert_eq!(m["m_t95"], m["axes"]["x"]["m_t95"]);
+    let motors = m["path_error"]["motor_max"].as_f64().unwrap();
+    assert!(
+        motors > 0.0 && motors < 0.5e-3,
+        "motors {motors} m from the line"
+    );
+    assert!(
+        out.join("trace_industrial.csv").exists(),
+        "the other law on X"
+    );
+    for png in ["path.png", "x_positions.png", "y_zoom.png", "z_force.png"] {
+        let bytes = std::fs::read(out.join(png)).unwrap_or_else(|e| panic!("{png}: {e}"));
+        assert_eq!(bytes[..8], PNG_SIGNATURE, "{png} is not a PNG");
+    }
+}
+
+/// A bad machine file is refused naming the axis and the key; `--table` on one is refused
+/// saying so.
+#[test]
+fn a_bad_machine_file_is_refused_naming_axis_and_key() {
+    let tmp = TempDir::new("bad-machine");
+    let file = tmp.path("bad.toml");
+    let text = std::fs::read_to_string(ROBOT)
+        .unwrap()
+        .replacen("mass = 30.0", "mass = -30.0", 1);
+    std::fs::write(&file, text).unwrap();
+    let out = tmp.path("run");
+    let e = flexaxis(&[
+        "sim",
+        "--config",
+        file.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ])
+    .unwrap_err();
+    assert!(
+        e.contains("[[axis]] `z`: invalid `plant.mass` = -30"),
+        "{e}"
+    );
+    assert!(!out.exists(), "nothing written");
+    let e = flexaxis(&[
+        "sim",
+        "--table",
+        "--config",
+        ROBOT,
+        "--out",
+        out.to_str().unwrap(),
+    ])
+    .unwrap_err();
+    assert!(e.contains("--table"), "{e}");
+    let e = flexaxis(&["run", ROBOT]).unwrap_err();
+    assert!(e.contains("runs one axis so far"), "{e}");
+}

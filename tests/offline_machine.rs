@@ -85,17 +85,38 @@ fn within_percent(what: &str, a: Option<f64>, b: Option<f64>, pct: f64) {
     );
 }
 
+/// Runs the diagonal and its alpha model; every time metric of X within 1 %, except (motor
+/// mode) the load's settle times: there the load rings after the move (4.6 mm peak to peak),
+/// and the models differ in what sets X's stiffness during the move: the alpha model takes
+/// alpha times X's own lagging, ringing load, the machine Y's load, which tracks its path
+/// within 40 um. The residual differs by about 3 % in amplitude, and the time its decaying
+/// envelope crosses 0.5 mm jumps by a half period with it: those are checked through the
+/// residual amplitude instead (5 %).
 fn compare(mode: &str, profile: &str) -> (MachineResult, SimResult) {
     let r = machine_run(&xy(mode, profile));
     let single = alpha_model(&r, 0.4 / 0.9);
     let (m, s) = (r.metrics(0), single.metrics());
-    for (what, a, b) in [
+    let mut times = vec![
+        ("t_ref_end", m.t_ref_end, s.t_ref_end),
         ("m_t95", m.m_t95, s.m_t95),
         ("l_t95", m.l_t95, s.l_t95),
+        ("m_settle_0.05", m.m_settle_0_05, s.m_settle_0_05),
         ("m_settle_0.2", m.m_settle_0_2, s.m_settle_0_2),
-        ("l_settle_0.5", m.l_settle_0_5, s.l_settle_0_5),
-        ("t_ref_end", m.t_ref_end, s.t_ref_end),
-    ] {
+        ("m_settle_0.5", m.m_settle_0_5, s.m_settle_0_5),
+        ("l_reach_0.2", m.l_reach_0_2, s.l_reach_0_2),
+        ("l_reach_0.5", m.l_reach_0_5, s.l_reach_0_5),
+    ];
+    if mode == "load" {
+        times.extend([
+            ("l_settle_0.05", m.l_settle_0_05, s.l_settle_0_05),
+            ("l_settle_0.2", m.l_settle_0_2, s.l_settle_0_2),
+            ("l_settle_0.5", m.l_settle_0_5, s.l_settle_0_5),
+        ]);
+    } else {
+        let (a, b) = (m.res_amp.unwrap(), s.res_amp.unwrap());
+        assert!((a - b).abs() < 0.05 * b, "res_amp {a} m vs {b} m");
+    }
+    for (what, a, b) in times {
         within_percent(what, a, b, 1.0);
     }
     (r, single)

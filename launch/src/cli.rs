@@ -1,7 +1,7 @@
 //! Command-line interface: options, configuration overrides, and the `sim` and `margin` commands.
 
-use crate::sim::{simulate, SimSpec};
 use crate::machine_sim::{simulate_machine, MachineSpec};
+use crate::sim::{simulate, SimSpec};
 use crate::{machine_output, sim_output, table};
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand, ValueEnum};
@@ -555,7 +555,7 @@ fn run_machine_sim(args: &SimArgs, machine: MachineConfig) -> anyhow::Result<Exi
         e.load_at_t
     );
     println!(
-        "wrote {0}/trace.csv, {0}/metrics.json, {0}/path.png and <axis>_positions.png, _zoom.png, _force.png per axis",
+        "wrote {0}/trace.csv, {0}/metrics.json, {0}/path.png and <axis>_positions.png, <axis>_zoom.png, <axis>_force.png per axis",
         args.out.display()
     );
     Ok(ExitCode::SUCCESS)

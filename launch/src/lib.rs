@@ -6,10 +6,10 @@
 //! control of its own.
 
 pub mod cli;
-pub mod machine_output;
-pub mod machine_sim;
 pub mod faults;
 pub mod interrupt;
+pub mod machine_output;
+pub mod machine_sim;
 pub mod plots;
 pub mod run;
 pub mod sim;

@@ -87,8 +87,13 @@ pub fn write_machine_run(
     std::fs::write(dir.join("trace.csv"), trace_csv(main)).context("writing trace.csv")?;
     let mut metrics = metrics_object(main);
     if let Some(other) = compare {
-        std::fs::write(dir.join("trace_compare.csv"), trace_csv(other))
-            .context("writing trace_compare.csv")?;
+        // Named by the other law as a single-axis run names it.
+        let name = format!(
+            "trace_{}.csv",
+            other.spec.machine.axes[0].controller.law.name()
+        );
+        std::fs::write(dir.join(&name), trace_csv(other))
+            .with_context(|| format!("writing {name}"))?;
         metrics.insert("compare".into(), Value::Object(metrics_object(other)));
     }
     std::fs::write(
@@ -113,7 +118,11 @@ pub fn write_machine_run(
                     what: format!(
                         "axis {}, {} {}, {} reference",
                         a.name,
-                        if a.plant.is_flexible() { "flexible" } else { "rigid" },
+                        if a.plant.is_flexible() {
+                            "flexible"
+                        } else {
+                            "rigid"
+                        },
                         a.controller.law.name(),
                         a.mode.name()
                     ),
@@ -162,7 +171,7 @@ fn write_path_figure(dir: &Path, runs: &[&MachineResult]) -> anyhow::Result<()> 
         plane.push(Series::new(
             format!("{} loads", law.name()),
             ta.x2.iter().zip(&tb.x2).map(|(&x, &y)| (x, y)).collect(),
-            plots::GREY,
+            plots::lighter(c),
             1,
         ));
         let n = r.traces.len();
@@ -173,7 +182,10 @@ fn write_path_figure(dir: &Path, runs: &[&MachineResult]) -> anyhow::Result<()> 
                     for (i, v) in p.iter_mut().enumerate() {
                         *v = x(i, k);
                     }
-                    (r.traces[0].t[k], distance_from_line(&p, &path.start, &u) * 1e3)
+                    (
+                        r.traces[0].t[k],
+                        distance_from_line(&p, &path.start, &u) * 1e3,
+                    )
                 })
                 .collect()
         };
@@ -183,7 +195,7 @@ fn write_path_figure(dir: &Path, runs: &[&MachineResult]) -> anyhow::Result<()> 
         deviation.push(Series::new(
             format!("{} loads", law.name()),
             loads,
-            plots::GREY,
+            plots::lighter(c),
             1,
         ));
     }

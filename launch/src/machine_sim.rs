@@ -69,7 +69,8 @@ impl MachineLoop {
         }
         let m = &spec.machine;
         let plants: Vec<_> = m.axes.iter().map(|a| a.plant).collect();
-        let machine = Machine::new(&plants, initial).map_err(|e| SimError::Machine(e.to_string()))?;
+        let machine =
+            Machine::new(&plants, initial).map_err(|e| SimError::Machine(e.to_string()))?;
         let dt = m.axes[0].controller.period();
         let axes = m
             .axes
@@ -200,7 +201,12 @@ pub struct PathError {
 /// Distance of `p` from the line through `start` along the unit `u` (or from `start` when the
 /// path has length 0).
 pub fn distance_from_line(p: &[f64], start: &[f64], u: &[f64]) -> f64 {
-    let along: f64 = p.iter().zip(start).zip(u).map(|((p, s), u)| (p - s) * u).sum();
+    let along: f64 = p
+        .iter()
+        .zip(start)
+        .zip(u)
+        .map(|((p, s), u)| (p - s) * u)
+        .sum();
     p.iter()
         .zip(start)
         .zip(u)

@@ -168,6 +168,12 @@ fn draw_panel(
     Ok(())
 }
 
+/// A paler shade of `c` (a second quantity of the same run).
+pub fn lighter(c: RGBColor) -> RGBColor {
+    let mix = |v: u8| ((v as u16 + 2 * 255) / 3) as u8;
+    RGBColor(mix(c.0), mix(c.1), mix(c.2))
+}
+
 /// Colour for a law's curves.
 pub fn law_color(law: ipc_types::LawKind) -> RGBColor {
     match law {

@@ -713,7 +713,23 @@ pub fn load_launch(path: Option<&Path>) -> anyhow::Result<Config> {
             "the embedded default launch file".to_string(),
         ),
     };
-    let cfg = Config::from_toml_str(&text).with_context(|| format!("in {what}"))?;
-    cfg.validate().with_context(|| format!("in {what}"))?;
-    Ok(cfg)
+    match ipc_types::machine_config::LaunchFile::from_toml_str(&text)
+        .with_context(|| format!("in {what}"))?
+    {
+        ipc_types::machine_config::LaunchFile::Single(cfg) => {
+            cfg.validate().with_context(|| format!("in {what}"))?;
+            Ok(cfg)
+        }
+        ipc_types::machine_config::LaunchFile::Machine(file) => {
+            // Refused before anything starts, but only once it is known to be a valid machine:
+            // a user fixing a typo hears of the typo first.
+            let m = file.resolve().with_context(|| format!("in {what}"))?;
+            anyhow::bail!(
+                "{what} describes a machine of {} axes ([[axis]] tables): the real-time runtime \
+                 runs one axis so far; simulate the machine with `flexaxis sim --config` and \
+                 `flexaxis margin --config`, or give `run` a single-axis file",
+                m.machine.axes.len()
+            )
+        }
+    }
 }
