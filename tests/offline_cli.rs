@@ -344,8 +344,8 @@ fn sim_of_a_machine_file_writes_every_axis() {
     }
 }
 
-/// A bad machine file is refused naming the axis and the key; `--table` on one is refused
-/// saying so.
+/// A bad machine file is refused naming the axis and the key; `run` refuses a good one (the
+/// real-time runtime runs one axis so far) before anything starts.
 #[test]
 fn a_bad_machine_file_is_refused_naming_axis_and_key() {
     let tmp = TempDir::new("bad-machine");
@@ -368,7 +368,17 @@ fn a_bad_machine_file_is_refused_naming_axis_and_key() {
         "{e}"
     );
     assert!(!out.exists(), "nothing written");
-    let e = flexaxis(&[
+    let e = flexaxis(&["run", ROBOT]).unwrap_err();
+    assert!(e.contains("runs one axis so far"), "{e}");
+}
+
+/// `sim --table` on a machine file runs the paper's matrix on its flexible axis, with the path
+/// error of every row.
+#[test]
+fn sim_table_of_a_machine_file() {
+    let tmp = TempDir::new("machine-table");
+    let out = tmp.path("table");
+    flexaxis(&[
         "sim",
         "--table",
         "--config",
@@ -376,8 +386,27 @@ fn a_bad_machine_file_is_refused_naming_axis_and_key() {
         "--out",
         out.to_str().unwrap(),
     ])
-    .unwrap_err();
-    assert!(e.contains("--table"), "{e}");
-    let e = flexaxis(&["run", ROBOT]).unwrap_err();
-    assert!(e.contains("runs one axis so far"), "{e}");
+    .unwrap();
+    let rows: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("table.json")).unwrap()).unwrap();
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 40);
+    let accfb_load = rows
+        .iter()
+        .find(|r| {
+            r["group"] == "matrix"
+                && r["law"] == "accfb"
+                && r["mode"] == "load"
+                && r["jerk"] == 50.0
+        })
+        .unwrap();
+    // The paper: with acceleration feedback and a fitting jerk the load oscillation stays
+    // under 0.2 mm; on the machine too, and the loads stay on the line.
+    let res_amp = accfb_load["metrics"]["res_amp"].as_f64().unwrap();
+    assert!(res_amp < 0.2e-3, "res_amp {res_amp} m");
+    assert!(accfb_load["path_error"]["load_max"].as_f64().unwrap() < 0.5e-3);
+    assert!(accfb_load["metrics"]["axes"]["y"].is_object());
+    let md = std::fs::read_to_string(out.join("table.md")).unwrap();
+    assert!(md.contains("Machine of 3 axes (x, y, z)"), "{md}");
+    assert!(md.contains("path error motors / loads [mm]"));
 }

@@ -16,7 +16,6 @@
 //! after a warm-up, with the process pinned to CPU 1 when allowed.
 
 use flexaxis_controller::axis::{AxisConfig, AxisController, CycleTiming};
-use ipc_types::messages::AxisState;
 use flexaxis_controller::budget::BudgetLimits;
 use flexaxis_io::machine::Machine;
 use flexaxis_io::sensors::Sensors;
@@ -25,9 +24,8 @@ use flexaxis_rt::monotonic_ns;
 use hdrhistogram::Histogram;
 use iceoryx2::prelude::ZeroCopySend;
 use ipc_types::machine::{AxisPlant, StiffnessLaw, MAX_AXES};
-use ipc_types::messages::{
-    ControlRequest, ControlRequestKind, DriveStatus, Limits, SensorFrame,
-};
+use ipc_types::messages::AxisState;
+use ipc_types::messages::{ControlRequest, ControlRequestKind, DriveStatus, Limits, SensorFrame};
 use ipc_types::services::{self, NamespaceGuard, ServiceSpec};
 use ipc_types::{Config, PlantParams, SensorParams};
 
@@ -215,8 +213,14 @@ fn message_layouts() -> (Histogram<u64>, Histogram<u64>) {
             services::open::<SensorFrame>(&node, &spec(name)).unwrap()
         })
         .collect();
-    let many_pubs: Vec<_> = many.iter().map(|s| services::publisher(s).unwrap()).collect();
-    let many_subs: Vec<_> = many.iter().map(|s| services::subscriber(s).unwrap()).collect();
+    let many_pubs: Vec<_> = many
+        .iter()
+        .map(|s| services::publisher(s).unwrap())
+        .collect();
+    let many_subs: Vec<_> = many
+        .iter()
+        .map(|s| services::subscriber(s).unwrap())
+        .collect();
     let mut h_one = new_histogram();
     let mut h_many = new_histogram();
     let mut sink = 0.0;

@@ -25,7 +25,7 @@ fn simulate_move(c: &mut Criterion) {
 }
 
 fn table_run(c: &mut Criterion) {
-    let base = default_spec();
+    let base = table::TableSpec::Single(default_spec());
     let mut group = c.benchmark_group("table");
     group.sample_size(10);
     group.bench_function("table::run (whole matrix)", |b| {

@@ -428,16 +428,10 @@ fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
     }
     let spec = spec_from(&args)?;
     if args.table {
-        let started = std::time::Instant::now();
-        let rows = table::run(&spec);
-        let md = table::markdown(&rows);
-        std::fs::create_dir_all(&args.out)
-            .with_context(|| format!("creating {}", args.out.display()))?;
         let header = format!(
-            "# The paper's experiments, simulated\n\nDiagonal move {} -> {} m, v_max {} m/s, a_max {} m/s^2, \
-             {} s records, latency {} us. Load-reference rows use the jerk-continuous profile \
-             (Tm = {} ms); the plain 7-segment load profile is shown refused by the force check.\n\
-             The paper's rise time is read as m_settle_0.2, its near-steady load as l_settle_0.5.\n\n",
+            "Diagonal move {} -> {} m, v_max {} m/s, a_max {} m/s^2, {} s records, latency {} us. \
+             Load-reference rows use the jerk-continuous profile (Tm = {} ms); the plain \
+             7-segment load profile is shown refused by the force check.",
             spec.motion.start,
             spec.motion.target,
             spec.motion.v_max,
@@ -446,20 +440,7 @@ fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
             spec.latency_s * 1e6,
             spec.motion.smooth_ms,
         );
-        let text = header + &md;
-        std::fs::write(args.out.join("table.md"), &text)?;
-        std::fs::write(
-            args.out.join("table.json"),
-            serde_json::to_string_pretty(&table::json(&rows))? + "\n",
-        )?;
-        println!("{text}");
-        println!(
-            "{} runs in {:.2} s; wrote {}/table.md and table.json",
-            rows.len(),
-            started.elapsed().as_secs_f64(),
-            args.out.display()
-        );
-        return Ok(ExitCode::SUCCESS);
+        return write_table(&args, &table::TableSpec::Single(spec), &header);
     }
     let main = simulate(&spec)?;
     let compare = if args.no_compare {
@@ -496,19 +477,62 @@ fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// `sim --table`: the paper's matrix and robustness set on `base`, to `table.md` and
+/// `table.json`.
+fn write_table(args: &SimArgs, base: &table::TableSpec, what: &str) -> anyhow::Result<ExitCode> {
+    let started = std::time::Instant::now();
+    let rows = table::run(base);
+    let md = table::markdown(&rows);
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let text = format!(
+        "# The paper's experiments, simulated\n\n{what}\n\
+         The paper's rise time is read as m_settle_0.2, its near-steady load as l_settle_0.5.\n\n{md}"
+    );
+    std::fs::write(args.out.join("table.md"), &text)?;
+    std::fs::write(
+        args.out.join("table.json"),
+        serde_json::to_string_pretty(&table::json(&rows))? + "\n",
+    )?;
+    println!("{text}");
+    println!(
+        "{} runs in {:.2} s; wrote {}/table.md and table.json",
+        rows.len(),
+        started.elapsed().as_secs_f64(),
+        args.out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
 /// `sim` of a machine file: every axis in one loop on the straight path.
 fn run_machine_sim(args: &SimArgs, machine: MachineConfig) -> anyhow::Result<ExitCode> {
-    if args.table {
-        anyhow::bail!(
-            "--table runs the paper's experiment matrix on a single-axis file; for a machine \
-             file it is not built yet (run `flexaxis sim --table` on the X axis alone)"
-        );
-    }
     let spec = MachineSpec {
         machine: machine.machine,
         latency_s: args.latency_us * 1e-6,
         duration_s: args.duration,
     };
+    if args.table {
+        let p = &spec.machine.path;
+        let names: Vec<&str> = spec.machine.axes.iter().map(|a| a.name.as_str()).collect();
+        let header = format!(
+            "Machine of {} axes ({}), one straight path {:?} -> {:?} m ({:.4} m), path v_max {} \
+             m/s, a_max {} m/s^2, {} s records, latency {} us. Each case sets the law, mode and \
+             plant of the flexible axes, the jerk and profile of the path; the figures are the \
+             first flexible axis's, and the path error is the motors' largest distance from the \
+             line. Load-reference rows use the jerk-continuous profile (Tm = {} ms).",
+            names.len(),
+            names.join(", "),
+            p.start,
+            p.target,
+            p.length(),
+            p.v_max,
+            p.a_max,
+            spec.duration_s,
+            spec.latency_s * 1e6,
+            p.smooth_ms,
+        );
+        return write_table(args, &table::TableSpec::Machine(spec), &header);
+    }
     let main = simulate_machine(&spec)?;
     let compare = if args.no_compare {
         None

@@ -3,10 +3,173 @@
 //!
 //! Numbers are never tuned to match: where the simulation differs from the paper, the row says so.
 
-use crate::sim::{simulate, SimError, SimResult, SimSpec};
-use crate::sim_output;
+use crate::machine_sim::{simulate_machine, MachineSpec, PathError};
+use crate::sim::{simulate, SimError, SimSpec};
+use crate::{machine_output, sim_output};
+use flexaxis_trajectory::metrics::MoveMetrics;
 use ipc_types::{LawKind, MoveMode, ProfileKind, SensorModel};
-use serde_json::{json, Value};
+use serde_json::{json, Map, Value};
+
+/// What the table runs: a single axis, or a machine whose flexible axes take the case's law,
+/// mode and plant changes (its path the profile and jerk, every axis the sensor model). The
+/// figures compared with the paper are the first flexible axis's (the paper's X).
+#[derive(Debug, Clone)]
+pub enum TableSpec {
+    Single(SimSpec),
+    Machine(MachineSpec),
+}
+
+impl TableSpec {
+    fn flexible_controllers(&mut self) -> Vec<&mut ipc_types::ControllerParams> {
+        match self {
+            TableSpec::Single(s) => vec![&mut s.controller],
+            TableSpec::Machine(m) => m
+                .machine
+                .axes
+                .iter_mut()
+                .filter(|a| a.plant.is_flexible())
+                .map(|a| &mut a.controller)
+                .collect(),
+        }
+    }
+
+    fn with_case(&self, law: LawKind, mode: MoveMode, jerk: f64, profile: ProfileKind) -> Self {
+        let mut t = self.clone();
+        for c in t.flexible_controllers() {
+            c.law = law;
+        }
+        match &mut t {
+            TableSpec::Single(s) => {
+                s.motion.mode = mode;
+                s.motion.j_max = jerk;
+                s.motion.profile = profile;
+                s.sensors.model = SensorModel::Ideal;
+            }
+            TableSpec::Machine(m) => {
+                for a in &mut m.machine.axes {
+                    if a.plant.is_flexible() {
+                        a.mode = mode;
+                    }
+                    a.sensors.model = SensorModel::Ideal;
+                }
+                m.machine.path.j_max = jerk;
+                m.machine.path.profile = profile;
+            }
+        }
+        t
+    }
+
+    fn set_profile(&mut self, profile: ProfileKind) {
+        match self {
+            TableSpec::Single(s) => s.motion.profile = profile,
+            TableSpec::Machine(m) => m.machine.path.profile = profile,
+        }
+    }
+
+    fn realistic_sensors(&mut self) {
+        match self {
+            TableSpec::Single(s) => s.sensors.model = SensorModel::Realistic,
+            TableSpec::Machine(m) => {
+                for a in &mut m.machine.axes {
+                    a.sensors.model = SensorModel::Realistic;
+                }
+            }
+        }
+    }
+
+    fn scale_plants(&mut self, fm1: f64, fm2: f64, fk: f64) {
+        match self {
+            TableSpec::Single(s) => s.plant = s.plant.scaled(fm1, fm2, fk),
+            TableSpec::Machine(m) => {
+                for a in &mut m.machine.axes {
+                    if let ipc_types::machine::AxisPlant::Flexible { plant, .. } = &mut a.plant {
+                        *plant = plant.scaled(fm1, fm2, fk);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The first flexible axis's index (0 for a single axis).
+    fn main_axis(&self) -> usize {
+        match self {
+            TableSpec::Single(_) => 0,
+            TableSpec::Machine(m) => m
+                .machine
+                .axes
+                .iter()
+                .position(|a| a.plant.is_flexible())
+                .unwrap_or(0),
+        }
+    }
+
+    fn main_controller(&self) -> ipc_types::ControllerParams {
+        match self {
+            TableSpec::Single(s) => s.controller,
+            TableSpec::Machine(m) => m.machine.axes[self.main_axis()].controller,
+        }
+    }
+
+    pub fn law(&self) -> LawKind {
+        self.main_controller().law
+    }
+
+    pub fn mode(&self) -> MoveMode {
+        match self {
+            TableSpec::Single(s) => s.motion.mode,
+            TableSpec::Machine(m) => m.machine.axes[self.main_axis()].mode,
+        }
+    }
+
+    pub fn profile(&self) -> ProfileKind {
+        match self {
+            TableSpec::Single(s) => s.motion.profile,
+            TableSpec::Machine(m) => m.machine.path.profile,
+        }
+    }
+
+    pub fn jerk(&self) -> f64 {
+        match self {
+            TableSpec::Single(s) => s.motion.j_max,
+            TableSpec::Machine(m) => m.machine.path.j_max,
+        }
+    }
+
+    fn run(&self) -> Result<RowResult, SimError> {
+        Ok(match self {
+            TableSpec::Single(s) => {
+                let r = simulate(s)?;
+                RowResult {
+                    metrics: r.metrics(),
+                    metrics_json: sim_output::metrics_object(&r),
+                    saturated_samples: r.saturated_samples,
+                    path_error: None,
+                }
+            }
+            TableSpec::Machine(m) => {
+                let r = simulate_machine(m)?;
+                let i = self.main_axis();
+                RowResult {
+                    metrics: r.metrics(i),
+                    metrics_json: machine_output::metrics_object(&r),
+                    saturated_samples: r.saturated_samples[i],
+                    path_error: Some(r.path_error()),
+                }
+            }
+        })
+    }
+}
+
+/// What a run gives a row.
+pub struct RowResult {
+    /// The paper's X axis.
+    pub metrics: MoveMetrics,
+    /// As `metrics.json` writes it.
+    pub metrics_json: Map<String, Value>,
+    pub saturated_samples: usize,
+    /// A machine's distance from its straight path.
+    pub path_error: Option<PathError>,
+}
 
 /// What the paper reports for a case, and which metric it is compared with.
 #[derive(Debug, Clone, Copy)]
@@ -32,7 +195,7 @@ impl PaperFigure {
     }
 
     /// Verdict of the simulation against the figure, with the simulated number.
-    fn verdict(&self, m: &flexaxis_trajectory::metrics::MoveMetrics) -> String {
+    fn verdict(&self, m: &MoveMetrics) -> String {
         let rel = |sim: Option<f64>, paper: f64, what: &str| match sim {
             None => format!("differs: {what} never reached"),
             Some(s) => {
@@ -67,7 +230,7 @@ impl PaperFigure {
 pub struct Case {
     pub group: &'static str,
     pub variant: String,
-    pub spec: SimSpec,
+    pub spec: TableSpec,
     pub paper: Vec<PaperFigure>,
 }
 
@@ -96,18 +259,14 @@ fn paper_figures(law: LawKind, mode: MoveMode, jerk: f64) -> Vec<PaperFigure> {
 ///
 /// Load-reference rows use the jerk-continuous profile: the plain 7-segment load profile is
 /// refused by the planner's force check (NOTES.md), which the table reports in its own rows.
-pub fn cases(base: &SimSpec) -> Vec<Case> {
+pub fn cases(base: &TableSpec) -> Vec<Case> {
     let mut out = Vec::new();
     let spec_for = |law: LawKind, mode: MoveMode, jerk: f64| {
-        let mut s = base.with_law(law);
-        s.motion.mode = mode;
-        s.motion.j_max = jerk;
-        s.motion.profile = match mode {
+        let profile = match mode {
             MoveMode::Motor => ProfileKind::Scurve,
             MoveMode::Load => ProfileKind::Smooth,
         };
-        s.sensors.model = SensorModel::Ideal;
-        s
+        base.with_case(law, mode, jerk, profile)
     };
     for mode in [MoveMode::Motor, MoveMode::Load] {
         for jerk in [500.0, 50.0] {
@@ -124,7 +283,7 @@ pub fn cases(base: &SimSpec) -> Vec<Case> {
     for law in [LawKind::Industrial, LawKind::Accfb] {
         for jerk in [500.0, 50.0] {
             let mut s = spec_for(law, MoveMode::Load, jerk);
-            s.motion.profile = ProfileKind::Scurve;
+            s.set_profile(ProfileKind::Scurve);
             out.push(Case {
                 group: "scurve-load",
                 variant: "plain 7-segment load profile".into(),
@@ -146,9 +305,9 @@ pub fn cases(base: &SimSpec) -> Vec<Case> {
         for law in [LawKind::Industrial, LawKind::Accfb] {
             for (name, fm1, fm2, fk, realistic) in variants {
                 let mut s = spec_for(law, mode, 50.0);
-                s.plant = s.plant.scaled(fm1, fm2, fk);
+                s.scale_plants(fm1, fm2, fk);
                 if realistic {
-                    s.sensors.model = SensorModel::Realistic;
+                    s.realistic_sensors();
                 }
                 out.push(Case {
                     group: "robustness",
@@ -165,14 +324,14 @@ pub fn cases(base: &SimSpec) -> Vec<Case> {
 /// A row's outcome: a run, or the planner's refusal.
 pub struct Row {
     pub case: Case,
-    pub outcome: Result<SimResult, SimError>,
+    pub outcome: Result<RowResult, SimError>,
 }
 
-pub fn run(base: &SimSpec) -> Vec<Row> {
+pub fn run(base: &TableSpec) -> Vec<Row> {
     cases(base)
         .into_iter()
         .map(|case| {
-            let outcome = simulate(&case.spec);
+            let outcome = case.spec.run();
             Row { case, outcome }
         })
         .collect()
@@ -188,18 +347,18 @@ fn opt(v: Option<f64>, scale: f64, digits: usize) -> String {
 /// The markdown table.
 pub fn markdown(rows: &[Row]) -> String {
     let mut s = String::new();
-    s.push_str("| group | variant | law | mode | profile | J [m/s^3] | m_settle_0.2 [s] | l_settle_0.5 [s] | l_settle_0.2 [s] | res_amp [mm] | res_pp [mm] | e1_max [mm] | u_max [kN] | paper | vs paper |\n");
-    s.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    s.push_str("| group | variant | law | mode | profile | J [m/s^3] | m_settle_0.2 [s] | l_settle_0.5 [s] | l_settle_0.2 [s] | res_amp [mm] | res_pp [mm] | e1_max [mm] | u_max [kN] | path error motors / loads [mm] | paper | vs paper |\n");
+    s.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     for row in rows {
         let sp = &row.case.spec;
         let head = format!(
             "| {} | {} | {} | {} | {} | {} ",
             row.case.group,
             row.case.variant,
-            sp.controller.law.name(),
-            sp.motion.mode.name(),
-            sp.motion.profile.name(),
-            sp.motion.j_max
+            sp.law().name(),
+            sp.mode().name(),
+            sp.profile().name(),
+            sp.jerk()
         );
         let paper = row
             .case
@@ -210,16 +369,16 @@ pub fn markdown(rows: &[Row]) -> String {
             .join("; ");
         match &row.outcome {
             Ok(r) => {
-                let m = r.metrics();
+                let m = &r.metrics;
                 let verdict = row
                     .case
                     .paper
                     .iter()
-                    .map(|p| p.verdict(&m))
+                    .map(|p| p.verdict(m))
                     .collect::<Vec<_>>()
                     .join("; ");
                 s.push_str(&format!(
-                    "{head}| {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+                    "{head}| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
                     opt(m.m_settle_0_2, 1.0, 3),
                     opt(m.l_settle_0_5, 1.0, 3),
                     opt(m.l_settle_0_2, 1.0, 3),
@@ -227,6 +386,9 @@ pub fn markdown(rows: &[Row]) -> String {
                     opt(m.res_pp, 1e3, 3),
                     opt(m.e1_max, 1e3, 3),
                     opt(m.u_max, 1e-3, 2),
+                    r.path_error.map_or("-".into(), |e| {
+                        format!("{:.3} / {:.3}", e.motor_max * 1e3, e.load_max * 1e3)
+                    }),
                     if paper.is_empty() { "-".into() } else { paper },
                     if verdict.is_empty() {
                         "-".into()
@@ -237,7 +399,7 @@ pub fn markdown(rows: &[Row]) -> String {
             }
             Err(e) => {
                 s.push_str(&format!(
-                    "{head}| refused | | | | | | | {} | {} |\n",
+                    "{head}| refused | | | | | | | | {} | {} |\n",
                     if paper.is_empty() { "-".into() } else { paper },
                     e.to_string().replace('|', "/")
                 ));
@@ -255,23 +417,25 @@ pub fn json(rows: &[Row]) -> Value {
                 let mut v = json!({
                     "group": row.case.group,
                     "variant": row.case.variant,
-                    "law": sp.controller.law.name(),
-                    "mode": sp.motion.mode.name(),
-                    "profile": sp.motion.profile.name(),
-                    "jerk": sp.motion.j_max,
+                    "law": sp.law().name(),
+                    "mode": sp.mode().name(),
+                    "profile": sp.profile().name(),
+                    "jerk": sp.jerk(),
                     "paper": row.case.paper.iter().map(|p| p.describe()).collect::<Vec<_>>(),
                 });
                 match &row.outcome {
                     Ok(r) => {
-                        let m = r.metrics();
-                        v["metrics"] = Value::Object(sim_output::metrics_object(r));
+                        v["metrics"] = Value::Object(r.metrics_json.clone());
                         v["vs_paper"] = json!(row
                             .case
                             .paper
                             .iter()
-                            .map(|p| p.verdict(&m))
+                            .map(|p| p.verdict(&r.metrics))
                             .collect::<Vec<_>>());
                         v["saturated_samples"] = json!(r.saturated_samples);
+                        if let Some(e) = r.path_error {
+                            v["path_error"] = json!(e);
+                        }
                     }
                     Err(e) => v["refused"] = json!(e.to_string()),
                 }
