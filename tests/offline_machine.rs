@@ -4,7 +4,7 @@
 //! model of the same X move, up to what Y's tracking error does to X's stiffness; and one
 //! time law on the path keeps the tool on the line.
 
-use flexaxis::machine_sim::{simulate_machine, MachineResult, MachineSpec};
+use flexaxis::machine_sim::{simulate_machine, MachineResult, MachineSpec, StopSpec};
 use flexaxis::sim::{simulate, SimResult, SimSpec};
 use ipc_types::machine_config::MachineConfig;
 use ipc_types::Config;
@@ -51,6 +51,7 @@ fn machine_run(text: &str) -> MachineResult {
         machine: m.machine,
         latency_s: 0.0,
         duration_s: 4.5,
+        stop: None,
     })
     .unwrap()
 }
@@ -183,4 +184,49 @@ fn x_feels_where_y_is() {
         coupled * 5.0 < own_alpha,
         "X load differs by {coupled} m from the alpha = 0.222 model and by {own_alpha} m from alpha = 0.444"
     );
+}
+
+/// A stop mid-move (what a fault on any axis does): every axis brakes on one time law from its
+/// reference, all reach rest together short of the target, and the tool stays on the line.
+#[test]
+fn a_stop_mid_move_keeps_every_axis_on_the_path() {
+    let m = MachineConfig::from_toml_str(&xy("motor", "scurve")).unwrap();
+    let decel = m.runtime.stop_decel;
+    let r = simulate_machine(&MachineSpec {
+        machine: m.machine,
+        latency_s: 0.0,
+        duration_s: 4.5,
+        stop: Some(StopSpec { at_s: 0.3, decel }),
+    })
+    .unwrap();
+    let k0 = 300;
+    let (x, y) = (&r.traces[0], &r.traces[1]);
+    // The references brake together at the path's deceleration and end at rest together.
+    let speed = |k: usize| (x.v1_ref[k].powi(2) + y.v1_ref[k].powi(2)).sqrt();
+    let v0 = speed(k0);
+    let t_stop = v0 / decel;
+    let k_end = k0 + (t_stop * 1e3).ceil() as usize;
+    assert!(v0 > 0.5, "stopped at speed: {v0} m/s");
+    assert_eq!((x.v1_ref[k_end], y.v1_ref[k_end]), (0.0, 0.0));
+    assert!(speed(k_end - 2) > 0.0);
+    let a = (x.a1_ref[k0 + 10].powi(2) + y.a1_ref[k0 + 10].powi(2)).sqrt();
+    assert!((a - decel).abs() < 1e-9, "path deceleration {a} m/s^2");
+    // Short of the target, where the closed form puts it: s0 + v0^2 / (2 d) along the line.
+    let x_end = x.x1_ref[k0] + x.v1_ref[k0] * t_stop / 2.0;
+    assert!((x.x1_ref[k_end] - x_end).abs() < 1e-12);
+    assert!(x_end < 0.6, "stopped short of the target: {x_end} m");
+    // On the line all the while, reference and motors.
+    let u = r.spec.machine.path.direction();
+    for k in k0..x.len() {
+        let d = (x.x1_ref[k] * u[1] - y.x1_ref[k] * u[0]).abs();
+        assert!(d < 1e-12, "reference {d} m off the line at k = {k}");
+    }
+    let e = r.path_error_from(0.3);
+    assert!(
+        e.motor_max < 0.5e-3,
+        "motors {} mm off the line",
+        e.motor_max * 1e3
+    );
+    // And at rest at the end of the record.
+    assert!(x.v1.last().unwrap().abs() < 1e-4 && y.v1.last().unwrap().abs() < 1e-4);
 }

@@ -1,6 +1,6 @@
 //! Command-line interface: options, configuration overrides, and the `sim` and `margin` commands.
 
-use crate::machine_sim::{simulate_machine, MachineSpec};
+use crate::machine_sim::{simulate_machine, MachineSpec, StopSpec};
 use crate::sim::{simulate, SimSpec};
 use crate::{machine_output, sim_output, table};
 use anyhow::Context;
@@ -367,6 +367,11 @@ pub struct SimArgs {
     /// Do not also simulate the other law for the comparison overlay.
     #[arg(long = "no-compare")]
     pub no_compare: bool,
+    /// Stop every axis along the path this many seconds after the move start, at
+    /// `runtime.stop_decel` (what a fault on any axis does in the runtime); the metrics add the
+    /// path error during the stop. Runs the machine simulator, also for a single-axis file.
+    #[arg(long = "stop-at", value_name = "S")]
+    pub stop_at: Option<f64>,
 }
 
 #[derive(Args, Debug)]
@@ -423,7 +428,7 @@ fn spec_from(args: &SimArgs) -> anyhow::Result<SimSpec> {
 
 fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
     let machine = args.config.load_machine()?;
-    if machine.single.is_none() {
+    if machine.single.is_none() || args.stop_at.is_some() {
         return run_machine_sim(&args, machine);
     }
     let spec = spec_from(&args)?;
@@ -510,6 +515,10 @@ fn run_machine_sim(args: &SimArgs, machine: MachineConfig) -> anyhow::Result<Exi
         machine: machine.machine,
         latency_s: args.latency_us * 1e-6,
         duration_s: args.duration,
+        stop: args.stop_at.map(|at_s| StopSpec {
+            at_s,
+            decel: machine.runtime.stop_decel,
+        }),
     };
     if args.table {
         let p = &spec.machine.path;
@@ -578,6 +587,16 @@ fn run_machine_sim(args: &SimArgs, machine: MachineConfig) -> anyhow::Result<Exi
         e.load_max * 1e3,
         e.load_at_t
     );
+    if let Some(stop) = spec.stop {
+        let e = main.path_error_from(stop.at_s);
+        println!(
+            "stop along the path at t = {} s ({} m/s^2): during it the motors stay within {:.4} mm of the line, the loads within {:.4} mm",
+            stop.at_s,
+            stop.decel,
+            e.motor_max * 1e3,
+            e.load_max * 1e3
+        );
+    }
     println!(
         "wrote {0}/trace.csv, {0}/metrics.json, {0}/path.png and <axis>_positions.png, <axis>_zoom.png, <axis>_force.png per axis",
         args.out.display()

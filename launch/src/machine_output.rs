@@ -63,6 +63,13 @@ pub fn metrics_object(r: &MachineResult) -> Map<String, Value> {
         .collect();
     top.insert("axes".into(), Value::Object(axes));
     top.insert("path_error".into(), json!(r.path_error()));
+    if let Some(stop) = r.spec.stop {
+        top.insert("stop".into(), json!(stop));
+        top.insert(
+            "path_error_stop".into(),
+            json!(r.path_error_from(stop.at_s)),
+        );
+    }
     top.insert(
         "params".into(),
         json!({
@@ -197,6 +204,18 @@ fn write_path_figure(dir: &Path, runs: &[&MachineResult]) -> anyhow::Result<()> 
             loads,
             plots::lighter(c),
             1,
+        ));
+    }
+    if let Some(stop) = first.spec.stop {
+        let top = deviation
+            .iter()
+            .flat_map(|s| s.points.iter().map(|p| p.1))
+            .fold(0.0f64, f64::max);
+        deviation.push(Series::new(
+            "stop along the path",
+            vec![(stop.at_s, 0.0), (stop.at_s, top)],
+            plots::GREY,
+            2,
         ));
     }
     let e = first.path_error();

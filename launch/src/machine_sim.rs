@@ -9,6 +9,7 @@
 
 use crate::sim::{SimError, Trace};
 use flexaxis_controller::laws::{Law, Measurement, Reference};
+use flexaxis_controller::path_stop::PathStop;
 use flexaxis_controller::velocity::VelocityEstimator;
 use flexaxis_io::machine::Machine;
 use flexaxis_io::plant::{Drive, PlantState};
@@ -26,6 +27,18 @@ pub struct MachineSpec {
     pub latency_s: f64,
     /// Length of the record from the move start, s.
     pub duration_s: f64,
+    /// A controlled stop of every axis along the path during the move (what a fault, a budget
+    /// stop or a drive watchdog on any axis triggers in the runtime).
+    pub stop: Option<StopSpec>,
+}
+
+/// When the stop begins and how hard the path brakes.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct StopSpec {
+    /// Seconds after the move start.
+    pub at_s: f64,
+    /// Path deceleration, m/s^2 (`runtime.stop_decel`); each axis also keeps its own a_max.
+    pub decel: f64,
 }
 
 /// One axis's sensing and control.
@@ -234,6 +247,11 @@ impl MachineResult {
 
     /// How far the motors and the loads left the straight line over the record.
     pub fn path_error(&self) -> PathError {
+        self.path_error_from(0.0)
+    }
+
+    /// As [`MachineResult::path_error`], over the record from `t0` s on.
+    pub fn path_error_from(&self, t0: f64) -> PathError {
         let path = &self.spec.machine.path;
         let u = path.direction();
         let n = self.traces.len();
@@ -246,6 +264,9 @@ impl MachineResult {
         let mut p = vec![0.0; n];
         for k in 0..self.traces[0].len() {
             let t = self.traces[0].t[k];
+            if t < t0 {
+                continue;
+            }
             for (i, tr) in self.traces.iter().enumerate() {
                 p[i] = tr.x1[k];
             }
@@ -290,24 +311,66 @@ pub fn simulate_machine(spec: &MachineSpec) -> Result<MachineResult, SimError> {
             v2: 0.0,
         })
         .collect();
+    if let Some(stop) = spec.stop {
+        if !(stop.at_s.is_finite() && stop.at_s >= 0.0) {
+            return Err(SimError::Invalid {
+                key: "stop-at",
+                value: stop.at_s,
+                limit: "finite and >= 0 s",
+            });
+        }
+        if !(stop.decel.is_finite() && stop.decel > 0.0) {
+            return Err(SimError::Invalid {
+                key: "runtime.stop_decel",
+                value: stop.decel,
+                limit: "finite and > 0",
+            });
+        }
+    }
     let mut lp = MachineLoop::new(spec, &initial)?;
     let mut traces: Vec<Trace> = (0..n).map(|_| Trace::with_capacity(samples)).collect();
     let mut refs = vec![Reference::default(); n];
     let mut out = vec![AxisSample::default(); n];
+    let a_max: Vec<f64> = m.axes.iter().map(|a| a.limits.a_max).collect();
+    let stop_k = spec.stop.map(|s| (s.at_s / dt).round() as usize);
+    let mut stopping: Option<PathStop> = None;
+    let mut planned = vec![flexaxis_trajectory::RefSample::default(); n];
     for k in 0..samples {
-        for (i, r) in refs.iter_mut().enumerate() {
-            let s = plan.at(i, k);
+        if stop_k == Some(k) {
+            // From the references of this instant: the motors' stop, on one time law.
+            let x0: Vec<f64> = (0..n).map(|i| plan.at(i, k).x1).collect();
+            let v0: Vec<f64> = (0..n).map(|i| plan.at(i, k).v1).collect();
+            let decel = spec.stop.map_or(f64::INFINITY, |s| s.decel);
+            stopping = Some(PathStop::new(&x0, &v0, decel, &a_max));
+        }
+        for (i, p) in planned.iter_mut().enumerate() {
+            *p = match (&stopping, stop_k) {
+                (Some(stop), Some(k0)) => {
+                    let s = stop.at(i, (k - k0) as f64 * dt);
+                    flexaxis_trajectory::RefSample {
+                        x1: s.x,
+                        v1: s.v,
+                        a1: s.a,
+                        x2: s.x,
+                        v2: s.v,
+                        a2: s.a,
+                        force_ff: 0.0,
+                    }
+                }
+                _ => plan.at(i, k),
+            };
+        }
+        for (r, p) in refs.iter_mut().zip(&planned) {
             *r = Reference {
-                x1: s.x1,
-                v1: s.v1,
-                a1: s.a1,
+                x1: p.x1,
+                v1: p.v1,
+                a1: p.a1,
             };
         }
         lp.step(&refs, &mut out);
         let t = k as f64 * dt;
-        for (i, (tr, s)) in traces.iter_mut().zip(&out).enumerate() {
-            let r = plan.at(i, k);
-            tr.push(t, s, &r);
+        for ((tr, s), p) in traces.iter_mut().zip(&out).zip(&planned) {
+            tr.push(t, s, p);
         }
     }
     Ok(MachineResult {

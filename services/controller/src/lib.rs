@@ -12,6 +12,7 @@ pub mod budget;
 pub mod laws;
 pub mod linalg;
 pub mod margin;
+pub mod path_stop;
 pub mod process;
 pub mod velocity;
 
