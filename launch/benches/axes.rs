@@ -8,7 +8,7 @@
 //! - I/O loop physics: the coupled `Machine` advanced over one controller period as the I/O
 //!   process does at its 4 kHz drive rate (4 x 250 us, RK4), plus every axis's sensors sampled
 //!   once. A machine holds at most 16 axes (`MAX_AXES`); 64 axes are four machines of 16.
-//! - Message layout for 16 axes: one service whose sample carries 16 frames, against 16
+//! - Message layout for 16 axes: one service of `MachineFrame` (16 frames per sample), against 16
 //!   services of one frame; publish and receive in one thread (the cost each cycle pays, not
 //!   the latency between processes).
 //!
@@ -22,10 +22,11 @@ use flexaxis_io::sensors::Sensors;
 use flexaxis_rt::latency::new_histogram;
 use flexaxis_rt::monotonic_ns;
 use hdrhistogram::Histogram;
-use iceoryx2::prelude::ZeroCopySend;
 use ipc_types::machine::{AxisPlant, StiffnessLaw, MAX_AXES};
 use ipc_types::messages::AxisState;
-use ipc_types::messages::{ControlRequest, ControlRequestKind, DriveStatus, Limits, SensorFrame};
+use ipc_types::messages::{
+    ControlRequest, ControlRequestKind, DriveStatus, Limits, MachineFrame, SensorFrame,
+};
 use ipc_types::services::{self, NamespaceGuard, ServiceSpec};
 use ipc_types::{Config, PlantParams, SensorParams};
 
@@ -186,13 +187,6 @@ fn io_loop(n: usize) -> Histogram<u64> {
     h
 }
 
-/// Sixteen axes' frames in one sample.
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[repr(C)]
-struct MachineFrames {
-    frames: [SensorFrame; MAX_AXES],
-}
-
 fn spec(name: &'static str) -> ServiceSpec {
     ServiceSpec {
         name,
@@ -204,7 +198,7 @@ fn spec(name: &'static str) -> ServiceSpec {
 fn message_layouts() -> (Histogram<u64>, Histogram<u64>) {
     let ns = NamespaceGuard::new("bench_axes").unwrap();
     let node = services::create_node(ns.config(), "bench").unwrap();
-    let one = services::open::<MachineFrames>(&node, &spec("bench/machine_frames")).unwrap();
+    let one = services::open::<MachineFrame>(&node, &spec("bench/machine_frames")).unwrap();
     let one_pub = services::publisher(&one).unwrap();
     let one_sub = services::subscriber(&one).unwrap();
     let many: Vec<_> = (0..MAX_AXES)
@@ -230,13 +224,15 @@ fn message_layouts() -> (Histogram<u64>, Histogram<u64>) {
         one_pub
             .loan_uninit()
             .unwrap()
-            .write_payload(MachineFrames {
-                frames: [f; MAX_AXES],
+            .write_payload(MachineFrame {
+                axis_count: MAX_AXES as u32,
+                axes: [f; MAX_AXES],
+                ..MachineFrame::empty(f.seq, f.t_ns)
             })
             .send()
             .unwrap();
         while let Some(s) = one_sub.receive().unwrap() {
-            sink += s.payload().frames[MAX_AXES - 1].x1;
+            sink += s.payload().axes[MAX_AXES - 1].x1;
         }
         let t_one = monotonic_ns() - t;
         let t = monotonic_ns();
