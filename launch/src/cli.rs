@@ -716,6 +716,25 @@ fn run_margin(args: MarginArgs) -> anyhow::Result<ExitCode> {
         }
         print_margin(a, args.stroke_points);
         if !single {
+            let margin_of = |law: LawKind| {
+                a.results
+                    .iter()
+                    .find(|r| r.law == law)
+                    .and_then(|r| r.latency_limit_s)
+            };
+            let b = flexaxis_controller::budget::from_margins_and_section(
+                margin_of(LawKind::Accfb),
+                margin_of(LawKind::Industrial),
+                &machine.budget,
+            )
+            .with_context(|| format!("the jitter budget of axis `{}`", a.axis.name))?;
+            println!(
+                "Jitter budget of axis `{}` (margin / safety factor {}): accfb {:.1} us, industrial {:.1} us.",
+                a.axis.name,
+                machine.budget.safety_factor,
+                b.accfb.max_ns as f64 * 1e-3,
+                b.industrial.max_ns as f64 * 1e-3
+            );
             println!();
         }
     }

@@ -248,20 +248,57 @@ pub enum BudgetError {
 /// laws are always analysed; an override above margin / safety factor is refused, whatever
 /// timing profile asked for it.
 pub fn resolve(cfg: &ipc_types::Config, stroke_points: usize) -> Result<BudgetLimits, BudgetError> {
+    resolve_loop(
+        &LoopModel {
+            plant: cfg.plant.params(),
+            controller: cfg.controller.params(),
+            sensors: cfg.sensors.params(),
+        },
+        &cfg.budget,
+        stroke_points,
+    )
+}
+
+/// What a budget is derived for: one flexible axis's loop (for an axis of a machine, its plant
+/// spanning the stiffness its coupled axis gives it: `AxisParams::stiffness_span_plant`).
+#[derive(Debug, Clone, Copy)]
+pub struct LoopModel {
+    pub plant: ipc_types::PlantParams,
+    pub controller: ipc_types::ControllerParams,
+    pub sensors: ipc_types::SensorParams,
+}
+
+/// As [`resolve`], for the loop `model` and the `[budget]` section `b`.
+pub fn resolve_loop(
+    model: &LoopModel,
+    b: &ipc_types::config::BudgetSection,
+    stroke_points: usize,
+) -> Result<BudgetLimits, BudgetError> {
     use crate::margin::{latency_limit, scenarios, MarginQuery};
-    let plant = cfg.plant.params();
+    let plant = model.plant;
     let margin_of = |law: LawKind, max_s: f64| {
         let q = MarginQuery {
             plant,
-            controller: cfg.controller.params(),
-            sensors: cfg.sensors.params(),
+            controller: model.controller,
+            sensors: model.sensors,
             law,
         };
         latency_limit(&q, &scenarios(&plant, stroke_points.max(1)), max_s).latency_limit_s
     };
-    let b = &cfg.budget;
-    let accfb = margin_of(LawKind::Accfb, 0.02);
-    let industrial = margin_of(LawKind::Industrial, 0.05);
+    from_margins_and_section(
+        margin_of(LawKind::Accfb, 0.02),
+        margin_of(LawKind::Industrial, 0.05),
+        b,
+    )
+}
+
+/// The budget of a loop whose stability margins (latency limits, s; None: unstable at any
+/// latency) are known: margin / `b.safety_factor` per law, or `b`'s override below it.
+pub fn from_margins_and_section(
+    accfb: Option<f64>,
+    industrial: Option<f64>,
+    b: &ipc_types::config::BudgetSection,
+) -> Result<BudgetLimits, BudgetError> {
     let mut limits = BudgetLimits::from_margins(accfb, industrial, b.safety_factor);
     let overridden = |key: &'static str,
                       law: LawKind,
