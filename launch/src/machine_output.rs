@@ -115,10 +115,27 @@ pub fn write_machine_run(
             .iter()
             .map(|r| {
                 let a = &r.spec.machine.axes[i];
+                // Runs differ by the law of the flexible axes: a rigid axis's curves are named
+                // and coloured by it.
+                let flexible_law = r
+                    .spec
+                    .machine
+                    .axes
+                    .iter()
+                    .find(|a| a.plant.is_flexible())
+                    .map_or(a.controller.law, |f| f.controller.law);
                 FigureRun {
                     trace: &r.traces[i],
-                    label: a.controller.law.name().to_string(),
-                    color: plots::law_color(a.controller.law),
+                    label: if a.plant.is_flexible() {
+                        a.controller.law.name().to_string()
+                    } else {
+                        format!(
+                            "{} (flexible axes {})",
+                            a.controller.law.name(),
+                            flexible_law.name()
+                        )
+                    },
+                    color: plots::law_color(flexible_law),
                     target: r.spec.machine.path.target[i],
                     force_limit: a.plant.force_limit(),
                     t_ref_end: r.metrics(i).t_ref_end.unwrap_or(r.plan.t_end),
