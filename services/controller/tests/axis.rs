@@ -1,4 +1,4 @@
-//! The axis state machine of `axis.rs` driven cycle by cycle with synthetic inputs, the way the
+//! The axis state machine of `axis/` driven cycle by cycle with synthetic inputs, the way the
 //! controller process drives it: `begin_cycle`, the received frames, chunks and requests, then
 //! `cycle`. Every output is also run through its wire validation (a rejected telemetry record or
 //! command would be refused by its receiver), and the forces are checked against the laws'

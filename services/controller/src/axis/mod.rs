@@ -13,21 +13,36 @@
 //! dry make a controlled stop; a drive watchdog trip, an encoder fault or lost sensors are a
 //! Fault. `AxisState::Degraded` is not used as a motion state: degradation shows in the law
 //! field of commands and telemetry and in the `Degraded` event.
+//!
+//! The separable parts are submodules: `plan_buffer` (the plan chunks received and the plan's
+//! sample of an instant), `stop_ramp` (the controlled stop on the clock), `plausibility` (the
+//! stuck-accelerometer and frozen-encoder checks) and `outbox` (the cycle's events and replies).
+//! Their public items are re-exported here.
+
+mod outbox;
+mod plan_buffer;
+mod plausibility;
+mod stop_ramp;
+
+pub use outbox::{MAX_EVENTS_PER_CYCLE, MAX_REPLIES_PER_CYCLE};
+pub use plausibility::{
+    Plausibility, ACCEL_STUCK_CYCLES, ACCEL_STUCK_MIN_FORCE_STEP, ENCODER_FROZEN_CYCLES,
+    ENCODER_FROZEN_MIN_REF_SPEED,
+};
 
 use crate::budget::{BudgetBreach, BudgetLimits, JitterBudget, Verdict};
 use crate::laws::{BumplessSwitch, Measurement, Reference, DEFAULT_BUMPLESS_TIME_CONSTANT_S};
 use crate::velocity::VelocityEstimator;
 use ipc_types::messages::{
     AxisEvent, AxisState, ControlReply, ControlRequest, ControlRequestKind, DriveCommand,
-    DriveStatus, EventKind, FaultFlags, LawCode, Limits, PlanChunk, PlanMode, RefPoint,
-    ReplyReason, SensorFrame, SeqGate, Telemetry, PLAN_LEN_MAX,
+    DriveStatus, EventKind, FaultFlags, LawCode, Limits, PlanChunk, RefPoint, ReplyReason,
+    SensorFrame, SeqGate, Telemetry, PLAN_LEN_MAX,
 };
 use ipc_types::{ControllerParams, LawKind, SensorParams};
+use outbox::Outbox;
+use plan_buffer::{at_rest, PlanBuffer};
+use stop_ramp::StopRamp;
 
-/// Most events one cycle can emit; more are counted as dropped.
-pub const MAX_EVENTS_PER_CYCLE: usize = 8;
-/// Most replies one cycle can emit.
-pub const MAX_REPLIES_PER_CYCLE: usize = 8;
 /// Cycles the drive may take to report ENABLED after being commanded on.
 pub const DRIVE_ENABLE_CYCLES: u32 = 20;
 /// A plan must start within this distance of the held reference, m.
@@ -48,16 +63,6 @@ pub struct AxisConfig {
     pub max_stale_cycles: u32,
     /// Capacity of each plan buffer, samples.
     pub plan_capacity: usize,
-}
-
-/// A reference at rest at `x` (motor and load), m.
-fn at_rest(x: f64) -> RefPoint {
-    RefPoint {
-        x1: x,
-        v1: 0.0,
-        a1: 0.0,
-        x2: x,
-    }
 }
 
 /// Stale frames for this fraction of the drive watchdog fault the axis.
@@ -115,89 +120,6 @@ pub struct CycleOutput<'a> {
     pub replies: &'a [ControlReply],
 }
 
-struct PlanBuffer {
-    points: Box<[RefPoint]>,
-    plan_id: u32,
-    total: usize,
-    received: usize,
-    dt: f64,
-    target: f64,
-    mode: PlanMode,
-    broken: bool,
-}
-
-impl PlanBuffer {
-    fn new(capacity: usize) -> Self {
-        Self {
-            points: vec![RefPoint::default(); capacity].into_boxed_slice(),
-            plan_id: 0,
-            total: 0,
-            received: 0,
-            dt: 0.0,
-            target: 0.0,
-            mode: PlanMode::Motor,
-            broken: false,
-        }
-    }
-
-    fn complete(&self) -> bool {
-        self.plan_id != 0 && !self.broken && self.received == self.total
-    }
-
-    /// Takes a validated chunk; a chunk of a new plan must start at index 0.
-    fn accept(&mut self, c: &PlanChunk) {
-        // A new plan, or the same plan sent again from its start.
-        if c.plan_id != self.plan_id || c.first_index == 0 {
-            self.plan_id = c.plan_id;
-            self.total = c.total_len as usize;
-            self.received = 0;
-            self.dt = c.dt;
-            self.target = c.target;
-            self.mode = c.mode().unwrap_or(PlanMode::Motor);
-            self.broken = self.total > self.points.len();
-        }
-        let first = c.first_index as usize;
-        let n = c.count as usize;
-        if self.broken || first != self.received || first + n > self.points.len() {
-            self.broken = true;
-            return;
-        }
-        self.points[first..first + n].copy_from_slice(&c.samples[..n]);
-        self.received += n;
-    }
-}
-
-/// The controlled stop as a function of time: from `(x0, v0)` at `t0_ns`, constant
-/// deceleration to standstill.
-#[derive(Clone, Copy)]
-struct StopRamp {
-    x0: f64,
-    v0: f64,
-    /// Sample instant of `(x0, v0)`, ns (0: the ramp starts at the instant it is first played).
-    t0_ns: u64,
-    /// Ends in Holding (a Hold request) instead of the latched Stopped.
-    then_hold: bool,
-}
-
-impl StopRamp {
-    /// (x, v, a) of a ramp of deceleration `decel` at `t` s after its start, and whether it
-    /// has reached standstill: v = v0 - sign(v0) decel t until |v0| / decel, x its integral.
-    fn at(&self, decel: f64, t: f64) -> (f64, f64, f64, bool) {
-        let (x0, v0) = (self.x0, self.v0);
-        if v0 == 0.0 {
-            return (x0, 0.0, 0.0, true);
-        }
-        let a = -v0.signum() * decel;
-        let t_end = v0.abs() / decel;
-        if t >= t_end {
-            (x0 + 0.5 * v0 * t_end, 0.0, 0.0, true)
-        } else {
-            let t = t.max(0.0);
-            (x0 + v0 * t + 0.5 * a * t * t, v0 + a * t, a, false)
-        }
-    }
-}
-
 /// The controller's per-cycle logic.
 pub struct AxisController {
     cfg: AxisConfig,
@@ -238,16 +160,9 @@ pub struct AxisController {
     last_v1: f64,
     cmd_seq: u64,
     telemetry_seq: u64,
-    event_seq: u64,
     cycle: u64,
     deadline_misses: u32,
-    events_total: u32,
-    events: [AxisEvent; MAX_EVENTS_PER_CYCLE],
-    n_events: usize,
-    events_dropped: u64,
-    replies: [ControlReply; MAX_REPLIES_PER_CYCLE],
-    n_replies: usize,
-    reply_seq: u64,
+    outbox: Outbox,
     now_ns: u64,
     plausibility: Plausibility,
 }
@@ -299,16 +214,9 @@ impl AxisController {
             last_v1: 0.0,
             cmd_seq: 0,
             telemetry_seq: 0,
-            event_seq: 0,
             cycle: 0,
             deadline_misses: 0,
-            events_total: 0,
-            events: [AxisEvent::default(); MAX_EVENTS_PER_CYCLE],
-            n_events: 0,
-            events_dropped: 0,
-            replies: [ControlReply::default(); MAX_REPLIES_PER_CYCLE],
-            n_replies: 0,
-            reply_seq: 0,
+            outbox: Outbox::new(),
             now_ns: 0,
             plausibility: Plausibility::new(),
         }
@@ -335,37 +243,25 @@ impl AxisController {
     }
 
     pub fn events_dropped(&self) -> u64 {
-        self.events_dropped
+        self.outbox.events_dropped()
     }
 
     fn event(&mut self, kind: EventKind, value: f64, limit: f64) {
-        self.events_total = self.events_total.saturating_add(1);
-        if self.n_events < MAX_EVENTS_PER_CYCLE {
-            self.event_seq += 1;
-            self.events[self.n_events] =
-                AxisEvent::new(self.event_seq, self.now_ns, self.cycle, kind, value, limit);
-            self.n_events += 1;
-        } else {
-            self.events_dropped += 1;
-        }
+        self.outbox
+            .event(self.now_ns, self.cycle, kind, value, limit);
     }
 
     fn reply(&mut self, request_id: u64, reason: ReplyReason) {
         if reason != ReplyReason::Ok {
             self.event(EventKind::RequestRefused, reason.code() as f64, 0.0);
         }
-        if self.n_replies < MAX_REPLIES_PER_CYCLE {
-            self.reply_seq += 1;
-            self.replies[self.n_replies] =
-                ControlReply::new(self.reply_seq, self.now_ns, request_id, reason, self.state);
-            self.n_replies += 1;
-        }
+        self.outbox
+            .reply(self.now_ns, request_id, reason, self.state);
     }
 
     /// Clears the per-cycle outputs; call once before feeding a cycle's inputs.
     pub fn begin_cycle(&mut self, now_ns: u64) {
-        self.n_events = 0;
-        self.n_replies = 0;
+        self.outbox.clear();
         self.now_ns = now_ns;
     }
 
@@ -479,7 +375,7 @@ impl AxisController {
         if self.loading.plan_id != plan_id || !self.loading.complete() {
             return ReplyReason::UnknownPlan;
         }
-        let first = self.loading.points[0];
+        let first = self.loading.first();
         if (self.loading.dt - self.dt).abs() > 1e-12
             || (first.x1 - self.hold.x1).abs() > PLAN_START_TOLERANCE
         {
@@ -632,40 +528,31 @@ impl AxisController {
                     self.plan_t0_ns = t_ns;
                 }
                 let since = t_ns.saturating_sub(self.plan_t0_ns);
-                let index =
-                    (((since + period_ns / 2) / period_ns) as usize).max(self.current_index);
-                let last = self.active.total.saturating_sub(1);
-                if index.min(last) < self.active.received {
-                    let r = self.active.points[index.min(last)];
-                    self.current_index = index.min(last);
-                    if index >= last {
-                        self.hold = RefPoint {
-                            v1: 0.0,
-                            a1: 0.0,
-                            ..r
-                        };
-                        self.state = AxisState::Holding;
-                        self.event(EventKind::PlanCompleted, self.active.plan_id as f64, 0.0);
+                match self.active.sample_at(since, period_ns, self.current_index) {
+                    Ok(s) => {
+                        let r = s.point;
+                        self.current_index = s.index;
+                        if s.end {
+                            self.hold = RefPoint {
+                                v1: 0.0,
+                                a1: 0.0,
+                                ..r
+                            };
+                            self.state = AxisState::Holding;
+                            self.event(EventKind::PlanCompleted, self.active.plan_id as f64, 0.0);
+                        }
+                        self.reference = r;
+                        self.reference_t_ns = t_ns;
                     }
-                    self.reference = r;
-                    self.reference_t_ns = t_ns;
-                } else {
-                    self.begin_stop(false, EventKind::PlanRanDry, index as f64, 0.0);
-                    return self.next_reference(t_ns);
+                    Err(index) => {
+                        self.begin_stop(false, EventKind::PlanRanDry, index as f64, 0.0);
+                        return self.next_reference(t_ns);
+                    }
                 }
             }
             AxisState::Stopping => {
-                if self.stop.t0_ns == 0 {
-                    self.stop.t0_ns = t_ns;
-                }
-                let t = t_ns.saturating_sub(self.stop.t0_ns) as f64 * 1e-9;
-                let (x, v, a, done) = self.stop.at(self.cfg.stop_decel, t);
-                self.reference = RefPoint {
-                    x1: x,
-                    v1: v,
-                    a1: a,
-                    x2: x,
-                };
+                let (r, done) = self.stop.sample(self.cfg.stop_decel, t_ns);
+                self.reference = r;
                 self.reference_t_ns = t_ns;
                 if done {
                     self.hold = self.reference;
@@ -924,11 +811,7 @@ impl AxisController {
             command = Some(self.next_command(timing.now_ns, u, enable, code));
         }
 
-        if self.events_dropped > 0 && self.n_events < MAX_EVENTS_PER_CYCLE {
-            let dropped = self.events_dropped;
-            self.events_dropped = 0;
-            self.event(EventKind::EventsDropped, dropped as f64, 0.0);
-        }
+        self.outbox.report_dropped(self.now_ns, self.cycle);
         self.telemetry_seq += 1;
         let f = &self.frame;
         let telemetry = Telemetry {
@@ -961,7 +844,7 @@ impl AxisController {
             plan_id: self.active.plan_id,
             plan_index: self.current_index as u32,
             deadline_misses: self.deadline_misses,
-            events: self.events_total,
+            events: self.outbox.events_total(),
             rejected_frames: self.frame_gate.rejects.total().min(u32::MAX as u64) as u32,
             drive_status: f.drive_status,
             law: if self.state == AxisState::Stopping {
@@ -977,184 +860,8 @@ impl AxisController {
         CycleOutput {
             command,
             telemetry,
-            events: &self.events[..self.n_events],
-            replies: &self.replies[..self.n_replies],
-        }
-    }
-}
-
-// ---- Sensor plausibility (added with fault injection) ----
-
-/// Cycles of a bit-identical accelerometer value, each with a changed force on the axis, that
-/// make it "stuck": a change of the net force changes the acceleration of any body it drives
-/// (for a rigid axis a2 = F / (m1 + m2); through the spring it reaches the load within the
-/// cycle's resolution), so a value that ignores 20 force changes is not a measurement.
-pub const ACCEL_STUCK_CYCLES: u32 = 20;
-/// Change of the applied force between two frames that counts as a change, N (well above the
-/// rounding of a value that did not change).
-pub const ACCEL_STUCK_MIN_FORCE_STEP: f64 = 1.0;
-/// Cycles of a bit-identical encoder count, while the reference moves, that make it "frozen".
-pub const ENCODER_FROZEN_CYCLES: u32 = 10;
-/// Reference speed above which the count must change every cycle, m/s: 0.01 m/s is 10 quanta
-/// of the 1 um encoder per 1 ms sample.
-pub const ENCODER_FROZEN_MIN_REF_SPEED: f64 = 0.01;
-
-/// Plausibility of the two signals the drive cannot judge by itself: a stuck (or silent, i.e.
-/// stuck at 0) accelerometer and a frozen encoder count look like valid readings, frame by frame.
-/// Counts only while the axis is commanded to move and the reference says the signal must
-/// change; a change of value clears the count (and the accelerometer's latch).
-#[derive(Debug, Clone, Copy)]
-pub struct Plausibility {
-    last_force: f64,
-    last_a2: u64,
-    same_a2: u32,
-    accel_latched: bool,
-    last_x1: u64,
-    same_x1: u32,
-}
-
-impl Default for Plausibility {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-impl Plausibility {
-    pub const fn new() -> Self {
-        Self {
-            last_force: f64::NAN,
-            last_a2: u64::MAX,
-            same_a2: 0,
-            accel_latched: false,
-            last_x1: u64::MAX,
-            same_x1: 0,
-        }
-    }
-
-    /// One fresh frame's `x1`, `a2` and applied force (N) against the cycle's reference `r`;
-    /// `moving`: the axis is commanded to move. Returns (encoder frozen for N cycles,
-    /// accelerometer stuck for N cycles).
-    pub fn check(
-        &mut self,
-        x1: f64,
-        a2: f64,
-        force: f64,
-        r: &RefPoint,
-        moving: bool,
-    ) -> (Option<u32>, Option<u32>) {
-        let (x1b, a2b) = (x1.to_bits(), a2.to_bits());
-        let force_changed = (force - self.last_force).abs() > ACCEL_STUCK_MIN_FORCE_STEP;
-        self.last_force = force;
-        if a2b != self.last_a2 {
-            self.same_a2 = 0;
-            self.accel_latched = false;
-        } else if moving && force_changed {
-            self.same_a2 = self.same_a2.saturating_add(1);
-        }
-        if x1b != self.last_x1 {
-            self.same_x1 = 0;
-        } else if moving && r.v1.abs() > ENCODER_FROZEN_MIN_REF_SPEED {
-            self.same_x1 = self.same_x1.saturating_add(1);
-        }
-        self.last_a2 = a2b;
-        self.last_x1 = x1b;
-        if self.same_a2 >= ACCEL_STUCK_CYCLES {
-            self.accel_latched = true;
-        }
-        (
-            (self.same_x1 >= ENCODER_FROZEN_CYCLES).then_some(self.same_x1),
-            self.accel_latched.then_some(self.same_a2),
-        )
-    }
-}
-
-#[cfg(test)]
-mod plausibility_tests {
-    use super::*;
-
-    fn r(v1: f64, a1: f64) -> RefPoint {
-        RefPoint {
-            x1: 0.0,
-            v1,
-            a1,
-            x2: 0.0,
-        }
-    }
-
-    #[test]
-    fn stuck_accelerometer_needs_n_identical_cycles_while_the_force_changes() {
-        let mut p = Plausibility::new();
-        for k in 0..ACCEL_STUCK_CYCLES {
-            let f = 100.0 * k as f64;
-            assert_eq!(
-                p.check(k as f64 * 1e-3, 1.25, f, &r(1.0, 4.0), true).1,
-                None,
-                "cycle {k}"
-            );
-        }
-        assert_eq!(
-            p.check(0.5, 1.25, 1e4, &r(1.0, 4.0), true).1,
-            Some(ACCEL_STUCK_CYCLES)
-        );
-        // Latched while the value stays, cleared by a change of value.
-        assert!(p.check(0.6, 1.25, 1e4, &r(1.0, 0.0), true).1.is_some());
-        assert_eq!(p.check(0.7, 1.26, 0.0, &r(1.0, 4.0), true).1, None);
-    }
-
-    #[test]
-    fn constant_acceleration_under_constant_force_is_plausible() {
-        // A rigid axis under a constant force accelerates constantly: a2 may repeat.
-        let mut p = Plausibility::new();
-        for k in 0..10_000 {
-            assert_eq!(
-                p.check(k as f64 * 1e-3, 4.0, 1584.0, &r(1.0, 4.0), true),
-                (None, None)
-            );
-        }
-    }
-
-    #[test]
-    fn a_still_axis_never_looks_implausible() {
-        let (mut p, mut q) = (Plausibility::new(), Plausibility::new());
-        for k in 0..10_000 {
-            // Commanded to move but at rest under a steady force: both signals constant.
-            assert_eq!(p.check(0.1, 0.0, 0.0, &r(0.0, 0.0), true), (None, None));
-            // Not commanded to move: nothing is judged, whatever the force does.
-            let f = 5.0 * (k % 2) as f64;
-            assert_eq!(q.check(0.1, 0.0, f, &r(1.0, 4.0), false), (None, None));
-        }
-    }
-
-    #[test]
-    fn frozen_count_while_the_reference_moves_is_an_encoder_fault() {
-        let mut p = Plausibility::new();
-        for k in 0..ENCODER_FROZEN_CYCLES {
-            assert_eq!(p.check(0.2, k as f64, 0.0, &r(0.5, 0.0), true).0, None);
-        }
-        assert_eq!(
-            p.check(0.2, 99.0, 0.0, &r(0.5, 0.0), true).0,
-            Some(ENCODER_FROZEN_CYCLES)
-        );
-        // Below the speed threshold the count may legitimately stand still.
-        let mut q = Plausibility::new();
-        for k in 0..1000 {
-            assert_eq!(q.check(0.2, k as f64, 0.0, &r(0.005, 0.0), true).0, None);
-        }
-    }
-
-    #[test]
-    fn a_varying_signal_is_never_flagged() {
-        let mut p = Plausibility::new();
-        for k in 0..100_000u64 {
-            let x = k as f64 * 1e-6;
-            let (e, a) = p.check(
-                x,
-                (k % 7) as f64,
-                100.0 * (k % 3) as f64,
-                &r(2.0, 4.0),
-                true,
-            );
-            assert_eq!((e, a), (None, None));
+            events: self.outbox.events(),
+            replies: self.outbox.replies(),
         }
     }
 }
