@@ -124,6 +124,8 @@ pub struct CycleOutput<'a> {
 pub struct AxisController {
     cfg: AxisConfig,
     dt: f64,
+    /// The sample period in ns, the one rounding of `dt` every ns computation uses.
+    period_ns: u64,
     law: BumplessSwitch,
     configured_law: LawKind,
     velocity: VelocityEstimator,
@@ -174,6 +176,7 @@ impl AxisController {
         Self {
             cfg,
             dt,
+            period_ns: (dt * 1e9).round() as u64,
             law: BumplessSwitch::new(
                 cfg.controller.law,
                 &cfg.controller,
@@ -521,7 +524,7 @@ impl AxisController {
     /// the loop skipped skip plan samples: the plan follows the clock, not the cycle count),
     /// the stop ramp at that instant, or the held position.
     fn next_reference(&mut self, t_ns: u64) -> RefPoint {
-        let period_ns = (self.dt * 1e9).round() as u64;
+        let period_ns = self.period_ns;
         match self.state {
             AxisState::Moving => {
                 if self.plan_t0_ns == 0 {
@@ -637,7 +640,7 @@ impl AxisController {
     /// than its latency, so one period is taken off). A controller that woke late reads the
     /// time the drive held a stale force; a late I/O process, the age of its frames.
     fn loop_latency_ns(&self, now_ns: u64) -> u64 {
-        let period_ns = (self.dt * 1e9).round() as u64;
+        let period_ns = self.period_ns;
         let age = now_ns.saturating_sub(self.frame.t_ns);
         let held = self.frame.held_cmd_age_ns.saturating_sub(period_ns);
         age.max(self.last_e2e_ns).max(held)
@@ -746,7 +749,7 @@ impl AxisController {
             }
 
             // Frames can be lost: difference over the real sample interval.
-            let period_ns = (self.dt * 1e9) as u64;
+            let period_ns = self.period_ns;
             let periods = if self.used_frame_t_ns == 0 {
                 1
             } else {
