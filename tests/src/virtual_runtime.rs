@@ -32,7 +32,7 @@ use flexaxis_controller::axis::{AxisConfig, AxisController, CycleTiming};
 use flexaxis_controller::budget::BudgetLimits;
 use flexaxis_io::drive_logic::{DriveLogic, DriveLogicParams, DriveState, Transition};
 use flexaxis_io::faults::IoFaults;
-use flexaxis_io::process::{
+use flexaxis_io::io_loop::{
     simulated_backend, CommandSource, FrameSink, IoEvent, IoEventKind, IoLoop, PortError, Tick,
     Timing,
 };

@@ -3,13 +3,15 @@
 //! The pure logic owns the two-mass-spring plant (Eq. 1-3, 7) with its integration, the drive's
 //! force limit and its own state machine with the command watchdog ([`drive_logic`]), the sensor
 //! models (ideal and realistic) and the [`backend::DriveBackend`] seam where real hardware plugs
-//! in; it knows no IPC, file or clock, so the offline simulator and the tests use it as is. Only
-//! [`process`] (the `flexaxis-io` process) touches iceoryx2, the clock and the run folder; it
-//! must not contain physics or drive logic of its own.
+//! in, and the I/O loop on the drive's cycle grid ([`io_loop`]); it knows no IPC, file or clock,
+//! so the offline simulator and the tests use it as is. Only [`process`] (the `flexaxis-io`
+//! process, the shell around [`io_loop::IoLoop`]) touches iceoryx2, the clock, the OS and the
+//! run folder; it must not contain physics, drive or loop logic of its own.
 
 pub mod backend;
 pub mod drive_logic;
 pub mod faults;
+pub mod io_loop;
 pub mod machine;
 pub mod plant;
 pub mod process;

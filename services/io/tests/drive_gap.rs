@@ -4,7 +4,7 @@
 //! stop brakes from there, and the axis ends where a real drive would have stopped it.
 
 use flexaxis_io::drive_logic::{DriveLogic, DriveLogicParams, Transition};
-use flexaxis_io::process::{
+use flexaxis_io::io_loop::{
     simulated_backend, CommandSource, FrameSink, IoEvent, IoEventKind, IoLoop, PortError, Tick,
     Timing,
 };

@@ -12,7 +12,7 @@
 //! asserts exactly one per frame, and zero everywhere else in the body.
 
 use flexaxis_io::drive_logic::{DriveLogic, DriveLogicParams};
-use flexaxis_io::process::{simulated_backend, FrameSink, IoLoop, PortError, Tick, Timing};
+use flexaxis_io::io_loop::{simulated_backend, FrameSink, IoLoop, PortError, Tick, Timing};
 use flexaxis_rt::alloc_count::{allocations_on_this_thread, CountingAllocator};
 use flexaxis_rt::process::LatencySample;
 use flexaxis_rt::EventQueue;
