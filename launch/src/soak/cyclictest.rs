@@ -1,12 +1,13 @@
 //! `cyclictest` (rt-tests) as the machine's own wake-up latency limit: finding it, the command
-//! line of one turn (same CPU, priority and period as the controller), and its histogram output
-//! turned into an HdrHistogram comparable with the controller's `wake` latency.
+//! line of one turn (same CPU, priority and period as the controller), running that turn
+//! (bounded, Ctrl-C passed on), and its histogram output turned into an HdrHistogram comparable
+//! with the controller's `wake` latency.
 //!
 //! It must not start or judge the runtime; the soak module decides when a turn runs.
 
 use hdrhistogram::Histogram;
 use std::path::{Path, PathBuf};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// Upper end of cyclictest's histogram, us (`-h`): later values are only counted as overflows.
 pub const HISTOGRAM_US: u32 = 20_000;
@@ -60,6 +61,13 @@ pub fn detect(program: &Path) -> Result<Cyclictest, String> {
         program: path,
         version,
     })
+}
+
+/// cyclictest as the soak sees it: usable, or why not.
+#[derive(Debug, Clone)]
+pub(super) enum CyclictestStatus {
+    Available(Cyclictest),
+    Unavailable(String),
 }
 
 /// What one cyclictest turn measures: the controller's CPU, priority and period.
@@ -220,6 +228,82 @@ impl CyclictestHistogram {
         }
         out
     }
+}
+
+/// Runs one cyclictest turn and parses its histogram. Bounded: a cyclictest still running 30 s
+/// after its duration is killed. Ctrl-C is passed on as SIGINT, on which cyclictest writes its
+/// histogram and exits.
+pub(super) fn run_turn(
+    program: &Cyclictest,
+    spec: &TurnSpec,
+    histfile: &Path,
+    log: &Path,
+) -> Result<CyclictestHistogram, String> {
+    use std::os::unix::process::CommandExt;
+    let out = std::fs::File::create(log).map_err(|e| format!("creating {}: {e}", log.display()))?;
+    let err = out.try_clone().map_err(|e| e.to_string())?;
+    let args = args(spec, histfile);
+    let mut cmd = std::process::Command::new(&program.program);
+    cmd.args(&args)
+        .stdin(std::process::Stdio::null())
+        .stdout(out)
+        .stderr(err);
+    // SAFETY: prctl is async-signal-safe; the closure touches no memory of the parent.
+    unsafe {
+        cmd.pre_exec(|| {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong);
+            Ok(())
+        });
+    }
+    let mut child = cmd
+        .spawn()
+        .map_err(|e| format!("starting {}: {e}", program.program.display()))?;
+    let deadline = Instant::now() + spec.duration + Duration::from_secs(30);
+    let mut signalled = false;
+    let status = loop {
+        match child.try_wait() {
+            Ok(Some(s)) => break s,
+            Ok(None) => {}
+            Err(e) => return Err(format!("waiting for cyclictest: {e}")),
+        }
+        if crate::interrupt::requested() && !signalled {
+            // SAFETY: our own child, not yet reaped.
+            unsafe {
+                libc::kill(child.id() as libc::pid_t, libc::SIGINT);
+            }
+            signalled = true;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Err(format!(
+                "cyclictest did not finish within {} s of its {} s; killed",
+                30,
+                spec.duration.as_secs()
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let tail = || {
+        std::fs::read_to_string(log)
+            .unwrap_or_default()
+            .lines()
+            .rev()
+            .take(3)
+            .collect::<Vec<_>>()
+            .join(" | ")
+    };
+    if !status.success() {
+        return Err(format!(
+            "`{} {}` exited with {status}: {}",
+            program.program.display(),
+            args.join(" "),
+            tail()
+        ));
+    }
+    let text = std::fs::read_to_string(histfile)
+        .map_err(|e| format!("reading {}: {e}", histfile.display()))?;
+    parse_histogram(&text).map_err(|e| e.to_string())
 }
 
 #[cfg(test)]

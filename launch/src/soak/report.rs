@@ -1,11 +1,10 @@
 //! The soak folder's `soak.md`, `soak.json` and figures (`latency_over_time.png`,
 //! `wake_distributions.png`), from the turns the soak module collected. It only presents:
-//! the verdict is decided by [`super::judge`].
+//! the verdict is decided by [`super::verdict::judge`].
 
-use super::{
-    cyclictest::TurnSpec, BudgetLimit, CyclictestStatus, CyclictestTurn, RuntimeData, Stats,
-    Verdict,
-};
+use super::cyclictest::{CyclictestStatus, TurnSpec};
+use super::turns::{CyclictestTurn, RuntimeData, Stats};
+use super::verdict::{BudgetLimit, Verdict};
 use crate::plots::{self, Panel, Series};
 use hdrhistogram::Histogram;
 use serde_json::json;
@@ -21,7 +20,7 @@ pub struct SoakInfo {
     pub turns: u32,
     pub turn_s: f64,
     pub wall_s: f64,
-    pub load: Option<super::LoadKind>,
+    pub load: Option<super::load::LoadKind>,
     pub load_command: Option<String>,
     pub law: &'static str,
     pub rate_hz: f64,
@@ -252,7 +251,7 @@ pub fn write(
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     )?;
     // What the turn's record misses, in bold when anything (the verdict lists it too).
-    let lost = |t: &super::RuntimeTurn| {
+    let lost = |t: &super::turns::RuntimeTurn| {
         let cell = format!(
             "{} / {} / {}",
             t.event_gaps + t.io_events_dropped,
@@ -340,7 +339,7 @@ pub fn write(
             rt_wake.count,
             ct_wake.count,
             r * 100.0,
-            super::EQUAL_TIME_TOLERANCE * 100.0
+            super::verdict::EQUAL_TIME_TOLERANCE * 100.0
         )?,
         None => writeln!(
             s,
@@ -426,7 +425,7 @@ pub fn write(
             writeln!(
                 s,
                 "| {k} | {n} | {} |",
-                if super::BUDGET_EVENTS.contains(&k.as_str()) {
+                if super::verdict::BUDGET_EVENTS.contains(&k.as_str()) {
                     "yes"
                 } else {
                     "-"
