@@ -54,7 +54,7 @@ pub(super) struct EqualTime {
 }
 
 /// The verdict and its reasons from the turns: any runtime turn that did not complete, any
-/// e2e or sensor age above the budget maximum, any budget event, any event, telemetry record
+/// loop latency (what the budget checks) above the budget maximum, any budget event, any event, telemetry record
 /// or latency sample lost (the record is incomplete), a load that ended early.
 pub(super) fn judge(
     turns: &[RuntimeTurn],
