@@ -53,9 +53,9 @@ pub(super) struct EqualTime {
     pub cyclictest: u64,
 }
 
-/// The verdict and its reasons from the turns: any runtime turn that did not complete, any
-/// loop latency (what the budget checks) above the budget maximum, any budget event, any event, telemetry record
-/// or latency sample lost (the record is incomplete), a load that ended early.
+/// The verdict and its reasons from the turns: any runtime turn that did not complete, any loop
+/// latency (what the budget checks) above the budget maximum, any budget event, any event,
+/// telemetry record or latency sample lost (the record is incomplete), a load that ended early.
 pub(super) fn judge(
     turns: &[RuntimeTurn],
     budget: &BudgetLimit,
