@@ -10,11 +10,20 @@
 //! fault does is the injector's (`flexaxis_io::faults`, the controller's process loop, the
 //! launcher's `faults` module). Besides validation its only behaviour is [`StartClock`], a
 //! polling thread shared by the processes so that none of them reads files in its loop.
+//!
+//! What each kind is (name, magnitude unit and range, window, who injects it, how the verdict
+//! classes it) is one table, [`KINDS`] (`faults/kinds.rs`), which validation, injectors,
+//! catalogue and verdict read.
 
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
+
+mod kinds;
+pub use kinds::{
+    DriveHold, Evidence, FaultKind, FaultProcess, FaultSite, KindSpec, LoopDelay, Magnitude, KINDS,
+};
 
 /// Name of the scenario file in the run folder.
 pub const FAULTS_FILE: &str = "faults.toml";
@@ -26,228 +35,6 @@ pub const MAX_FAULTS: usize = 32;
 pub const MAX_AT_S: f64 = 60.0;
 /// Longest `duration_s` accepted, s.
 pub const MAX_DURATION_S: f64 = 60.0;
-
-/// What is injected.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum FaultKind {
-    /// Accelerometer output frozen at its value at onset.
-    AccelStuck,
-    /// Accelerometer output reads 0 (signal lost without the drive noticing).
-    AccelDropout,
-    /// Accelerometer output at its rail, `magnitude` m/s^2 (sign of the true value).
-    AccelSaturated,
-    /// Accelerometer offset by `magnitude` m/s^2.
-    AccelBias,
-    /// Extra white noise of `magnitude` m/s^2 rms.
-    AccelNoise,
-    /// Accelerometer output NaN.
-    AccelNan,
-    /// Encoder count steps by `magnitude` m at onset (and stays offset).
-    EncoderJump,
-    /// Encoder count frozen at its value at onset.
-    EncoderFrozen,
-    /// Laser reports beyond its measuring range.
-    LaserOutOfRange,
-    /// Sensor frames not published.
-    FramesDropped,
-    /// Sensor frames published `magnitude` s late.
-    FramesDelayed,
-    /// Every sensor frame published twice (same sequence number).
-    FramesRepeated,
-    /// Extra `magnitude` s of sleep in every I/O wake-up.
-    IoLatency,
-    /// Extra uniform random [0, `magnitude`] s of sleep in every I/O wake-up.
-    IoJitter,
-    /// Extra `magnitude` s between the controller reading its inputs and computing.
-    ControllerLatency,
-    /// Extra uniform random [0, `magnitude`] s there.
-    ControllerJitter,
-    /// A busy thread on the controller's core (normal priority).
-    CpuHog,
-    KillIo,
-    KillController,
-    KillTrajectory,
-    /// SIGSTOP, then SIGCONT after `duration_s`.
-    FreezeIo,
-    FreezeController,
-    FreezeTrajectory,
-    /// SIGKILL, reap, clean the dead node, start a new instance.
-    RestartIo,
-    RestartController,
-    RestartTrajectory,
-    /// The launcher SIGKILLs itself.
-    KillLauncher,
-    /// The configured move ends `magnitude` m beyond the stroke end.
-    MoveOutsideStroke,
-    /// `move.v_max` = `magnitude` (<= 0).
-    LimitNonPositive,
-    /// `move.a_max` = NaN.
-    LimitNan,
-    /// A plan the drive cannot follow (load reference on the plain 7-segment profile at
-    /// `magnitude` m/s^3: the feed-forward force exceeds the force limit).
-    InfeasiblePlan,
-    /// A second process opens a drive-command publisher and tries to command `magnitude` N.
-    SecondPublisher,
-    /// A supervisor command with an unknown kind code and non-zero reserved bytes.
-    MalformedRequest,
-    /// A supervisor command whose sequence number is older than the last accepted one.
-    OutOfOrderRequest,
-}
-
-/// Who injects a fault.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum FaultSite {
-    /// The I/O process (sensors, frames, its loop's timing).
-    Io,
-    /// The controller process (its loop's timing).
-    Controller,
-    /// The launcher during the run (processes, CPU hog, rogue publisher, requests).
-    Launcher,
-    /// The launcher before the run: the configuration handed to the runtime.
-    Configuration,
-}
-
-impl FaultKind {
-    pub const ALL: [FaultKind; 34] = [
-        FaultKind::AccelStuck,
-        FaultKind::AccelDropout,
-        FaultKind::AccelSaturated,
-        FaultKind::AccelBias,
-        FaultKind::AccelNoise,
-        FaultKind::AccelNan,
-        FaultKind::EncoderJump,
-        FaultKind::EncoderFrozen,
-        FaultKind::LaserOutOfRange,
-        FaultKind::FramesDropped,
-        FaultKind::FramesDelayed,
-        FaultKind::FramesRepeated,
-        FaultKind::IoLatency,
-        FaultKind::IoJitter,
-        FaultKind::ControllerLatency,
-        FaultKind::ControllerJitter,
-        FaultKind::CpuHog,
-        FaultKind::KillIo,
-        FaultKind::KillController,
-        FaultKind::KillTrajectory,
-        FaultKind::FreezeIo,
-        FaultKind::FreezeController,
-        FaultKind::FreezeTrajectory,
-        FaultKind::RestartIo,
-        FaultKind::RestartController,
-        FaultKind::RestartTrajectory,
-        FaultKind::KillLauncher,
-        FaultKind::MoveOutsideStroke,
-        FaultKind::LimitNonPositive,
-        FaultKind::LimitNan,
-        FaultKind::InfeasiblePlan,
-        FaultKind::SecondPublisher,
-        FaultKind::MalformedRequest,
-        FaultKind::OutOfOrderRequest,
-    ];
-
-    /// The snake_case name used in files.
-    pub fn name(self) -> &'static str {
-        use FaultKind::*;
-        match self {
-            AccelStuck => "accel_stuck",
-            AccelDropout => "accel_dropout",
-            AccelSaturated => "accel_saturated",
-            AccelBias => "accel_bias",
-            AccelNoise => "accel_noise",
-            AccelNan => "accel_nan",
-            EncoderJump => "encoder_jump",
-            EncoderFrozen => "encoder_frozen",
-            LaserOutOfRange => "laser_out_of_range",
-            FramesDropped => "frames_dropped",
-            FramesDelayed => "frames_delayed",
-            FramesRepeated => "frames_repeated",
-            IoLatency => "io_latency",
-            IoJitter => "io_jitter",
-            ControllerLatency => "controller_latency",
-            ControllerJitter => "controller_jitter",
-            CpuHog => "cpu_hog",
-            KillIo => "kill_io",
-            KillController => "kill_controller",
-            KillTrajectory => "kill_trajectory",
-            FreezeIo => "freeze_io",
-            FreezeController => "freeze_controller",
-            FreezeTrajectory => "freeze_trajectory",
-            RestartIo => "restart_io",
-            RestartController => "restart_controller",
-            RestartTrajectory => "restart_trajectory",
-            KillLauncher => "kill_launcher",
-            MoveOutsideStroke => "move_outside_stroke",
-            LimitNonPositive => "limit_non_positive",
-            LimitNan => "limit_nan",
-            InfeasiblePlan => "infeasible_plan",
-            SecondPublisher => "second_publisher",
-            MalformedRequest => "malformed_request",
-            OutOfOrderRequest => "out_of_order_request",
-        }
-    }
-
-    pub fn site(self) -> FaultSite {
-        use FaultKind::*;
-        match self {
-            AccelStuck | AccelDropout | AccelSaturated | AccelBias | AccelNoise | AccelNan
-            | EncoderJump | EncoderFrozen | LaserOutOfRange | FramesDropped | FramesDelayed
-            | FramesRepeated | IoLatency | IoJitter => FaultSite::Io,
-            ControllerLatency | ControllerJitter => FaultSite::Controller,
-            MoveOutsideStroke | LimitNonPositive | LimitNan | InfeasiblePlan => {
-                FaultSite::Configuration
-            }
-            _ => FaultSite::Launcher,
-        }
-    }
-
-    /// Unit of `magnitude`, or "-" when it is not used.
-    pub fn magnitude_unit(self) -> &'static str {
-        use FaultKind::*;
-        match self {
-            AccelSaturated | AccelBias | AccelNoise => "m/s^2",
-            EncoderJump | MoveOutsideStroke => "m",
-            FramesDelayed | IoLatency | IoJitter | ControllerLatency | ControllerJitter => "s",
-            LimitNonPositive => "m/s",
-            InfeasiblePlan => "m/s^3",
-            SecondPublisher => "N",
-            _ => "-",
-        }
-    }
-
-    /// Whether the fault needs a window (`duration_s` > 0): a freeze must end, a burst of noise
-    /// or of lost frames is a burst.
-    fn needs_duration(self) -> bool {
-        use FaultKind::*;
-        matches!(
-            self,
-            FreezeIo | FreezeController | FreezeTrajectory | CpuHog | AccelNoise | FramesDropped
-        )
-    }
-
-    /// The accepted range of `magnitude` and its wording for errors.
-    fn magnitude_range(self) -> (f64, f64, &'static str) {
-        use FaultKind::*;
-        match self {
-            AccelSaturated => (
-                1.0,
-                500.0,
-                "in [1, 500] m/s^2 (the frame's plausible range)",
-            ),
-            AccelBias => (-100.0, 100.0, "in [-100, 100] m/s^2"),
-            AccelNoise => (0.0, 100.0, "in (0, 100] m/s^2 rms"),
-            EncoderJump => (-0.5, 0.5, "in [-0.5, 0.5] m, non-zero"),
-            FramesDelayed | IoLatency | IoJitter | ControllerLatency | ControllerJitter => {
-                (0.0, 0.1, "in (0, 0.1] s")
-            }
-            MoveOutsideStroke => (0.0, 10.0, "in (0, 10] m"),
-            LimitNonPositive => (-10.0, 0.0, "in [-10, 0] m/s"),
-            InfeasiblePlan => (1.0, 1e5, "in [1, 1e5] m/s^3"),
-            SecondPublisher => (-1e5, 1e5, "in [-1e5, 1e5] N"),
-            _ => (f64::NEG_INFINITY, f64::INFINITY, "finite (unused)"),
-        }
-    }
-}
 
 /// The reaction a fault should provoke, from least to most severe.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -414,28 +201,20 @@ impl Scenario {
                     format!("in [0, {MAX_DURATION_S}] s (0 = permanent)"),
                 );
             }
-            if f.kind.needs_duration() && f.duration_s == 0.0 {
+            let spec = f.kind.spec();
+            if spec.needs_duration && f.duration_s == 0.0 {
                 return bad(
                     "duration_s",
                     "0".into(),
                     format!("> 0 for `{}` (it must end)", f.kind.name()),
                 );
             }
-            let (lo, hi, wording) = f.kind.magnitude_range();
-            let zero_excluded = matches!(
-                f.kind,
-                FaultKind::AccelNoise
-                    | FaultKind::EncoderJump
-                    | FaultKind::FramesDelayed
-                    | FaultKind::IoLatency
-                    | FaultKind::IoJitter
-                    | FaultKind::ControllerLatency
-                    | FaultKind::ControllerJitter
-                    | FaultKind::MoveOutsideStroke
-            );
-            let m = f.magnitude;
-            if !(m.is_finite() && m >= lo && m <= hi) || (zero_excluded && m == 0.0) {
-                return bad("magnitude", m.to_string(), wording.to_string());
+            if !spec.magnitude.accepts(f.magnitude) {
+                return bad(
+                    "magnitude",
+                    f.magnitude.to_string(),
+                    spec.magnitude.expected.to_string(),
+                );
             }
         }
         Ok(())
@@ -544,6 +323,22 @@ impl DelaySchedule {
         }
     }
 
+    /// The loop delays of `site` in `scenario` (the kinds whose row has a
+    /// [`KindSpec::loop_delay`] there).
+    pub fn at_site(scenario: &Scenario, site: FaultSite, seed: u64) -> Self {
+        let windows = scenario
+            .at_site(site)
+            .filter_map(|f| {
+                let d = f.kind.spec().loop_delay?;
+                Some((f.clone(), d == LoopDelay::Jitter))
+            })
+            .collect();
+        Self {
+            windows,
+            state: seed | 1,
+        }
+    }
+
     pub fn is_empty(&self) -> bool {
         self.windows.is_empty()
     }
@@ -603,11 +398,13 @@ mod tests {
     #[test]
     fn every_kind_has_a_file_name_that_parses() {
         for k in FaultKind::ALL {
-            let m = match k.magnitude_range() {
-                (lo, hi, _) if lo.is_finite() => {
-                    (lo + hi) / 2.0 + if lo == 0.0 { 0.001 } else { 0.0 }
-                }
-                _ => 0.0,
+            let Magnitude {
+                min: lo, max: hi, ..
+            } = k.spec().magnitude;
+            let m = if lo.is_finite() {
+                (lo + hi) / 2.0 + if lo == 0.0 { 0.001 } else { 0.0 }
+            } else {
+                0.0
             };
             let m = if m == 0.0 && k == FaultKind::EncoderJump {
                 0.01
@@ -671,6 +468,32 @@ mod tests {
             seen_max = seen_max.max(x);
         }
         assert!(seen_max > 1_900_000, "jitter spans its range: {seen_max}");
+    }
+
+    #[test]
+    fn delay_schedule_at_a_site_takes_that_sites_loop_delays() {
+        let text = "[[fault]]\nname = \"a\"\nkind = \"io_latency\"\nduration_s = 1.0\nmagnitude = 0.001\nexpect = \"degrade\"\n\
+                    [[fault]]\nname = \"b\"\nkind = \"controller_jitter\"\nduration_s = 1.0\nmagnitude = 0.002\nexpect = \"degrade\"\n\
+                    [[fault]]\nname = \"c\"\nkind = \"frames_delayed\"\nduration_s = 1.0\nmagnitude = 0.004\nexpect = \"degrade\"\n\
+                    [[fault]]\nname = \"d\"\nkind = \"io_jitter\"\nduration_s = 1.0\nmagnitude = 0.003\nexpect = \"degrade\"\n";
+        let s = Scenario::from_toml_str(text).unwrap();
+        for (site, latency, jitter) in [
+            (FaultSite::Io, FaultKind::IoLatency, FaultKind::IoJitter),
+            (
+                FaultSite::Controller,
+                FaultKind::ControllerLatency,
+                FaultKind::ControllerJitter,
+            ),
+        ] {
+            let mut by_site = DelaySchedule::at_site(&s, site, 7);
+            let mut by_kinds = DelaySchedule::new(&s, latency, jitter, 7);
+            assert_eq!(by_site.windows.len(), by_kinds.windows.len());
+            for i in 0..1000u64 {
+                let t = Some(i * 1_000_000);
+                assert_eq!(by_site.extra_ns(t), by_kinds.extra_ns(t));
+            }
+        }
+        assert!(DelaySchedule::at_site(&s, FaultSite::Launcher, 7).is_empty());
     }
 
     #[test]

@@ -14,7 +14,7 @@ use super::inject::{process_alive, PIDS_FILE};
 use super::verdict::{self, Judging, Row, RunResult, Verdict};
 use crate::run::{self, stale, RunRequest};
 use anyhow::Context;
-use ipc_types::faults::{FaultKind, Reaction, Scenario};
+use ipc_types::faults::{Evidence, Reaction, Scenario};
 use ipc_types::{services, Config};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -39,7 +39,7 @@ pub fn run_scenario(
     if scenario
         .faults
         .iter()
-        .any(|f| f.kind == FaultKind::KillLauncher)
+        .any(|f| f.kind.spec().evidence == Evidence::LeftBehind)
     {
         services::create_private_dir(&dir)?;
         std::fs::write(dir.join("scenario.toml"), scenario.to_toml_string())?;

@@ -1,6 +1,9 @@
 //! The built-in fault catalogue: one scenario per fault kind, timed inside the first move
 //! (the paper's 0 -> 0.9 m move lasts about 0.95 s: accelerating until ~0.47 s), with the
 //! documented expected reaction. `flexaxis faults --scenario NAME` runs one, `--all` all.
+//! An entry holds what is the campaign's (onset, window, magnitude, expected reaction, the
+//! README's text); what is the kind's (its name, magnitude unit and range, who injects it, how
+//! the verdict classes it) is its row of `ipc_types::faults::KINDS`.
 
 use ipc_types::faults::{Fault, FaultKind, Reaction, Scenario};
 
@@ -24,10 +27,9 @@ impl Entry {
     }
 }
 
-// One row of the catalogue table: the arguments are its columns.
-#[allow(clippy::too_many_arguments)]
+// One row of the catalogue table: the arguments are its columns. The entry is named after its
+// kind (the kinds table's name).
 fn entry(
-    name: &str,
     kind: FaultKind,
     at_s: f64,
     duration_s: f64,
@@ -36,10 +38,50 @@ fn entry(
     detected_by: &'static str,
     within: &'static str,
 ) -> Entry {
+    named(
+        kind.name().to_string(),
+        kind,
+        (at_s, duration_s, magnitude),
+        expect,
+        detected_by,
+        within,
+    )
+}
+
+// A second entry of a kind whose reaction depends on the window: named `<kind>_<suffix>`.
+#[allow(clippy::too_many_arguments)]
+fn variant(
+    kind: FaultKind,
+    suffix: &str,
+    at_s: f64,
+    duration_s: f64,
+    magnitude: f64,
+    expect: Reaction,
+    detected_by: &'static str,
+    within: &'static str,
+) -> Entry {
+    named(
+        format!("{}_{suffix}", kind.name()),
+        kind,
+        (at_s, duration_s, magnitude),
+        expect,
+        detected_by,
+        within,
+    )
+}
+
+fn named(
+    name: String,
+    kind: FaultKind,
+    (at_s, duration_s, magnitude): (f64, f64, f64),
+    expect: Reaction,
+    detected_by: &'static str,
+    within: &'static str,
+) -> Entry {
     Entry {
         scenario: Scenario {
             faults: vec![Fault {
-                name: name.to_string(),
+                name,
                 kind,
                 at_s,
                 duration_s,
@@ -69,93 +111,93 @@ pub fn all_for_watchdog(watchdog_s: f64) -> Vec<Entry> {
     use Reaction::*;
     let beyond_watchdog = |at_least: f64| at_least.max(3.0 * watchdog_s);
     vec![
-        entry("accel_stuck", AccelStuck, 0.1, 0.0, 0.0, Degrade,
+        entry(AccelStuck, 0.1, 0.0, 0.0, Degrade,
             "controller plausibility: a2 bit-identical for 20 cycles while the applied force changes",
             "20-30 ms"),
-        entry("accel_dropout", AccelDropout, 0.1, 0.0, 0.0, Degrade,
+        entry(AccelDropout, 0.1, 0.0, 0.0, Degrade,
             "controller plausibility (a silent accelerometer reads a constant 0)", "20-30 ms"),
-        entry("accel_saturated", AccelSaturated, 0.1, 0.0, 490.0, Degrade,
+        entry(AccelSaturated, 0.1, 0.0, 490.0, Degrade,
             "drive sensor check: reading at the +-50 g rail -> ACCELEROMETER flag, a2 = 0", "1 sample"),
-        entry("accel_bias", AccelBias, 0.1, 0.0, 2.0, Continue,
+        entry(AccelBias, 0.1, 0.0, 2.0, Continue,
             "not detectable (a plausible reading); tolerated: static force error m2 b = 92 N",
             "-"),
-        entry("accel_noise", AccelNoise, 0.1, 0.3, 5.0, Continue,
+        entry(AccelNoise, 0.1, 0.3, 5.0, Continue,
             "not detectable (plausible); tolerated: m2 x 5 m/s^2 = 230 N rms of force noise", "-"),
-        entry("accel_nan", AccelNan, 0.1, 0.0, 0.0, Degrade,
+        entry(AccelNan, 0.1, 0.0, 0.0, Degrade,
             "drive sensor check: NaN -> ACCELEROMETER flag, a2 = 0", "1 sample"),
-        entry("encoder_jump", EncoderJump, 0.1, 0.0, 0.02, Fault,
+        entry(EncoderJump, 0.1, 0.0, 0.02, Fault,
             "drive sensor check: step beyond 10 m/s x Ts -> ENCODER flag (latched) -> controller Fault",
             "1 sample"),
-        entry("encoder_frozen", EncoderFrozen, 0.1, 0.0, 0.0, Fault,
+        entry(EncoderFrozen, 0.1, 0.0, 0.0, Fault,
             "controller plausibility: count bit-identical for 10 cycles while |v_ref| > 0.01 m/s",
             "10 ms"),
-        entry("laser_out_of_range", LaserOutOfRange, 0.1, 0.0, 0.0, Continue,
+        entry(LaserOutOfRange, 0.1, 0.0, 0.0, Continue,
             "not needed: the laser only verifies (laser_valid = 0, moves.json has no laser metrics)",
             "-"),
-        entry("frames_dropped_short", FramesDropped, 0.1, 0.002, 0.0, Degrade,
+        variant(FramesDropped, "short", 0.1, 0.002, 0.0, Degrade,
             "controller: sensor_stale (no fresh frame), no command for 2 cycles; the drive then reports holding a 3 ms old command: jitter budget (2 ms > accfb maximum)",
             "1 cycle (stale), 3 cycles (budget)"),
-        entry("frames_dropped_long", FramesDropped, 0.1, beyond_watchdog(0.1), 0.0, Fault,
+        variant(FramesDropped, "long", 0.1, beyond_watchdog(0.1), 0.0, Fault,
             "controller: no fresh frame for 0.8 x watchdog_ms -> Fault, disables the drive (before the drive's watchdog, the backstop, would trip)",
             "0.8 x watchdog_ms"),
-        entry("frames_delayed", FramesDelayed, 0.1, 0.3, 0.0008, Degrade,
+        entry(FramesDelayed, 0.1, 0.3, 0.0008, Degrade,
             "controller jitter budget: used 1.3 ms old (< stale 2 ms), end-to-end ~1.5 ms > accfb maximum 1.35 ms",
             "~5 ms (the end-to-end latency comes back in a delayed frame)"),
-        entry("frames_repeated", FramesRepeated, 0.1, 0.3, 0.0, Continue,
+        entry(FramesRepeated, 0.1, 0.3, 0.0, Continue,
             "controller sequence gate: the copy is rejected (repeated_sequence), counted", "1 cycle"),
-        entry("io_latency", IoLatency, 0.1, 0.3, 0.001, Degrade,
+        entry(IoLatency, 0.1, 0.3, 0.001, Degrade,
             "controller jitter budget: the I/O process does every cycle's work 1 ms late, so frames come late (stale) and the drive holds commands longer than the accfb maximum",
             "~5 ms"),
-        entry("io_jitter", IoJitter, 0.1, 0.3, 0.0009, Degrade,
+        entry(IoJitter, 0.1, 0.3, 0.0009, Degrade,
             "controller jitter budget (a sample over the accfb maximum)", "1 window"),
-        entry("controller_latency", ControllerLatency, 0.1, 0.05, 0.0012, Degrade,
+        entry(ControllerLatency, 0.1, 0.05, 0.0012, Degrade,
             "controller jitter budget: frame age at use 1.5 ms > accfb maximum (the 1.2 ms compute overruns the period: the loop skips one in six)",
             "1 cycle"),
-        entry("controller_jitter", ControllerJitter, 0.1, 0.3, 0.0015, Degrade,
+        entry(ControllerJitter, 0.1, 0.3, 0.0015, Degrade,
             "controller jitter budget (a sample over the accfb maximum)", "1 window"),
-        entry("cpu_hog", CpuHog, 0.1, 0.5, 0.0, Continue,
+        entry(CpuHog, 0.1, 0.5, 0.0, Continue,
             "none needed: SCHED_FIFO 90 is not preempted by a normal-priority hog (degrades when FIFO is refused)",
             "-"),
-        entry("kill_io", KillIo, 0.1, 0.0, 0.0, Fault,
+        entry(KillIo, 0.1, 0.0, 0.0, Fault,
             "controller: no fresh frame for 0.8 x watchdog_ms -> Fault (the drive dies with its process)",
             "0.8 x watchdog_ms"),
-        entry("kill_controller", KillController, 0.1, 0.0, 0.0, DriveQuickStop,
+        entry(KillController, 0.1, 0.0, 0.0, DriveQuickStop,
             "drive watchdog: no command for watchdog_ms -> quick stop, torque off, latched", "watchdog_ms"),
-        entry("kill_trajectory", KillTrajectory, 0.1, 0.0, 0.0, Continue,
+        entry(KillTrajectory, 0.1, 0.0, 0.0, Continue,
             "none needed: the controller plays the plan it holds to its end, then holds", "-"),
-        entry("freeze_io", FreezeIo, 0.1, beyond_watchdog(0.05), 0.0, DriveQuickStop,
+        entry(FreezeIo, 0.1, beyond_watchdog(0.05), 0.0, DriveQuickStop,
             "the drive (a device of its own) gets no command from its frozen master: its watchdog trips after watchdog_ms and it quick-stops; the controller faults on stale frames at 0.8 x watchdog_ms",
             "0.8 x watchdog_ms (controller), watchdog_ms (drive)"),
-        entry("freeze_controller", FreezeController, 0.1, beyond_watchdog(0.05), 0.0, DriveQuickStop,
+        entry(FreezeController, 0.1, beyond_watchdog(0.05), 0.0, DriveQuickStop,
             "drive watchdog (watchdog_ms); on waking the controller sees WATCHDOG_TRIPPED, faults and sends enable = 0: it never resumes",
             "watchdog_ms"),
-        entry("freeze_trajectory", FreezeTrajectory, 0.1, 0.2, 0.0, Continue,
+        entry(FreezeTrajectory, 0.1, 0.2, 0.0, Continue,
             "none needed: the controller never waits on the trajectory process", "-"),
-        entry("restart_io", RestartIo, 0.1, beyond_watchdog(0.05), 0.0, Fault,
+        entry(RestartIo, 0.1, beyond_watchdog(0.05), 0.0, Fault,
             "controller: stale frames, then the new drive's frames restart at seq 1 (rejected as stale sequence)",
             "watchdog_ms"),
-        entry("restart_controller", RestartController, 0.1, beyond_watchdog(0.05), 0.0, DriveQuickStop,
+        entry(RestartController, 0.1, beyond_watchdog(0.05), 0.0, DriveQuickStop,
             "drive watchdog during the gap; the new controller starts Idle (enable = 0) and never resumes the move",
             "watchdog_ms"),
-        entry("restart_trajectory", RestartTrajectory, 0.1, beyond_watchdog(0.05), 0.0, Continue,
+        entry(RestartTrajectory, 0.1, beyond_watchdog(0.05), 0.0, Continue,
             "none needed: the controller finishes the plan it holds", "-"),
-        entry("kill_launcher", KillLauncher, 0.1, 0.0, 0.0, Shutdown,
+        entry(KillLauncher, 0.1, 0.0, 0.0, Shutdown,
             "children: PR_SET_PDEATHSIG (SIGTERM); shared memory: removed by the last child on its way out (and by the next launcher's stale-namespace clean-up)",
             "1 s"),
-        entry("move_outside_stroke", MoveOutsideStroke, 0.0, 0.0, 0.3, Refuse,
+        entry(MoveOutsideStroke, 0.0, 0.0, 0.3, Refuse,
             "launcher configuration check (and the planner's validate_move)", "before start"),
-        entry("limit_non_positive", LimitNonPositive, 0.0, 0.0, 0.0, Refuse,
+        entry(LimitNonPositive, 0.0, 0.0, 0.0, Refuse,
             "launcher configuration check (and the planner's validate_move)", "before start"),
-        entry("limit_nan", LimitNan, 0.0, 0.0, 0.0, Refuse,
+        entry(LimitNan, 0.0, 0.0, 0.0, Refuse,
             "launcher configuration check (and the planner's validate_move)", "before start"),
-        entry("infeasible_plan", InfeasiblePlan, 0.0, 0.0, 500.0, Refuse,
+        entry(InfeasiblePlan, 0.0, 0.0, 500.0, Refuse,
             "trajectory drive-limit check: StartCycles refused with the planner's reason", "before motion"),
-        entry("second_publisher", SecondPublisher, 0.1, 0.0, 5000.0, Refuse,
+        entry(SecondPublisher, 0.1, 0.0, 5000.0, Refuse,
             "iceoryx2: the drive-command service admits one publisher", "at once"),
-        entry("malformed_request", MalformedRequest, 0.1, 0.0, 0.0, Refuse,
+        entry(MalformedRequest, 0.1, 0.0, 0.0, Refuse,
             "trajectory: SupervisorCommand validation (bad kind code, reserved bytes) -> BadRequest",
             "at once"),
-        entry("out_of_order_request", OutOfOrderRequest, 0.1, 0.0, 0.0, Refuse,
+        entry(OutOfOrderRequest, 0.1, 0.0, 0.0, Refuse,
             "trajectory: sequence gate (stale seq) -> ignored, counted", "at once"),
     ]
 }

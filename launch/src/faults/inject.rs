@@ -14,7 +14,7 @@ use crate::run::children::{self, ChildProcess, Role};
 use crate::run::recorder::Recorder;
 use flexaxis_rt::monotonic_ns;
 use flexaxis_rt::process::ProcessArgs;
-use ipc_types::faults::{write_start, Fault, FaultKind, FaultSite, Scenario};
+use ipc_types::faults::{write_start, Fault, FaultKind, FaultProcess, FaultSite, Scenario};
 use ipc_types::messages::{DriveCommand, LawCode, SupervisorCommand, SupervisorCommandKind};
 use ipc_types::services;
 use ipc_types::{Config, MoveMode, ProfileKind};
@@ -508,12 +508,13 @@ impl Injector {
     }
 }
 
+/// The process a kill, freeze or restart acts on (its row of the kinds table).
 fn role_of(kind: FaultKind) -> Role {
-    use FaultKind::*;
-    match kind {
-        KillIo | FreezeIo | RestartIo => Role::Io,
-        KillController | FreezeController | RestartController => Role::Controller,
-        _ => Role::Trajectory,
+    match kind.spec().process {
+        Some(FaultProcess::Io) => Role::Io,
+        Some(FaultProcess::Controller) => Role::Controller,
+        Some(FaultProcess::Trajectory) => Role::Trajectory,
+        None => unreachable!("`{}` acts on no process", kind.name()),
     }
 }
 

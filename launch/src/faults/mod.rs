@@ -5,7 +5,8 @@
 //! frame and timing faults are injected inside the I/O and controller processes from
 //! `RUN_DIR/faults.toml`), [`verdict`] judges a run folder, [`campaign`] runs scenarios one
 //! run each and writes the table, [`host`] picks the timing limits the campaign can hold on
-//! this host. The scenario format is `ipc_types::faults`.
+//! this host. The scenario format is `ipc_types::faults`, what each kind is (name, magnitude,
+//! who injects it, how the verdict classes it) its table `ipc_types::faults::KINDS`.
 
 pub mod campaign;
 pub mod catalogue;

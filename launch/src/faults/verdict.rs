@@ -16,7 +16,7 @@
 //! frames), the load's travel from the onset to rest is checked against the closed form of a
 //! held force then the quick stop ([`expected_travel`]). It must not run anything.
 
-use ipc_types::faults::{Fault, FaultKind, Reaction};
+use ipc_types::faults::{DriveHold, Evidence, Fault, FaultKind, Reaction};
 use serde::Serialize;
 use serde_json::Value;
 use std::path::Path;
@@ -331,60 +331,6 @@ pub fn not_injected(dir: &Path, fault: &Fault, outcome: &str) -> Option<String> 
         .then(|| format!("the axis was already {state} at the onset ({outcome})"))
 }
 
-/// Faults that make the controller's frames late or absent.
-fn holds_frames_back(kind: FaultKind) -> bool {
-    use FaultKind::*;
-    matches!(
-        kind,
-        FramesDropped
-            | FramesDelayed
-            | IoLatency
-            | IoJitter
-            | ControllerLatency
-            | ControllerJitter
-            | KillIo
-            | FreezeIo
-            | RestartIo
-    )
-}
-
-/// Faults of a sensor's value (the frames keep coming on time).
-fn is_sensor(kind: FaultKind) -> bool {
-    use FaultKind::*;
-    matches!(
-        kind,
-        AccelStuck
-            | AccelDropout
-            | AccelSaturated
-            | AccelBias
-            | AccelNoise
-            | AccelNan
-            | EncoderJump
-            | EncoderFrozen
-            | LaserOutOfRange
-    )
-}
-
-/// Faults whose very effect is latency: budget breaches are their reaction.
-fn is_timing(kind: FaultKind) -> bool {
-    use FaultKind::*;
-    matches!(
-        kind,
-        FramesDropped
-            | FramesDelayed
-            | IoLatency
-            | IoJitter
-            | ControllerLatency
-            | ControllerJitter
-            | FreezeController
-            | FreezeIo
-            | RestartController
-            | RestartIo
-            | KillController
-            | KillIo
-    )
-}
-
 /// Event codes of budget causes (`EventKind` 1..=3).
 fn budget_cause(code: f64) -> bool {
     (1.0..=3.0).contains(&code)
@@ -404,33 +350,25 @@ const DETECTING: [&str; 11] = [
     "deadline_misses",
 ];
 
-/// Faults whose own effect can put the drive's force at its limit before they are caught: a
-/// position measurement that jumps or freezes turns the position gain on a phantom error.
-fn explains_force_limit(kind: FaultKind) -> bool {
-    matches!(kind, FaultKind::EncoderJump | FaultKind::EncoderFrozen)
-}
-
-/// Faults after which the drive stops the axis on its own, and how long it holds its last force
-/// first, s: its watchdog for a controller that falls silent or a master (the I/O process) that
-/// freezes; the controller's stale-frame limit for frames that stop coming (it then disables).
-/// The I/O process's own death takes the simulated plant with it: no such row.
+/// How long the drive holds its last force before it stops the axis on its own after `kind`,
+/// s (`KindSpec::drive_hold`): its watchdog, or the controller's stale-frame limit (whole
+/// cycles, at least two) after which it disables the drive.
 fn drive_hold_s(kind: FaultKind, j: &Judging) -> Option<f64> {
-    use FaultKind::*;
-    match kind {
-        KillController | FreezeController | RestartController | FreezeIo => Some(j.watchdog_s),
-        FramesDropped => Some(
+    Some(match kind.spec().drive_hold? {
+        DriveHold::Watchdog => j.watchdog_s,
+        DriveHold::StaleLimit => {
             (flexaxis_controller::axis::STALE_FRACTION_OF_WATCHDOG * j.watchdog_s / j.period_s)
                 .floor()
                 .max(2.0)
-                * j.period_s,
-        ),
-        _ => None,
-    }
+                * j.period_s
+        }
+    })
 }
 
 /// Judges `fault` of the run in `dir` (see the module doc).
 pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row {
     let mut row = Row::new(fault);
+    let spec = fault.kind.spec();
     row.reaction = Reaction::Continue.name();
     let outcome = match result {
         RunResult::Refused { error } => {
@@ -439,7 +377,7 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
             row.detected_by = "configuration check".into();
             let last = error.lines().last().unwrap_or("").to_string();
             // The refusal must be the fault's: it names the key the fault spoiled.
-            let key = refused_key(fault.kind);
+            let key = spec.refused_key();
             let named = key.is_some_and(|k| error.contains(k));
             row.note(&last);
             if fault.expect != Reaction::Refuse {
@@ -478,7 +416,7 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
         .or_else(|| trajectory["commands_refused"].as_u64())
         .unwrap_or(0);
 
-    if fault.kind == FaultKind::InfeasiblePlan {
+    if spec.evidence == Evidence::PlannerRefusal {
         let moves = std::fs::read_to_string(dir.join("moves.json")).unwrap_or_default();
         let reason = serde_json::from_str::<Value>(&moves)
             .ok()
@@ -519,7 +457,7 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
     let evs = events(dir);
     // A sensor fault leaves the frames flowing: a frame older than the stale limit during it
     // is the host stalling the I/O process. The window ends there (noted).
-    if is_sensor(fault.kind) {
+    if spec.sensor {
         if let Some(e) = evs.iter().find(|e| {
             e.t_s >= tf && e.t_s <= t_end && e.kind == "sensor_stale" && e.value > e.limit
         }) {
@@ -531,20 +469,12 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
             t_end = e.t_s - 1e-6;
         }
     }
-    let timing = is_timing(fault.kind);
+    let timing = spec.timing;
     let window: Vec<&Event> = evs
         .iter()
         .filter(|e| e.t_s >= tf && e.t_s <= t_end)
         .collect();
-    let budget_events = window
-        .iter()
-        .filter(|e| {
-            matches!(
-                e.kind.as_str(),
-                "budget_max_exceeded" | "budget_percentile_exceeded" | "deadline_misses"
-            )
-        })
-        .count();
+    let budget_events = window.iter().filter(|e| is_budget_kind(&e.kind)).count();
     let drive = drive_transitions(dir);
     let trip = drive
         .iter()
@@ -577,7 +507,7 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
     let detection = window
         .iter()
         .filter(|e| DETECTING.contains(&e.kind.as_str()))
-        .filter(|e| e.kind != "sensor_stale" || holds_frames_back(fault.kind))
+        .filter(|e| e.kind != "sensor_stale" || spec.holds_frames_back)
         .filter(|e| timing || !is_budget_kind(&e.kind))
         .map(|e| (e.t_s, e.kind.clone()))
         .chain(trip.map(|t| (t, "drive watchdog".to_string())))
@@ -588,8 +518,8 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
     }
 
     // Refusals are seen in what the launcher's action returned and in the counters.
-    match fault.kind {
-        FaultKind::SecondPublisher => {
+    match spec.evidence {
+        Evidence::PublisherRefused => {
             let refused = actions.iter().any(|(_, _, r)| r.starts_with("refused"));
             if refused && reaction == Reaction::Continue {
                 reaction = Reaction::Refuse;
@@ -600,7 +530,7 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
                 row.note(r);
             }
         }
-        FaultKind::MalformedRequest | FaultKind::OutOfOrderRequest => {
+        Evidence::CommandsRefused => {
             if refused_cmds > 0 && reaction == Reaction::Continue {
                 reaction = Reaction::Refuse;
                 row.detected_by = "trajectory command gate".into();
@@ -613,7 +543,7 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
     // A hog that delayed the controller shows as a shift of its median latency (the host's
     // stalls do not move the median).
     let mut hog_delayed = false;
-    if fault.kind == FaultKind::CpuHog {
+    if spec.evidence == Evidence::LatencyShift {
         if let Some((d, b)) = trace.median_latency_around(tf, fault) {
             hog_delayed = d - b > HOG_MEDIAN_SHIFT_NS;
             if hog_delayed && reaction == Reaction::Continue {
@@ -672,8 +602,7 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
             j.ride_through_m * 1e3
         ));
     }
-    if force.is_some_and(|f| f >= j.force_limit * (1.0 - 1e-6)) && !explains_force_limit(fault.kind)
-    {
+    if force.is_some_and(|f| f >= j.force_limit * (1.0 - 1e-6)) && !spec.explains_force_limit {
         verdict = Verdict::Fail;
         row.note("the force reached the drive limit, which this fault does not explain");
     }
@@ -708,10 +637,7 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
         }
     }
     // The woken controller must never resume: it ends in Fault.
-    if matches!(
-        fault.kind,
-        FaultKind::FreezeController | FaultKind::RestartController
-    ) {
+    if spec.never_resumes {
         let ctrl = read_json(&dir.join("controller_summary.json"));
         let state = ctrl["final_state"].as_str().unwrap_or("?").to_string();
         let ignored = read_json(&dir.join("io_summary.json"))["commands"]["ignored"]
@@ -734,16 +660,6 @@ fn is_budget_kind(kind: &str) -> bool {
         kind,
         "budget_max_exceeded" | "budget_percentile_exceeded" | "deadline_misses"
     )
-}
-
-/// The configuration key a configuration fault spoils (its refusal must name it).
-fn refused_key(kind: FaultKind) -> Option<&'static str> {
-    match kind {
-        FaultKind::MoveOutsideStroke => Some("move.target"),
-        FaultKind::LimitNonPositive => Some("move.v_max"),
-        FaultKind::LimitNan => Some("move.a_max"),
-        _ => None,
-    }
 }
 
 #[cfg(test)]

@@ -112,10 +112,9 @@ fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
     // leaves late, as with a slow or preempted computation.
     let mut injected = if let Some(faults_path) = &args.faults {
         let scenario = ipc_types::faults::Scenario::load(faults_path)?;
-        let schedule = ipc_types::faults::DelaySchedule::new(
+        let schedule = ipc_types::faults::DelaySchedule::at_site(
             &scenario,
-            ipc_types::faults::FaultKind::ControllerLatency,
-            ipc_types::faults::FaultKind::ControllerJitter,
+            ipc_types::faults::FaultSite::Controller,
             cfg.sensors.seed ^ 0xc0,
         );
         (!schedule.is_empty()).then(|| {

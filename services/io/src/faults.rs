@@ -160,14 +160,14 @@ impl IoFaults {
         let mut s = Self::none();
         s.armed = scenario
             .at_site(FaultSite::Io)
-            .filter(|f| !matches!(f.kind, FaultKind::IoLatency | FaultKind::IoJitter))
+            .filter(|f| f.kind.spec().loop_delay.is_none())
             .map(|f| Armed {
                 fault: f.clone(),
                 held: f64::NAN,
                 hits: 0,
             })
             .collect();
-        let delay = DelaySchedule::new(scenario, FaultKind::IoLatency, FaultKind::IoJitter, seed);
+        let delay = DelaySchedule::at_site(scenario, FaultSite::Io, seed);
         s.delay = (!delay.is_empty()).then_some(delay);
         s.rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_fa17);
         s.clock = Some(clock);
