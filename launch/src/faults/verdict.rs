@@ -193,14 +193,9 @@ fn events(dir: &Path) -> Vec<Event> {
 
 /// The drive's transitions from `io_events.jsonl`: (t since the epoch in s, transition name).
 fn drive_transitions(dir: &Path) -> Vec<(f64, String)> {
-    let text =
-        std::fs::read_to_string(dir.join(flexaxis_io::process::IO_EVENTS_FILE)).unwrap_or_default();
-    text.lines()
-        .filter_map(|l| {
-            let v: Value = serde_json::from_str(l).ok()?;
-            (v["kind"] == "drive").then_some(())?;
-            Some((v["t_s"].as_f64()?, v["transition"].as_str()?.to_string()))
-        })
+    flexaxis_io::records::read_drive_transitions(dir)
+        .into_iter()
+        .map(|r| (r.t_s, r.transition))
         .collect()
 }
 

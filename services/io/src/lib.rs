@@ -6,7 +6,7 @@
 //! in, and the I/O loop on the drive's cycle grid ([`io_loop`]); it knows no IPC, file or clock,
 //! so the offline simulator and the tests use it as is. Only [`process`] (the `flexaxis-io`
 //! process, the shell around [`io_loop::IoLoop`]) touches iceoryx2, the clock, the OS and the
-//! run folder; it must not contain physics, drive or loop logic of its own.
+//! run folder (whose record types, shared with the launcher's readers, are in [`records`]); it must not contain physics, drive or loop logic of its own.
 
 pub mod backend;
 pub mod drive_logic;
@@ -15,6 +15,7 @@ pub mod io_loop;
 pub mod machine;
 pub mod plant;
 pub mod process;
+pub mod records;
 pub mod sensors;
 
 pub use backend::{DriveBackend, SimulatedBackend};

@@ -22,7 +22,6 @@ use flexaxis_rt::{monotonic_ns, EventQueue, Periodic, RtSetup};
 use ipc_types::messages::{DriveCommand, Limits, RejectKind, SensorFrame};
 use ipc_types::services::{self, Pub, Sub};
 use ipc_types::Config;
-use serde_json::json;
 use std::path::Path;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -98,8 +97,7 @@ impl EventLogger {
     }
 }
 
-/// The I/O process's typed event records in a run folder.
-pub const IO_EVENTS_FILE: &str = "io_events.jsonl";
+pub use crate::records::IO_EVENTS_FILE;
 
 fn log_events(queue: &EventQueue<IoEvent>, epoch_ns: u64, file: &mut impl std::io::Write) {
     let mut rejected = [0u64; RejectKind::COUNT];
@@ -108,8 +106,10 @@ fn log_events(queue: &EventQueue<IoEvent>, epoch_ns: u64, file: &mut impl std::i
         IoEventKind::Drive(tr) => {
             let t_s = e.t_ns.saturating_sub(epoch_ns) as f64 * 1e-9;
             eprintln!("flexaxis-io: t = {:.3} ms: drive {tr:?}", t_s * 1e3);
-            let record = json!({ "t_s": t_s, "kind": "drive", "transition": tr.name(), "value": e.value });
-            let _ = writeln!(file, "{record}");
+            let record = crate::records::DriveTransitionRecord::new(t_s, tr.name(), e.value);
+            if let Ok(line) = serde_json::to_string(&record) {
+                let _ = writeln!(file, "{line}");
+            }
         }
         IoEventKind::CommandRejected(k) => rejected[k as usize] += 1,
         IoEventKind::CommandIgnored => ignored += 1,
