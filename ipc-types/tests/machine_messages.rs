@@ -48,7 +48,7 @@ fn a_valid_sample_of_every_axis_passes() {
     for n in [1, 3, MAX_AXES] {
         let m = sample(n, 5);
         assert_eq!(m.validate(4, &limits(n)), Ok(()));
-        assert_eq!(m.frames().len(), n);
+        assert_eq!(m.used().len(), n);
     }
 }
 
@@ -120,5 +120,5 @@ fn commands_are_checked_alike() {
     c.axes[1].seq = 4;
     let e = c.validate(2, &lim).unwrap_err();
     assert_eq!(e.axis, Some(1), "{e}");
-    assert_eq!(c.commands().len(), 2);
+    assert_eq!(c.used().len(), 2);
 }

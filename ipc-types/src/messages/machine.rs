@@ -40,45 +40,66 @@ fn bytes_of<T: Copy>(v: &T) -> &[u8] {
     unsafe { core::slice::from_raw_parts((v as *const T).cast::<u8>(), core::mem::size_of::<T>()) }
 }
 
-/// Checks the container: count, the slots' seq and t_ns against the header's, unused slots zero.
-fn check_slots<T: Message>(
-    seq: u64,
-    t_ns: u64,
-    axis_count: u32,
-    slots: &[T; MAX_AXES],
-    last_seq: u64,
-    limits: &[Limits],
-) -> Result<(), MachineReject> {
-    check_seq(seq, last_seq).map_err(header)?;
-    let n = axis_count as usize;
-    if n == 0 || n > MAX_AXES || n != limits.len() {
-        return Err(header(Reject::BadCount {
-            field: "axis_count",
-            value: axis_count as u64,
-            limit: limits.len().min(MAX_AXES) as u64,
-        }));
+/// The container fields every machine sample starts with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Header {
+    pub seq: u64,
+    pub t_ns: u64,
+    pub axis_count: u32,
+    pub reserved: u32,
+}
+
+/// A sample of one single-axis message per axis: its container checks and accessors.
+pub trait MachineSample {
+    type Slot: Message;
+
+    fn header(&self) -> Header;
+    fn slots(&self) -> &[Self::Slot; MAX_AXES];
+
+    /// The used slots.
+    fn used(&self) -> &[Self::Slot] {
+        &self.slots()[..(self.header().axis_count as usize).min(MAX_AXES)]
     }
-    for (i, (slot, lim)) in slots[..n].iter().zip(limits).enumerate() {
-        if slot.seq() != seq {
-            return Err(on_axis(i)(Reject::BadCount {
-                field: "seq",
-                value: slot.seq(),
-                limit: seq,
+
+    /// Checks the container (count, one seq and t_ns for every used slot, unused slots zero)
+    /// and every used slot against its axis's `limits`; `last_seq` as in [`Message::validate`].
+    fn validate(&self, last_seq: u64, limits: &[Limits]) -> Result<(), MachineReject> {
+        let h = self.header();
+        if h.reserved != 0 {
+            return Err(header(Reject::ReservedNotZero { field: "reserved" }));
+        }
+        check_seq(h.seq, last_seq).map_err(header)?;
+        let n = h.axis_count as usize;
+        if n == 0 || n > MAX_AXES || n != limits.len() {
+            return Err(header(Reject::BadCount {
+                field: "axis_count",
+                value: h.axis_count as u64,
+                limit: limits.len().min(MAX_AXES) as u64,
             }));
         }
-        if slot.t_ns() != t_ns {
-            return Err(on_axis(i)(Reject::BadCount {
-                field: "t_ns",
-                value: slot.t_ns(),
-                limit: t_ns,
-            }));
+        let slots = self.slots();
+        for (i, (slot, lim)) in slots[..n].iter().zip(limits).enumerate() {
+            if slot.seq() != h.seq {
+                return Err(on_axis(i)(Reject::BadCount {
+                    field: "seq",
+                    value: slot.seq(),
+                    limit: h.seq,
+                }));
+            }
+            if slot.t_ns() != h.t_ns {
+                return Err(on_axis(i)(Reject::BadCount {
+                    field: "t_ns",
+                    value: slot.t_ns(),
+                    limit: h.t_ns,
+                }));
+            }
+            slot.validate(last_seq, lim).map_err(on_axis(i))?;
         }
-        slot.validate(last_seq, lim).map_err(on_axis(i))?;
+        for (i, slot) in slots.iter().enumerate().skip(n) {
+            check_reserved("unused axis slot", bytes_of(slot)).map_err(on_axis(i))?;
+        }
+        Ok(())
     }
-    for (i, slot) in slots.iter().enumerate().skip(n) {
-        check_reserved("unused axis slot", bytes_of(slot)).map_err(on_axis(i))?;
-    }
-    Ok(())
 }
 
 /// Every axis's sensor frame of one sample instant, I/O -> controller.
@@ -107,26 +128,22 @@ impl MachineFrame {
             axes: [SensorFrame::default(); MAX_AXES],
         }
     }
+}
 
-    /// The used slots.
-    pub fn frames(&self) -> &[SensorFrame] {
-        &self.axes[..(self.axis_count as usize).min(MAX_AXES)]
+impl MachineSample for MachineFrame {
+    type Slot = SensorFrame;
+
+    fn header(&self) -> Header {
+        Header {
+            seq: self.seq,
+            t_ns: self.t_ns,
+            axis_count: self.axis_count,
+            reserved: self.reserved,
+        }
     }
 
-    /// Checks the container and every used slot against its axis's `limits`; `last_seq` as in
-    /// [`Message::validate`].
-    pub fn validate(&self, last_seq: u64, limits: &[Limits]) -> Result<(), MachineReject> {
-        if self.reserved != 0 {
-            return Err(header(Reject::ReservedNotZero { field: "reserved" }));
-        }
-        check_slots(
-            self.seq,
-            self.t_ns,
-            self.axis_count,
-            &self.axes,
-            last_seq,
-            limits,
-        )
+    fn slots(&self) -> &[SensorFrame; MAX_AXES] {
+        &self.axes
     }
 }
 
@@ -145,6 +162,7 @@ pub struct MachineCommand {
 }
 
 impl MachineCommand {
+    /// An empty sample (no axis in use yet): fill `axes[..n]` and set `axis_count`.
     pub fn empty(seq: u64, t_ns: u64) -> Self {
         Self {
             seq,
@@ -154,22 +172,21 @@ impl MachineCommand {
             axes: [DriveCommand::default(); MAX_AXES],
         }
     }
+}
 
-    pub fn commands(&self) -> &[DriveCommand] {
-        &self.axes[..(self.axis_count as usize).min(MAX_AXES)]
+impl MachineSample for MachineCommand {
+    type Slot = DriveCommand;
+
+    fn header(&self) -> Header {
+        Header {
+            seq: self.seq,
+            t_ns: self.t_ns,
+            axis_count: self.axis_count,
+            reserved: self.reserved,
+        }
     }
 
-    pub fn validate(&self, last_seq: u64, limits: &[Limits]) -> Result<(), MachineReject> {
-        if self.reserved != 0 {
-            return Err(header(Reject::ReservedNotZero { field: "reserved" }));
-        }
-        check_slots(
-            self.seq,
-            self.t_ns,
-            self.axis_count,
-            &self.axes,
-            last_seq,
-            limits,
-        )
+    fn slots(&self) -> &[DriveCommand; MAX_AXES] {
+        &self.axes
     }
 }

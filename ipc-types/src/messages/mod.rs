@@ -23,7 +23,7 @@ pub use controller_telemetry::{AxisState, Telemetry};
 pub use controller_to_io::DriveCommand;
 pub use controller_to_trajectory::{ControlReply, ReplyReason};
 pub use io_to_controller::{DriveStatus, FaultFlags, SensorFrame};
-pub use machine::{MachineCommand, MachineFrame, MachineReject};
+pub use machine::{MachineCommand, MachineFrame, MachineReject, MachineSample};
 pub use supervisor::{SupervisorCommand, SupervisorCommandKind, SupervisorReply};
 pub use trajectory_to_controller::{
     ControlRequest, ControlRequestKind, PlanChunk, PlanMode, RefPoint, PLAN_CHUNK_LEN, PLAN_LEN_MAX,
