@@ -64,6 +64,20 @@ pub(crate) fn non_negative(key: &'static str, v: f64) -> Result<(), ConfigError>
     }
 }
 
+/// `plant.stroke_min` and `plant.stroke_max` finite, in that order.
+pub(crate) fn check_stroke(min: f64, max: f64) -> Result<(), ConfigError> {
+    finite("plant.stroke_min", min)?;
+    finite("plant.stroke_max", max)?;
+    if max <= min {
+        return Err(out_of_range(
+            "plant.stroke_max",
+            max,
+            format!("> plant.stroke_min = {min}"),
+        ));
+    }
+    Ok(())
+}
+
 pub(crate) fn finite(key: &'static str, v: f64) -> Result<(), ConfigError> {
     if v.is_finite() {
         Ok(())
@@ -137,15 +151,7 @@ impl PlantSection {
         finite("plant.alpha", self.alpha)?;
         non_negative("plant.zeta0", self.zeta0)?;
         positive("plant.force_limit", self.force_limit)?;
-        finite("plant.stroke_min", self.stroke_min)?;
-        finite("plant.stroke_max", self.stroke_max)?;
-        if self.stroke_max <= self.stroke_min {
-            return Err(out_of_range(
-                "plant.stroke_max",
-                self.stroke_max,
-                format!("> plant.stroke_min = {}", self.stroke_min),
-            ));
-        }
+        check_stroke(self.stroke_min, self.stroke_max)?;
         let p = self.params();
         for x2 in [self.stroke_min, self.stroke_max] {
             let k = p.stiffness(x2);

@@ -23,8 +23,8 @@
 //! must not plan or simulate.
 
 use crate::config::{
-    finite, non_negative, out_of_range, positive, BudgetSection, ControllerSection, PlantSection,
-    RuntimeSection, SensorsSection,
+    check_stroke, finite, non_negative, out_of_range, positive, BudgetSection, ControllerSection,
+    PlantSection, RuntimeSection, SensorsSection,
 };
 use crate::machine::{
     AxisLimits, AxisParams, AxisPlant, MachineParams, PathParams, RigidParams, StiffnessLaw,
@@ -90,16 +90,7 @@ impl RigidPlantSection {
         positive("plant.mass", self.mass)?;
         non_negative("plant.viscous", self.viscous)?;
         positive("plant.force_limit", self.force_limit)?;
-        finite("plant.stroke_min", self.stroke_min)?;
-        finite("plant.stroke_max", self.stroke_max)?;
-        if self.stroke_max <= self.stroke_min {
-            return Err(out_of_range(
-                "plant.stroke_max",
-                self.stroke_max,
-                format!("> plant.stroke_min = {}", self.stroke_min),
-            ));
-        }
-        Ok(())
+        check_stroke(self.stroke_min, self.stroke_max)
     }
 }
 
