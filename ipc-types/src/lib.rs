@@ -1,7 +1,8 @@
 //! The leaf of the flexaxis workspace: plain data every other crate shares.
 //!
-//! Owns the physical parameter types (SI units throughout), the TOML configuration with its
-//! validation, and the shared-memory message types of the runtime. It must not contain
+//! Owns the physical parameter types (SI units throughout), the machine of several axes
+//! ([`machine`]), the TOML configuration with its validation (one axis: [`config`]; a machine:
+//! [`machine_config`]), and the shared-memory message types of the runtime. It must not contain
 //! behaviour beyond construction, validation and unit conversion: the plant, the laws and the
 //! planner live in the service crates that run them.
 
