@@ -18,6 +18,32 @@ fn exe() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_flexaxis"))
 }
 
+/// Keeps the run folders of the rows that failed on the first pass (the campaign folder is
+/// removed when the test passes): under the test build's temporary folder, named by process
+/// and row, printed. Best effort: a copy that fails loses only evidence.
+fn keep_evidence(out: &Path, names: &[String]) {
+    fn copy_dir(from: &Path, to: &Path) {
+        let _ = std::fs::create_dir_all(to);
+        for entry in std::fs::read_dir(from).into_iter().flatten().flatten() {
+            let path = entry.path();
+            let target = to.join(entry.file_name());
+            match entry.file_type() {
+                Ok(t) if t.is_dir() => copy_dir(&path, &target),
+                Ok(t) if t.is_file() => {
+                    let _ = std::fs::copy(&path, &target);
+                }
+                _ => {}
+            }
+        }
+    }
+    let keep = Path::new(env!("CARGO_TARGET_TMPDIR")).join("flexaxis-campaign-failures");
+    for name in names {
+        let to = keep.join(format!("{}-{name}", std::process::id()));
+        copy_dir(&out.join(name), &to);
+        eprintln!("kept the run folder of {name} in {}", to.display());
+    }
+}
+
 /// Runs the campaign for `scenarios` (all when empty) into `out`; returns the rows.
 fn campaign(out: &Path, scenarios: &[String]) -> Vec<serde_json::Value> {
     let _ = std::fs::remove_dir_all(out);
@@ -139,6 +165,7 @@ fn campaign_every_fault_kind_reacts_as_documented() {
             "failed on the first pass, run again:\n{}",
             describe(&rows, &first)
         );
+        keep_evidence(&out, &first);
         let again = campaign(&base.join("again"), &first);
         let still = with_verdict(&again, "fail");
         assert!(
