@@ -221,11 +221,33 @@ fn check_profile(
 
     let ts = dense_times(duration, knots, 3000);
     let mut prev = sample(ts[0]).p;
+    // A sample within KNOT_TOL of a knot counts as at it (NOTES.md), so it may run on the
+    // previous segment for up to KNOT_TOL past the knot: each bound holds up to the next
+    // derivative's bound times KNOT_TOL (a 1 ns overrun at J = 1895 m/s^3 is 1.9e-6 m/s^2).
+    let slack = |next: f64| {
+        if next.is_finite() {
+            next * KNOT_TOL
+        } else {
+            0.0
+        }
+    };
     for &t in &ts {
         let k = sample(t);
-        prop_assert!(k.v.abs() <= b.v * (1.0 + tol), "v {} at {t}", k.v);
-        prop_assert!(k.a.abs() <= b.a * (1.0 + tol), "a {} at {t}", k.a);
-        prop_assert!(k.j.abs() <= b.j * (1.0 + tol), "j {} at {t}", k.j);
+        prop_assert!(
+            k.v.abs() <= b.v * (1.0 + tol) + slack(b.a),
+            "v {} at {t}",
+            k.v
+        );
+        prop_assert!(
+            k.a.abs() <= b.a * (1.0 + tol) + slack(b.j),
+            "a {} at {t}",
+            k.a
+        );
+        prop_assert!(
+            k.j.abs() <= b.j * (1.0 + tol) + slack(b.snap),
+            "j {} at {t}",
+            k.j
+        );
         prop_assert!(
             k.snap.abs() <= b.snap * (1.0 + tol),
             "snap {} at {t}",
@@ -336,6 +358,45 @@ proptest! {
         let b = Bounds { v: l.v_max, a: l.a_max, j: l.j_max, snap: 2.0 * l.j_max / tm };
         check_profile(|t| sm.sample(t), sm.duration(), &sm.knots(), (start, target), &b, true, 1e-10)?;
     }
+}
+
+/// The case proptest found (CI, 2026-12-15): a 0.3 mm move whose acceleration just reaches
+/// a_max at a high jerk; a sample within KNOT_TOL past the knot overruns a_max by J * 1 ns.
+#[test]
+fn a_sample_just_past_a_knot_stays_within_the_knot_slack() {
+    let l = Limits {
+        v_max: 0.05,
+        a_max: 6.353168744221102,
+        j_max: 1894.6774264185344,
+    };
+    let (start, target) = (0.0, 0.00030277491611226424);
+    let s = Scurve::plan(start, target, l).unwrap();
+    let b = Bounds {
+        v: l.v_max,
+        a: l.a_max,
+        j: l.j_max,
+        snap: 0.0,
+    };
+    check_profile(
+        |t| s.sample(t),
+        s.duration(),
+        &s.knots(),
+        (start, target),
+        &b,
+        false,
+        1e-12,
+    )
+    .unwrap();
+    // The overrun is the knot convention's, not the plan's: at most J * KNOT_TOL.
+    let peak = (0..=20_000)
+        .map(|i| s.sample(s.duration() * i as f64 / 20_000.0).a.abs())
+        .chain(
+            s.knots()
+                .iter()
+                .map(|&k| s.sample(k + 0.999 * KNOT_TOL).a.abs()),
+        )
+        .fold(0.0, f64::max);
+    assert!(peak <= l.a_max + l.j_max * KNOT_TOL, "{peak}");
 }
 
 /// Shortest rest-to-rest move to `d` with jerk in {-1, 0, 1} held over unit steps, |a| <= a,
