@@ -7,7 +7,7 @@
 //! over [t_k + L, t_(k+1) + L), one latency for all axes (one loop, one drive bus). It must not
 //! write files (`machine_output` does).
 
-use crate::sim::{SimError, Trace};
+use crate::sim::{Sample, SimError, Trace};
 use flexaxis_controller::laws::{Law, Measurement, Reference};
 use flexaxis_controller::path_stop::PathStop;
 use flexaxis_controller::velocity::VelocityEstimator;
@@ -62,15 +62,6 @@ pub struct MachineLoop {
     pub saturated_samples: Vec<usize>,
 }
 
-/// One axis at one sample: what its trace records.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct AxisSample {
-    pub state: PlantState,
-    pub a1: f64,
-    pub a2: f64,
-    pub u: f64,
-}
-
 impl MachineLoop {
     pub fn new(spec: &MachineSpec, initial: &[PlantState]) -> Result<Self, SimError> {
         if !(spec.latency_s.is_finite() && spec.latency_s >= 0.0 && spec.latency_s <= 0.1) {
@@ -116,7 +107,7 @@ impl MachineLoop {
 
     /// Samples every axis at t_k, computes its u_k from `references[i]`, and integrates the
     /// machine to t_(k+1); `out[i]` receives axis i's sample.
-    pub fn step(&mut self, references: &[Reference], out: &mut [AxisSample]) {
+    pub fn step(&mut self, references: &[Reference], out: &mut [Sample]) {
         let n = self.axes.len();
         let t = self.k as f64 * self.dt;
         let states: [PlantState; MAX_AXES] = {
@@ -180,7 +171,8 @@ impl MachineLoop {
         self.k += 1;
         let a = at_tk.expect("set in the first pass");
         for i in 0..n {
-            out[i] = AxisSample {
+            out[i] = Sample {
+                t,
                 state: states[i],
                 a1: a[i].0,
                 a2: a[i].1,
@@ -330,7 +322,7 @@ pub fn simulate_machine(spec: &MachineSpec) -> Result<MachineResult, SimError> {
     let mut lp = MachineLoop::new(spec, &initial)?;
     let mut traces: Vec<Trace> = (0..n).map(|_| Trace::with_capacity(samples)).collect();
     let mut refs = vec![Reference::default(); n];
-    let mut out = vec![AxisSample::default(); n];
+    let mut out = vec![Sample::default(); n];
     let a_max: Vec<f64> = m.axes.iter().map(|a| a.limits.a_max).collect();
     let stop_k = spec.stop.map(|s| (s.at_s / dt).round() as usize);
     let mut stopping: Option<PathStop> = None;
@@ -368,9 +360,8 @@ pub fn simulate_machine(spec: &MachineSpec) -> Result<MachineResult, SimError> {
             };
         }
         lp.step(&refs, &mut out);
-        let t = k as f64 * dt;
         for ((tr, s), p) in traces.iter_mut().zip(&out).zip(&planned) {
-            tr.push(t, s, p);
+            tr.push(s, p);
         }
     }
     Ok(MachineResult {

@@ -111,14 +111,9 @@ impl Trace {
         self.t.len()
     }
 
-    /// Appends the sample at `t` of an axis of a machine and its reference.
-    pub(crate) fn push(
-        &mut self,
-        t: f64,
-        s: &crate::machine_sim::AxisSample,
-        r: &flexaxis_trajectory::RefSample,
-    ) {
-        self.t.push(t);
+    /// Appends one sample and the reference it was computed from.
+    pub(crate) fn push(&mut self, s: &Sample, r: &flexaxis_trajectory::RefSample) {
+        self.t.push(s.t);
         self.x1.push(s.state.x1);
         self.v1.push(s.state.v1);
         self.a1.push(s.a1);
@@ -224,8 +219,8 @@ pub struct ClosedLoop {
     pub saturated_samples: usize,
 }
 
-/// One sample of the loop: what the trace records.
-#[derive(Debug, Clone, Copy)]
+/// One sample of the loop (of one axis): what the trace records.
+#[derive(Debug, Clone, Copy, Default)]
 pub struct Sample {
     pub t: f64,
     pub state: PlantState,
@@ -352,18 +347,7 @@ pub fn simulate(spec: &SimSpec) -> Result<SimResult, SimError> {
             a1: r.a1,
         };
         let s = closed_loop.step(&reference);
-        trace.t.push(s.t);
-        trace.x1.push(s.state.x1);
-        trace.v1.push(s.state.v1);
-        trace.a1.push(s.a1);
-        trace.x2.push(s.state.x2);
-        trace.v2.push(s.state.v2);
-        trace.a2.push(s.a2);
-        trace.u.push(s.u);
-        trace.x1_ref.push(r.x1);
-        trace.v1_ref.push(r.v1);
-        trace.a1_ref.push(r.a1);
-        trace.x2_ref.push(r.x2);
+        trace.push(&s, &r);
     }
     Ok(SimResult {
         spec: *spec,
