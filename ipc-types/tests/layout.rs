@@ -106,6 +106,8 @@ fn plan_offsets() {
     assert_eq!(offset_of!(PlanChunk, total_len), 52);
     assert_eq!(offset_of!(PlanChunk, mode), 56);
     assert_eq!(offset_of!(PlanChunk, last), 57);
+    assert_eq!(offset_of!(PlanChunk, axis), 58);
+    assert_eq!(offset_of!(PlanChunk, _reserved), 59);
     assert_eq!(offset_of!(PlanChunk, samples), 64);
     assert_eq!(PLAN_CHUNK_LEN, 64);
 }
@@ -150,11 +152,13 @@ fn telemetry_and_event_offsets() {
     assert_eq!(offset_of!(Telemetry, laser_valid), 202);
     assert_eq!(offset_of!(Telemetry, truth_valid), 203);
     assert_eq!(offset_of!(Telemetry, fresh), 204);
+    assert_eq!(offset_of!(Telemetry, axis), 205);
     assert_eq!(offset_of!(AxisEvent, cycle), 16);
     assert_eq!(offset_of!(AxisEvent, value), 24);
     assert_eq!(offset_of!(AxisEvent, limit), 32);
     assert_eq!(offset_of!(AxisEvent, kind), 40);
-    assert_eq!(offset_of!(AxisEvent, _reserved), 44);
+    assert_eq!(offset_of!(AxisEvent, axis), 44);
+    assert_eq!(offset_of!(AxisEvent, _reserved), 45);
 }
 
 #[test]
@@ -164,11 +168,11 @@ fn type_names_are_pinned() {
     unsafe {
         assert_eq!(SensorFrame::type_name(), "flexaxis::SensorFrame/2");
         assert_eq!(DriveCommand::type_name(), "flexaxis::DriveCommand/1");
-        assert_eq!(PlanChunk::type_name(), "flexaxis::PlanChunk/1");
+        assert_eq!(PlanChunk::type_name(), "flexaxis::PlanChunk/2");
         assert_eq!(ControlRequest::type_name(), "flexaxis::ControlRequest/1");
         assert_eq!(ControlReply::type_name(), "flexaxis::ControlReply/1");
-        assert_eq!(Telemetry::type_name(), "flexaxis::Telemetry/2");
-        assert_eq!(AxisEvent::type_name(), "flexaxis::AxisEvent/1");
+        assert_eq!(Telemetry::type_name(), "flexaxis::Telemetry/3");
+        assert_eq!(AxisEvent::type_name(), "flexaxis::AxisEvent/2");
         assert_eq!(
             SupervisorCommand::type_name(),
             "flexaxis::SupervisorCommand/1"

@@ -109,7 +109,7 @@ impl EventKind {
 /// One event, with the value that triggered it and the limit it was compared with.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("flexaxis::AxisEvent/1")]
+#[type_name("flexaxis::AxisEvent/2")]
 pub struct AxisEvent {
     /// Strictly increasing from 1.
     pub seq: u64,
@@ -123,8 +123,10 @@ pub struct AxisEvent {
     pub limit: f64,
     /// [`EventKind`] code.
     pub kind: u32,
+    /// Index of the machine axis it happened on (0 for a single axis).
+    pub axis: u8,
     /// Zero.
-    pub _reserved: [u8; 4],
+    pub _reserved: [u8; 3],
 }
 
 impl AxisEvent {
@@ -136,7 +138,8 @@ impl AxisEvent {
             value,
             limit,
             kind: kind.code(),
-            _reserved: [0; 4],
+            axis: 0,
+            _reserved: [0; 3],
         }
     }
 

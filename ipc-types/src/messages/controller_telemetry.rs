@@ -67,7 +67,7 @@ impl AxisState {
 /// What the controller measured, referenced, commanded and how long it took, in one cycle.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("flexaxis::Telemetry/2")]
+#[type_name("flexaxis::Telemetry/3")]
 pub struct Telemetry {
     /// Strictly increasing from 1.
     pub seq: u64,
@@ -142,6 +142,9 @@ pub struct Telemetry {
     /// same sample instant (0: a stale cycle; the reference is the deadline's, the measurements
     /// an older frame's).
     pub fresh: u8,
+    /// Index of the machine axis this record is of (0 for a single axis): the controller
+    /// publishes one record per axis per cycle.
+    pub axis: u8,
 }
 
 impl Telemetry {

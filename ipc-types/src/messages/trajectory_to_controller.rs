@@ -73,7 +73,7 @@ impl From<PlanMode> for MoveMode {
 /// Samples `first_index .. first_index + count` of plan `plan_id`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("flexaxis::PlanChunk/1")]
+#[type_name("flexaxis::PlanChunk/2")]
 pub struct PlanChunk {
     /// Strictly increasing from 1 over all chunks of all plans.
     pub seq: u64,
@@ -97,8 +97,11 @@ pub struct PlanChunk {
     pub mode: u8,
     /// 1 on the chunk holding the plan's last sample, else 0.
     pub last: u8,
+    /// Index of the machine axis whose plan this is (0 for a single axis): the receiver
+    /// refuses an index beyond its axes.
+    pub axis: u8,
     /// Zero.
-    pub _reserved: [u8; 6],
+    pub _reserved: [u8; 5],
     /// `samples[..count]` are valid; the rest are ignored (writers zero them).
     pub samples: [RefPoint; PLAN_CHUNK_LEN],
 }
@@ -117,7 +120,8 @@ impl Default for PlanChunk {
             total_len: 0,
             mode: 0,
             last: 0,
-            _reserved: [0; 6],
+            axis: 0,
+            _reserved: [0; 5],
             samples: [RefPoint::default(); PLAN_CHUNK_LEN],
         }
     }
