@@ -20,7 +20,7 @@
 //! This module must not contain the processes' loops nor any control logic.
 
 use crate::messages::{
-    AxisEvent, ControlReply, ControlRequest, DriveCommand, PlanChunk, SensorFrame,
+    AxisEvent, ControlReply, ControlRequest, MachineCommand, MachineFrame, PlanChunk,
     SupervisorCommand, SupervisorReply, Telemetry,
 };
 use iceoryx2::config::Config;
@@ -656,11 +656,13 @@ pub fn open<T: Debug + ZeroCopySend + 'static>(
         })
 }
 
-pub fn sensor_service(node: &IpcNode) -> Result<Service<SensorFrame>, ServiceError> {
+/// Every axis's sensor frame of a sample instant, one [`MachineFrame`] per sample.
+pub fn sensor_service(node: &IpcNode) -> Result<Service<MachineFrame>, ServiceError> {
     open(node, &SENSOR)
 }
 
-pub fn drive_command_service(node: &IpcNode) -> Result<Service<DriveCommand>, ServiceError> {
+/// Every axis's drive command of a cycle, one [`MachineCommand`] per cycle.
+pub fn drive_command_service(node: &IpcNode) -> Result<Service<MachineCommand>, ServiceError> {
     open(node, &DRIVE_COMMAND)
 }
 

@@ -4,16 +4,16 @@
 use iceoryx2::port::publisher::PublisherCreateError;
 use iceoryx2::port::SendError;
 use ipc_types::messages::{
-    DriveCommand, LawCode, Limits, Message, PlanChunk, RefPoint, SensorFrame, SeqGate, Telemetry,
-    PLAN_CHUNK_LEN,
+    DriveCommand, LawCode, Limits, MachineCommand, MachineFrame, MachineSample, PlanChunk,
+    RefPoint, SensorFrame, SeqGate, Telemetry, PLAN_CHUNK_LEN,
 };
 use ipc_types::services::{self, NamespaceGuard, ServiceError};
 
-fn frame(seq: u64) -> SensorFrame {
+fn axis_frame(seq: u64, x1: f64) -> SensorFrame {
     let mut f = SensorFrame {
         seq,
         t_ns: 1_000 + seq,
-        x1: 0.25,
+        x1,
         v1: 0.5,
         a2: -1.5,
         applied_force: 120.0,
@@ -21,6 +21,16 @@ fn frame(seq: u64) -> SensorFrame {
     };
     f.set_flags(true, false, false);
     f
+}
+
+/// A sample of three axes.
+fn frame(seq: u64) -> MachineFrame {
+    let mut m = MachineFrame::empty(seq, 1_000 + seq);
+    for (i, x1) in [0.25, 0.1, 0.315].into_iter().enumerate() {
+        m.axes[i] = axis_frame(seq, x1);
+    }
+    m.axis_count = 3;
+    m
 }
 
 #[test]
@@ -44,10 +54,13 @@ fn sensor_frame_round_trip() {
         assert_eq!(delivered, 1);
 
         let sample = subscriber.receive().unwrap().expect("one frame");
-        let got: SensorFrame = *sample;
-        assert_eq!(got.as_bytes(), sent.as_bytes());
+        let got: MachineFrame = *sample;
+        assert_eq!(got, sent);
+        got.validate(0, &[Limits::default(); 3]).unwrap();
+        assert_eq!(got.used().len(), 3);
+        assert_eq!(got.axes[2].x1, 0.315);
         let mut gate = SeqGate::new();
-        gate.check(&got, &Limits::default()).unwrap();
+        gate.check(&got.axes[0], &Limits::default()).unwrap();
         assert_eq!(gate.last_seq, 1);
         drop(sample);
         assert!(subscriber.receive().unwrap().is_none());
@@ -75,7 +88,9 @@ fn second_drive_command_publisher_is_refused() {
             other => panic!("second publisher not refused: {other:?}"),
         }
         // The first one still works.
-        let cmd = DriveCommand::new(1, 10, 5.0, true, LawCode::Accfb, 1, 5);
+        let mut cmd = MachineCommand::empty(1, 10);
+        cmd.axes[0] = DriveCommand::new(1, 10, 5.0, true, LawCode::Accfb, 1, 5);
+        cmd.axis_count = 1;
         first.send_copy(cmd).unwrap();
     }
     assert!(services::remove_namespace(ns.config(), ns.namespace(), ns.root()).is_empty());
