@@ -89,6 +89,11 @@ pub struct Fault {
     pub magnitude: f64,
     /// The documented expected reaction.
     pub expect: Reaction,
+    /// The machine axis a sensor fault acts on, by name (`x`, `y`, ...); absent = the first
+    /// axis. Faults of the whole sample (frames, loop timing) act on every axis whatever it
+    /// says. Resolved against the machine's axis names by [`Scenario::axis_indices`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub axis: Option<String>,
 }
 
 impl Fault {
@@ -209,6 +214,11 @@ impl Scenario {
                     format!("> 0 for `{}` (it must end)", f.kind.name()),
                 );
             }
+            if let Some(axis) = &f.axis {
+                if axis.trim().is_empty() {
+                    return bad("axis", format!("{axis:?}"), "an axis name, non-empty".into());
+                }
+            }
             if !spec.magnitude.accepts(f.magnitude) {
                 return bad(
                     "magnitude",
@@ -218,6 +228,37 @@ impl Scenario {
             }
         }
         Ok(())
+    }
+
+    /// The machine axis of every fault, as indices into `names` (the machine's axis names, in
+    /// order), one per fault in file order: a fault without `axis` acts on axis 0. A name that
+    /// is not an axis of the machine is refused naming the fault, the field `axis` and the
+    /// valid names.
+    pub fn axis_indices<S: AsRef<str>>(&self, names: &[S]) -> Result<Vec<usize>, ScenarioError> {
+        self.faults
+            .iter()
+            .enumerate()
+            .map(|(index, f)| match &f.axis {
+                None => Ok(0),
+                Some(axis) => names
+                    .iter()
+                    .position(|n| n.as_ref() == axis)
+                    .ok_or_else(|| ScenarioError::Invalid {
+                        index,
+                        name: f.name.clone(),
+                        field: "axis",
+                        value: format!("{axis:?}"),
+                        expected: format!(
+                            "one of the machine's axes: {}",
+                            names
+                                .iter()
+                                .map(|n| format!("{:?}", n.as_ref()))
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        ),
+                    }),
+            })
+            .collect()
     }
 
     /// The faults injected at `site`.
@@ -393,6 +434,33 @@ mod tests {
         assert_eq!(s.faults[0].expect, Reaction::Degrade);
         let again = Scenario::from_toml_str(&s.to_toml_string()).unwrap();
         assert_eq!(s, again);
+    }
+
+    #[test]
+    fn axis_is_optional_and_absent_from_files_without_it() {
+        let s = Scenario::from_toml_str(&one("accel_bias", "magnitude = 2.0")).unwrap();
+        assert_eq!(s.faults[0].axis, None);
+        // A file without `axis` serialises as before: no `axis` key appears.
+        assert!(!s.to_toml_string().contains("axis"), "{}", s.to_toml_string());
+        let names = ["x", "y", "z"];
+        assert_eq!(s.axis_indices(&names), Ok(vec![0]));
+
+        let text = one("accel_bias", "magnitude = 2.0\naxis = \"z\"")
+            + &one("frames_dropped", "duration_s = 0.1").replace("\"f\"", "\"g\"");
+        let s = Scenario::from_toml_str(&text).unwrap();
+        assert_eq!(s.faults[0].axis.as_deref(), Some("z"));
+        assert_eq!(s.axis_indices(&names), Ok(vec![2, 0]));
+        assert_eq!(Scenario::from_toml_str(&s.to_toml_string()).unwrap(), s);
+
+        // An axis the machine does not have: the fault, the field and the valid names.
+        let e = s.axis_indices(&["x", "y"]).unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            msg.contains("fault[0] (`f`)") && msg.contains("`axis` = \"z\"") && msg.contains("\"x\", \"y\""),
+            "{msg}"
+        );
+        let e = Scenario::from_toml_str(&one("accel_bias", "axis = \" \"")).unwrap_err();
+        assert!(e.to_string().contains("`axis`"), "{e}");
     }
 
     #[test]

@@ -122,3 +122,53 @@ fn commands_are_checked_alike() {
     assert_eq!(e.axis, Some(1), "{e}");
     assert_eq!(c.used().len(), 2);
 }
+
+#[test]
+fn the_gate_takes_or_rejects_a_sample_whole() {
+    let lim = limits(3);
+    let mut gate = SeqGate::new();
+    assert_eq!(gate.check_sample(&sample(3, 2), &lim), Ok(()));
+    assert_eq!((gate.last_seq, gate.accepted, gate.gaps), (2, 1, 0));
+    // One bad slot: the whole sample is rejected, counted once by kind, last_seq unchanged.
+    let mut bad = sample(3, 5);
+    bad.axes[1].x1 = f64::NAN;
+    let e = gate.check_sample(&bad, &lim).unwrap_err();
+    assert_eq!(e.axis, Some(1));
+    assert_eq!(gate.rejects.get(RejectKind::NonFinite), 1);
+    assert_eq!(gate.rejects.total(), 1);
+    assert_eq!((gate.last_seq, gate.accepted), (2, 1));
+    // A repeated container seq is the container's reject.
+    let e = gate.check_sample(&sample(3, 2), &lim).unwrap_err();
+    assert_eq!(e.axis, None);
+    assert_eq!(gate.rejects.get(RejectKind::RepeatedSequence), 1);
+    // Gaps count the container numbers skipped.
+    assert_eq!(gate.check_sample(&sample(3, 6), &lim), Ok(()));
+    assert_eq!((gate.last_seq, gate.accepted, gate.gaps), (6, 2, 3));
+}
+
+#[test]
+fn limits_of_a_rigid_axis_follow_its_own_stroke_and_force() {
+    use ipc_types::machine::{AxisPlant, RigidParams, StiffnessLaw};
+    let plant = PlantParams::default();
+    let flexible = AxisPlant::Flexible {
+        plant,
+        stiffness: StiffnessLaw::OwnLoad,
+    };
+    assert_eq!(Limits::from_axis(&flexible), Limits::from_plant(&plant));
+    let rigid = AxisPlant::Rigid(RigidParams {
+        mass: 20.0,
+        viscous: 5.0,
+        force_limit: 800.0,
+        stroke_min: -0.2,
+        stroke_max: 0.4,
+    });
+    let l = Limits::from_axis(&rigid);
+    assert_eq!(l.force_limit, 800.0 * (1.0 + Limits::FORCE_TOLERANCE));
+    assert_eq!(l.position_min, -0.2 - Limits::POSITION_MARGIN);
+    assert_eq!(l.position_max, 0.4 + Limits::POSITION_MARGIN);
+    let base = Limits::from_plant(&plant);
+    assert_eq!(
+        (l.speed_max, l.accel_max, l.plan_len_max),
+        (base.speed_max, base.accel_max, base.plan_len_max)
+    );
+}

@@ -251,6 +251,23 @@ impl Limits {
     }
 }
 
+impl Limits {
+    /// Bounds for one axis of a machine: [`Limits::from_plant`] for a flexible axis; for a
+    /// rigid one the same margins around its own force limit and stroke (its load is its
+    /// motor, so both positions have the one stroke).
+    pub fn from_axis(axis: &crate::machine::AxisPlant) -> Self {
+        match axis {
+            crate::machine::AxisPlant::Flexible { plant, .. } => Self::from_plant(plant),
+            crate::machine::AxisPlant::Rigid(r) => Self {
+                force_limit: r.force_limit * (1.0 + Self::FORCE_TOLERANCE),
+                position_min: r.stroke_min - Self::POSITION_MARGIN,
+                position_max: r.stroke_max + Self::POSITION_MARGIN,
+                ..Self::from_plant(&PlantParams::default())
+            },
+        }
+    }
+}
+
 impl Default for Limits {
     fn default() -> Self {
         Self::from_plant(&PlantParams::default())
@@ -393,6 +410,36 @@ impl SeqGate {
             }
             Err(e) => {
                 self.rejects.record(&e);
+                Err(e)
+            }
+        }
+    }
+}
+
+impl SeqGate {
+    /// Validates a machine sample (its container and every used slot, against `limits`, one
+    /// per axis, see [`MachineSample::validate`]) as [`SeqGate::check`] does a single message:
+    /// on success advances `last_seq` to the container's seq and counts gaps; on failure counts
+    /// the reject by kind (once for the whole sample) and leaves `last_seq` unchanged. A sample
+    /// is accepted or rejected whole. Does not allocate.
+    #[inline]
+    pub fn check_sample<S: MachineSample>(
+        &mut self,
+        sample: &S,
+        limits: &[Limits],
+    ) -> Result<(), MachineReject> {
+        match sample.validate(self.last_seq, limits) {
+            Ok(()) => {
+                let seq = sample.header().seq;
+                if self.last_seq != 0 {
+                    self.gaps = self.gaps.saturating_add(seq - self.last_seq - 1);
+                }
+                self.last_seq = seq;
+                self.accepted += 1;
+                Ok(())
+            }
+            Err(e) => {
+                self.rejects.record(&e.reject);
                 Err(e)
             }
         }
