@@ -38,6 +38,8 @@
 //!   controller had sent enable=0.
 
 use ipc_types::messages::{DriveCommand, DriveStatus, FaultFlags};
+use ipc_types::machine::AxisPlant;
+use ipc_types::config::RuntimeSection;
 use ipc_types::Config;
 
 /// Motor speed below which a quick stop counts as finished, m/s.
@@ -160,6 +162,18 @@ impl DriveLogicParams {
             quick_stop_decel: cfg.runtime.quick_stop_decel,
             total_mass: cfg.plant.m1 + cfg.plant.m2,
             force_limit: cfg.plant.force_limit,
+        }
+    }
+
+    /// The drive of one machine axis: `[runtime] watchdog_ms, quick_stop_decel`, the axis's
+    /// total moving mass (m1 + m2, or the rigid mass) and its force limit. For the axis of
+    /// `MachineConfig::from_single(cfg)` this is [`DriveLogicParams::from_config`]`(cfg)`.
+    pub fn for_axis(runtime: &RuntimeSection, axis: &AxisPlant) -> Self {
+        Self {
+            watchdog_ns: (runtime.watchdog_ms * 1e6).round() as u64,
+            quick_stop_decel: runtime.quick_stop_decel,
+            total_mass: axis.total_mass(),
+            force_limit: axis.force_limit(),
         }
     }
 }
@@ -416,6 +430,25 @@ mod tests {
             total_mass: 396.0,
             force_limit: 1e4,
         }
+    }
+
+    #[test]
+    fn the_drive_of_a_machine_axis_is_the_single_axis_drive_for_one_axis() {
+        let cfg = Config::default();
+        let m = ipc_types::machine_config::MachineConfig::from_single(&cfg);
+        assert_eq!(
+            DriveLogicParams::for_axis(&cfg.runtime, &m.machine.axes[0].plant),
+            DriveLogicParams::from_config(&cfg)
+        );
+        let rigid = AxisPlant::Rigid(ipc_types::machine::RigidParams {
+            mass: 42.0,
+            viscous: 1.0,
+            force_limit: 900.0,
+            stroke_min: 0.0,
+            stroke_max: 0.5,
+        });
+        let p = DriveLogicParams::for_axis(&cfg.runtime, &rigid);
+        assert_eq!((p.total_mass, p.force_limit), (42.0, 900.0));
     }
 
     fn cmd(seq: u64, t_ns: u64, force: f64, enable: bool) -> DriveCommand {

@@ -14,12 +14,22 @@
 //!   range; frames dropped, delayed or repeated) and gives the extra sleep of the I/O loop's
 //!   timing faults. Without a scenario ([`IoFaults::none`]) it does nothing.
 //!
+//! On a machine of several axes the sensor faults act on ONE axis, the one their `axis` key
+//! names (the first axis without it; the name is resolved against the machine's axis names
+//! when the faults are built, [`IoFaults::new`]), and each axis's drive has its own
+//! [`SensorChecks`]. The frame faults (dropped, delayed, repeated) and the loop's timing
+//! faults act on the whole [`MachineFrame`]: every axis's frame of a sample instant is one
+//! sample.
+//!
 //! Everything is preallocated in the constructors; the per-sample calls do not allocate, block
 //! or format. This module must not decide what the controller does with a flagged frame.
 
 use crate::sensors::SensorReading;
-use ipc_types::faults::{DelaySchedule, Fault, FaultKind, FaultSite, Scenario, StartClock};
-use ipc_types::messages::{FaultFlags, Limits, SensorFrame};
+use ipc_types::faults::{
+    DelaySchedule, Fault, FaultKind, FaultSite, Scenario, ScenarioError, StartClock,
+};
+use ipc_types::machine::MAX_AXES;
+use ipc_types::messages::{FaultFlags, Limits, MachineFrame};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -27,7 +37,7 @@ use serde_json::json;
 
 /// Range of the load accelerometer, m/s^2 (+-50 g): a reading at or beyond it is the rail.
 pub const ACCEL_FULL_SCALE: f64 = 490.0;
-/// Frames a delay fault can hold at once (0.1 s at 1 kHz plus slack); more are dropped.
+/// Machine frames a delay fault can hold at once (0.1 s at 1 kHz plus slack); more are dropped.
 pub const PENDING_FRAMES: usize = 128;
 
 /// The drive's checks of its own sensors. See the module doc.
@@ -110,6 +120,8 @@ pub enum FrameAction {
 #[derive(Debug, Clone)]
 struct Armed {
     fault: Fault,
+    /// The axis a sensor fault acts on (index into the machine's axes).
+    axis: usize,
     /// Value latched at onset (stuck accelerometer, frozen count), NaN before.
     held: f64,
     /// Samples (or frames) this fault changed.
@@ -122,8 +134,12 @@ pub struct IoFaults {
     clock: Option<StartClock>,
     delay: Option<DelaySchedule>,
     rng: ChaCha8Rng,
-    checks: SensorChecks,
-    pending: [SensorFrame; PENDING_FRAMES],
+    /// The drive's own checks, per axis.
+    checks: [SensorChecks; MAX_AXES],
+    /// Axis names for the summary (empty without a scenario).
+    axis_names: Vec<String>,
+    /// Held frames, a ring of [`PENDING_FRAMES`] (allocated once, in the constructor).
+    pending: Box<[MachineFrame]>,
     pending_due: [u64; PENDING_FRAMES],
     pending_head: usize,
     pending_len: usize,
@@ -138,15 +154,16 @@ impl Default for IoFaults {
 }
 
 impl IoFaults {
-    /// No fault injected; the drive's own checks still run.
+    /// No fault injected; the drive's own checks still run (on every axis).
     pub fn none() -> Self {
         Self {
             armed: Vec::new(),
             clock: None,
             delay: None,
             rng: ChaCha8Rng::seed_from_u64(0),
-            checks: SensorChecks::default(),
-            pending: [SensorFrame::default(); PENDING_FRAMES],
+            checks: [SensorChecks::default(); MAX_AXES],
+            axis_names: Vec::new(),
+            pending: vec![MachineFrame::empty(0, 0); PENDING_FRAMES].into_boxed_slice(),
             pending_due: [0; PENDING_FRAMES],
             pending_head: 0,
             pending_len: 0,
@@ -155,23 +172,35 @@ impl IoFaults {
         }
     }
 
-    /// The I/O faults of `scenario`, timed by `clock`; noise and jitter seeded with `seed`.
-    pub fn new(scenario: &Scenario, clock: StartClock, seed: u64) -> Self {
+    /// The I/O faults of `scenario` on the machine of axes `axis_names` (in axis order), timed
+    /// by `clock`; noise and jitter seeded with `seed`. Refuses a fault whose `axis` is none of
+    /// `axis_names` ([`Scenario::axis_indices`]: naming the fault, the field and the names).
+    pub fn new<S: AsRef<str>>(
+        scenario: &Scenario,
+        clock: StartClock,
+        seed: u64,
+        axis_names: &[S],
+    ) -> Result<Self, ScenarioError> {
+        let axes = scenario.axis_indices(axis_names)?;
         let mut s = Self::none();
         s.armed = scenario
-            .at_site(FaultSite::Io)
-            .filter(|f| f.kind.spec().loop_delay.is_none())
-            .map(|f| Armed {
+            .faults
+            .iter()
+            .zip(axes)
+            .filter(|(f, _)| f.kind.site() == FaultSite::Io && f.kind.spec().loop_delay.is_none())
+            .map(|(f, axis)| Armed {
                 fault: f.clone(),
+                axis,
                 held: f64::NAN,
                 hits: 0,
             })
             .collect();
+        s.axis_names = axis_names.iter().map(|n| n.as_ref().to_string()).collect();
         let delay = DelaySchedule::at_site(scenario, FaultSite::Io, seed);
         s.delay = (!delay.is_empty()).then_some(delay);
         s.rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_fa17);
         s.clock = Some(clock);
-        s
+        Ok(s)
     }
 
     /// Whether a scenario with I/O faults is loaded.
@@ -179,8 +208,9 @@ impl IoFaults {
         !self.armed.is_empty() || self.delay.is_some()
     }
 
-    pub fn checks(&self) -> &SensorChecks {
-        &self.checks
+    /// The drive's own sensor checks of axis `axis`.
+    pub fn checks(&self, axis: usize) -> &SensorChecks {
+        &self.checks[axis]
     }
 
     #[inline]
@@ -188,13 +218,13 @@ impl IoFaults {
         self.clock.as_ref().and_then(|c| c.since_start(now_ns))
     }
 
-    /// Applies the sensor faults to the reading of sample instant `t_ns`, then the drive's own
-    /// checks; returns the `FaultFlags` bits the drive reports.
+    /// Applies the sensor faults of axis `axis` to its reading of sample instant `t_ns`, then
+    /// that axis's drive's own checks; returns the `FaultFlags` bits its drive reports.
     #[inline]
-    pub fn sense(&mut self, t_ns: u64, r: &mut SensorReading) -> u32 {
+    pub fn sense(&mut self, axis: usize, t_ns: u64, r: &mut SensorReading) -> u32 {
         if let Some(t) = self.since_start(t_ns) {
             for i in 0..self.armed.len() {
-                if !self.armed[i].fault.active(t) {
+                if self.armed[i].axis != axis || !self.armed[i].fault.active(t) {
                     continue;
                 }
                 let noise: f64 = if self.armed[i].fault.kind == FaultKind::AccelNoise {
@@ -254,10 +284,10 @@ impl IoFaults {
                 }
             }
         }
-        self.checks.check(t_ns, r)
+        self.checks[axis].check(t_ns, r)
     }
 
-    /// What to do with the frame sampled at `t_ns`.
+    /// What to do with the machine frame sampled at `t_ns` (every axis's frame at once).
     #[inline]
     pub fn frame_action(&mut self, t_ns: u64) -> FrameAction {
         let Some(t) = self.since_start(t_ns) else {
@@ -293,7 +323,7 @@ impl IoFaults {
     }
 
     /// Holds `frame` until `due_ns`; false (and counted) when the holding buffer is full.
-    pub fn hold(&mut self, frame: &SensorFrame, due_ns: u64) -> bool {
+    pub fn hold(&mut self, frame: &MachineFrame, due_ns: u64) -> bool {
         if self.pending_len == PENDING_FRAMES {
             self.pending_overflow += 1;
             return false;
@@ -307,7 +337,7 @@ impl IoFaults {
 
     /// The oldest held frame due at `now_ns`, if any (frames leave in sampling order).
     #[inline]
-    pub fn pop_due(&mut self, now_ns: u64) -> Option<SensorFrame> {
+    pub fn pop_due(&mut self, now_ns: u64) -> Option<MachineFrame> {
         if self.pending_len == 0 || self.pending_due[self.pending_head] > now_ns {
             return None;
         }
@@ -333,19 +363,29 @@ impl IoFaults {
         }
     }
 
-    /// What was injected and flagged, for `io_summary.json`.
+    /// What was injected and flagged, for `io_summary.json`: the drive's own checks of the
+    /// first axis at the top level (as for a single axis); a sensor fault names its axis.
     pub fn summary(&self) -> serde_json::Value {
         let faults: Vec<_> = self
             .armed
             .iter()
-            .map(|a| json!({ "name": a.fault.name, "kind": a.fault.kind.name(), "hits": a.hits }))
+            .map(|a| {
+                let mut v = json!({ "name": a.fault.name, "kind": a.fault.kind.name(), "hits": a.hits });
+                if a.fault.kind.spec().sensor {
+                    v["axis"] = self
+                        .axis_names
+                        .get(a.axis)
+                        .map_or(json!(a.axis), |n| json!(n));
+                }
+                v
+            })
             .collect();
         json!({
             "injected": faults,
             "loop_delays": self.loop_delays,
             "delayed_frames_overflow": self.pending_overflow,
-            "accel_flagged": self.checks.accel_flagged,
-            "encoder_flagged": self.checks.encoder_flagged,
+            "accel_flagged": self.checks[0].accel_flagged,
+            "encoder_flagged": self.checks[0].encoder_flagged,
             "t0_ns": self.clock.as_ref().map_or(0, StartClock::t0_ns),
         })
     }
@@ -421,7 +461,7 @@ mod tests {
     fn no_scenario_changes_nothing() {
         let mut f = IoFaults::none();
         let mut r = reading(0.3, 1.5);
-        assert_eq!(f.sense(MS, &mut r), 0);
+        assert_eq!(f.sense(0, MS, &mut r), 0);
         assert_eq!(r, reading(0.3, 1.5));
         assert_eq!(f.frame_action(MS), FrameAction::Publish);
         assert_eq!(f.loop_delay_ns(MS), 0);
@@ -434,18 +474,20 @@ mod tests {
             &scenario("accel_stuck", 0.0, 0.01, 0.01),
             StartClock::fixed(t0),
             1,
-        );
+            &["x"],
+        )
+        .unwrap();
         let mut r = reading(0.0, 1.0);
-        f.sense(t0 + 9 * MS, &mut r);
+        f.sense(0, t0 + 9 * MS, &mut r);
         assert_eq!(r.a2, 1.0);
         let mut r = reading(0.0, 2.0);
-        f.sense(t0 + 10 * MS, &mut r);
+        f.sense(0, t0 + 10 * MS, &mut r);
         assert_eq!(r.a2, 2.0, "stuck at its value at onset");
         let mut r = reading(0.0, 3.0);
-        f.sense(t0 + 15 * MS, &mut r);
+        f.sense(0, t0 + 15 * MS, &mut r);
         assert_eq!(r.a2, 2.0);
         let mut r = reading(0.0, 4.0);
-        f.sense(t0 + 20 * MS, &mut r);
+        f.sense(0, t0 + 20 * MS, &mut r);
         assert_eq!(r.a2, 4.0, "window closed");
     }
 
@@ -454,9 +496,9 @@ mod tests {
         let t0 = MS;
         let at = t0 + 5 * MS;
         let run = |kind: &str, m: f64, r: SensorReading| {
-            let mut f = IoFaults::new(&scenario(kind, m, 0.0, 0.0), StartClock::fixed(t0), 3);
+            let mut f = IoFaults::new(&scenario(kind, m, 0.0, 0.0), StartClock::fixed(t0), 3, &["x"]).unwrap();
             let mut r = r;
-            let bits = f.sense(at, &mut r);
+            let bits = f.sense(0, at, &mut r);
             (r, bits)
         };
         let (r, bits) = run("accel_nan", 0.0, reading(0.2, 1.0));
@@ -478,25 +520,53 @@ mod tests {
             &scenario("encoder_jump", 0.05, 0.002, 0.0),
             StartClock::fixed(t0),
             3,
-        );
-        assert_eq!(f.sense(t0 + MS, &mut reading(0.2, 0.0)), 0);
+            &["x"],
+        )
+        .unwrap();
+        assert_eq!(f.sense(0, t0 + MS, &mut reading(0.2, 0.0)), 0);
         let mut r = reading(0.2, 0.0);
-        assert_eq!(f.sense(t0 + 2 * MS, &mut r), FaultFlags::ENCODER);
+        assert_eq!(f.sense(0, t0 + 2 * MS, &mut r), FaultFlags::ENCODER);
         assert!((r.x1 - 0.25).abs() < 1e-12);
         let mut f = IoFaults::new(
             &scenario("encoder_frozen", 0.0, 0.0, 0.0),
             StartClock::fixed(t0),
             3,
-        );
+            &["x"],
+        )
+        .unwrap();
         let mut r = reading(0.2, 0.0);
-        f.sense(t0 + MS, &mut r);
+        f.sense(0, t0 + MS, &mut r);
         let mut r = reading(0.21, 0.0);
         assert_eq!(
-            f.sense(t0 + 2 * MS, &mut r),
+            f.sense(0, t0 + 2 * MS, &mut r),
             0,
             "a frozen count looks plausible"
         );
         assert_eq!(r.x1, 0.2);
+    }
+
+    #[test]
+    fn a_sensor_fault_acts_on_its_axis_only_and_an_unknown_axis_is_refused() {
+        let t0 = MS;
+        let text = "[[fault]]\nname = \"yb\"\nkind = \"accel_bias\"\nmagnitude = 2.0\naxis = \"y\"\nexpect = \"continue\"\n";
+        let s = Scenario::from_toml_str(text).unwrap();
+        let mut f = IoFaults::new(&s, StartClock::fixed(t0), 1, &["x", "y", "z"]).unwrap();
+        let mut rs = [reading(0.1, 1.0), reading(0.2, 1.0), reading(0.3, 1.0)];
+        for (i, r) in rs.iter_mut().enumerate() {
+            f.sense(i, t0 + MS, r);
+        }
+        assert_eq!([rs[0].a2, rs[1].a2, rs[2].a2], [1.0, 3.0, 1.0]);
+        assert_eq!(f.summary()["injected"][0]["axis"], "y");
+        // Each axis has its own encoder check: a step on z latches z only.
+        let mut z = reading(0.3 + 0.5, 1.0);
+        assert_eq!(f.sense(2, t0 + 2 * MS, &mut z), FaultFlags::ENCODER);
+        let mut x = reading(0.1, 1.0);
+        assert_eq!(f.sense(0, t0 + 2 * MS, &mut x), 0);
+        assert_eq!((f.checks(0).encoder_flagged, f.checks(2).encoder_flagged), (0, 1));
+
+        let e = IoFaults::new(&s, StartClock::fixed(t0), 1, &["x"]).err().unwrap();
+        let msg = e.to_string();
+        assert!(msg.contains("`yb`") && msg.contains("`axis`") && msg.contains("\"x\""), "{msg}");
     }
 
     #[test]
@@ -506,12 +576,14 @@ mod tests {
             &scenario("accel_noise", 5.0, 0.0, 30.0),
             StartClock::fixed(t0),
             9,
-        );
+            &["x"],
+        )
+        .unwrap();
         let n = 20_000;
         let mut sum2 = 0.0;
         for k in 0..n {
             let mut r = reading(0.0, 0.0);
-            f.sense(t0 + k * MS, &mut r);
+            f.sense(0, t0 + k * MS, &mut r);
             sum2 += r.a2 * r.a2;
         }
         let rms = (sum2 / n as f64).sqrt();
@@ -525,26 +597,29 @@ mod tests {
             &scenario("frames_dropped", 0.0, 0.0, 0.002),
             StartClock::fixed(t0),
             1,
-        );
+            &["x"],
+        )
+        .unwrap();
         assert_eq!(f.frame_action(t0), FrameAction::Drop);
         assert_eq!(f.frame_action(t0 + 2 * MS), FrameAction::Publish);
         let mut f = IoFaults::new(
             &scenario("frames_repeated", 0.0, 0.0, 0.0),
             StartClock::fixed(t0),
             1,
-        );
+            &["x"],
+        )
+        .unwrap();
         assert_eq!(f.frame_action(t0), FrameAction::Twice);
         let mut f = IoFaults::new(
             &scenario("frames_delayed", 0.0015, 0.0, 0.0),
             StartClock::fixed(t0),
             1,
-        );
+            &["x"],
+        )
+        .unwrap();
         assert_eq!(f.frame_action(t0), FrameAction::DelayUntil(t0 + 1_500_000));
         for k in 0..3u64 {
-            let frame = SensorFrame {
-                seq: k + 1,
-                ..SensorFrame::default()
-            };
+            let frame = MachineFrame::empty(k + 1, 0);
             assert!(f.hold(&frame, 10 + k));
         }
         assert_eq!(f.pop_due(9), None);
@@ -553,9 +628,9 @@ mod tests {
         assert_eq!(f.pop_due(11), None);
         assert_eq!(f.pop_due(100).map(|x| x.seq), Some(3));
         for _ in 0..PENDING_FRAMES {
-            assert!(f.hold(&SensorFrame::default(), 0));
+            assert!(f.hold(&MachineFrame::empty(0, 0), 0));
         }
-        assert!(!f.hold(&SensorFrame::default(), 0));
+        assert!(!f.hold(&MachineFrame::empty(0, 0), 0));
     }
 
     #[test]
@@ -565,7 +640,9 @@ mod tests {
             &scenario("io_latency", 0.001, 0.01, 0.01),
             StartClock::fixed(t0),
             1,
-        );
+            &["x"],
+        )
+        .unwrap();
         assert_eq!(f.loop_delay_ns(t0), 0);
         assert_eq!(f.loop_delay_ns(t0 + 10 * MS), MS);
         assert_eq!(f.loop_delay_ns(t0 + 20 * MS), 0);
@@ -573,7 +650,9 @@ mod tests {
             &scenario("io_latency", 0.001, 0.0, 0.0),
             StartClock::fixed(0),
             1,
-        );
+            &["x"],
+        )
+        .unwrap();
         assert_eq!(
             before.loop_delay_ns(5 * MS),
             0,

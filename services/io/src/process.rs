@@ -1,25 +1,29 @@
-//! The I/O process `flexaxis-io`: the shell around [`crate::io_loop::IoLoop`]. It opens the
-//! iceoryx2 ports (the [`CommandSource`] and [`FrameSink`] of the loop), starts the latency
-//! recorder and the event logger, applies the RT set-up and writes `io_preflight.json`, then
-//! sleeps on the runtime's clock from one sub-tick of the grid to the next and hands each
-//! wake-up to [`IoLoop::sub_tick`]. On SIGTERM/SIGINT (or the parent's death) it lets the
-//! drive's own quick stop bring the axis to rest and writes `io_summary.json`.
+//! The I/O process `flexaxis-io`: the shell around [`crate::io_loop::IoLoop`]. It loads the
+//! run's machine (every axis of the run, [`RunSetup`]), opens the iceoryx2 ports (the
+//! [`CommandSource`] and [`FrameSink`] of the loop: one [`MachineCommand`] and one
+//! [`MachineFrame`] per cycle for all axes), starts the latency recorder and the event logger,
+//! applies the RT set-up and writes `io_preflight.json`, then sleeps on the runtime's clock
+//! from one sub-tick of the grid to the next and hands each wake-up to [`IoLoop::sub_tick`].
+//! On SIGTERM/SIGINT (or the parent's death) it lets every drive's own quick stop bring its
+//! axis to rest and writes `io_summary.json`.
 //!
 //! It must not contain the loop's logic (the drive-cycle grid, the gap, sampling, counters:
 //! [`crate::io_loop`]), nor physics or drive logic of its own.
 
-use crate::drive_logic::{DriveLogic, DriveLogicParams, DriveState};
 use crate::faults::IoFaults;
 use crate::io_loop::{
-    simulated_backend, CommandSource, FrameSink, IoEvent, IoEventKind, IoLoop, PortError, Tick,
-    Timing, LATENCY_METRICS,
+    machine_limits, simulated_machine_backend, CommandSource, FrameSink, IoEvent, IoEventKind,
+    IoLoop, PortError, Tick, Timing, LATENCY_METRICS,
 };
 use anyhow::Context;
 use flexaxis_rt::process::{
     announce_ready, install_stop_handlers, stop_requested, LatencyRecorder, ProcessArgs,
 };
 use flexaxis_rt::{monotonic_ns, EventQueue, Periodic, RtSetup};
-use ipc_types::messages::{DriveCommand, Limits, RejectKind, SensorFrame};
+use ipc_types::config::{ProcessSection, RuntimeSection};
+use ipc_types::machine::MachineParams;
+use ipc_types::machine_config::MachineConfig;
+use ipc_types::messages::{Limits, MachineCommand, MachineFrame, RejectKind};
 use ipc_types::services::{self, Pub, Sub};
 use ipc_types::Config;
 use std::path::Path;
@@ -28,9 +32,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-impl CommandSource for Sub<DriveCommand> {
+impl CommandSource for Sub<MachineCommand> {
     #[inline]
-    fn next_command(&mut self) -> Result<Option<DriveCommand>, PortError> {
+    fn next_command(&mut self) -> Result<Option<MachineCommand>, PortError> {
         match self.receive() {
             Ok(Some(sample)) => Ok(Some(*sample)),
             Ok(None) => Ok(None),
@@ -39,9 +43,9 @@ impl CommandSource for Sub<DriveCommand> {
     }
 }
 
-impl FrameSink for Pub<SensorFrame> {
+impl FrameSink for Pub<MachineFrame> {
     #[inline]
-    fn publish(&mut self, frame: &SensorFrame) -> Result<(), PortError> {
+    fn publish(&mut self, frame: &MachineFrame) -> Result<(), PortError> {
         let sample = self.loan_uninit().map_err(|_| PortError)?;
         sample
             .write_payload(*frame)
@@ -53,7 +57,7 @@ impl FrameSink for Pub<SensorFrame> {
 
 /// The non-RT thread that turns [`IoEvent`]s into log lines on stderr (drive transitions one
 /// by one, the frequent kinds (rejects, ignored commands, misses) as counts per interval) and
-/// the drive's transitions into typed records, one JSON object a line, in
+/// the drives' transitions into typed records naming their axis, one JSON object a line, in
 /// `RUN_DIR/`[`IO_EVENTS_FILE`] (flushed every interval), which tools read instead of the log.
 struct EventLogger {
     done: Arc<AtomicBool>,
@@ -66,6 +70,7 @@ impl EventLogger {
     fn start(
         queue: Arc<EventQueue<IoEvent>>,
         epoch_ns: u64,
+        axis_names: Vec<String>,
         run_dir: &Path,
     ) -> std::io::Result<Self> {
         let done = Arc::new(AtomicBool::new(false));
@@ -76,7 +81,7 @@ impl EventLogger {
             .name("io-events".into())
             .spawn(move || loop {
                 let finishing = d.load(Ordering::SeqCst);
-                log_events(&queue, epoch_ns, &mut file);
+                log_events(&queue, epoch_ns, &axis_names, &mut file);
                 let _ = std::io::Write::flush(&mut file);
                 if finishing {
                     break;
@@ -99,14 +104,23 @@ impl EventLogger {
 
 pub use crate::records::IO_EVENTS_FILE;
 
-fn log_events(queue: &EventQueue<IoEvent>, epoch_ns: u64, file: &mut impl std::io::Write) {
+fn log_events(
+    queue: &EventQueue<IoEvent>,
+    epoch_ns: u64,
+    axis_names: &[String],
+    file: &mut impl std::io::Write,
+) {
     let mut rejected = [0u64; RejectKind::COUNT];
     let (mut ignored, mut missed, mut publish, mut receive) = (0u64, 0u64, 0u64, 0u64);
     queue.drain(|e| match e.kind {
         IoEventKind::Drive(tr) => {
             let t_s = e.t_ns.saturating_sub(epoch_ns) as f64 * 1e-9;
-            eprintln!("flexaxis-io: t = {:.3} ms: drive {tr:?}", t_s * 1e3);
-            let record = crate::records::DriveTransitionRecord::new(t_s, tr.name(), e.value);
+            let axis = e
+                .axis
+                .and_then(|i| axis_names.get(i))
+                .map_or("?", String::as_str);
+            eprintln!("flexaxis-io: t = {:.3} ms: drive {axis}: {tr:?}", t_s * 1e3);
+            let record = crate::records::DriveTransitionRecord::new(t_s, axis, tr.name(), e.value);
             if let Ok(line) = serde_json::to_string(&record) {
                 let _ = writeln!(file, "{line}");
             }
@@ -173,11 +187,57 @@ pub fn run(args: ProcessArgs) -> ExitCode {
     code
 }
 
+/// What the process needs of the run: the machine of every axis, the runtime section and each
+/// axis's command limits. Today built from the single-axis configuration file (a machine of
+/// one axis, `MachineConfig::from_single`); the loop is built from these typed parts only, so a
+/// run description of several axes plugs in here.
+pub struct RunSetup {
+    pub machine: MachineParams,
+    pub runtime: RuntimeSection,
+    /// One per axis, in axis order.
+    pub limits: Vec<Limits>,
+}
+
+impl RunSetup {
+    /// The run of the single-axis configuration `cfg`: its one-axis machine, its runtime, and
+    /// the axis's limits (`Limits::from_plant` of its plant).
+    pub fn from_single(cfg: &Config) -> Self {
+        let m = MachineConfig::from_single(cfg);
+        let limits = machine_limits(&m.machine);
+        Self {
+            machine: m.machine,
+            runtime: m.runtime,
+            limits,
+        }
+    }
+
+    /// Reads and validates the configuration file at `path`.
+    pub fn load(path: &Path) -> anyhow::Result<Self> {
+        let cfg = Config::load(path).with_context(|| format!("configuration {}", path.display()))?;
+        Ok(Self::from_single(&cfg))
+    }
+
+    /// The axes' names, in axis order.
+    pub fn axis_names(&self) -> Vec<String> {
+        self.machine.axes.iter().map(|a| a.name.clone()).collect()
+    }
+
+    /// The I/O process's RT settings.
+    fn io_section(&self) -> ProcessSection {
+        self.runtime.io
+    }
+
+    /// Seed of the injected faults' noise: the first axis's sensor seed.
+    fn seed(&self) -> u64 {
+        self.machine.axes[0].sensors.seed
+    }
+}
+
 fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
-    let cfg = Config::load(&args.config)
-        .with_context(|| format!("configuration {}", args.config.display()))?;
+    let run = RunSetup::load(&args.config)?;
+    let names = run.axis_names();
     services::create_private_dir(&args.run_dir)?;
-    let timing = Timing::from_config(&cfg, args.epoch_ns);
+    let timing = Timing::for_machine(&run.machine, &run.runtime, args.epoch_ns);
 
     // Ports first, on this thread (the loop's): they are not Send.
     let ipc = services::run_config(&args.namespace, &args.root)?;
@@ -200,16 +260,18 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
             scenario.faults.len(),
             faults_path.display()
         );
-        IoFaults::new(&scenario, clock, cfg.sensors.seed)
+        IoFaults::new(&scenario, clock, run.seed(), &names)
+            .with_context(|| format!("fault scenario {}", faults_path.display()))?
     } else {
         IoFaults::none()
     };
-    let logger = EventLogger::start(events.clone(), args.epoch_ns, &args.run_dir)
+    let logger = EventLogger::start(events.clone(), args.epoch_ns, names.clone(), &args.run_dir)
         .context("starting the event logger")?;
 
-    let priority = cfg.runtime.io.priority;
+    let io_section = run.io_section();
+    let priority = io_section.priority;
     let rt = RtSetup {
-        cpu: cfg.runtime.io.cpu,
+        cpu: io_section.cpu,
         fifo_priority: (priority > 0).then_some(priority),
         lock_memory: true,
         dma_latency: true,
@@ -230,35 +292,34 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     )?;
 
     let first = timing.first_index_after(monotonic_ns());
-    let backend = simulated_backend(&cfg, timing.secs(timing.at(first)));
-    let mut io = IoLoop::new(
+    let backend = simulated_machine_backend(&run.machine, timing.secs(timing.at(first)))
+        .context("building the simulated machine")?;
+    let mut io = IoLoop::for_machine(
         backend,
-        DriveLogic::new(DriveLogicParams::from_config(&cfg)),
-        Limits::from_plant(&cfg.plant.params()),
+        &run.machine,
+        &run.runtime,
+        &run.limits,
         timing,
         Some(recorder.queue()),
         Some(events),
-    );
+    )
+    .context("building the I/O loop")?;
     io.set_faults(faults);
     // The first deadline may have passed during the set-up: Periodic skips to the grid.
     let mut periodic = Periodic::starting_at(timing.at(first), timing.sub_period_ns);
     announce_ready();
 
-    // Asked to stop while the drive still has torque on (the controller did not take it off):
-    // the drive's own quick stop, then exit at standstill (bounded).
+    // Asked to stop while a drive still has torque on (the controller did not take it off):
+    // the drives' own quick stops, then exit at standstill (bounded).
     let mut shutdown_deadline: Option<u64> = None;
     loop {
         if stop_requested() {
             let now = monotonic_ns();
             let deadline = *shutdown_deadline.get_or_insert_with(|| {
-                io.quick_stop_drive(now);
+                io.quick_stop_drives(now);
                 now + SHUTDOWN_STOP_NS
             });
-            if matches!(
-                io.drive().state(),
-                DriveState::Disabled | DriveState::TorqueOff
-            ) || now > deadline
-            {
+            if io.all_torque_off() || now > deadline {
                 break;
             }
         }
@@ -285,22 +346,27 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     logger.finish();
     let latency = recorder.finish().context("writing the latency summary")?;
     let c = io.counters();
-    let d = io.drive().counters();
     eprintln!(
-        "flexaxis-io: {} frames published ({} missed), {} commands accepted, {} rejected, {} \
-         ignored, {} watchdog trips, {} quick stops, {} saturations, {} sub-ticks missed; \
-         drive {}",
+        "flexaxis-io: {} frames published ({} missed), {} commands accepted, {} rejected, \
+         {} sub-ticks missed",
         c.frames_published,
         c.frames_missed,
         io.gate().accepted,
         io.gate().rejects.total(),
-        d.ignored,
-        d.watchdog_trips,
-        d.quick_stops,
-        d.saturations,
         c.missed_sub_ticks,
-        io.drive().state().name(),
     );
+    for (name, drive) in names.iter().zip(io.drives()) {
+        let d = drive.counters();
+        eprintln!(
+            "flexaxis-io: drive {name}: {} ignored, {} watchdog trips, {} quick stops, {} \
+             saturations; {}",
+            d.ignored,
+            d.watchdog_trips,
+            d.quick_stops,
+            d.saturations,
+            drive.state().name(),
+        );
+    }
     for m in &latency {
         let p = &m.percentiles;
         eprintln!(
