@@ -3,35 +3,20 @@
 //! commands that waited in the process's buffer. Its watchdog trips when it is due, its quick
 //! stop brakes from there, and the axis ends where a real drive would have stopped it.
 
+mod common;
+
+use common::{Commands, Frames};
 use flexaxis_io::drive_logic::{DriveLogic, DriveLogicParams, Transition};
-use flexaxis_io::io_loop::{
-    simulated_backend, CommandSource, FrameSink, IoEvent, IoEventKind, IoLoop, PortError, Tick,
-    Timing,
-};
+use flexaxis_io::io_loop::{simulated_backend, IoEvent, IoEventKind, IoLoop, Tick, Timing};
 use flexaxis_io::DriveBackend;
 use flexaxis_rt::EventQueue;
 use ipc_types::messages::{DriveCommand, LawCode, Limits, SensorFrame};
 use ipc_types::Config;
-use std::collections::VecDeque;
 use std::sync::Arc;
 
-#[derive(Default)]
-struct Commands(VecDeque<DriveCommand>);
-
-impl CommandSource for Commands {
-    fn next_command(&mut self) -> Result<Option<DriveCommand>, PortError> {
-        Ok(self.0.pop_front())
-    }
-}
-
-#[derive(Default)]
-struct Frames(Vec<SensorFrame>);
-
-impl FrameSink for Frames {
-    fn publish(&mut self, frame: &SensorFrame) -> Result<(), PortError> {
-        self.0.push(*frame);
-        Ok(())
-    }
+/// Axis 0's frame of the last machine frame published.
+fn last(frames: &Frames) -> &SensorFrame {
+    &frames.0.last().unwrap().axes[0]
 }
 
 const EPOCH: u64 = 1_000_000_000;
@@ -41,7 +26,7 @@ fn a_stalled_io_process_leaves_the_drive_to_trip_and_stop_on_time() {
     let cfg = Config::default();
     let timing = Timing::from_config(&cfg, EPOCH);
     let events = Arc::new(EventQueue::<IoEvent>::new(1024));
-    let mut io = IoLoop::new(
+    let mut io = IoLoop::single(
         simulated_backend(&cfg, 0.0),
         DriveLogic::new(DriveLogicParams::from_config(&cfg)),
         Limits::from_plant(&cfg.plant.params()),
@@ -57,10 +42,10 @@ fn a_stalled_io_process_leaves_the_drive_to_trip_and_stop_on_time() {
     let mut last_applied = 0;
     for j in 0..1200u64 {
         if j % timing.ratio == 2 {
-            if let Some(f) = frames.0.last() {
+            if let Some(f) = frames.0.last().map(|m| m.axes[0]) {
                 seq += 1;
                 let t = f.t_ns + 300_000;
-                commands.0.push_back(DriveCommand::new(
+                commands.push_one(DriveCommand::new(
                     seq,
                     t,
                     force,
@@ -82,18 +67,18 @@ fn a_stalled_io_process_leaves_the_drive_to_trip_and_stop_on_time() {
             &mut frames,
         );
     }
-    let before = io.backend().truth().unwrap();
+    let before = io.backend().truth(0).unwrap();
     let frames_before = frames.0.len();
     // A command that came meanwhile waits in the buffer: a stalled master never delivers it.
     seq += 1;
-    commands.0.push_back(DriveCommand::new(
+    commands.push_one(DriveCommand::new(
         seq,
         timing.at(1201),
         force,
         true,
         LawCode::Industrial,
-        frames.0.last().unwrap().seq,
-        frames.0.last().unwrap().t_ns,
+        last(&frames).seq,
+        last(&frames).t_ns,
     ));
     // The process stalls for 600 ms and wakes once (it thought it had missed nothing).
     let woke = timing.at(1200) + 600_000_000;
@@ -125,7 +110,7 @@ fn a_stalled_io_process_leaves_the_drive_to_trip_and_stop_on_time() {
     assert!(torque_off < woke);
     // The axis where the drive's own stop left it: the held force for the watchdog time from
     // the speed at the last command, then the quick stop, d = v0 T + a T^2 / 2 + v^2 / (2 a_q).
-    let after = io.backend().truth().unwrap();
+    let after = io.backend().truth(0).unwrap();
     let t_hold = (trip - timing.at(1199)) as f64 * 1e-9;
     let a = force / mass;
     let v_trip = before.v1 + a * t_hold;
@@ -148,7 +133,7 @@ fn a_stalled_io_process_leaves_the_drive_to_trip_and_stop_on_time() {
     // command the drive held while it applied it: up to the trip (braking on its own, the drive
     // no longer applies it).
     assert_eq!(frames.0.len(), frames_before + 1);
-    let f = frames.0.last().unwrap();
+    let f = last(&frames);
     assert_eq!(f.t_ns, timing.at(timing.index_at_or_before(woke) / 4 * 4));
     assert!(
         f.held_cmd_age_ns >= watchdog && f.held_cmd_age_ns < watchdog + 5_000_000,
@@ -158,5 +143,5 @@ fn a_stalled_io_process_leaves_the_drive_to_trip_and_stop_on_time() {
     // 601 sample instants in the 600 ms, one published.
     assert_eq!(io.counters().frames_missed, 600);
     // The command that waited is taken only now, by a latched drive: ignored.
-    assert_eq!(io.drive().counters().ignored, 1);
+    assert_eq!(io.drive(0).counters().ignored, 1);
 }

@@ -26,8 +26,9 @@ fn steady_state_cycles_do_not_allocate() {
         },
         0.9,
     );
-    let mut backend = SimulatedBackend::new(
-        Plant::at_rest(params, 0.0),
+    let mut backend = SimulatedBackend::single(
+        params,
+        Plant::at_rest(params, 0.0).state(),
         sensors,
         Drive::from_params(&params),
         0.0,
@@ -41,9 +42,9 @@ fn steady_state_cycles_do_not_allocate() {
     let mut checksum = 0.0;
     for k in 0..5000 {
         let t = k as f64 * 1e-3;
-        let r = backend.sample(t);
+        let r = backend.sample(0, t);
         checksum += r.x1 + r.a2 + r.laser.unwrap_or(0.0);
-        backend.apply_force_at(t + 2e-4, 200.0 * ((k % 50) as f64 - 25.0));
+        backend.apply_forces_at(t + 2e-4, &[200.0 * ((k % 50) as f64 - 25.0)]);
     }
     let after = allocations();
     assert!(checksum.is_finite());
