@@ -8,7 +8,8 @@
 
 use flexaxis_rt::monotonic_ns;
 use ipc_types::messages::{
-    DriveCommand, DriveStatus, FaultFlags, LawCode, Limits, SensorFrame, SeqGate,
+    DriveCommand, DriveStatus, FaultFlags, LawCode, Limits, MachineCommand, MachineFrame,
+    SensorFrame, SeqGate,
 };
 use ipc_types::services::{self, NamespaceGuard, Pub, Sub};
 use ipc_types::Config;
@@ -53,12 +54,12 @@ impl Drop for ChildGuard {
     }
 }
 
-/// This test as the controller.
+/// This test as the controller of the one-axis machine.
 struct Controller {
-    frames: Sub<SensorFrame>,
-    commands: Pub<DriveCommand>,
+    frames: Sub<MachineFrame>,
+    commands: Pub<MachineCommand>,
     gate: SeqGate,
-    limits: Limits,
+    limits: Vec<Limits>,
     last: Option<SensorFrame>,
     seq: u64,
 }
@@ -67,9 +68,12 @@ impl Controller {
     fn send(&mut self, enable: bool) -> u64 {
         self.seq += 1;
         let (sensor_seq, sensor_t_ns) = self.last.map_or((0, 0), |f| (f.seq, f.t_ns));
-        let cmd = DriveCommand::new(
+        let t_ns = monotonic_ns();
+        let mut cmd = MachineCommand::empty(self.seq, t_ns);
+        cmd.axis_count = 1;
+        cmd.axes[0] = DriveCommand::new(
             self.seq,
-            monotonic_ns(),
+            t_ns,
             0.0,
             enable,
             LawCode::Accfb,
@@ -96,10 +100,12 @@ impl Controller {
                 self.send(enable);
             }
             while let Some(s) = self.frames.receive().unwrap() {
-                let f: SensorFrame = *s;
-                if let Err(e) = self.gate.check(&f, &self.limits) {
-                    panic!("invalid frame {f:?}: {e}");
+                let m: MachineFrame = *s;
+                if let Err(e) = self.gate.check_sample(&m, &self.limits) {
+                    panic!("invalid frame {m:?}: {e}");
                 }
+                assert_eq!(m.axis_count, 1, "one axis");
+                let f = m.axes[0];
                 self.last = Some(f);
                 seen.push(f);
                 if pred(&f) {
@@ -167,7 +173,7 @@ fn watchdog_trips_latches_and_is_acknowledged() {
             commands: services::publisher(&services::drive_command_service(&node).unwrap())
                 .unwrap(),
             gate: SeqGate::new(),
-            limits: Limits::from_plant(&Config::default().plant.params()),
+            limits: vec![Limits::from_plant(&Config::default().plant.params())],
             last: None,
             seq: 0,
         };
@@ -256,6 +262,20 @@ fn watchdog_trips_latches_and_is_acknowledged() {
         "the enable=1 commands reached the drive"
     );
     assert_eq!(n(&["commands", "rejected"]), 0);
+    // The machine's view of the one axis: the same drive under its name.
+    assert_eq!(
+        summary["axes"]["x"]["drive"]["watchdog_trips"],
+        summary["drive"]["watchdog_trips"]
+    );
+    assert_eq!(summary["axes"]["x"]["final_plant"], summary["final_plant"]);
+    // The drive's transitions, each naming its axis.
+    let records = flexaxis_io::records::read_drive_transitions(&run_dir);
+    let names: Vec<&str> = records.iter().map(|r| r.transition.as_str()).collect();
+    assert!(
+        names.contains(&"watchdog_tripped") && names.contains(&"latch_cleared"),
+        "{names:?}"
+    );
+    assert!(records.iter().all(|r| r.axis == "x"), "{records:?}");
     assert!(run_dir.join("io_preflight.json").exists());
     let latency = std::fs::read_to_string(run_dir.join("io_latency.json")).unwrap();
     eprintln!("io_summary.json: {summary:#}\nio_latency.json: {latency}");
