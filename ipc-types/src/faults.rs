@@ -216,7 +216,11 @@ impl Scenario {
             }
             if let Some(axis) = &f.axis {
                 if axis.trim().is_empty() {
-                    return bad("axis", format!("{axis:?}"), "an axis name, non-empty".into());
+                    return bad(
+                        "axis",
+                        format!("{axis:?}"),
+                        "an axis name, non-empty".into(),
+                    );
                 }
             }
             if !spec.magnitude.accepts(f.magnitude) {
@@ -441,7 +445,11 @@ mod tests {
         let s = Scenario::from_toml_str(&one("accel_bias", "magnitude = 2.0")).unwrap();
         assert_eq!(s.faults[0].axis, None);
         // A file without `axis` serialises as before: no `axis` key appears.
-        assert!(!s.to_toml_string().contains("axis"), "{}", s.to_toml_string());
+        assert!(
+            !s.to_toml_string().contains("axis"),
+            "{}",
+            s.to_toml_string()
+        );
         let names = ["x", "y", "z"];
         assert_eq!(s.axis_indices(&names), Ok(vec![0]));
 
@@ -456,7 +464,9 @@ mod tests {
         let e = s.axis_indices(&["x", "y"]).unwrap_err();
         let msg = e.to_string();
         assert!(
-            msg.contains("fault[0] (`f`)") && msg.contains("`axis` = \"z\"") && msg.contains("\"x\", \"y\""),
+            msg.contains("fault[0] (`f`)")
+                && msg.contains("`axis` = \"z\"")
+                && msg.contains("\"x\", \"y\""),
             "{msg}"
         );
         let e = Scenario::from_toml_str(&one("accel_bias", "axis = \" \"")).unwrap_err();

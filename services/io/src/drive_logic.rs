@@ -37,9 +37,9 @@
 //!   shutting down): Enabled -> QuickStopping(Disable) -> Disabled at standstill, as if the
 //!   controller had sent enable=0.
 
-use ipc_types::messages::{DriveCommand, DriveStatus, FaultFlags};
-use ipc_types::machine::AxisPlant;
 use ipc_types::config::RuntimeSection;
+use ipc_types::machine::AxisPlant;
+use ipc_types::messages::{DriveCommand, DriveStatus, FaultFlags};
 use ipc_types::Config;
 
 /// Motor speed below which a quick stop counts as finished, m/s.

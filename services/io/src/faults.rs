@@ -370,7 +370,8 @@ impl IoFaults {
             .armed
             .iter()
             .map(|a| {
-                let mut v = json!({ "name": a.fault.name, "kind": a.fault.kind.name(), "hits": a.hits });
+                let mut v =
+                    json!({ "name": a.fault.name, "kind": a.fault.kind.name(), "hits": a.hits });
                 if a.fault.kind.spec().sensor {
                     v["axis"] = self
                         .axis_names
@@ -496,7 +497,13 @@ mod tests {
         let t0 = MS;
         let at = t0 + 5 * MS;
         let run = |kind: &str, m: f64, r: SensorReading| {
-            let mut f = IoFaults::new(&scenario(kind, m, 0.0, 0.0), StartClock::fixed(t0), 3, &["x"]).unwrap();
+            let mut f = IoFaults::new(
+                &scenario(kind, m, 0.0, 0.0),
+                StartClock::fixed(t0),
+                3,
+                &["x"],
+            )
+            .unwrap();
             let mut r = r;
             let bits = f.sense(0, at, &mut r);
             (r, bits)
@@ -562,11 +569,19 @@ mod tests {
         assert_eq!(f.sense(2, t0 + 2 * MS, &mut z), FaultFlags::ENCODER);
         let mut x = reading(0.1, 1.0);
         assert_eq!(f.sense(0, t0 + 2 * MS, &mut x), 0);
-        assert_eq!((f.checks(0).encoder_flagged, f.checks(2).encoder_flagged), (0, 1));
+        assert_eq!(
+            (f.checks(0).encoder_flagged, f.checks(2).encoder_flagged),
+            (0, 1)
+        );
 
-        let e = IoFaults::new(&s, StartClock::fixed(t0), 1, &["x"]).err().unwrap();
+        let e = IoFaults::new(&s, StartClock::fixed(t0), 1, &["x"])
+            .err()
+            .unwrap();
         let msg = e.to_string();
-        assert!(msg.contains("`yb`") && msg.contains("`axis`") && msg.contains("\"x\""), "{msg}");
+        assert!(
+            msg.contains("`yb`") && msg.contains("`axis`") && msg.contains("\"x\""),
+            "{msg}"
+        );
     }
 
     #[test]

@@ -55,9 +55,7 @@ use flexaxis_rt::EventQueue;
 use ipc_types::config::RuntimeSection;
 use ipc_types::machine::{MachineParams, MAX_AXES};
 use ipc_types::machine_config::MachineConfig;
-use ipc_types::messages::{
-    Limits, MachineCommand, MachineFrame, RejectKind, SensorFrame, SeqGate,
-};
+use ipc_types::messages::{Limits, MachineCommand, MachineFrame, RejectKind, SensorFrame, SeqGate};
 use ipc_types::Config;
 use serde_json::json;
 use std::sync::Arc;

@@ -213,7 +213,8 @@ impl RunSetup {
 
     /// Reads and validates the configuration file at `path`.
     pub fn load(path: &Path) -> anyhow::Result<Self> {
-        let cfg = Config::load(path).with_context(|| format!("configuration {}", path.display()))?;
+        let cfg =
+            Config::load(path).with_context(|| format!("configuration {}", path.display()))?;
         Ok(Self::from_single(&cfg))
     }
 

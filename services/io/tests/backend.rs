@@ -97,7 +97,11 @@ fn ideal_reading_is_the_true_state_and_load_acceleration() {
     // ...which is the single-axis plant's up to rounding (the machine multiplies by 1/m2
     // where `Plant::accelerations` divides by m2: at most an ulp or two).
     let (_, a2) = Plant::accelerations(&PlantParams::default(), &s, 2500.0);
-    assert!((r.a2 - a2).abs() <= 4.0 * f64::EPSILON * a2.abs(), "{} vs {a2}", r.a2);
+    assert!(
+        (r.a2 - a2).abs() <= 4.0 * f64::EPSILON * a2.abs(),
+        "{} vs {a2}",
+        r.a2
+    );
 }
 
 #[test]
@@ -143,14 +147,26 @@ fn the_one_axis_machine_of_a_single_axis_config_is_the_plant() {
         let r = b.sample(0, t);
         // Both at t_k here.
         worst = worst.max(max_diff(&b.truth(0).unwrap(), &plant.state()));
-        assert!(r.x1.is_finite() && plant.state().x1.abs() < 1.0, "k {k}: {:?}", plant.state());
+        assert!(
+            r.x1.is_finite() && plant.state().x1.abs() < 1.0,
+            "k {k}: {:?}",
+            plant.state()
+        );
         let (_, a2) = Plant::accelerations(&params, &plant.state(), u_prev);
-        assert!((r.a2 - a2).abs() < 1e-9 * (1.0 + a2.abs()), "k {k}: {} vs {a2}", r.a2);
+        assert!(
+            (r.a2 - a2).abs() < 1e-9 * (1.0 + a2.abs()),
+            "k {k}: {} vs {a2}",
+            r.a2
+        );
         b.apply_forces_at(t + latency, &[u]);
         b.set_holding_brake(0, brake);
         plant.advance(u_prev, latency);
         let applied = u.clamp(-params.force_limit, params.force_limit);
-        plant.set_brake(if brake { flexaxis_io::plant::HOLDING_BRAKE } else { 0.0 });
+        plant.set_brake(if brake {
+            flexaxis_io::plant::HOLDING_BRAKE
+        } else {
+            0.0
+        });
         plant.advance(applied, ts - latency);
         u_prev = applied;
     }

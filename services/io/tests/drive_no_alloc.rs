@@ -14,10 +14,10 @@
 
 mod common;
 
-use flexaxis_io::DriveBackend;
 use flexaxis_io::io_loop::{
     machine_limits, simulated_machine_backend, FrameSink, IoLoop, PortError, Tick, Timing,
 };
+use flexaxis_io::DriveBackend;
 use flexaxis_rt::alloc_count::{allocations_on_this_thread, CountingAllocator};
 use flexaxis_rt::process::LatencySample;
 use flexaxis_rt::EventQueue;
@@ -138,7 +138,9 @@ fn run(machine: &MachineParams, runtime: &RuntimeSection, namespace: &str) {
             if j % timing.ratio == 1 {
                 while let Some(s) = frames_in.receive().unwrap() {
                     let f: MachineFrame = *s;
-                    frame_gate.check_sample(&f, &limits).expect("frames are valid");
+                    frame_gate
+                        .check_sample(&f, &limits)
+                        .expect("frames are valid");
                     last_frame = Some(f);
                 }
                 let silent = j % PHASE >= PHASE / 2 && j % PHASE < PHASE / 2 + SILENCE;
@@ -147,7 +149,8 @@ fn run(machine: &MachineParams, runtime: &RuntimeSection, namespace: &str) {
                     // Every 997th container carries a NaN force, in one axis's slot.
                     let bad = cmd_seq % 997 == 996;
                     let bad_axis = (cmd_seq / 997) as usize % n;
-                    let mut cmd = ipc_types::messages::MachineCommand::empty(cmd_seq, woke - 10_000);
+                    let mut cmd =
+                        ipc_types::messages::MachineCommand::empty(cmd_seq, woke - 10_000);
                     cmd.axis_count = n as u32;
                     for (i, f) in m.used().iter().enumerate() {
                         let status = f.drive_status();
@@ -172,7 +175,11 @@ fn run(machine: &MachineParams, runtime: &RuntimeSection, namespace: &str) {
                         cmd.axes[i] = DriveCommand::new(
                             cmd_seq,
                             woke - 10_000,
-                            if bad && i == bad_axis { f64::NAN } else { force },
+                            if bad && i == bad_axis {
+                                f64::NAN
+                            } else {
+                                force
+                            },
                             enable,
                             LawCode::Accfb,
                             f.seq,
@@ -240,7 +247,10 @@ fn run(machine: &MachineParams, runtime: &RuntimeSection, namespace: &str) {
             io.gate().accepted + io.gate().rejects.total(),
             commands_sent
         );
-        assert!((0..n).all(|i| io.rejects_of_axis(i) > 0), "a bad slot on every axis");
+        assert!(
+            (0..n).all(|i| io.rejects_of_axis(i) > 0),
+            "a bad slot on every axis"
+        );
         assert!(nan_sent > 0);
         let silences = SUB_TICKS / PHASE;
         for (i, d) in io.drives().iter().enumerate() {
