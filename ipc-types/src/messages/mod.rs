@@ -205,7 +205,7 @@ impl RejectCounters {
 
 /// Plausibility bounds a receiver checks values against: physical bounds of the machine with a
 /// margin, not the limits of a particular move (the planner and the laws enforce those).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Limits {
     /// Largest force magnitude a command, a telemetry record or a drive report may carry, N.
     pub force_limit: f64,
@@ -247,6 +247,20 @@ impl Limits {
             plan_len_max: PLAN_LEN_MAX,
             plan_dt_min: 1e-6,
             plan_dt_max: 1.0,
+        }
+    }
+}
+
+impl Limits {
+    /// The limits of one axis of a machine: its force limit and stroke, flexible or rigid
+    /// (the same margins as [`Limits::from_plant`]).
+    pub fn from_axis(plant: &crate::machine::AxisPlant) -> Self {
+        let (stroke_min, stroke_max) = plant.stroke();
+        Self {
+            force_limit: plant.force_limit() * (1.0 + Self::FORCE_TOLERANCE),
+            position_min: stroke_min - Self::POSITION_MARGIN,
+            position_max: stroke_max + Self::POSITION_MARGIN,
+            ..Self::from_plant(&PlantParams::default())
         }
     }
 }
