@@ -46,10 +46,13 @@ pub enum EventKind {
     RequestRefused = 17,
     /// Events were dropped because the event queue was full; value = dropped count.
     EventsDropped = 18,
+    /// Another axis of the machine stopped or faulted, so this one stops with it along the
+    /// path; value = index of that axis.
+    MachineStop = 19,
 }
 
 impl EventKind {
-    pub const ALL: [EventKind; 18] = [
+    pub const ALL: [EventKind; 19] = [
         EventKind::BudgetMaxExceeded,
         EventKind::BudgetPercentileExceeded,
         EventKind::DeadlineMisses,
@@ -68,6 +71,7 @@ impl EventKind {
         EventKind::Reset,
         EventKind::RequestRefused,
         EventKind::EventsDropped,
+        EventKind::MachineStop,
     ];
 
     pub fn from_code(field: &'static str, v: u32) -> Result<Self, Reject> {
@@ -102,6 +106,7 @@ impl EventKind {
             EventKind::Reset => "reset",
             EventKind::RequestRefused => "request_refused",
             EventKind::EventsDropped => "events_dropped",
+            EventKind::MachineStop => "machine_stop",
         }
     }
 }

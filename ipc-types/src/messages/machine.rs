@@ -61,24 +61,25 @@ pub trait MachineSample {
         &self.slots()[..(self.header().axis_count as usize).min(MAX_AXES)]
     }
 
-    /// Checks the container (count, one seq and t_ns for every used slot, unused slots zero)
-    /// and every used slot against its axis's `limits`; `last_seq` as in [`Message::validate`].
-    fn validate(&self, last_seq: u64, limits: &[Limits]) -> Result<(), MachineReject> {
+    /// Checks the container alone: the count (`axes` in use), one seq and t_ns for every used
+    /// slot, unused slots zero; `last_seq` as in [`Message::validate`]. The used slots' own
+    /// contents are not looked at.
+    fn validate_container(&self, last_seq: u64, axes: usize) -> Result<(), MachineReject> {
         let h = self.header();
         if h.reserved != 0 {
             return Err(header(Reject::ReservedNotZero { field: "reserved" }));
         }
         check_seq(h.seq, last_seq).map_err(header)?;
         let n = h.axis_count as usize;
-        if n == 0 || n > MAX_AXES || n != limits.len() {
+        if n == 0 || n > MAX_AXES || n != axes {
             return Err(header(Reject::BadCount {
                 field: "axis_count",
                 value: h.axis_count as u64,
-                limit: limits.len().min(MAX_AXES) as u64,
+                limit: axes.min(MAX_AXES) as u64,
             }));
         }
         let slots = self.slots();
-        for (i, (slot, lim)) in slots[..n].iter().zip(limits).enumerate() {
+        for (i, slot) in slots[..n].iter().enumerate() {
             if slot.seq() != h.seq {
                 return Err(on_axis(i)(Reject::BadCount {
                     field: "seq",
@@ -93,10 +94,19 @@ pub trait MachineSample {
                     limit: h.t_ns,
                 }));
             }
-            slot.validate(last_seq, lim).map_err(on_axis(i))?;
         }
         for (i, slot) in slots.iter().enumerate().skip(n) {
             check_reserved("unused axis slot", bytes_of(slot)).map_err(on_axis(i))?;
+        }
+        Ok(())
+    }
+
+    /// Checks the container ([`MachineSample::validate_container`]) and every used slot
+    /// against its axis's `limits`; `last_seq` as in [`Message::validate`].
+    fn validate(&self, last_seq: u64, limits: &[Limits]) -> Result<(), MachineReject> {
+        self.validate_container(last_seq, limits.len())?;
+        for (i, (slot, lim)) in self.used().iter().zip(limits).enumerate() {
+            slot.validate(last_seq, lim).map_err(on_axis(i))?;
         }
         Ok(())
     }
