@@ -9,7 +9,7 @@
 //! `check` allocates, locks or reads a clock.
 
 use ipc_types::LawKind;
-use serde::{Deserialize, Serialize};
+
 
 pub use ipc_types::budget::{BudgetLimits, LawBudget};
 

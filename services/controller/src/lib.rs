@@ -1,8 +1,8 @@
 //! The control side of flexaxis: the two control laws of NOTES.md with bumpless transfer between
 //! them ([`laws`]), motor velocity estimation ([`velocity`]), the sampled closed-loop stability
 //! analysis ([`margin`]), the jitter budget derived from it ([`budget`]), the axis state
-//! machine of one controller cycle ([`axis`]) and the stop of several axes along their path
-//! ([`path_stop`]).
+//! machine of one controller cycle ([`axis`]), the one loop of every axis of a machine
+//! ([`machine`]) and the stop of several axes along their path ([`path_stop`]).
 //!
 //! All of that is pure logic with no IPC, file or clock: the offline simulator and the tests call
 //! the same code. Only [`process`] (the 1 kHz `flexaxis-controller` process) touches iceoryx2,
@@ -12,6 +12,7 @@ pub mod axis;
 pub mod budget;
 pub mod laws;
 pub mod linalg;
+pub mod machine;
 pub mod margin;
 pub mod path_stop;
 pub mod process;

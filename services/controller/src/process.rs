@@ -1,6 +1,8 @@
-//! The 1 kHz controller process: a thin shell around [`AxisController`].
+//! The 1 kHz controller process: a thin shell around [`MachineController`], the loop of every
+//! axis of the run.
 //!
-//! Setup (not real-time): load the configuration, resolve the jitter budget, open every port,
+//! Setup (not real-time): load the run description the launcher resolved (axes, limits, each
+//! axis's jitter budget), open every port,
 //! pin, lock memory, prefault the stack, hold `/dev/cpu_dma_latency`, switch to SCHED_FIFO, print
 //! the preflight, announce `READY`. Loop (real-time): sleep to the next absolute deadline
 //! (epoch + k Ts + phase, CLOCK_MONOTONIC), drain the subscribers without blocking, run one
@@ -8,8 +10,8 @@
 //! recorder thread through a lock-free queue. Nothing in the loop allocates, locks, formats or
 //! makes a system call beyond the clock, the sleep and iceoryx2's shared-memory operations.
 
-use crate::axis::{AxisConfig, AxisController, CycleTiming};
-use crate::budget;
+use crate::axis::CycleTiming;
+use crate::machine::MachineController;
 use anyhow::Context;
 use flexaxis_rt::process::{
     announce_ready, install_stop_handlers, stop_requested, LatencyRecorder, LatencySample,
@@ -17,14 +19,16 @@ use flexaxis_rt::process::{
 };
 use flexaxis_rt::{monotonic_ns, Periodic, RtSetup};
 use ipc_types::messages::{
-    AxisEvent, ControlReply, ControlRequest, DriveCommand, PlanChunk, SensorFrame, Telemetry,
+    AxisEvent, ControlReply, ControlRequest, MachineCommand, MachineFrame, PlanChunk, Telemetry,
 };
+use ipc_types::run::RunDescription;
 use ipc_types::services::{self, Pub, Sub};
-use ipc_types::Config;
 use std::process::ExitCode;
 
 /// Latency metrics the controller records, in [`LatencySample::values`] order.
-/// `loop` is what the jitter budget checks (see `AxisController`'s loop latency).
+/// `loop` is what the jitter budget checks (see `AxisController`'s loop latency); with several
+/// axes, `sensor_age`, `e2e` and `loop` are the largest over the axes (each axis's own are in
+/// its telemetry).
 pub const METRICS: [&str; 6] = ["wake", "compute", "period", "sensor_age", "e2e", "loop"];
 
 /// Entry point of `flexaxis-controller` (and of `flexaxis proc controller`).
@@ -50,10 +54,10 @@ pub fn run(args: ProcessArgs) -> ExitCode {
 
 /// The ports of the loop, created on the loop's thread.
 struct Ports {
-    sensor: Sub<SensorFrame>,
+    sensor: Sub<MachineFrame>,
     plan: Sub<PlanChunk>,
     request: Sub<ControlRequest>,
-    command: Pub<DriveCommand>,
+    command: Pub<MachineCommand>,
     reply: Pub<ControlReply>,
     events: Pub<AxisEvent>,
     telemetry: Pub<Telemetry>,
@@ -71,27 +75,22 @@ struct Counters {
     frame_gaps: u64,
     chunks_rejected: u64,
     requests_rejected: u64,
+    /// Cycles in which only some axes commanded: nothing was sent.
+    commands_withdrawn: u64,
+    /// Stops of every axis along the path because one axis stopped or faulted.
+    machine_stops: u64,
     latency_samples_dropped: u64,
     /// SIGINT/SIGTERM from someone other than the launcher while it lived, ignored.
     ignored_stop_signals: u64,
     final_state: String,
     final_law: String,
+    /// Every axis's final state and law, by name (the top-level ones are the first axis's).
+    axes: serde_json::Map<String, serde_json::Value>,
 }
 
 fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
-    let cfg = Config::load(&args.config).context("loading the run configuration")?;
-    // The launcher derived the budget once and hands it over; standalone, derive it here.
-    let limits = match &args.budget {
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("reading the budget {}", path.display()))?;
-            serde_json::from_str::<budget::BudgetLimits>(&text)
-                .with_context(|| format!("parsing the budget {}", path.display()))?
-        }
-        None => budget::resolve(&cfg, 10).context("deriving the jitter budget")?,
-    };
-    let axis_cfg = AxisConfig::from_config(&cfg, limits);
-    let mut axis = AxisController::new(axis_cfg);
+    let run = RunDescription::load(&args.config).context("loading the run description")?;
+    let mut axis = MachineController::from_run(&run);
 
     let icfg = services::run_config(&args.namespace, &args.root)?;
     let node = services::create_node(&icfg, "controller")?;
@@ -115,7 +114,7 @@ fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
         let schedule = ipc_types::faults::DelaySchedule::at_site(
             &scenario,
             ipc_types::faults::FaultSite::Controller,
-            cfg.sensors.seed ^ 0xc0,
+            run.seed() ^ 0xc0,
         );
         (!schedule.is_empty()).then(|| {
             eprintln!("flexaxis-controller: FAULT INJECTION: controller latency/jitter");
@@ -126,7 +125,7 @@ fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
     }
     .transpose()?;
 
-    let rt = &cfg.runtime.controller;
+    let rt = &run.runtime.controller;
     let applied = RtSetup {
         cpu: rt.cpu,
         fifo_priority: (rt.priority > 0).then_some(rt.priority),
@@ -145,8 +144,8 @@ fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
     )?;
     announce_ready();
 
-    let period_ns = (1e9 / cfg.controller.rate_hz).round() as u64;
-    let phase_ns = (cfg.runtime.controller_phase_us * 1e3) as u64;
+    let period_ns = (1e9 / run.rate_hz()).round() as u64;
+    let phase_ns = (run.runtime.controller_phase_us * 1e3) as u64;
     let now = monotonic_ns();
     let k = now.saturating_sub(args.epoch_ns) / period_ns + 1;
     let mut periodic = Periodic::starting_at(args.epoch_ns + k * period_ns + phase_ns, period_ns);
@@ -172,7 +171,12 @@ fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
             }
         }
         let wake = periodic.wait();
-        let (commanded, telemetry_ok, compute_ns, telemetry) = cycle(
+        let CycleRecord {
+            commanded,
+            telemetry_delivered: telemetry_ok,
+            compute_ns,
+            telemetry,
+        } = cycle(
             &mut axis,
             &ports,
             &clock,
@@ -209,15 +213,30 @@ fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
         });
     }
 
-    counters.frames_accepted = axis.frame_gate().accepted;
-    counters.frames_rejected = axis.frame_gate().rejects.total();
-    counters.frame_gaps = axis.frame_gate().gaps;
-    counters.chunks_rejected = axis.chunk_gate().rejects.total();
-    counters.requests_rejected = axis.request_gate().rejects.total();
+    let first = axis.axis(0);
+    counters.frames_accepted = first.frame_gate().accepted;
+    counters.frames_rejected = axis.axes().iter().map(|a| a.frame_gate().rejects.total()).sum();
+    counters.frame_gaps = first.frame_gate().gaps;
+    counters.chunks_rejected = axis.counters().chunks_rejected
+        + axis.axes().iter().map(|a| a.chunk_gate().rejects.total()).sum::<u64>();
+    counters.requests_rejected = first.request_gate().rejects.total();
+    counters.commands_withdrawn = axis.counters().commands_withdrawn;
+    counters.machine_stops = axis.counters().machine_stops;
+    for (a, name) in axis.axes().iter().zip(run.names()) {
+        counters.axes.insert(
+            name.to_string(),
+            serde_json::json!({
+                "final_state": a.state().name(),
+                "final_law": a.law().name(),
+                "frames_rejected": a.frame_gate().rejects.total(),
+                "chunks_rejected": a.chunk_gate().rejects.total(),
+            }),
+        );
+    }
     counters.latency_samples_dropped = latency_queue.dropped();
     counters.ignored_stop_signals = flexaxis_rt::process::ignored_stop_signals();
-    counters.final_state = axis.state().name().to_string();
-    counters.final_law = axis.law().name().to_string();
+    counters.final_state = axis.axis(0).state().name().to_string();
+    counters.final_law = axis.axis(0).law().name().to_string();
     drop(applied);
     let summaries = recorder.finish().context("writing latency logs")?;
     std::fs::write(
@@ -255,10 +274,19 @@ impl LoopClock {
     }
 }
 
-/// One real-time cycle: receive everything pending, compute, publish. Returns whether a command
-/// was sent, whether the telemetry was delivered, the compute time and the telemetry record.
+/// What one cycle did, for the loop's counters and latency record.
+struct CycleRecord {
+    commanded: bool,
+    telemetry_delivered: bool,
+    compute_ns: u64,
+    /// The first axis's record, with `sensor_age_ns`, `e2e_ns` and `loop_latency_ns` the
+    /// largest over the axes.
+    telemetry: Telemetry,
+}
+
+/// One real-time cycle: receive everything pending, compute, publish.
 fn cycle(
-    axis: &mut AxisController,
+    axis: &mut MachineController,
     ports: &Ports,
     clock: &LoopClock,
     wake: flexaxis_rt::WakeInfo,
@@ -267,7 +295,7 @@ fn cycle(
         ipc_types::faults::StartClock,
         ipc_types::faults::DelaySchedule,
     )>,
-) -> anyhow::Result<(bool, bool, u64, Telemetry)> {
+) -> anyhow::Result<CycleRecord> {
     axis.begin_cycle(wake.woke_ns);
     while let Some(s) = ports.sensor.receive()? {
         axis.on_frame(s.payload());
@@ -295,7 +323,7 @@ fn cycle(
     let out = axis.cycle(&timing);
     let commanded = out.command.is_some();
     if let Some(cmd) = out.command {
-        ports.command.loan_uninit()?.write_payload(cmd).send()?;
+        ports.command.loan_uninit()?.write_payload(*cmd).send()?;
     }
     for r in out.replies {
         ports.reply.loan_uninit()?.write_payload(*r).send()?;
@@ -303,13 +331,26 @@ fn cycle(
     for e in out.events {
         ports.events.loan_uninit()?.write_payload(*e).send()?;
     }
-    let mut telemetry = out.telemetry;
-    telemetry.compute_ns = monotonic_ns().saturating_sub(wake.woke_ns);
-    let delivered = ports
-        .telemetry
-        .loan_uninit()?
-        .write_payload(telemetry)
-        .send()
-        .is_ok();
-    Ok((commanded, delivered, telemetry.compute_ns, telemetry))
+    let compute_ns = monotonic_ns().saturating_sub(wake.woke_ns);
+    let mut delivered = true;
+    let mut worst = out.telemetry[0];
+    for t in out.telemetry {
+        let record = Telemetry { compute_ns, ..*t };
+        delivered &= ports
+            .telemetry
+            .loan_uninit()?
+            .write_payload(record)
+            .send()
+            .is_ok();
+        worst.sensor_age_ns = worst.sensor_age_ns.max(t.sensor_age_ns);
+        worst.e2e_ns = worst.e2e_ns.max(t.e2e_ns);
+        worst.loop_latency_ns = worst.loop_latency_ns.max(t.loop_latency_ns);
+    }
+    worst.compute_ns = compute_ns;
+    Ok(CycleRecord {
+        commanded,
+        telemetry_delivered: delivered,
+        compute_ns,
+        telemetry: worst,
+    })
 }

@@ -75,17 +75,33 @@ impl AxisConfig {
     /// cycles): the controller gives up, and tells the drive, before the drive's own watchdog
     /// (the backstop for a silent controller) would trip.
     pub fn from_config(cfg: &ipc_types::Config, budget: BudgetLimits) -> Self {
-        Self {
-            controller: cfg.controller.params(),
-            sensors: cfg.sensors.params(),
-            limits: Limits::from_plant(&cfg.plant.params()),
+        let machine = ipc_types::machine_config::MachineConfig::from_single(cfg).machine;
+        let run = ipc_types::run::AxisRun {
+            limits: Limits::from_axis(&machine.axes[0].plant),
             budget,
-            stop_decel: cfg.runtime.stop_decel,
-            sensor_stale_ns: (cfg.runtime.sensor_stale_us * 1e3) as u64,
+        };
+        Self::for_axis(&machine.axes[0], &run, &cfg.runtime)
+    }
+
+    /// The settings of one axis of a run: its gains and sensors, the limits and budget the
+    /// launcher resolved for it, and the run's stop and staleness settings (see
+    /// [`AxisConfig::from_config`]).
+    pub fn for_axis(
+        axis: &ipc_types::machine::AxisParams,
+        run: &ipc_types::run::AxisRun,
+        runtime: &ipc_types::config::RuntimeSection,
+    ) -> Self {
+        Self {
+            controller: axis.controller,
+            sensors: axis.sensors,
+            limits: run.limits,
+            budget: run.budget,
+            stop_decel: runtime.stop_decel,
+            sensor_stale_ns: (runtime.sensor_stale_us * 1e3) as u64,
             max_stale_cycles: ((STALE_FRACTION_OF_WATCHDOG
-                * cfg.runtime.watchdog_ms
+                * runtime.watchdog_ms
                 * 1e-3
-                * cfg.controller.rate_hz) as u32)
+                * axis.controller.rate_hz) as u32)
                 .max(2),
             plan_capacity: ipc_types::messages::PLAN_LEN_MAX as usize,
         }
@@ -144,6 +160,8 @@ pub struct AxisController {
     current_index: usize,
     hold: RefPoint,
     stop: StopRamp,
+    /// A stop ramp began since [`AxisController::begin_cycle`].
+    stop_began: bool,
     reference: RefPoint,
     /// Sample instant `reference` belongs to, ns (0: none yet).
     reference_t_ns: u64,
@@ -199,7 +217,9 @@ impl AxisController {
                 v0: 0.0,
                 t0_ns: 0,
                 then_hold: false,
+                decel: cfg.stop_decel,
             },
+            stop_began: false,
             reference: RefPoint::default(),
             reference_t_ns: 0,
             frame: SensorFrame::default(),
@@ -223,6 +243,16 @@ impl AxisController {
             now_ns: 0,
             plausibility: Plausibility::new(),
         }
+    }
+
+    /// The events of the cycle so far (those of [`AxisController::cycle`] and of what the
+    /// caller did after it, e.g. [`AxisController::join_stop`]).
+    pub fn events(&self) -> &[AxisEvent] {
+        self.outbox.events()
+    }
+
+    pub fn config(&self) -> &AxisConfig {
+        &self.cfg
     }
 
     pub fn state(&self) -> AxisState {
@@ -266,6 +296,82 @@ impl AxisController {
     pub fn begin_cycle(&mut self, now_ns: u64) {
         self.outbox.clear();
         self.now_ns = now_ns;
+        self.stop_began = false;
+    }
+
+    /// Whether a stop ramp began since [`AxisController::begin_cycle`] (a request, a budget
+    /// breach, a plan that ran dry, or [`AxisController::join_stop`]).
+    pub fn stop_began(&self) -> bool {
+        self.stop_began
+    }
+
+    /// The stop ramp's start speed, m/s, while Stopping (None otherwise).
+    pub fn stop_speed(&self) -> Option<f64> {
+        (self.state == AxisState::Stopping).then_some(self.stop.v0)
+    }
+
+    /// The estimated motor velocity of the latest frame used, m/s.
+    pub fn velocity_estimate(&self) -> f64 {
+        self.last_v1
+    }
+
+    /// Another axis of the machine (index `cause_axis`) stopped or faulted: this one, if
+    /// Moving or Holding, stops from its current reference too (a controlled stop, latched as
+    /// Stopped unless `then_hold`). Its deceleration is the machine's to set
+    /// ([`AxisController::retime_stop`]).
+    pub fn join_stop(&mut self, then_hold: bool, cause_axis: usize) {
+        self.begin_stop(then_hold, EventKind::MachineStop, cause_axis as f64, 0.0);
+    }
+
+    /// Sets the deceleration of the stop in progress, m/s^2 (> 0): a machine's stop along the
+    /// path gives every axis the one that brings it to standstill at the common instant.
+    pub fn retime_stop(&mut self, decel: f64) {
+        if self.state == AxisState::Stopping && decel.is_finite() && decel > 0.0 {
+            self.stop.decel = decel;
+        }
+    }
+
+    /// Whether a StartPlan of `plan_id` would be accepted now, and if not why: the check
+    /// [`AxisController::on_request`] makes, without acting (a machine starts a plan on every
+    /// axis or on none).
+    pub fn start_check(&self, plan_id: u32) -> ReplyReason {
+        match self.state {
+            AxisState::Fault => return ReplyReason::Faulted,
+            AxisState::Moving | AxisState::Stopping => return ReplyReason::Busy,
+            AxisState::Holding => {}
+            _ => return ReplyReason::BadState,
+        }
+        if self.loading.plan_id != plan_id || !self.loading.complete() {
+            return ReplyReason::UnknownPlan;
+        }
+        let first = self.loading.first();
+        if (self.loading.dt - self.dt).abs() > 1e-12
+            || (first.x1 - self.hold.x1).abs() > PLAN_START_TOLERANCE
+        {
+            return ReplyReason::PlanInvalid;
+        }
+        ReplyReason::Ok
+    }
+
+    /// Refuses a valid `request` with `reason` without acting on it (the machine's answer
+    /// when another axis cannot accept it); an invalid one is counted as by `on_request`.
+    pub fn refuse(&mut self, request: &ControlRequest, reason: ReplyReason) {
+        if self.request_gate.check(request, &self.cfg.limits).is_ok() {
+            self.reply(request.request_id, reason);
+        }
+    }
+
+    /// A frame the machine refused as a whole (its container was invalid): counted and
+    /// reported here as this axis's rejected frame.
+    pub fn on_rejected_frame(&mut self, reject: &ipc_types::messages::Reject) {
+        self.frame_gate.rejects.record(reject);
+        self.event(EventKind::SensorRejected, reject.kind() as u8 as f64, 0.0);
+    }
+
+    /// Takes back this cycle's command, not sent (the machine sends every axis's command or
+    /// none): its number is used again by the next.
+    pub fn withdraw_command(&mut self) {
+        self.cmd_seq = self.cmd_seq.saturating_sub(1);
     }
 
     /// A received sensor frame: validated, counted, the newest valid one kept.
@@ -369,20 +475,9 @@ impl AxisController {
     }
 
     fn request_start(&mut self, plan_id: u32) -> ReplyReason {
-        match self.state {
-            AxisState::Fault => return ReplyReason::Faulted,
-            AxisState::Moving | AxisState::Stopping => return ReplyReason::Busy,
-            AxisState::Holding => {}
-            _ => return ReplyReason::BadState,
-        }
-        if self.loading.plan_id != plan_id || !self.loading.complete() {
-            return ReplyReason::UnknownPlan;
-        }
-        let first = self.loading.first();
-        if (self.loading.dt - self.dt).abs() > 1e-12
-            || (first.x1 - self.hold.x1).abs() > PLAN_START_TOLERANCE
-        {
-            return ReplyReason::PlanInvalid;
+        let check = self.start_check(plan_id);
+        if check != ReplyReason::Ok {
+            return check;
         }
         std::mem::swap(&mut self.loading, &mut self.active);
         self.loading.plan_id = 0;
@@ -476,7 +571,9 @@ impl AxisController {
             v0: self.reference.v1,
             t0_ns: self.reference_t_ns,
             then_hold,
+            decel: self.cfg.stop_decel,
         };
+        self.stop_began = true;
         self.state = AxisState::Stopping;
         if cause != EventKind::ControlledStop {
             self.event(cause, value, limit);
@@ -554,7 +651,7 @@ impl AxisController {
                 }
             }
             AxisState::Stopping => {
-                let (r, done) = self.stop.sample(self.cfg.stop_decel, t_ns);
+                let (r, done) = self.stop.sample(t_ns);
                 self.reference = r;
                 self.reference_t_ns = t_ns;
                 if done {
@@ -859,6 +956,7 @@ impl AxisController {
             laser_valid: f.laser_valid,
             truth_valid: f.truth_valid,
             fresh: u8::from(acted),
+            axis: 0,
         };
         CycleOutput {
             command,

@@ -18,6 +18,9 @@ pub(super) struct StopRamp {
     pub(super) t0_ns: u64,
     /// Ends in Holding (a Hold request) instead of the latched Stopped.
     pub(super) then_hold: bool,
+    /// Deceleration, m/s^2: the axis's own stop deceleration, or the one a machine's stop
+    /// along the path gives it so that every axis reaches standstill at the same instant.
+    pub(super) decel: f64,
 }
 
 impl StopRamp {
@@ -38,9 +41,11 @@ impl StopRamp {
         }
     }
 
-    /// The ramp's reference (motor and load) at sample instant `t_ns`, and whether it has
+    /// The ramp's reference (motor and load) at sample instant `t_ns` (at its own
+    /// deceleration), and whether it has
     /// reached standstill. The first instant played fixes the start instant if it is not known.
-    pub(super) fn sample(&mut self, decel: f64, t_ns: u64) -> (RefPoint, bool) {
+    pub(super) fn sample(&mut self, t_ns: u64) -> (RefPoint, bool) {
+        let decel = self.decel;
         if self.t0_ns == 0 {
             self.t0_ns = t_ns;
         }
