@@ -230,6 +230,43 @@ pub fn resolve_loop(
     )
 }
 
+/// The budget of axis `i` of `machine`: a flexible axis's from its loop over the stiffness
+/// range its coupled axis spans ([`resolve_loop`] on
+/// [`ipc_types::machine::AxisParams::stiffness_span_plant`]); a rigid axis's from its
+/// industrial loop on the rigid mass ([`crate::margin::rigid_latency_limit`]), with a zero
+/// acceleration-feedback budget (it has no accelerometer loop; `b.accfb_max_us` does not apply
+/// to it).
+pub fn resolve_axis(
+    machine: &ipc_types::machine::MachineParams,
+    i: usize,
+    b: &ipc_types::config::BudgetSection,
+    stroke_points: usize,
+) -> Result<BudgetLimits, BudgetError> {
+    let axis = &machine.axes[i];
+    match (&axis.plant, axis.stiffness_span_plant(machine)) {
+        (_, Some(plant)) => resolve_loop(
+            &LoopModel {
+                plant,
+                controller: axis.controller,
+                sensors: axis.sensors,
+            },
+            b,
+            stroke_points,
+        ),
+        (ipc_types::machine::AxisPlant::Rigid(r), None) => {
+            let m = crate::margin::rigid_latency_limit(r, &axis.controller, &axis.sensors, 0.05);
+            let section = ipc_types::config::BudgetSection {
+                accfb_max_us: None,
+                ..*b
+            };
+            from_margins_and_section(None, m.latency_limit_s, &section)
+        }
+        (ipc_types::machine::AxisPlant::Flexible { .. }, None) => {
+            unreachable!("a flexible axis always spans a plant")
+        }
+    }
+}
+
 /// The budget of a loop whose stability margins (latency limits, s; None: unstable at any
 /// latency) are known: margin / `b.safety_factor` per law, or `b`'s override below it.
 pub fn from_margins_and_section(

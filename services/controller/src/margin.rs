@@ -99,8 +99,10 @@ struct Layout {
 }
 
 impl Layout {
-    fn new(q: &MarginQuery, d: usize) -> Self {
-        let u0 = 4;
+    /// The layout for the law of `q` with `d` whole periods of latency, after a plant state of
+    /// `plant_states` entries (x1 and v1 first).
+    fn new(q: &MarginQuery, d: usize, plant_states: usize) -> Self {
+        let u0 = plant_states;
         let mut n = u0 + d + 1;
         let integral = (q.law == LawKind::Industrial && q.controller.ki > 0.0).then(|| {
             n += 1;
@@ -175,29 +177,47 @@ fn split_latency(latency_s: f64, ts: f64) -> (usize, f64) {
 /// # Panics
 /// If `latency_s` is negative or not finite.
 pub fn closed_loop_matrix(q: &MarginQuery, x0: f64, latency_s: f64) -> DMatrix<f64> {
+    let (a, b) = plant_matrices(&q.plant, x0);
+    let p = &q.plant;
+    let k = p.stiffness(x0);
+    // True load acceleration (Eq. 2) as a row over the plant state; no direct u term.
+    let a2 = DVector::from_column_slice(&[k / p.m2, p.c / p.m2, -k / p.m2, -p.c / p.m2]);
+    assemble(q, &a, &b, Some(&a2), latency_s)
+}
+
+/// The closed loop of a linear plant `(a, b)` whose state starts with x1, v1, under the law,
+/// controller and sensors of `q` (`q.plant` is not used), with `latency_s`; `a2` is the load
+/// acceleration as a row over the plant state (None: the plant has no accelerometer loop, and
+/// acceleration feedback cannot be analysed on it).
+///
+/// # Panics
+/// If `latency_s` is negative or not finite, or `q.law` is acceleration feedback without `a2`.
+fn assemble(
+    q: &MarginQuery,
+    a: &DMatrix<f64>,
+    b: &DVector<f64>,
+    a2: Option<&DVector<f64>>,
+    latency_s: f64,
+) -> DMatrix<f64> {
     assert!(
         latency_s.is_finite() && latency_s >= 0.0,
         "latency {latency_s} s must be finite and >= 0"
     );
+    let ps = a.nrows();
     let ts = q.controller.period();
     let (d, f) = split_latency(latency_s, ts);
-    let (a, b) = plant_matrices(&q.plant, x0);
-    let (e1, g1) = zoh(&a, &b, (1.0 - f) * ts);
-    let (e2, g2) = zoh(&a, &b, f * ts);
+    let (e1, g1) = zoh(a, b, (1.0 - f) * ts);
+    let (e2, g2) = zoh(a, b, f * ts);
     let phi = &e1 * &e2;
     let gamma0 = g1;
     let gamma1 = &e1 * g2;
 
-    let lay = Layout::new(q, d);
+    let lay = Layout::new(q, d, ps);
     let n = lay.n;
-    let p = &q.plant;
-    let k = p.stiffness(x0);
-    // True load acceleration (Eq. 2) as a row over the plant state; no direct u term.
     let mut a2_row = DVector::zeros(n);
-    a2_row[0] = k / p.m2;
-    a2_row[1] = p.c / p.m2;
-    a2_row[2] = -k / p.m2;
-    a2_row[3] = -p.c / p.m2;
+    if let Some(a2) = a2 {
+        a2_row.rows_mut(0, ps).copy_from(a2);
+    }
 
     let mut x1_row = DVector::zeros(n);
     x1_row[0] = 1.0;
@@ -215,6 +235,7 @@ pub fn closed_loop_matrix(q: &MarginQuery, x0: f64, latency_s: f64) -> DMatrix<f
     let c = &q.controller;
     let u_row: DVector<f64> = match q.law {
         LawKind::Accfb => {
+            assert!(a2.is_some(), "acceleration feedback needs a load accelerometer");
             let a2_mes = if lay.acc_len == 0 {
                 a2_row.clone()
             } else {
@@ -234,8 +255,8 @@ pub fn closed_loop_matrix(q: &MarginQuery, x0: f64, latency_s: f64) -> DMatrix<f
     };
 
     let mut m = DMatrix::zeros(n, n);
-    m.view_mut((0, 0), (4, 4)).copy_from(&phi);
-    for i in 0..4 {
+    m.view_mut((0, 0), (ps, ps)).copy_from(&phi);
+    for i in 0..ps {
         m[(i, lay.u0 + lay.d)] += gamma1[i];
         if lay.d == 0 {
             for j in 0..n {
@@ -265,6 +286,51 @@ pub fn closed_loop_matrix(q: &MarginQuery, x0: f64, latency_s: f64) -> DMatrix<f
         }
     }
     m
+}
+
+/// The closed loop of a rigid axis (mass m, viscous friction c_v, state [x1, v1]:
+/// m x1'' = u - c_v x1') under the industrial law of `controller`, with `latency_s`.
+pub fn rigid_closed_loop_matrix(
+    rigid: &ipc_types::machine::RigidParams,
+    controller: &ControllerParams,
+    sensors: &SensorParams,
+    latency_s: f64,
+) -> DMatrix<f64> {
+    let (m, c) = (rigid.mass, rigid.viscous);
+    let a = DMatrix::from_row_slice(2, 2, &[0.0, 1.0, 0.0, -c / m]);
+    let b = DVector::from_column_slice(&[0.0, 1.0 / m]);
+    let q = MarginQuery {
+        plant: PlantParams::default(),
+        controller: *controller,
+        sensors: *sensors,
+        law: LawKind::Industrial,
+    };
+    assemble(&q, &a, &b, None, latency_s)
+}
+
+/// [`latency_limit`] of a rigid axis's industrial loop over its mass x {0.75, 1, 1.25}
+/// ([`MASS_FACTORS`]; a rigid axis has no stiffness and no stroke dependence).
+pub fn rigid_latency_limit(
+    rigid: &ipc_types::machine::RigidParams,
+    controller: &ControllerParams,
+    sensors: &SensorParams,
+    max_latency_s: f64,
+) -> LawMargin {
+    let worst = |latency_s: f64| {
+        MASS_FACTORS
+            .iter()
+            .map(|&f| {
+                let r = ipc_types::machine::RigidParams {
+                    mass: rigid.mass * f,
+                    ..*rigid
+                };
+                let rho =
+                    linalg::spectral_radius(&rigid_closed_loop_matrix(&r, controller, sensors, latency_s));
+                (rho, format!("rigid mass x{f}"))
+            })
+            .fold((f64::NEG_INFINITY, String::new()), |a, b| if b.0 > a.0 { b } else { a })
+    };
+    scan(LawKind::Industrial, max_latency_s, worst)
 }
 
 /// Spectral radius of the closed loop of `q` at `x0` with `latency_s`: stable iff < 1.
@@ -356,6 +422,18 @@ pub fn latency_limit(q: &MarginQuery, scenarios: &[Scenario], max_latency_s: f64
         !scenarios.is_empty(),
         "latency_limit needs at least one scenario"
     );
+    scan(q.law, max_latency_s, |lat| {
+        let (rho, idx) = worst(q, scenarios, lat);
+        (rho, scenarios[idx].name.clone())
+    })
+}
+
+/// The scan and bisection of [`latency_limit`] over `worst(latency) = (largest spectral
+/// radius, name of its scenario)`.
+///
+/// # Panics
+/// If `max_latency_s` is negative or not finite.
+fn scan(law: LawKind, max_latency_s: f64, worst: impl Fn(f64) -> (f64, String)) -> LawMargin {
     assert!(
         max_latency_s.is_finite() && max_latency_s >= 0.0,
         "max latency {max_latency_s} s must be finite and >= 0"
@@ -364,46 +442,45 @@ pub fn latency_limit(q: &MarginQuery, scenarios: &[Scenario], max_latency_s: f64
     let mut table = Vec::with_capacity(steps + 1);
     for i in 0..=steps {
         let lat = i as f64 * LATENCY_GRID_STEP_S;
-        let (rho, idx) = worst(q, scenarios, lat);
+        let (rho, name) = worst(lat);
         table.push((lat, rho));
         if rho < 1.0 {
             continue;
         }
         if i == 0 {
             return LawMargin {
-                law: q.law,
+                law,
                 latency_limit_s: None,
                 beyond_range: false,
-                worst_scenario: scenarios[idx].name.clone(),
+                worst_scenario: name,
                 table,
             };
         }
-        let (mut lo, mut hi, mut hi_idx) = (lat - LATENCY_GRID_STEP_S, lat, idx);
+        let (mut lo, mut hi, mut hi_name) = (lat - LATENCY_GRID_STEP_S, lat, name);
         while hi - lo > LATENCY_TOLERANCE_S {
             let mid = 0.5 * (lo + hi);
-            let (rho_mid, idx_mid) = worst(q, scenarios, mid);
+            let (rho_mid, name_mid) = worst(mid);
             if rho_mid < 1.0 {
                 lo = mid;
             } else {
                 hi = mid;
-                hi_idx = idx_mid;
+                hi_name = name_mid;
             }
         }
         return LawMargin {
-            law: q.law,
+            law,
             latency_limit_s: Some(lo),
             beyond_range: false,
-            worst_scenario: scenarios[hi_idx].name.clone(),
+            worst_scenario: hi_name,
             table,
         };
     }
     let lat = steps as f64 * LATENCY_GRID_STEP_S;
-    let (_, idx) = worst(q, scenarios, lat);
     LawMargin {
-        law: q.law,
+        law,
         latency_limit_s: Some(lat),
         beyond_range: true,
-        worst_scenario: scenarios[idx].name.clone(),
+        worst_scenario: worst(lat).1,
         table,
     }
 }
@@ -466,6 +543,66 @@ mod tests {
         assert!((phi[(0, 1)] - ts).abs() < 1e-18 && (phi[(0, 0)] - 1.0).abs() < 1e-15);
         assert!((g[0] - ts * ts / (2.0 * p.m1)).abs() < 1e-20);
         assert!((g[1] - ts / p.m1).abs() < 1e-18);
+    }
+
+    #[test]
+    fn rigid_loop_without_latency_is_the_zoh_double_integrator_under_pd() {
+        // c_v = 0, ideal sensors, no integral, no latency: M = Phi - Gamma [kp, kd] with
+        // Phi = [[1, T], [0, 1]], Gamma = [T^2 / 2m, T / m].
+        let r = ipc_types::machine::RigidParams {
+            mass: 120.0,
+            viscous: 0.0,
+            force_limit: 5e3,
+            stroke_min: 0.0,
+            stroke_max: 0.5,
+        };
+        let c = ControllerParams {
+            law: LawKind::Industrial,
+            kp: 4.7e5,
+            kd: 1.05e4,
+            ki: 0.0,
+            ..ControllerParams::default()
+        };
+        let s = SensorParams {
+            model: SensorModel::Ideal,
+            ..SensorParams::default()
+        };
+        let m = rigid_closed_loop_matrix(&r, &c, &s, 0.0);
+        let t = c.period();
+        let g = [t * t / (2.0 * r.mass), t / r.mass];
+        // State [x1, v1, u_(k-1)]: u_(k-1) does not act at zero latency.
+        assert_eq!(m.nrows(), 3);
+        let expected = [
+            [1.0 - g[0] * c.kp, t - g[0] * c.kd],
+            [-g[1] * c.kp, 1.0 - g[1] * c.kd],
+        ];
+        for i in 0..2 {
+            for j in 0..2 {
+                assert!((m[(i, j)] - expected[i][j]).abs() < 1e-12, "M[{i},{j}] = {}", m[(i, j)]);
+            }
+        }
+    }
+
+    #[test]
+    fn the_rigid_pi_loop_has_a_finite_latency_margin_that_shrinks_with_mass_error() {
+        let r = ipc_types::machine::RigidParams {
+            mass: 120.0,
+            viscous: 50.0,
+            force_limit: 5e3,
+            stroke_min: 0.0,
+            stroke_max: 0.5,
+        };
+        let section = ipc_types::machine_config::rigid_controller(r.mass);
+        let c = section.params();
+        let s = SensorParams::default();
+        let m = rigid_latency_limit(&r, &c, &s, 0.05);
+        let limit = m.latency_limit_s.expect("stable at zero latency");
+        assert!(!m.beyond_range && limit > 1e-3 && limit < 0.05, "{limit}");
+        // The nominal mass alone survives at least as much latency as the worst mass error.
+        let nominal = (0..).map(|i| i as f64 * 25e-6).take_while(|&l| {
+            linalg::spectral_radius(&rigid_closed_loop_matrix(&r, &c, &s, l)) < 1.0
+        }).last().unwrap();
+        assert!(nominal + 25e-6 >= limit, "nominal {nominal} vs {limit}");
     }
 
     #[test]
