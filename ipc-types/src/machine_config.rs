@@ -280,6 +280,12 @@ pub enum LaunchFile {
     Machine(MachineFile),
 }
 
+impl From<Config> for LaunchFile {
+    fn from(cfg: Config) -> Self {
+        LaunchFile::Single(cfg)
+    }
+}
+
 impl LaunchFile {
     /// A file with `[[axis]]` tables is a machine file; any other, the single-axis form.
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {

@@ -276,7 +276,7 @@ impl ConfigArgs {
         }
     }
 
-    fn apply_to_machine(&self, f: &mut MachineFile) -> anyhow::Result<()> {
+    pub(crate) fn apply_to_machine(&self, f: &mut MachineFile) -> anyhow::Result<()> {
         let set = |t: &mut Option<toml::Table>, key: &str, v: toml::Value| {
             t.get_or_insert_with(toml::Table::new).insert(key.into(), v);
         };
@@ -797,19 +797,26 @@ fn print_margin(a: &AxisMargin, stroke_points: usize) {
 }
 
 fn run_runtime(args: RunArgs) -> anyhow::Result<ExitCode> {
-    let cfg = match (&args.launch, &args.overrides.config) {
+    let path = match (&args.launch, &args.overrides.config) {
         (Some(_), Some(_)) => {
             anyhow::bail!("give the launch file either as LAUNCH.toml or as --config, not both")
         }
-        (Some(p), None) | (None, Some(p)) => crate::run::load_launch(Some(p))?,
-        (None, None) => crate::run::load_launch(None)?,
+        (Some(p), None) | (None, Some(p)) => Some(p.as_path()),
+        (None, None) => None,
     };
-    let cfg = args.overrides.apply(cfg)?;
+    let file = match crate::run::load_launch(path)? {
+        LaunchFile::Single(cfg) => LaunchFile::Single(args.overrides.apply(cfg)?),
+        LaunchFile::Machine(mut f) => {
+            args.overrides.apply_to_machine(&mut f)?;
+            f.resolve().context("configuration refused")?;
+            LaunchFile::Machine(f)
+        }
+    };
     let out = args.out.clone().unwrap_or_else(crate::run::default_out_dir);
     let (cfg, timing) = if args.timing == crate::faults::host::TimingMode::Strict {
-        (cfg, None)
+        (file, None)
     } else {
-        let (profile, widened) = crate::faults::host::choose(args.timing, &cfg);
+        let (profile, widened) = crate::faults::host::choose_for_launch(args.timing, &file)?;
         eprintln!("flexaxis run: {}", profile.describe());
         (widened, Some(profile))
     };

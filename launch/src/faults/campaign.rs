@@ -361,7 +361,7 @@ pub fn command(args: crate::cli::FaultsArgs) -> anyhow::Result<std::process::Exi
         }
         return Ok(std::process::ExitCode::SUCCESS);
     }
-    let launch_cfg = run::load_launch(args.launch.as_deref())?;
+    let launch_cfg = run::load_single_axis_launch(args.launch.as_deref())?;
     if !args.all && args.scenario.is_empty() && args.file.is_none() {
         anyhow::bail!("give --scenario NAME, --all or --file FILE (or --list)");
     }

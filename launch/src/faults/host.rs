@@ -120,10 +120,50 @@ pub fn host_trips_watchdog(p: &HostProbe, watchdog_ms: f64) -> bool {
 /// host's to widen.
 pub fn widen(cfg: &Config) -> Config {
     let mut c = *cfg;
-    c.runtime.watchdog_ms = c.runtime.watchdog_ms.max(TOLERANT_WATCHDOG_MS);
-    c.runtime.sensor_stale_us = c.runtime.sensor_stale_us.max(TOLERANT_STALE_US);
-    c.budget.max_consecutive_misses = c.budget.max_consecutive_misses.max(TOLERANT_MAX_MISSES);
+    widen_sections(&mut c.runtime, &mut c.budget);
     c
+}
+
+/// [`widen`] on the sections every launch file has, whatever its form.
+fn widen_sections(
+    runtime: &mut ipc_types::config::RuntimeSection,
+    budget: &mut ipc_types::config::BudgetSection,
+) {
+    runtime.watchdog_ms = runtime.watchdog_ms.max(TOLERANT_WATCHDOG_MS);
+    runtime.sensor_stale_us = runtime.sensor_stale_us.max(TOLERANT_STALE_US);
+    budget.max_consecutive_misses = budget.max_consecutive_misses.max(TOLERANT_MAX_MISSES);
+}
+
+/// [`choose`] for a launch file of either form (a machine's sections are widened as one
+/// axis's are).
+pub fn choose_for_launch(
+    mode: TimingMode,
+    file: &ipc_types::machine_config::LaunchFile,
+) -> anyhow::Result<(TimingProfile, ipc_types::machine_config::LaunchFile)> {
+    use ipc_types::machine_config::LaunchFile;
+    Ok(match file {
+        LaunchFile::Single(cfg) => {
+            let (p, c) = choose(mode, cfg);
+            (p, LaunchFile::Single(c))
+        }
+        LaunchFile::Machine(f) => {
+            let resolved = f.resolve()?;
+            let probe_cfg = Config {
+                runtime: f.runtime,
+                budget: f.budget,
+                controller: ipc_types::config::ControllerSection {
+                    rate_hz: resolved.rate_hz(),
+                    ..Config::default().controller
+                },
+                ..Config::default()
+            };
+            let (p, widened) = choose(mode, &probe_cfg);
+            let mut f = f.clone();
+            f.runtime = widened.runtime;
+            f.budget = widened.budget;
+            (p, LaunchFile::Machine(f))
+        }
+    })
 }
 
 /// Chooses the profile for `mode` (probing the host for `Auto`) and returns it with the

@@ -113,7 +113,7 @@ impl Injector {
         exe: &Path,
         args: &ProcessArgs,
         icfg: &iceoryx2::config::Config,
-        cfg: &Config,
+        runtime: &ipc_types::config::RuntimeSection,
     ) -> Self {
         let last_end = scenario
             .faults
@@ -134,7 +134,7 @@ impl Injector {
             exe: exe.to_path_buf(),
             args: args.clone(),
             icfg: icfg.clone(),
-            controller_cpu: cfg.runtime.controller.cpu,
+            controller_cpu: runtime.controller.cpu,
             t0_ns: None,
             end_ns: ((last_end + SETTLE_S) * 1e9) as u64,
             created: Instant::now(),

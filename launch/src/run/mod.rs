@@ -24,6 +24,8 @@ use ipc_types::messages::{
     AxisState, Limits, ReplyReason, SeqGate, SupervisorCommand, SupervisorCommandKind,
     SupervisorReply,
 };
+use ipc_types::machine_config::LaunchFile;
+use ipc_types::run::RunDescription;
 use ipc_types::services::{self, Pub, Sub};
 use ipc_types::Config;
 use serde::Serialize;
@@ -71,7 +73,9 @@ impl Outcome {
 /// What to run.
 #[derive(Debug, Clone)]
 pub struct RunRequest {
-    pub config: Config,
+    /// The launch file, either form (a machine of several axes or one axis), not yet
+    /// validated: fault injection may change it first.
+    pub config: LaunchFile,
     /// Work cycles; None with `duration` None: the configuration's `runtime.cycles`.
     pub cycles: Option<u32>,
     pub duration: Option<Duration>,
@@ -92,9 +96,9 @@ pub struct RunRequest {
 impl RunRequest {
     /// `config` into `out`, the configuration's cycles, no status line, strict timing, no
     /// resume.
-    pub fn new(config: Config, out: PathBuf, exe: PathBuf) -> Self {
+    pub fn new(config: impl Into<LaunchFile>, out: PathBuf, exe: PathBuf) -> Self {
         Self {
-            config,
+            config: config.into(),
             cycles: None,
             duration: None,
             out,
@@ -227,25 +231,47 @@ pub fn run_with_faults(
             stale.removed.len()
         );
     }
-    let mut cfg = req.config;
+    let mut file = req.config;
     if let Some(s) = &faults {
-        crate::faults::inject::apply_to_config(s, &mut cfg);
+        match &mut file {
+            LaunchFile::Single(cfg) => crate::faults::inject::apply_to_config(s, cfg),
+            LaunchFile::Machine(_) => {
+                if let Some(f) = s
+                    .at_site(ipc_types::faults::FaultSite::Configuration)
+                    .next()
+                {
+                    anyhow::bail!(
+                        "fault `{}` ({}) changes a single-axis configuration: give it a single-axis file",
+                        f.name,
+                        f.kind.name()
+                    );
+                }
+            }
+        }
     }
-    cfg.validate().context("configuration refused")?;
+    let machine = file.resolve().context("configuration refused")?;
     let cycles = match (req.cycles, req.duration) {
         (Some(0), _) => anyhow::bail!("invalid --cycles = 0: must be >= 1"),
         (Some(n), _) => n,
         (None, Some(_)) => u32::MAX,
-        (None, None) => cfg.runtime.cycles,
+        (None, None) => machine.runtime.cycles,
     };
-    eprintln!("flexaxis run: deriving the jitter budget from the stability margin ...");
-    let budget = flexaxis_controller::budget::resolve(&cfg, 10).context("configuration refused")?;
+    eprintln!("flexaxis run: deriving each axis's jitter budget from its stability margin ...");
+    let budgets = (0..machine.machine.axes.len())
+        .map(|i| {
+            flexaxis_controller::budget::resolve_axis(&machine.machine, i, &machine.budget, 10)
+                .with_context(|| {
+                    format!(
+                        "configuration refused: the jitter budget of axis `{}`",
+                        machine.machine.axes[i].name
+                    )
+                })
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let run = RunDescription::new(&machine, &budgets).context("configuration refused")?;
     let out = claim_run_dir(&req.out)?;
     crate::interrupt::install();
 
-    let mut resolved = cfg;
-    resolved.budget.accfb_max_us = Some(budget.accfb.max_ns as f64 * 1e-3);
-    resolved.budget.industrial_max_us = Some(budget.industrial.max_ns as f64 * 1e-3);
     let faults_path = out.join(ipc_types::faults::FAULTS_FILE);
     if let Some(s) = &faults {
         std::fs::write(&faults_path, s.to_toml_string())?;
@@ -256,16 +282,25 @@ pub fn run_with_faults(
             serde_json::to_string_pretty(t)? + "\n",
         )?;
     }
-    let config_path = out.join("config.toml");
-    std::fs::write(&config_path, resolved.to_toml_string())?;
-    let budget_path = out.join("budget.json");
-    std::fs::write(&budget_path, serde_json::to_string_pretty(&budget)? + "\n")?;
+    let run_path = out.join(ipc_types::run::RUN_FILE);
+    run.save(&run_path)?;
+    if let Some(cfg) = &run.single {
+        // The single-axis form as the user knows it, with the budget it was given.
+        let mut resolved = *cfg;
+        resolved.budget.accfb_max_us = Some(budgets[0].accfb.max_ns as f64 * 1e-3);
+        resolved.budget.industrial_max_us = Some(budgets[0].industrial.max_ns as f64 * 1e-3);
+        std::fs::write(out.join("config.toml"), resolved.to_toml_string())?;
+    }
+    std::fs::write(
+        out.join(report::BUDGET_FILE),
+        serde_json::to_string_pretty(&report::budget_json(&run))? + "\n",
+    )?;
 
     let namespace = services::new_namespace("run");
     let root = services::default_run_root(&namespace)?;
     let guard = services::NamespaceGuard::with_root(namespace.clone(), root.clone())?;
     let icfg = guard.config().clone();
-    let limits = Limits::from_plant(&cfg.plant.params());
+    let limits = run.axes[0].limits;
     let epoch_ns = monotonic_ns();
 
     let node = services::create_node(&icfg, "launcher")?;
@@ -276,17 +311,16 @@ pub fn run_with_faults(
         seq: 0,
         limits,
     };
-    let recorder =
-        recorder::Recorder::start(icfg.clone(), out.join("trace.csv"), epoch_ns, limits)?;
+    let recorder = recorder::Recorder::start(icfg.clone(), out.join("trace.csv"), epoch_ns, &run)?;
 
     let args = ProcessArgs {
-        config: config_path,
+        config: run_path,
         namespace: namespace.clone(),
         root: root.clone(),
         run_dir: out.clone(),
         epoch_ns,
         parent_pid: Some(std::process::id() as i32),
-        budget: Some(budget_path),
+        budget: None,
         faults: faults.as_ref().map(|_| faults_path.clone()),
     };
     let started = Instant::now();
@@ -307,7 +341,7 @@ pub fn run_with_faults(
     let startup = started.elapsed();
     let mut injector = faults
         .as_ref()
-        .map(|s| crate::faults::inject::Injector::new(s, &out, &req.exe, &args, &icfg, &cfg));
+        .map(|s| crate::faults::inject::Injector::new(s, &out, &req.exe, &args, &icfg, &run.runtime));
 
     let mut watch = Watch {
         supervisor: &mut supervisor,
@@ -321,7 +355,7 @@ pub fn run_with_faults(
     let plan = WorkPlan {
         cycles,
         duration: req.duration,
-        expected_s: cycles as f64 * cfg.runtime.cycle_period_s,
+        expected_s: cycles as f64 * run.runtime.cycle_period_s,
         status_line: req.status_line,
         resume_after_stop: req.resume_after_stop,
     };
@@ -405,7 +439,7 @@ pub fn run_with_faults(
         drive,
         resumes,
     };
-    report::write(&out, &cfg, &info, &recorded).context("writing the run report")?;
+    report::write(&out, &run, &info, &recorded).context("writing the run report")?;
     eprintln!(
         "\nflexaxis run: {} — run folder {}",
         outcome.describe(),
@@ -701,8 +735,9 @@ fn stop_all(procs: &mut [ChildProcess]) {
     }
 }
 
-/// Parses a launch file (or the embedded default) and validates it.
-pub fn load_launch(path: Option<&Path>) -> anyhow::Result<Config> {
+/// Parses a launch file (or the embedded default) and validates it: a single-axis file or a
+/// machine of several axes.
+pub fn load_launch(path: Option<&Path>) -> anyhow::Result<LaunchFile> {
     let (text, what) = match path {
         Some(p) => (
             std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
@@ -713,23 +748,24 @@ pub fn load_launch(path: Option<&Path>) -> anyhow::Result<Config> {
             "the embedded default launch file".to_string(),
         ),
     };
-    match ipc_types::machine_config::LaunchFile::from_toml_str(&text)
-        .with_context(|| format!("in {what}"))?
-    {
-        ipc_types::machine_config::LaunchFile::Single(cfg) => {
-            cfg.validate().with_context(|| format!("in {what}"))?;
-            Ok(cfg)
-        }
-        ipc_types::machine_config::LaunchFile::Machine(file) => {
-            // Refused before anything starts, but only once it is known to be a valid machine:
-            // a user fixing a typo hears of the typo first.
-            let m = file.resolve().with_context(|| format!("in {what}"))?;
-            anyhow::bail!(
-                "{what} describes a machine of {} axes ([[axis]] tables): the real-time runtime \
-                 runs one axis so far; simulate the machine with `flexaxis sim --config` and \
-                 `flexaxis margin --config`, or give `run` a single-axis file",
-                m.machine.axes.len()
-            )
-        }
+    let file = LaunchFile::from_toml_str(&text).with_context(|| format!("in {what}"))?;
+    file.resolve().with_context(|| format!("in {what}"))?;
+    Ok(file)
+}
+
+/// [`load_launch`] for the commands that run one axis (`soak`, the fault campaign): a machine
+/// file is refused, naming its axes.
+pub fn load_single_axis_launch(path: Option<&Path>) -> anyhow::Result<Config> {
+    match load_launch(path)? {
+        LaunchFile::Single(cfg) => Ok(cfg),
+        LaunchFile::Machine(file) => anyhow::bail!(
+            "{} describes a machine of {} axes ([[axis]] tables): this command runs one axis \
+             so far; `flexaxis run` runs the machine, `flexaxis sim` and `flexaxis margin` \
+             analyse it",
+            path.map_or("the embedded default launch file".to_string(), |p| p
+                .display()
+                .to_string()),
+            file.axis.len()
+        ),
     }
 }

@@ -77,8 +77,8 @@ pub fn command(args: SoakArgs) -> anyhow::Result<ExitCode> {
         (Some(_), Some(_)) => {
             anyhow::bail!("give the launch file either as LAUNCH.toml or as --config, not both")
         }
-        (Some(p), None) | (None, Some(p)) => crate::run::load_launch(Some(p))?,
-        (None, None) => crate::run::load_launch(None)?,
+        (Some(p), None) | (None, Some(p)) => crate::run::load_single_axis_launch(Some(p))?,
+        (None, None) => crate::run::load_single_axis_launch(None)?,
     };
     let config = args.overrides.apply(cfg)?;
     let (config, timing) = if args.timing == crate::faults::host::TimingMode::Strict {
@@ -183,7 +183,7 @@ fn run(req: SoakRequest) -> anyhow::Result<SoakOutcome> {
             TurnKind::Runtime => {
                 let out = dir.join(format!("runtime-turn-{}", slot.index + 1));
                 let result = crate::run::run(crate::run::RunRequest {
-                    config: req.config,
+                    config: req.config.into(),
                     cycles: None,
                     duration: Some(turn),
                     out: out.clone(),

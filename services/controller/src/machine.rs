@@ -28,6 +28,9 @@
 //!   brakes on its own at `runtime.quick_stop_decel` from its speed, which fixes T (the others
 //!   follow it, within their limits or not: the path is what is kept).
 //!
+//! Telemetry (one record per axis per cycle, axis 0 first) and events are numbered by the
+//! machine, one sequence per stream, so a receiver's gaps are losses whatever the axis.
+//!
 //! Allocates only in `new`; a cycle fills fixed storage. It must not read a clock, touch
 //! iceoryx2 or judge latencies itself (each axis's budget does).
 
@@ -98,6 +101,9 @@ pub struct MachineController {
     events: Vec<AxisEvent>,
     replies: Vec<ControlReply>,
     counters: MachineCounters,
+    /// One sequence per stream for the whole machine (each axis numbers its own).
+    telemetry_seq: u64,
+    event_seq: u64,
 }
 
 impl MachineController {
@@ -140,6 +146,8 @@ impl MachineController {
             events: Vec::with_capacity(n * (MAX_EVENTS_PER_CYCLE + 1)),
             replies: Vec::with_capacity(MAX_REPLIES_PER_CYCLE),
             counters: MachineCounters::default(),
+            telemetry_seq: 0,
+            event_seq: 0,
         }
     }
 
@@ -251,9 +259,12 @@ impl MachineController {
         for (i, a) in self.axes.iter_mut().enumerate() {
             let out = a.cycle(timing);
             commands[i] = out.command;
-            let mut t = out.telemetry;
-            t.axis = i as u8;
-            self.telemetry.push(t);
+            self.telemetry_seq += 1;
+            self.telemetry.push(Telemetry {
+                seq: self.telemetry_seq,
+                axis: i as u8,
+                ..out.telemetry
+            });
             for (j, r) in out.replies.iter().enumerate() {
                 if i == 0 {
                     if self.replies.len() < self.replies.capacity() {
@@ -273,7 +284,12 @@ impl MachineController {
         for (i, (a, t)) in self.axes.iter().zip(&mut self.telemetry).enumerate() {
             for e in a.events() {
                 if self.events.len() < self.events.capacity() {
-                    self.events.push(AxisEvent { axis: i as u8, ..*e });
+                    self.event_seq += 1;
+                    self.events.push(AxisEvent {
+                        seq: self.event_seq,
+                        axis: i as u8,
+                        ..*e
+                    });
                 }
             }
             t.axis_state = a.state().code();

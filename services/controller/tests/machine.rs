@@ -46,6 +46,7 @@ struct Rig {
     last_cmd: Option<MachineCommand>,
     /// Held-command age per axis for the next frame, ns.
     held_age: Vec<u64>,
+    telemetry_seq: u64,
 }
 
 impl Rig {
@@ -62,6 +63,7 @@ impl Rig {
             v: vec![0.0; n],
             last_cmd: None,
             held_age: vec![0; n],
+            telemetry_seq: 0,
         }
     }
 
@@ -171,6 +173,8 @@ impl Rig {
         }
         for (i, t) in out.telemetry.iter().enumerate() {
             assert_eq!(t.axis as usize, i);
+            assert_eq!(t.seq, self.telemetry_seq + 1, "one telemetry sequence for the machine");
+            self.telemetry_seq = t.seq;
             if t.fresh == 1 {
                 self.x[i] = t.x1_ref;
                 self.v[i] = t.v1_ref;
