@@ -255,3 +255,23 @@ impl MachineParams {
         self.axes.iter().position(|a| a.name == name)
     }
 }
+
+/// Distance of `p` from the line through `start` along the unit `u` (or from `start` when the
+/// path has length 0).
+pub fn distance_from_line(p: &[f64], start: &[f64], u: &[f64]) -> f64 {
+    let along: f64 = p
+        .iter()
+        .zip(start)
+        .zip(u)
+        .map(|((p, s), u)| (p - s) * u)
+        .sum();
+    p.iter()
+        .zip(start)
+        .zip(u)
+        .map(|((p, s), u)| {
+            let d = p - s - along * u;
+            d * d
+        })
+        .sum::<f64>()
+        .sqrt()
+}

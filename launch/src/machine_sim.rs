@@ -203,25 +203,7 @@ pub struct PathError {
     pub load_at_t: f64,
 }
 
-/// Distance of `p` from the line through `start` along the unit `u` (or from `start` when the
-/// path has length 0).
-pub fn distance_from_line(p: &[f64], start: &[f64], u: &[f64]) -> f64 {
-    let along: f64 = p
-        .iter()
-        .zip(start)
-        .zip(u)
-        .map(|((p, s), u)| (p - s) * u)
-        .sum();
-    p.iter()
-        .zip(start)
-        .zip(u)
-        .map(|((p, s), u)| {
-            let d = p - s - along * u;
-            d * d
-        })
-        .sum::<f64>()
-        .sqrt()
-}
+pub use ipc_types::machine::distance_from_line;
 
 impl MachineResult {
     pub fn names(&self) -> impl Iterator<Item = &str> {

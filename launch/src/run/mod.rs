@@ -33,8 +33,13 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
-/// The launch file used when none is given: NOTES.md's defaults, realistic sensors.
-pub const DEFAULT_LAUNCH: &str = include_str!("../../launch.toml");
+/// The launch file `run` uses when none is given: the paper's three-axis robot (X flexible
+/// under acceleration feedback, its stiffness following Y; Y rigid under PI; Z rigid holding),
+/// on the diagonal work cycle.
+pub const DEFAULT_LAUNCH: &str = include_str!("../../robot.toml");
+/// The launch file of the commands that run one axis (`soak`, `faults`) when none is given:
+/// NOTES.md's defaults, realistic sensors.
+pub const DEFAULT_SINGLE_AXIS_LAUNCH: &str = include_str!("../../launch.toml");
 
 /// How a run ended; the exit code tells scripts which.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -374,16 +379,14 @@ pub fn run_with_faults(
         interrupts_at_stop,
     );
     let _ = supervisor.send(SupervisorCommandKind::Shutdown);
-    if let Some(t) = recorder.last() {
-        // A run that resumes after stops ends its time in whatever stop it is in.
-        let resuming = req.resume_after_stop && !resumes.is_empty();
-        if matches!(outcome, Outcome::Completed | Outcome::Interrupted)
-            && !resuming
-            && AxisState::from_code("axis_state", t.axis_state) == Ok(AxisState::Fault)
-        {
-            outcome =
-                Outcome::AxisFault("the controller reports a latched fault (see events)".into());
-        }
+    // A run that resumes after stops ends its time in whatever stop it is in.
+    let resuming = req.resume_after_stop && !resumes.is_empty();
+    let faulted = recorder
+        .last_of_every_axis()
+        .iter()
+        .any(|t| AxisState::from_code("axis_state", t.axis_state) == Ok(AxisState::Fault));
+    if matches!(outcome, Outcome::Completed | Outcome::Interrupted) && !resuming && faulted {
+        outcome = Outcome::AxisFault("the controller reports a latched fault (see events)".into());
     }
     // Then the processes, in reverse start order.
     let mut exits = Vec::new();
@@ -460,10 +463,27 @@ fn read_drive_summary(dir: &Path) -> DriveSummary {
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok());
     let d = v.as_ref().map(|v| &v["drive"]);
-    DriveSummary {
+    let mut summary = DriveSummary {
         state: d.and_then(|d| d["state"].as_str().map(String::from)),
         torque_off: d.and_then(|d| d["torque_off"].as_bool()),
+    };
+    // A machine: every drive's power stage must be off.
+    if let Some(axes) = v.as_ref().and_then(|v| v["axes"].as_object()).filter(|a| a.len() > 1) {
+        let drives: Vec<(&String, &serde_json::Value)> =
+            axes.iter().map(|(n, a)| (n, &a["drive"])).collect();
+        summary.state = Some(
+            drives
+                .iter()
+                .map(|(n, d)| format!("{n}: {}", d["state"].as_str().unwrap_or("?")))
+                .collect::<Vec<_>>()
+                .join(", "),
+        );
+        summary.torque_off = drives
+            .iter()
+            .map(|(_, d)| d["torque_off"].as_bool())
+            .try_fold(true, |all, t| t.map(|t| all && t));
     }
+    summary
 }
 
 /// What the work of a run is.
@@ -708,12 +728,14 @@ impl crate::faults::inject::RawSupervisor for Supervisor {
 /// What made the axis stop or fault first (or, without a stop, degrade): the first cause
 /// event recorded in the cycle of that reaction.
 fn first_cause(events: &[recorder::RecordedEvent]) -> Option<String> {
-    const REACTIONS: [&str; 5] = [
+    const REACTIONS: [&str; 6] = [
         "law_changed",
         "degraded",
         "controlled_stop",
         "fault",
         "request_refused",
+        // The other axes stopping with the one that caused it.
+        "machine_stop",
     ];
     let reaction = events
         .iter()
@@ -724,8 +746,8 @@ fn first_cause(events: &[recorder::RecordedEvent]) -> Option<String> {
         .find(|c| c.cycle == reaction.cycle && !REACTIONS.contains(&c.kind.as_str()))
         .unwrap_or(reaction);
     Some(format!(
-        "{} then {} at t = {:.3} s (value {}, limit {})",
-        cause.kind, reaction.kind, cause.t_s, cause.value, cause.limit
+        "{} then {} on axis `{}` at t = {:.3} s (value {}, limit {})",
+        cause.kind, reaction.kind, cause.axis, cause.t_s, cause.value, cause.limit
     ))
 }
 
@@ -738,13 +760,17 @@ fn stop_all(procs: &mut [ChildProcess]) {
 /// Parses a launch file (or the embedded default) and validates it: a single-axis file or a
 /// machine of several axes.
 pub fn load_launch(path: Option<&Path>) -> anyhow::Result<LaunchFile> {
+    parse_launch(path, DEFAULT_LAUNCH)
+}
+
+fn parse_launch(path: Option<&Path>, default: &str) -> anyhow::Result<LaunchFile> {
     let (text, what) = match path {
         Some(p) => (
             std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
             p.display().to_string(),
         ),
         None => (
-            DEFAULT_LAUNCH.to_string(),
+            default.to_string(),
             "the embedded default launch file".to_string(),
         ),
     };
@@ -753,18 +779,16 @@ pub fn load_launch(path: Option<&Path>) -> anyhow::Result<LaunchFile> {
     Ok(file)
 }
 
-/// [`load_launch`] for the commands that run one axis (`soak`, the fault campaign): a machine
-/// file is refused, naming its axes.
+/// [`load_launch`] for the commands that run one axis (`soak`, the fault campaign; their
+/// default is [`DEFAULT_SINGLE_AXIS_LAUNCH`]): a machine file is refused, naming its axes.
 pub fn load_single_axis_launch(path: Option<&Path>) -> anyhow::Result<Config> {
-    match load_launch(path)? {
+    match parse_launch(path, DEFAULT_SINGLE_AXIS_LAUNCH)? {
         LaunchFile::Single(cfg) => Ok(cfg),
         LaunchFile::Machine(file) => anyhow::bail!(
             "{} describes a machine of {} axes ([[axis]] tables): this command runs one axis \
              so far; `flexaxis run` runs the machine, `flexaxis sim` and `flexaxis margin` \
              analyse it",
-            path.map_or("the embedded default launch file".to_string(), |p| p
-                .display()
-                .to_string()),
+            path.map_or("the launch file".to_string(), |p| p.display().to_string()),
             file.axis.len()
         ),
     }

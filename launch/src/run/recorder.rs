@@ -4,6 +4,12 @@
 //! batch, so a killed launcher leaves on disk every event it had received). [`Recorder::finish`]
 //! adds `events.json` (read back from `events.jsonl`) and `recorder_summary.json`.
 //!
+//! A machine of several axes: the controller publishes one record per axis per cycle (axis 0
+//! first, all with one cycle number); a row of `trace.csv` is one cycle, the first axis's
+//! columns as for one axis, then every other axis's as `<name>.<column>` (empty cells for an axis
+//! whose record of that cycle was lost). Per axis the recorder keeps the figures' series, the
+//! loop latency's histogram and, on a straight path, the motors' distance from its line.
+//!
 //! It never slows the controller: the telemetry service overwrites the oldest record when the
 //! recorder falls behind, and every record or event lost is counted from the sequence gaps and
 //! reported. It must not keep a history that grows with the run: the figures' series is
@@ -17,6 +23,7 @@ use decimate::Decimator;
 pub use events::RecordedEvent;
 use events::{EventSummary, EventWriter};
 use ipc_types::messages::{AxisEvent, AxisState, EventKind, LawCode, Limits, SeqGate, Telemetry};
+use ipc_types::run::RunDescription;
 use ipc_types::services;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
@@ -52,33 +59,33 @@ pub struct Status {
     pub last: Option<Telemetry>,
 }
 
-/// What the report reads after the run; bounded whatever the run length.
+/// What the recorder keeps of one axis: bounded whatever the run length.
 #[derive(Debug, Clone)]
-pub struct Recorded {
-    pub status: Status,
-    pub events: EventSummary,
+pub struct AxisRecord {
+    pub name: String,
     /// (t, x1, x2, x1_ref, x2_ref, u) of the records, decimated, for the figures.
     pub series: Decimator<[f64; 6]>,
-    /// Highest latencies seen, ns (sensor age, e2e).
+    /// The loop latency the budget checked (records that checked it), ns.
+    pub loop_latency: hdrhistogram::Histogram<u64>,
     pub max_sensor_age_ns: u64,
     pub max_e2e_ns: u64,
+    pub last: Option<Telemetry>,
 }
 
-impl Default for Recorded {
-    fn default() -> Self {
+impl AxisRecord {
+    fn new(name: &str) -> Self {
         Self {
-            status: Status::default(),
-            events: EventSummary::default(),
+            name: name.to_string(),
             series: Decimator::new(SERIES_CAPACITY),
+            loop_latency: hdrhistogram::Histogram::new_with_bounds(1, 60_000_000_000, 3)
+                .expect("valid histogram bounds"),
             max_sensor_age_ns: 0,
             max_e2e_ns: 0,
+            last: None,
         }
     }
-}
 
-impl Recorded {
-    /// Takes one accepted record (the counters are the gates', set apart).
-    pub fn add_record(&mut self, t: &Telemetry, epoch_ns: u64) {
+    fn add(&mut self, t: &Telemetry, epoch_ns: u64) {
         let ts = (t.t_ns.saturating_sub(epoch_ns)) as f64 * 1e-9;
         let x2 = if t.truth_valid == 1 {
             t.x2_true
@@ -88,12 +95,108 @@ impl Recorded {
         self.series.push([ts, t.x1, x2, t.x1_ref, t.x2_ref, t.u]);
         self.max_sensor_age_ns = self.max_sensor_age_ns.max(t.sensor_age_ns);
         self.max_e2e_ns = self.max_e2e_ns.max(t.e2e_ns);
-        self.status.last = Some(*t);
+        if t.loop_latency_ns > 0 {
+            self.loop_latency.saturating_record(t.loop_latency_ns);
+        }
+        self.last = Some(*t);
+    }
+}
+
+/// The motors' largest distance from the straight line of the path (start -> target), m.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct PathError {
+    /// Cycles with every axis's record.
+    pub rows: u64,
+    /// Over the whole run.
+    pub max_m: f64,
+    pub max_at_s: f64,
+    /// Over the cycles in which some axis was stopping (the machine's stop along the path).
+    pub stopping_max_m: f64,
+    pub stopping_rows: u64,
+}
+
+/// The line a path's motors should stay on.
+#[derive(Debug, Clone)]
+struct PathLine {
+    start: Vec<f64>,
+    direction: Vec<f64>,
+}
+
+impl PathLine {
+    fn of(run: &RunDescription) -> Option<Self> {
+        let p = &run.machine.path;
+        (run.axis_count() > 1 && p.length() > 0.0).then(|| Self {
+            start: p.start.clone(),
+            direction: p.direction(),
+        })
+    }
+
+    /// Distance of the motors `x` from the line, m.
+    fn distance(&self, x: &[f64]) -> f64 {
+        ipc_types::machine::distance_from_line(x, &self.start, &self.direction)
+    }
+}
+
+/// What the report reads after the run; bounded whatever the run length.
+#[derive(Debug, Clone)]
+pub struct Recorded {
+    pub status: Status,
+    pub events: EventSummary,
+    /// Every axis's record, in axis order (the first axis's is the single axis's).
+    pub axes: Vec<AxisRecord>,
+    /// On a path of several axes, the motors' distance from its line.
+    pub path: Option<PathError>,
+}
+
+impl Default for Recorded {
+    fn default() -> Self {
+        Self {
+            status: Status::default(),
+            events: EventSummary::default(),
+            axes: vec![AxisRecord::new("x")],
+            path: None,
+        }
+    }
+}
+
+impl Recorded {
+    fn for_run(run: &RunDescription) -> Self {
+        Self {
+            axes: run.names().map(AxisRecord::new).collect(),
+            path: PathLine::of(run).map(|_| PathError::default()),
+            ..Self::default()
+        }
+    }
+
+    /// The first axis's figures' series.
+    pub fn series(&self) -> &Decimator<[f64; 6]> {
+        &self.axes[0].series
+    }
+
+    /// Highest sensor age over the axes, ns.
+    pub fn max_sensor_age_ns(&self) -> u64 {
+        self.axes.iter().map(|a| a.max_sensor_age_ns).max().unwrap_or(0)
+    }
+
+    /// Highest end-to-end latency over the axes, ns.
+    pub fn max_e2e_ns(&self) -> u64 {
+        self.axes.iter().map(|a| a.max_e2e_ns).max().unwrap_or(0)
+    }
+
+    /// Takes one accepted record (the counters are the gates', set apart).
+    pub fn add_record(&mut self, t: &Telemetry, epoch_ns: u64) {
+        if let Some(a) = self.axes.get_mut(t.axis as usize) {
+            a.add(t, epoch_ns);
+        }
+        if t.axis == 0 {
+            self.status.last = Some(*t);
+        }
     }
 
     /// `recorder_summary.json`.
     pub fn summary_json(&self) -> serde_json::Value {
         let s = &self.status;
+        let series = self.series();
         serde_json::json!({
             "records": s.records,
             "lost": s.lost,
@@ -103,17 +206,22 @@ impl Recorded {
             "events_by_kind": self.events.by_kind,
             "events_file": events::EVENTS_JSONL,
             "events_in_memory": self.events.first().len(),
-            "series_rows": self.series.len(),
-            "series_stride": self.series.stride(),
-            "series_capacity": self.series.capacity(),
-            "max_sensor_age_ns": self.max_sensor_age_ns,
-            "max_e2e_ns": self.max_e2e_ns,
+            "series_rows": series.len(),
+            "series_stride": series.stride(),
+            "series_capacity": series.capacity(),
+            "max_sensor_age_ns": self.max_sensor_age_ns(),
+            "max_e2e_ns": self.max_e2e_ns(),
+            "path_error": self.path,
         })
     }
 }
 
-fn to_recorded(e: &AxisEvent, epoch_ns: u64) -> RecordedEvent {
+fn to_recorded(e: &AxisEvent, epoch_ns: u64, names: &[String]) -> RecordedEvent {
     RecordedEvent {
+        axis: names
+            .get(e.axis as usize)
+            .cloned()
+            .unwrap_or_else(|| format!("axis{}", e.axis)),
         seq: e.seq,
         t_s: (e.t_ns.saturating_sub(epoch_ns)) as f64 * 1e-9,
         cycle: e.cycle,
@@ -131,43 +239,86 @@ struct Intake<W: Write> {
     telemetry_gate: SeqGate,
     event_gate: SeqGate,
     epoch_ns: u64,
-    limits: Limits,
+    names: Vec<String>,
+    /// Per axis.
+    limits: Vec<Limits>,
+    line: Option<PathLine>,
+    /// The records of the cycle being assembled into a row, per axis.
+    row: Vec<Option<Telemetry>>,
+    row_cycle: Option<u64>,
     batch: Vec<Telemetry>,
     new_events: Vec<RecordedEvent>,
+    path: PathError,
+}
+
+/// The trace's header for `names` (the first axis's columns as they are, the others'
+/// prefixed).
+pub fn trace_header(names: &[String]) -> String {
+    let mut h = RUN_TRACE_HEADER.to_string();
+    for name in names.iter().skip(1) {
+        for col in RUN_TRACE_HEADER.split(',').skip(1) {
+            h.push_str(&format!(",{name}.{col}"));
+        }
+    }
+    h
 }
 
 impl<W: Write> Intake<W> {
-    fn new(trace: W, events: EventWriter, epoch_ns: u64, limits: Limits) -> std::io::Result<Self> {
+    fn new(trace: W, events: EventWriter, epoch_ns: u64, run: &RunDescription) -> std::io::Result<Self> {
+        let names: Vec<String> = run.names().map(String::from).collect();
         let mut trace = BufWriter::with_capacity(1 << 20, trace);
-        writeln!(trace, "{RUN_TRACE_HEADER}")?;
+        writeln!(trace, "{}", trace_header(&names))?;
         Ok(Self {
             trace,
             events,
             telemetry_gate: SeqGate::new(),
             event_gate: SeqGate::new(),
             epoch_ns,
-            limits,
+            row: vec![None; names.len()],
+            names,
+            limits: run.limits(),
+            line: PathLine::of(run),
+            row_cycle: None,
             batch: Vec::new(),
             new_events: Vec::new(),
+            path: PathError::default(),
         })
     }
 
     fn telemetry(&mut self, t: &Telemetry) {
-        if self.telemetry_gate.check(t, &self.limits).is_ok() {
+        let Some(limits) = self.limits.get(t.axis as usize) else {
+            self.telemetry_gate.rejects.record(&ipc_types::messages::Reject::BadCount {
+                field: "axis",
+                value: t.axis as u64,
+                limit: self.limits.len() as u64,
+            });
+            return;
+        };
+        if self.telemetry_gate.check(t, limits).is_ok() {
             self.batch.push(*t);
         }
     }
 
     fn event(&mut self, e: &AxisEvent) {
-        if self.event_gate.check(e, &self.limits).is_ok() {
-            self.new_events.push(to_recorded(e, self.epoch_ns));
+        let limits = self.limits[(e.axis as usize).min(self.limits.len() - 1)];
+        if self.event_gate.check(e, &limits).is_ok() {
+            self.new_events.push(to_recorded(e, self.epoch_ns, &self.names));
         }
     }
 
-    /// Writes the batch: trace rows buffered (see [`Intake::flush_trace`]), events flushed.
+    /// Writes the completed rows and the events (flushed); the newest cycle's row waits for
+    /// the rest of its axes (see [`Intake::flush_trace`]).
     fn write(&mut self) -> std::io::Result<()> {
-        for t in &self.batch {
-            write_row(&mut self.trace, t, self.epoch_ns)?;
+        for i in 0..self.batch.len() {
+            let t = self.batch[i];
+            if self.row_cycle != Some(t.cycle) || self.row[t.axis as usize].is_some() {
+                self.write_row()?;
+                self.row_cycle = Some(t.cycle);
+            }
+            self.row[t.axis as usize] = Some(t);
+            if self.row.iter().all(Option::is_some) {
+                self.write_row()?;
+            }
         }
         for e in &self.new_events {
             self.events.append(e)?;
@@ -175,6 +326,52 @@ impl<W: Write> Intake<W> {
         if !self.new_events.is_empty() {
             self.events.flush()?;
         }
+        Ok(())
+    }
+
+    /// The row of the cycle assembled so far, if any: one line of the trace, and the path's
+    /// distance when every axis is in it.
+    fn write_row(&mut self) -> std::io::Result<()> {
+        let Some(first) = self.row.iter().flatten().next().copied() else {
+            return Ok(());
+        };
+        let ts = (first.t_ns.saturating_sub(self.epoch_ns)) as f64 * 1e-9;
+        write!(self.trace, "{ts}")?;
+        for r in &self.row {
+            match r {
+                Some(t) => write_fields(&mut self.trace, t, self.epoch_ns)?,
+                None => {
+                    for _ in RUN_TRACE_HEADER.split(',').skip(1) {
+                        write!(self.trace, ",")?;
+                    }
+                }
+            }
+        }
+        writeln!(self.trace)?;
+        if let (Some(line), true) = (&self.line, self.row.iter().all(Option::is_some)) {
+            let mut x = [0.0; ipc_types::machine::MAX_AXES];
+            for (x, t) in x.iter_mut().zip(&self.row) {
+                *x = t.map_or(f64::NAN, |t| t.x1);
+            }
+            let d = line.distance(&x[..self.row.len()]);
+            let p = &mut self.path;
+            p.rows += 1;
+            if d > p.max_m {
+                p.max_m = d;
+                p.max_at_s = ts;
+            }
+            let stopping = self
+                .row
+                .iter()
+                .flatten()
+                .any(|t| t.axis_state == AxisState::Stopping.code());
+            if stopping {
+                p.stopping_rows += 1;
+                p.stopping_max_m = p.stopping_max_m.max(d);
+            }
+        }
+        self.row.iter_mut().for_each(|r| *r = None);
+        self.row_cycle = None;
         Ok(())
     }
 
@@ -192,9 +389,18 @@ impl<W: Write> Intake<W> {
         r.status.rejected = t.rejects.total() + e.rejects.total();
         r.status.events = e.accepted;
         r.status.event_gaps = e.gaps;
+        if r.path.is_some() {
+            r.path = Some(self.path);
+        }
     }
 
     fn flush_trace(&mut self) -> std::io::Result<()> {
+        self.trace.flush()
+    }
+
+    /// The last row, written even if an axis's record never came.
+    fn finish_trace(&mut self) -> std::io::Result<()> {
+        self.write_row()?;
         self.trace.flush()
     }
 }
@@ -214,13 +420,14 @@ impl Recorder {
         cfg: iceoryx2::config::Config,
         trace_path: PathBuf,
         epoch_ns: u64,
-        limits: Limits,
+        run: &RunDescription,
     ) -> anyhow::Result<Self> {
         let dir = trace_path
             .parent()
             .map_or_else(|| PathBuf::from("."), Path::to_path_buf);
         let events_path = dir.join(events::EVENTS_JSONL);
-        let shared = Arc::new(Mutex::new(Recorded::default()));
+        let shared = Arc::new(Mutex::new(Recorded::for_run(run)));
+        let run = run.clone();
         let stop = Arc::new(AtomicBool::new(false));
         let (tx, rx) = std::sync::mpsc::channel::<Result<(), String>>();
         let (sh, st) = (shared.clone(), stop.clone());
@@ -245,7 +452,7 @@ impl Recorder {
                         return Err(e);
                     }
                 };
-                let mut intake = Intake::new(file, event_file, epoch_ns, limits)?;
+                let mut intake = Intake::new(file, event_file, epoch_ns, &run)?;
                 let mut last_flush = Instant::now();
                 loop {
                     let finishing = st.load(Ordering::SeqCst);
@@ -256,17 +463,19 @@ impl Recorder {
                         intake.event(s.payload());
                     }
                     intake.write()?;
-                    intake.apply(&mut sh.lock().expect("recorder state"));
-                    if finishing || last_flush.elapsed() > Duration::from_secs(1) {
-                        intake.flush_trace()?;
-                        last_flush = Instant::now();
+                    if finishing {
+                        intake.finish_trace()?;
                     }
+                    intake.apply(&mut sh.lock().expect("recorder state"));
                     if finishing {
                         break;
                     }
+                    if last_flush.elapsed() > Duration::from_secs(1) {
+                        intake.flush_trace()?;
+                        last_flush = Instant::now();
+                    }
                     std::thread::sleep(Duration::from_millis(10));
                 }
-                intake.flush_trace()?;
                 Ok(())
             })?;
         match rx.recv_timeout(Duration::from_secs(10)) {
@@ -287,8 +496,20 @@ impl Recorder {
         self.shared.lock().expect("recorder state").status
     }
 
+    /// The first axis's newest record.
     pub fn last(&self) -> Option<Telemetry> {
         self.status().last
+    }
+
+    /// Every axis's newest record (an axis without one yet is left out).
+    pub fn last_of_every_axis(&self) -> Vec<Telemetry> {
+        self.shared
+            .lock()
+            .expect("recorder state")
+            .axes
+            .iter()
+            .filter_map(|a| a.last)
+            .collect()
     }
 
     /// The first event of `kind` received so far.
@@ -337,8 +558,8 @@ impl Drop for Recorder {
     }
 }
 
-fn write_row(out: &mut impl Write, t: &Telemetry, epoch_ns: u64) -> std::io::Result<()> {
-    let ts = (t.t_ns.saturating_sub(epoch_ns)) as f64 * 1e-9;
+/// One axis's columns of a row (every column of the header but `t`), each after a comma.
+fn write_fields(out: &mut impl Write, t: &Telemetry, epoch_ns: u64) -> std::io::Result<()> {
     let (x2, v2) = if t.truth_valid == 1 {
         (t.x2_true, t.v2_true)
     } else {
@@ -350,9 +571,9 @@ fn write_row(out: &mut impl Write, t: &Telemetry, epoch_ns: u64) -> std::io::Res
         LawCode::StopRamp => "stop",
     });
     let state = AxisState::from_code("axis_state", t.axis_state).map_or("unknown", AxisState::name);
-    writeln!(
+    write!(
         out,
-        "{ts},{},{},NaN,{x2},{v2},{},{},{},{},{},{},{},{},{law},{state},{},{},{},{},{},{},{},{},{},{},{},{}",
+        ",{},{},NaN,{x2},{v2},{},{},{},{},{},{},{},{},{law},{state},{},{},{},{},{},{},{},{},{},{},{},{}",
         t.x1,
         t.v1_est,
         t.a2,

@@ -3,7 +3,8 @@
 
 use super::recorder::{events, Recorded, SUMMARY_FILE};
 use crate::plots::{self, Panel, Series};
-use ipc_types::Config;
+use ipc_types::messages::AxisState;
+use ipc_types::run::RunDescription;
 use serde_json::Value;
 use std::fmt::Write as _;
 use std::path::Path;
@@ -146,8 +147,142 @@ fn opt_num(v: Option<&Value>, scale: f64, digits: usize) -> String {
     }
 }
 
-pub fn write(dir: &Path, cfg: &Config, info: &RunInfo, rec: &Recorded) -> anyhow::Result<()> {
-    let budget = read_json(&dir.join("budget.json")).unwrap_or(Value::Null);
+/// The run folder's budget file.
+pub const BUDGET_FILE: &str = "budget.json";
+
+/// `budget.json`: the first axis's budget at the top level (the keys of a single axis's), and
+/// with several axes every axis's under `"axes"` by name.
+pub fn budget_json(run: &RunDescription) -> Value {
+    let mut v = serde_json::to_value(run.axes[0].budget).expect("a budget serializes");
+    if run.axis_count() > 1 {
+        v["axes"] = run
+            .names()
+            .zip(&run.axes)
+            .map(|(n, a)| {
+                (
+                    n.to_string(),
+                    serde_json::to_value(a.budget).expect("a budget serializes"),
+                )
+            })
+            .collect::<serde_json::Map<_, _>>()
+            .into();
+    }
+    v
+}
+
+/// The moves file of axis `i`: `moves.json` for the first, `moves_<name>.json` for the others.
+pub fn moves_file(run: &RunDescription, i: usize) -> String {
+    if i == 0 {
+        "moves.json".to_string()
+    } else {
+        format!("moves_{}.json", run.machine.axes[i].name)
+    }
+}
+
+fn moves_table(s: &mut String, moves: &Value, file: &str) -> std::fmt::Result {
+    writeln!(s, "| # | from | to | m_settle_0.2 [s] | l_settle_0.5 [s] | l_settle_0.2 [s] | res_amp [mm] | laser res_amp [mm] | e1_max [mm] | u_max [N] | longest loop latency [ms] | note |")?;
+    writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|")?;
+    if let Some(list) = moves.as_array() {
+        for (i, m) in list.iter().enumerate() {
+            let metrics = &m["metrics"];
+            let laser = m
+                .get("laser_res_amp")
+                .or_else(|| m.get("laser").and_then(|l| l.get("laser_res_amp")));
+            writeln!(
+                s,
+                "| {}{} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                m.get("index").and_then(Value::as_u64).unwrap_or(i as u64),
+                if m["direction"] == "approach" {
+                    " (approach)"
+                } else {
+                    ""
+                },
+                opt_num(m.get("start"), 1.0, 3),
+                opt_num(m.get("target"), 1.0, 3),
+                opt_num(metrics.get("m_settle_0.2"), 1.0, 3),
+                opt_num(metrics.get("l_settle_0.5"), 1.0, 3),
+                opt_num(metrics.get("l_settle_0.2"), 1.0, 3),
+                opt_num(metrics.get("res_amp"), 1e3, 3),
+                opt_num(laser, 1e3, 3),
+                opt_num(metrics.get("e1_max"), 1e3, 3),
+                opt_num(metrics.get("u_max"), 1.0, 0),
+                opt_num(m["timing"].get("loop_latency_max_s"), 1e3, 2),
+                m.get("refused").and_then(Value::as_str).unwrap_or("")
+            )?;
+        }
+    } else {
+        writeln!(
+            s,
+            "| - | no {file} from the trajectory process | | | | | | | | | | |"
+        )?;
+    }
+    Ok(())
+}
+
+/// The machine's sections: every axis's law, budget and loop latency, and the path.
+fn machine_sections(s: &mut String, dir: &Path, run: &RunDescription, rec: &Recorded) -> std::fmt::Result {
+    writeln!(s, "\n## Axes\n")?;
+    writeln!(s, "One controller loop computes every axis each cycle; each axis has the jitter budget of its own loop (a flexible axis's over the stiffness its coupled axis spans, a rigid axis's industrial loop on its mass). A stop of any axis stops every axis along the path.\n")?;
+    writeln!(s, "| axis | model | law | mode | budget max accfb [us] | budget max industrial [us] | loop latency checked | p50 [us] | p99 [us] | max [us] | within its law's budget | final state |")?;
+    writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|")?;
+    for (i, (a, r)) in run.machine.axes.iter().zip(&run.axes).enumerate() {
+        let rec_axis = rec.axes.get(i);
+        let h = rec_axis.map(|x| &x.loop_latency);
+        let q = |p: f64| h.filter(|h| !h.is_empty()).map_or("-".to_string(), |h| format!("{:.1}", h.value_at_quantile(p) as f64 / 1e3));
+        let law_max = r.budget.for_law(a.controller.law).max_ns;
+        let max = h.filter(|h| !h.is_empty()).map(|h| h.max());
+        let state = rec_axis
+            .and_then(|x| x.last)
+            .and_then(|t| t.axis_state().ok())
+            .map_or("?", AxisState::name);
+        writeln!(
+            s,
+            "| {} | {} | {} | {} | {:.1} | {:.1} | {} | {} | {} | {} | {} | {} |",
+            a.name,
+            if a.plant.is_flexible() { "flexible" } else { "rigid" },
+            a.controller.law.name(),
+            a.mode.name(),
+            r.budget.accfb.max_ns as f64 / 1e3,
+            r.budget.industrial.max_ns as f64 / 1e3,
+            h.map_or(0, |h| h.len()),
+            q(0.5),
+            q(0.99),
+            max.map_or("-".to_string(), |m| format!("{:.1}", m as f64 / 1e3)),
+            match max {
+                None => "-",
+                Some(m) if m <= law_max => "yes",
+                Some(_) => "NO",
+            },
+            state
+        )?;
+    }
+    if let Some(p) = rec.path {
+        let path = &run.machine.path;
+        writeln!(s, "\n## Path\n")?;
+        writeln!(
+            s,
+            "Straight line from ({}) to ({}), {:.4} m. The motors' largest distance from it: **{:.4} mm** (t = {:.3} s) over {} cycles with every axis's record; during stops (some axis stopping, {} cycles): **{:.4} mm**. See `path.png`.",
+            path.start.iter().map(|v| format!("{v}")).collect::<Vec<_>>().join(", "),
+            path.target.iter().map(|v| format!("{v}")).collect::<Vec<_>>().join(", "),
+            path.length(),
+            p.max_m * 1e3,
+            p.max_at_s,
+            p.rows,
+            p.stopping_rows,
+            p.stopping_max_m * 1e3
+        )?;
+    }
+    for i in 1..run.axis_count() {
+        let file = moves_file(run, i);
+        writeln!(s, "\n## Moves of axis `{}`\n", run.machine.axes[i].name)?;
+        let moves = read_json(&dir.join(&file)).unwrap_or(Value::Null);
+        moves_table(s, &moves, &file)?;
+    }
+    Ok(())
+}
+
+pub fn write(dir: &Path, run: &RunDescription, info: &RunInfo, rec: &Recorded) -> anyhow::Result<()> {
+    let budget = read_json(&dir.join(BUDGET_FILE)).unwrap_or(Value::Null);
     let ctrl_lat = read_json(&dir.join("controller_latency.json")).unwrap_or(Value::Null);
     let io_lat = read_json(&dir.join("io_latency.json")).unwrap_or(Value::Null);
     let moves = read_json(&dir.join("moves.json")).unwrap_or(Value::Null);
@@ -197,16 +332,35 @@ pub fn write(dir: &Path, cfg: &Config, info: &RunInfo, rec: &Recorded) -> anyhow
             "NO — see the preflight warnings below; latency figures are those of a non-real-time host"
         }
     )?;
+    let first = &run.machine.axes[0];
+    if run.axis_count() > 1 {
+        writeln!(
+            s,
+            "- machine of {} axes: {}",
+            run.axis_count(),
+            run.machine
+                .axes
+                .iter()
+                .map(|a| format!(
+                    "`{}` {} {}",
+                    a.name,
+                    if a.plant.is_flexible() { "flexible" } else { "rigid" },
+                    a.controller.law.name()
+                ))
+                .collect::<Vec<_>>()
+                .join(", ")
+        )?;
+    }
     writeln!(
         s,
         "- law {}, {} reference, {} profile, J = {} m/s^3, {:?} sensors, {} cycles requested, cycle period {} s",
-        cfg.controller.law.name(),
-        cfg.motion.mode.name(),
-        cfg.motion.profile.name(),
-        cfg.motion.j_max,
-        cfg.sensors.model,
+        first.controller.law.name(),
+        first.mode.name(),
+        run.machine.path.profile.name(),
+        run.machine.path.j_max,
+        first.sensors.model,
         if info.cycles_requested == u32::MAX { "until stopped".to_string() } else { info.cycles_requested.to_string() },
-        cfg.runtime.cycle_period_s
+        run.runtime.cycle_period_s
     )?;
     writeln!(
         s,
@@ -308,41 +462,9 @@ pub fn write(dir: &Path, cfg: &Config, info: &RunInfo, rec: &Recorded) -> anyhow
     )?;
 
     writeln!(s, "## Moves\n")?;
-    writeln!(s, "| # | from | to | m_settle_0.2 [s] | l_settle_0.5 [s] | l_settle_0.2 [s] | res_amp [mm] | laser res_amp [mm] | e1_max [mm] | u_max [N] | longest loop latency [ms] | note |")?;
-    writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|")?;
-    if let Some(list) = moves.as_array() {
-        for (i, m) in list.iter().enumerate() {
-            let metrics = &m["metrics"];
-            let laser = m
-                .get("laser_res_amp")
-                .or_else(|| m.get("laser").and_then(|l| l.get("laser_res_amp")));
-            writeln!(
-                s,
-                "| {}{} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
-                m.get("index").and_then(Value::as_u64).unwrap_or(i as u64),
-                if m["direction"] == "approach" {
-                    " (approach)"
-                } else {
-                    ""
-                },
-                opt_num(m.get("start"), 1.0, 3),
-                opt_num(m.get("target"), 1.0, 3),
-                opt_num(metrics.get("m_settle_0.2"), 1.0, 3),
-                opt_num(metrics.get("l_settle_0.5"), 1.0, 3),
-                opt_num(metrics.get("l_settle_0.2"), 1.0, 3),
-                opt_num(metrics.get("res_amp"), 1e3, 3),
-                opt_num(laser, 1e3, 3),
-                opt_num(metrics.get("e1_max"), 1e3, 3),
-                opt_num(metrics.get("u_max"), 1.0, 0),
-                opt_num(m["timing"].get("loop_latency_max_s"), 1e3, 2),
-                m.get("refused").and_then(Value::as_str).unwrap_or("")
-            )?;
-        }
-    } else {
-        writeln!(
-            s,
-            "| - | no moves.json from the trajectory process | | | | | | | | | | |"
-        )?;
+    moves_table(&mut s, &moves, "moves.json")?;
+    if run.axis_count() > 1 {
+        machine_sections(&mut s, dir, run, rec)?;
     }
 
     writeln!(s, "\n## Latency against the jitter budget\n")?;
@@ -446,10 +568,138 @@ pub fn write(dir: &Path, cfg: &Config, info: &RunInfo, rec: &Recorded) -> anyhow
         "- `*.hlog`: HdrHistogram interval logs (one interval per second) per process and metric"
     )?;
     writeln!(s, "- `events.jsonl`: every event as it arrived, one JSON object a line (with its `seq`); `events.json`: the same as one array; `recorder_summary.json`: the recorder's counts")?;
-    writeln!(s, "- `positions.png`, `latency.png`: figures; `config.toml`: the resolved configuration; `budget.json`, `moves.json`")?;
+    writeln!(s, "- `positions.png`, `latency.png`: figures; `run.toml`: the run description every process loaded (axes, limits, budgets); `config.toml`: the resolved single-axis configuration; `budget.json`, `moves.json`")?;
+    if run.axis_count() > 1 {
+        writeln!(s, "- every axis but the first: `<name>_positions.png`, `moves_<name>.json`, trace columns `<name>.<column>`; `path.png`: the motors in the plane of the first two moving axes and their distance from the straight line")?;
+    }
     std::fs::write(dir.join("report.md"), s)?;
 
-    write_figures(dir, rec, &ctrl_lat, &io_lat, accfb_max)
+    write_figures(dir, rec, &ctrl_lat, &io_lat, accfb_max)?;
+    for a in rec.axes.iter().skip(1) {
+        write_positions(&dir.join(format!("{}_positions.png", a.name)), &a.series, &a.name)?;
+    }
+    if rec.path.is_some() {
+        write_path(dir, run, rec)?;
+    }
+    Ok(())
+}
+
+/// `path.png`: the motors in the plane of the first two moving axes, with the straight line,
+/// and their distance from it over time.
+fn write_path(dir: &Path, run: &RunDescription, rec: &Recorded) -> anyhow::Result<()> {
+    let path = &run.machine.path;
+    let u = path.direction();
+    let mut moving: Vec<usize> = (0..u.len()).filter(|&i| u[i] != 0.0).collect();
+    moving.extend((0..u.len()).filter(|&i| u[i] == 0.0));
+    let (a, b) = match moving[..] {
+        [a, b, ..] => (a, b),
+        _ => return Ok(()),
+    };
+    let rows = rec.axes.iter().map(|x| x.series.len()).min().unwrap_or(0);
+    let plane: Vec<(f64, f64)> = (0..rows)
+        .map(|k| (rec.axes[a].series.rows()[k][1], rec.axes[b].series.rows()[k][1]))
+        .collect();
+    let mut p = vec![0.0; rec.axes.len()];
+    let deviation: Vec<(f64, f64)> = (0..rows)
+        .map(|k| {
+            for (p, x) in p.iter_mut().zip(&rec.axes) {
+                *p = x.series.rows()[k][1];
+            }
+            (
+                rec.axes[0].series.rows()[k][0],
+                ipc_types::machine::distance_from_line(&p, &path.start, &u) * 1e3,
+            )
+        })
+        .collect();
+    let names: Vec<&str> = run.names().collect();
+    plots::write_png(
+        &dir.join("path.png"),
+        1200,
+        480,
+        &[
+            Panel {
+                title: format!("Motors in the {}-{} plane", names[a], names[b]),
+                x_label: format!("{} x1 [m]", names[a]),
+                y_label: format!("{} x1 [m]", names[b]),
+                series: vec![
+                    Series::new(
+                        "straight path",
+                        vec![(path.start[a], path.start[b]), (path.target[a], path.target[b])],
+                        plots::REFERENCE,
+                        3,
+                    ),
+                    Series::new("motors (encoders)", plane, plots::ACCFB, 1),
+                ],
+                log_x: false,
+                y_range: None,
+            },
+            Panel {
+                title: "Distance of the motors from the straight line".into(),
+                x_label: "t [s]".into(),
+                y_label: "distance [mm]".into(),
+                series: vec![Series::new("motors", deviation, plots::INDUSTRIAL, 1)],
+                log_x: false,
+                y_range: None,
+            },
+        ],
+    )
+}
+
+/// Motor and load position against their references, and the force, of one axis (`name`: in
+/// the titles, empty for the single axis).
+fn write_positions(
+    path: &Path,
+    series: &crate::run::recorder::decimate::Decimator<[f64; 6]>,
+    name: &str,
+) -> anyhow::Result<()> {
+    if series.is_empty() {
+        return Ok(());
+    }
+    let col = |i: usize, scale: f64| -> Vec<(f64, f64)> {
+        series.rows().iter().map(|r| (r[0], r[i] * scale)).collect()
+    };
+    let of = if name.is_empty() {
+        String::new()
+    } else {
+        format!(" of axis `{name}`")
+    };
+    plots::write_png(
+        path,
+        1200,
+        360,
+        &[
+            Panel {
+                title: format!("Motor position{of} (runtime)"),
+                x_label: "t [s]".into(),
+                y_label: "x1 [m]".into(),
+                series: vec![
+                    Series::new("x1_ref", col(3, 1.0), plots::REFERENCE, 3),
+                    Series::new("x1 (encoder)", col(1, 1.0), plots::ACCFB, 1),
+                ],
+                log_x: false,
+                y_range: None,
+            },
+            Panel {
+                title: format!("Load position{of} (simulated truth)"),
+                x_label: "t [s]".into(),
+                y_label: "x2 [m]".into(),
+                series: vec![
+                    Series::new("x2_ref", col(4, 1.0), plots::REFERENCE, 3),
+                    Series::new("x2", col(2, 1.0), plots::ACCFB, 1),
+                ],
+                log_x: false,
+                y_range: None,
+            },
+            Panel {
+                title: format!("Motor force{of}"),
+                x_label: "t [s]".into(),
+                y_label: "u [kN]".into(),
+                series: vec![Series::new("u", col(5, 1e-3), plots::INDUSTRIAL, 1)],
+                log_x: false,
+                y_range: None,
+            },
+        ],
+    )
 }
 
 fn write_figures(
@@ -459,52 +709,7 @@ fn write_figures(
     io: &Value,
     budget_ns: u64,
 ) -> anyhow::Result<()> {
-    let col = |i: usize, scale: f64| -> Vec<(f64, f64)> {
-        rec.series
-            .rows()
-            .iter()
-            .map(|r| (r[0], r[i] * scale))
-            .collect()
-    };
-    if !rec.series.is_empty() {
-        plots::write_png(
-            &dir.join("positions.png"),
-            1200,
-            360,
-            &[
-                Panel {
-                    title: "Motor position (runtime)".into(),
-                    x_label: "t [s]".into(),
-                    y_label: "x1 [m]".into(),
-                    series: vec![
-                        Series::new("x1_ref", col(3, 1.0), plots::REFERENCE, 3),
-                        Series::new("x1 (encoder)", col(1, 1.0), plots::ACCFB, 1),
-                    ],
-                    log_x: false,
-                    y_range: None,
-                },
-                Panel {
-                    title: "Load position (simulated truth)".into(),
-                    x_label: "t [s]".into(),
-                    y_label: "x2 [m]".into(),
-                    series: vec![
-                        Series::new("x2_ref", col(4, 1.0), plots::REFERENCE, 3),
-                        Series::new("x2", col(2, 1.0), plots::ACCFB, 1),
-                    ],
-                    log_x: false,
-                    y_range: None,
-                },
-                Panel {
-                    title: "Motor force".into(),
-                    x_label: "t [s]".into(),
-                    y_label: "u [kN]".into(),
-                    series: vec![Series::new("u", col(5, 1e-3), plots::INDUSTRIAL, 1)],
-                    log_x: false,
-                    y_range: None,
-                },
-            ],
-        )?;
-    }
+    write_positions(&dir.join("positions.png"), rec.series(), "")?;
     // Latency distributions: latency against 1 / (1 - percentile), the usual HdrHistogram plot.
     let colors = [
         plots::ACCFB,

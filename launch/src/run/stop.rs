@@ -1,4 +1,5 @@
-//! How a run brings its axis to rest and takes the drive's power off, whatever ended it.
+//! How a run brings its axes to rest and takes the drives' power off, whatever ended it. With
+//! several axes every condition below must hold of every axis's newest record.
 //!
 //! The sequence: a controlled stop (the controller's ramp), the motor at standstill, the load at
 //! rest (it rings on its spring after a stop), then Disable: the drive quick-stops what motion is
@@ -81,8 +82,8 @@ fn torque_off(t: &Telemetry) -> bool {
 /// watched through it, and the wait ends.
 pub const SILENT_CONTROLLER: Duration = Duration::from_millis(200);
 
-/// Waits until `ok` holds of the newest telemetry for [`HOLD_FOR`], or `timeout`, or `abort`,
-/// or the controller falls silent.
+/// Waits until `ok` holds of every axis's newest telemetry for [`HOLD_FOR`], or `timeout`, or
+/// `abort`, or the controller falls silent.
 fn wait_until(
     recorder: &Recorder,
     timeout: Duration,
@@ -98,8 +99,9 @@ fn wait_until(
         if silent {
             return false;
         }
-        match recorder.last() {
-            Some(t) if ok(&t) => {
+        let records = recorder.last_of_every_axis();
+        match records.first() {
+            Some(_) if records.iter().all(ok) => {
                 let s = *since.get_or_insert_with(Instant::now);
                 if s.elapsed() >= HOLD_FOR {
                     return true;

@@ -26,12 +26,19 @@ const CYCLE_KEPT: usize = 64;
 pub struct RecordedEvent {
     /// The controller's sequence number (gaps are events lost).
     pub seq: u64,
+    /// The axis it happened on, by name (`x` for a single axis and for older files).
+    #[serde(default = "first_axis")]
+    pub axis: String,
     /// From the run's epoch, s.
     pub t_s: f64,
     pub cycle: u64,
     pub kind: String,
     pub value: f64,
     pub limit: f64,
+}
+
+fn first_axis() -> String {
+    "x".to_string()
 }
 
 /// One element of `events.json`: the fields it has always had.
@@ -279,6 +286,7 @@ mod tests {
     fn event(seq: u64, cycle: u64, kind: &str, value: f64) -> RecordedEvent {
         RecordedEvent {
             seq,
+            axis: "x".into(),
             t_s: cycle as f64 * 1e-3 + 1.0 / 3.0,
             cycle,
             kind: kind.into(),
@@ -309,6 +317,7 @@ mod tests {
         )
             .prop_map(|(seq, t_s, cycle, kind, value, limit)| RecordedEvent {
                 seq,
+                axis: "x".into(),
                 t_s,
                 cycle,
                 kind: kind.into(),
