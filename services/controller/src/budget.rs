@@ -9,71 +9,9 @@
 //! `check` allocates, locks or reads a clock.
 
 use ipc_types::LawKind;
-use serde::{Deserialize, Serialize};
 
-/// Latency limits of one law, ns.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct LawBudget {
-    /// No single cycle may exceed this.
-    pub max_ns: u64,
-    /// The window's percentile may not exceed this.
-    pub percentile_ns: u64,
-}
 
-/// The configured budget (`budget.json` of a run folder, which the controller process reads).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct BudgetLimits {
-    pub accfb: LawBudget,
-    pub industrial: LawBudget,
-    /// Percentile checked over the window, e.g. 0.99.
-    pub percentile: f64,
-    /// Window length, cycles.
-    pub window: usize,
-    /// This many deadline misses in a row stop the axis.
-    pub max_consecutive_misses: u32,
-    /// The stability margin of each law, s (None: unstable already at zero latency), which
-    /// bounds its maximum: at most margin / `safety_factor`.
-    pub accfb_margin_s: Option<f64>,
-    pub industrial_margin_s: Option<f64>,
-    /// Safety factor applied to the margin.
-    pub safety_factor: f64,
-}
-
-impl BudgetLimits {
-    /// Budget from the margins (s) of both laws: maximum = margin / safety_factor, percentile
-    /// limit = half the maximum. A law without a margin (unstable at zero latency) gets a zero
-    /// budget, so it is never allowed to run.
-    pub fn from_margins(
-        accfb_margin_s: Option<f64>,
-        industrial_margin_s: Option<f64>,
-        safety_factor: f64,
-    ) -> Self {
-        let law = |m: Option<f64>| {
-            let max_ns = m.map_or(0, |m| (m / safety_factor * 1e9) as u64);
-            LawBudget {
-                max_ns,
-                percentile_ns: max_ns / 2,
-            }
-        };
-        Self {
-            accfb: law(accfb_margin_s),
-            industrial: law(industrial_margin_s),
-            percentile: 0.99,
-            window: 1000,
-            max_consecutive_misses: 3,
-            accfb_margin_s,
-            industrial_margin_s,
-            safety_factor,
-        }
-    }
-
-    pub fn for_law(&self, law: LawKind) -> LawBudget {
-        match law {
-            LawKind::Accfb => self.accfb,
-            LawKind::Industrial => self.industrial,
-        }
-    }
-}
+pub use ipc_types::budget::{BudgetLimits, LawBudget};
 
 /// What one cycle's check concluded.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -290,6 +228,43 @@ pub fn resolve_loop(
         margin_of(LawKind::Industrial, 0.05),
         b,
     )
+}
+
+/// The budget of axis `i` of `machine`: a flexible axis's from its loop over the stiffness
+/// range its coupled axis spans ([`resolve_loop`] on
+/// [`ipc_types::machine::AxisParams::stiffness_span_plant`]); a rigid axis's from its
+/// industrial loop on the rigid mass ([`crate::margin::rigid_latency_limit`]), with a zero
+/// acceleration-feedback budget (it has no accelerometer loop; `b.accfb_max_us` does not apply
+/// to it).
+pub fn resolve_axis(
+    machine: &ipc_types::machine::MachineParams,
+    i: usize,
+    b: &ipc_types::config::BudgetSection,
+    stroke_points: usize,
+) -> Result<BudgetLimits, BudgetError> {
+    let axis = &machine.axes[i];
+    match (&axis.plant, axis.stiffness_span_plant(machine)) {
+        (_, Some(plant)) => resolve_loop(
+            &LoopModel {
+                plant,
+                controller: axis.controller,
+                sensors: axis.sensors,
+            },
+            b,
+            stroke_points,
+        ),
+        (ipc_types::machine::AxisPlant::Rigid(r), None) => {
+            let m = crate::margin::rigid_latency_limit(r, &axis.controller, &axis.sensors, 0.05);
+            let section = ipc_types::config::BudgetSection {
+                accfb_max_us: None,
+                ..*b
+            };
+            from_margins_and_section(None, m.latency_limit_s, &section)
+        }
+        (ipc_types::machine::AxisPlant::Flexible { .. }, None) => {
+            unreachable!("a flexible axis always spans a plant")
+        }
+    }
 }
 
 /// The budget of a loop whose stability margins (latency limits, s; None: unstable at any
