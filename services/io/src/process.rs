@@ -1,5 +1,7 @@
 //! The I/O process `flexaxis-io`: the shell around [`crate::io_loop::IoLoop`]. It loads the
-//! run's machine (every axis of the run, [`RunSetup`]), opens the iceoryx2 ports (the
+//! run description the launcher wrote (`--config RUN_DIR/run.toml`,
+//! [`ipc_types::run::RunDescription`]: every axis of the run with its limits) and builds the
+//! loop of every axis from it ([`IoLoop::for_machine`]), opens the iceoryx2 ports (the
 //! [`CommandSource`] and [`FrameSink`] of the loop: one [`MachineCommand`] and one
 //! [`MachineFrame`] per cycle for all axes), starts the latency recorder and the event logger,
 //! applies the RT set-up and writes `io_preflight.json`, then sleeps on the runtime's clock
@@ -12,20 +14,17 @@
 
 use crate::faults::IoFaults;
 use crate::io_loop::{
-    machine_limits, simulated_machine_backend, CommandSource, FrameSink, IoEvent, IoEventKind,
-    IoLoop, PortError, Tick, Timing, LATENCY_METRICS,
+    simulated_machine_backend, CommandSource, FrameSink, IoEvent, IoEventKind, IoLoop, PortError,
+    Tick, Timing, LATENCY_METRICS,
 };
 use anyhow::Context;
 use flexaxis_rt::process::{
     announce_ready, install_stop_handlers, stop_requested, LatencyRecorder, ProcessArgs,
 };
 use flexaxis_rt::{monotonic_ns, EventQueue, Periodic, RtSetup};
-use ipc_types::config::{ProcessSection, RuntimeSection};
-use ipc_types::machine::MachineParams;
-use ipc_types::machine_config::MachineConfig;
-use ipc_types::messages::{Limits, MachineCommand, MachineFrame, RejectKind};
+use ipc_types::messages::{MachineCommand, MachineFrame, RejectKind};
+use ipc_types::run::RunDescription;
 use ipc_types::services::{self, Pub, Sub};
-use ipc_types::Config;
 use std::path::Path;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -187,56 +186,11 @@ pub fn run(args: ProcessArgs) -> ExitCode {
     code
 }
 
-/// What the process needs of the run: the machine of every axis, the runtime section and each
-/// axis's command limits. Today built from the single-axis configuration file (a machine of
-/// one axis, `MachineConfig::from_single`); the loop is built from these typed parts only, so a
-/// run description of several axes plugs in here.
-pub struct RunSetup {
-    pub machine: MachineParams,
-    pub runtime: RuntimeSection,
-    /// One per axis, in axis order.
-    pub limits: Vec<Limits>,
-}
-
-impl RunSetup {
-    /// The run of the single-axis configuration `cfg`: its one-axis machine, its runtime, and
-    /// the axis's limits (`Limits::from_plant` of its plant).
-    pub fn from_single(cfg: &Config) -> Self {
-        let m = MachineConfig::from_single(cfg);
-        let limits = machine_limits(&m.machine);
-        Self {
-            machine: m.machine,
-            runtime: m.runtime,
-            limits,
-        }
-    }
-
-    /// Reads and validates the configuration file at `path`.
-    pub fn load(path: &Path) -> anyhow::Result<Self> {
-        let cfg =
-            Config::load(path).with_context(|| format!("configuration {}", path.display()))?;
-        Ok(Self::from_single(&cfg))
-    }
-
-    /// The axes' names, in axis order.
-    pub fn axis_names(&self) -> Vec<String> {
-        self.machine.axes.iter().map(|a| a.name.clone()).collect()
-    }
-
-    /// The I/O process's RT settings.
-    fn io_section(&self) -> ProcessSection {
-        self.runtime.io
-    }
-
-    /// Seed of the injected faults' noise: the first axis's sensor seed.
-    fn seed(&self) -> u64 {
-        self.machine.axes[0].sensors.seed
-    }
-}
-
 fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
-    let run = RunSetup::load(&args.config)?;
-    let names = run.axis_names();
+    // The run as the launcher resolved it (every axis's machine, limits and budget).
+    let run = RunDescription::load(&args.config).context("loading the run description")?;
+    let names: Vec<String> = run.names().map(str::to_string).collect();
+    let limits = run.limits();
     services::create_private_dir(&args.run_dir)?;
     let timing = Timing::for_machine(&run.machine, &run.runtime, args.epoch_ns);
 
@@ -269,7 +223,7 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     let logger = EventLogger::start(events.clone(), args.epoch_ns, names.clone(), &args.run_dir)
         .context("starting the event logger")?;
 
-    let io_section = run.io_section();
+    let io_section = run.runtime.io;
     let priority = io_section.priority;
     let rt = RtSetup {
         cpu: io_section.cpu,
@@ -299,7 +253,7 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
         backend,
         &run.machine,
         &run.runtime,
-        &run.limits,
+        &limits,
         timing,
         Some(recorder.queue()),
         Some(events),

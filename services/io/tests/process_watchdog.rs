@@ -1,16 +1,23 @@
-//! The real `flexaxis-io` binary in a fresh namespace, with this test as its controller: the
-//! drive enables on commands, trips its watchdog when they stop, stays latched against
-//! enable=1, is acknowledged by enable=0 and enables again; SIGTERM ends it with exit code 0,
-//! its summary written and no iceoryx2 file left behind.
+//! The real `flexaxis-io` binary in a fresh namespace, started on a run description
+//! (`run.toml`) as the launcher starts it, with this test as its controller: the drive enables
+//! on commands, trips its watchdog when they stop, stays latched against enable=1, is
+//! acknowledged by enable=0 and enables again; SIGTERM ends it with exit code 0, its summary
+//! written and no iceoryx2 file left behind. And the three axes of `launch/robot.toml`: every
+//! frame carries every axis, one axis disabled leaves the others enabled, and the summary and
+//! the drive records name the axes.
 //!
 //! Waits are bounded and generous (a loaded machine is slow, never wrong): nothing here asserts
 //! a duration.
 
 use flexaxis_rt::monotonic_ns;
+use ipc_types::budget::BudgetLimits;
+use ipc_types::config::ProcessSection;
+use ipc_types::machine_config::MachineConfig;
 use ipc_types::messages::{
     DriveCommand, DriveStatus, FaultFlags, LawCode, Limits, MachineCommand, MachineFrame,
     SensorFrame, SeqGate,
 };
+use ipc_types::run::RunDescription;
 use ipc_types::services::{self, NamespaceGuard, Pub, Sub};
 use ipc_types::Config;
 use std::io::{BufRead, BufReader};
@@ -54,67 +61,100 @@ impl Drop for ChildGuard {
     }
 }
 
-/// This test as the controller of the one-axis machine.
+/// This test as the controller of the machine (one frame and one command container per
+/// cycle for all its axes).
 struct Controller {
     frames: Sub<MachineFrame>,
     commands: Pub<MachineCommand>,
     gate: SeqGate,
     limits: Vec<Limits>,
-    last: Option<SensorFrame>,
+    last: Option<MachineFrame>,
     seq: u64,
 }
 
 impl Controller {
-    fn send(&mut self, enable: bool) -> u64 {
+    fn new(node: &services::IpcNode, limits: Vec<Limits>) -> Self {
+        Controller {
+            frames: services::subscriber(&services::sensor_service(node).unwrap()).unwrap(),
+            commands: services::publisher(&services::drive_command_service(node).unwrap()).unwrap(),
+            gate: SeqGate::new(),
+            limits,
+            last: None,
+            seq: 0,
+        }
+    }
+
+    /// One container: force 0 on every axis, `enable(axis)`.
+    fn send_each(&mut self, enable: &dyn Fn(usize) -> bool) -> u64 {
         self.seq += 1;
-        let (sensor_seq, sensor_t_ns) = self.last.map_or((0, 0), |f| (f.seq, f.t_ns));
         let t_ns = monotonic_ns();
+        let n = self.limits.len();
         let mut cmd = MachineCommand::empty(self.seq, t_ns);
-        cmd.axis_count = 1;
-        cmd.axes[0] = DriveCommand::new(
-            self.seq,
-            t_ns,
-            0.0,
-            enable,
-            LawCode::Accfb,
-            sensor_seq,
-            sensor_t_ns,
-        );
+        cmd.axis_count = n as u32;
+        for i in 0..n {
+            let (sensor_seq, sensor_t_ns) = self
+                .last
+                .map_or((0, 0), |m| (m.axes[i].seq, m.axes[i].t_ns));
+            cmd.axes[i] = DriveCommand::new(
+                self.seq,
+                t_ns,
+                0.0,
+                enable(i),
+                LawCode::Accfb,
+                sensor_seq,
+                sensor_t_ns,
+            );
+        }
         self.commands.send_copy(cmd).unwrap();
         self.seq
     }
 
-    /// Receives frames (each must validate: fields in range, seq strictly increasing), sending
-    /// a command with `send` about every millisecond if given, until `pred` holds for a frame
-    /// or `timeout` passes. Returns that frame and every frame seen.
-    fn run_until(
+    /// Receives frames (each must validate: every axis's fields in range, one seq strictly
+    /// increasing), sending a container with `send` about every millisecond if given, until
+    /// `pred` holds for a frame or `timeout` passes. Returns that frame and every frame seen.
+    fn run_until_machine(
         &mut self,
-        send: Option<bool>,
+        send: Option<&dyn Fn(usize) -> bool>,
         timeout: Duration,
-        mut pred: impl FnMut(&SensorFrame) -> bool,
-    ) -> (Option<SensorFrame>, Vec<SensorFrame>) {
+        mut pred: impl FnMut(&MachineFrame) -> bool,
+    ) -> (Option<MachineFrame>, Vec<MachineFrame>) {
         let until = Instant::now() + timeout;
         let mut seen = Vec::new();
         while Instant::now() < until {
             if let Some(enable) = send {
-                self.send(enable);
+                self.send_each(enable);
             }
             while let Some(s) = self.frames.receive().unwrap() {
                 let m: MachineFrame = *s;
                 if let Err(e) = self.gate.check_sample(&m, &self.limits) {
                     panic!("invalid frame {m:?}: {e}");
                 }
-                assert_eq!(m.axis_count, 1, "one axis");
-                let f = m.axes[0];
-                self.last = Some(f);
-                seen.push(f);
-                if pred(&f) {
-                    return (Some(f), seen);
+                self.last = Some(m);
+                seen.push(m);
+                if pred(&m) {
+                    return (Some(m), seen);
                 }
             }
             std::thread::sleep(Duration::from_millis(1));
         }
         (None, seen)
+    }
+
+    /// [`Controller::run_until_machine`] on the first axis's frame, the same enable for all.
+    fn run_until(
+        &mut self,
+        send: Option<bool>,
+        timeout: Duration,
+        mut pred: impl FnMut(&SensorFrame) -> bool,
+    ) -> (Option<SensorFrame>, Vec<SensorFrame>) {
+        let (f, seen) = match send {
+            Some(e) => self.run_until_machine(Some(&move |_| e), timeout, |m| pred(&m.axes[0])),
+            None => self.run_until_machine(None, timeout, |m| pred(&m.axes[0])),
+        };
+        (
+            f.map(|m| m.axes[0]),
+            seen.iter().map(|m| m.axes[0]).collect(),
+        )
     }
 }
 
@@ -122,26 +162,39 @@ fn status(f: &SensorFrame) -> DriveStatus {
     f.drive_status()
 }
 
-fn write_config(dir: &Path) -> PathBuf {
-    let path = dir.join("config.toml");
-    let text = format!("[runtime]\nwatchdog_ms = {WATCHDOG_MS}\n\n[runtime.io]\npriority = 0\n");
-    let cfg = Config::from_toml_str(&text).unwrap();
-    cfg.validate().unwrap();
-    assert_eq!(cfg.runtime.io.cpu, None, "not pinned");
-    std::fs::write(&path, cfg.to_toml_string()).unwrap();
-    path
+/// The run description of `cfg` in `dir` (as the launcher writes it), the I/O process
+/// unpinned at normal priority with a long watchdog.
+fn write_run(dir: &Path, mut cfg: MachineConfig) -> (PathBuf, RunDescription) {
+    cfg.runtime.watchdog_ms = WATCHDOG_MS;
+    cfg.runtime.io = ProcessSection {
+        cpu: None,
+        priority: 0,
+    };
+    let budgets: Vec<_> = cfg
+        .machine
+        .axes
+        .iter()
+        .map(|_| BudgetLimits::from_margins(Some(2.7e-3), Some(13e-3), 2.0))
+        .collect();
+    let run = RunDescription::new(&cfg, &budgets).unwrap();
+    let path = dir.join(ipc_types::run::RUN_FILE);
+    run.save(&path).unwrap();
+    (path, run)
 }
 
-#[test]
-fn watchdog_trips_latches_and_is_acknowledged() {
-    let ns = NamespaceGuard::new("io_wd").unwrap();
-    let run_dir = std::env::temp_dir().join(format!("flexaxis-io-test-{}", ns.namespace()));
-    std::fs::create_dir_all(&run_dir).unwrap();
-    let config = write_config(&run_dir);
-    let stderr_log = run_dir.join("io_stderr.log");
+/// The single-axis configuration's run.
+fn single_run(dir: &Path) -> (PathBuf, RunDescription) {
+    let cfg = Config::from_toml_str("[runtime.io]\npriority = 0\n").unwrap();
+    cfg.validate().unwrap();
+    assert_eq!(cfg.runtime.io.cpu, None, "not pinned");
+    write_run(dir, MachineConfig::from_single(&cfg))
+}
 
+/// Starts `flexaxis-io` on the run description `run_path` and waits for READY.
+fn start(ns: &NamespaceGuard, run_dir: &Path, run_path: &Path) -> ChildGuard {
+    let stderr_log = run_dir.join("io_stderr.log");
     let child = Command::new(env!("CARGO_BIN_EXE_flexaxis-io"))
-        .args(["--config", config.to_str().unwrap()])
+        .args(["--config", run_path.to_str().unwrap()])
         .args(["--namespace", ns.namespace()])
         .args(["--root", ns.root().to_str().unwrap()])
         .args(["--run-dir", run_dir.to_str().unwrap()])
@@ -150,10 +203,7 @@ fn watchdog_trips_latches_and_is_acknowledged() {
         .stderr(std::fs::File::create(&stderr_log).unwrap())
         .spawn()
         .unwrap();
-    let mut guard = ChildGuard {
-        child,
-        stderr_log: stderr_log.clone(),
-    };
+    let mut guard = ChildGuard { child, stderr_log };
     let stdout = guard.child.stdout.take().unwrap();
     let (tx, rx) = mpsc::channel();
     std::thread::spawn(move || {
@@ -165,18 +215,40 @@ fn watchdog_trips_latches_and_is_acknowledged() {
     });
     let ready = rx.recv_timeout(Duration::from_secs(20));
     assert_eq!(ready.as_deref(), Ok("READY"), "READY on stdout");
+    guard
+}
+
+/// SIGTERM, exit 0, and the summary it wrote.
+fn stop(guard: &mut ChildGuard, run_dir: &Path) -> serde_json::Value {
+    // SAFETY: kill with a pid of our own, not yet reaped child.
+    assert_eq!(
+        unsafe { libc::kill(guard.child.id() as libc::pid_t, libc::SIGTERM) },
+        0
+    );
+    let exit = guard
+        .wait_exit(Duration::from_secs(20))
+        .expect("exits after SIGTERM");
+    assert_eq!(exit.code(), Some(0), "exit code");
+    serde_json::from_str(&std::fs::read_to_string(run_dir.join("io_summary.json")).unwrap())
+        .unwrap()
+}
+
+#[test]
+fn watchdog_trips_latches_and_is_acknowledged() {
+    let ns = NamespaceGuard::new("io_wd").unwrap();
+    let run_dir = std::env::temp_dir().join(format!("flexaxis-io-test-{}", ns.namespace()));
+    std::fs::create_dir_all(&run_dir).unwrap();
+    let (run_path, run) = single_run(&run_dir);
+    let mut guard = start(&ns, &run_dir, &run_path);
+    let stderr_log = guard.stderr_log.clone();
 
     {
         let node = services::create_node(ns.config(), "test_controller").unwrap();
-        let mut ctl = Controller {
-            frames: services::subscriber(&services::sensor_service(&node).unwrap()).unwrap(),
-            commands: services::publisher(&services::drive_command_service(&node).unwrap())
-                .unwrap(),
-            gate: SeqGate::new(),
-            limits: vec![Limits::from_plant(&Config::default().plant.params())],
-            last: None,
-            seq: 0,
-        };
+        assert_eq!(
+            run.limits(),
+            vec![Limits::from_plant(&Config::default().plant.params())]
+        );
+        let mut ctl = Controller::new(&node, run.limits());
         let long = Duration::from_secs(10);
         let bound = Duration::from_secs(2) + Duration::from_secs_f64(WATCHDOG_MS * 1e-3);
 
@@ -235,19 +307,7 @@ fn watchdog_trips_latches_and_is_acknowledged() {
         assert_eq!(ctl.gate.rejects.total(), 0, "every frame valid");
     }
 
-    // SAFETY: kill with a pid of our own, not yet reaped child.
-    assert_eq!(
-        unsafe { libc::kill(guard.child.id() as libc::pid_t, libc::SIGTERM) },
-        0
-    );
-    let exit = guard
-        .wait_exit(Duration::from_secs(20))
-        .expect("exits after SIGTERM");
-    assert_eq!(exit.code(), Some(0), "exit code");
-
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run_dir.join("io_summary.json")).unwrap())
-            .unwrap();
+    let summary = stop(&mut guard, &run_dir);
     let n = |path: &[&str]| {
         path.iter()
             .fold(&summary, |v, k| &v[*k])
@@ -282,6 +342,98 @@ fn watchdog_trips_latches_and_is_acknowledged() {
     eprintln!(
         "---- flexaxis-io stderr ----\n{}",
         std::fs::read_to_string(&stderr_log).unwrap_or_default()
+    );
+
+    drop(guard);
+    assert_eq!(
+        services::remove_namespace(ns.config(), ns.namespace(), ns.root()),
+        Vec::<PathBuf>::new(),
+        "files left by the namespace"
+    );
+    std::fs::remove_dir_all(&run_dir).unwrap();
+}
+
+#[test]
+fn a_machine_run_serves_every_axis_with_its_own_drive() {
+    let ns = NamespaceGuard::new("io_m3").unwrap();
+    let run_dir = std::env::temp_dir().join(format!("flexaxis-io-test-{}", ns.namespace()));
+    std::fs::create_dir_all(&run_dir).unwrap();
+    let robot =
+        MachineConfig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../launch/robot.toml"))
+            .unwrap();
+    let (run_path, run) = write_run(&run_dir, robot);
+    assert_eq!(run.axis_count(), 3);
+    let mut guard = start(&ns, &run_dir, &run_path);
+    const Y: usize = 1;
+    {
+        let node = services::create_node(ns.config(), "test_controller").unwrap();
+        let mut ctl = Controller::new(&node, run.limits());
+        let long = Duration::from_secs(10);
+        let enabled =
+            |m: &MachineFrame, i: usize| m.axes[i].drive_status().contains(DriveStatus::ENABLED);
+
+        // Every axis enabled; each frame holds the three at one instant (validated against each
+        // axis's own limits by the controller's gate).
+        let (m, seen) =
+            ctl.run_until_machine(Some(&|_| true), long, |m| (0..3).all(|i| enabled(m, i)));
+        let m = m.expect("every axis ENABLED");
+        assert_eq!(m.axis_count, 3);
+        assert!(seen.iter().all(|f| f.axis_count == 3));
+
+        // Y alone disabled: Y's drive goes to torque off, X and Z stay enabled.
+        let not_y = |i: usize| i != Y;
+        let (m, _) = ctl.run_until_machine(Some(&not_y), long, |m| {
+            m.axes[Y].drive_status().contains(DriveStatus::TORQUE_OFF)
+        });
+        let m = m.expect("Y disabled");
+        assert!(enabled(&m, 0) && enabled(&m, 2), "{m:?}");
+        let (_, seen) = ctl.run_until_machine(Some(&not_y), Duration::from_millis(100), |_| false);
+        assert!(!seen.is_empty());
+        assert!(seen
+            .iter()
+            .all(|m| enabled(m, 0) && !enabled(m, Y) && enabled(m, 2)));
+        assert_eq!(ctl.gate.rejects.total(), 0, "every frame valid");
+    }
+    let summary = stop(&mut guard, &run_dir);
+    // Shut down with X and Z enabled: their drives' own quick stops ended them in Disabled.
+    for name in ["x", "y", "z"] {
+        assert_eq!(
+            summary["axes"][name]["drive"]["state"], "disabled",
+            "{name}: {summary:#}"
+        );
+        assert_eq!(summary["axes"][name]["drive"]["watchdog_trips"], 0);
+    }
+    assert_eq!(summary["axes"]["y"]["drive"]["quick_stops"], 1);
+    assert_eq!(summary["drive"], {
+        let mut d = summary["axes"]["x"]["drive"].clone();
+        let o = d.as_object_mut().unwrap();
+        o.remove("ignored");
+        o.remove("rejected_slots");
+        d
+    });
+    assert_eq!(summary["commands"]["rejected"], 0);
+    let records = flexaxis_io::records::read_drive_transitions(&run_dir);
+    let of = |axis: &str| {
+        records
+            .iter()
+            .filter(|r| r.axis == axis)
+            .map(|r| r.transition.as_str())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(
+        of("y"),
+        ["enabled", "quick_stop", "disabled"],
+        "{records:?}"
+    );
+    assert_eq!(
+        of("x"),
+        ["enabled", "quick_stop", "disabled"],
+        "{records:?}"
+    );
+    assert_eq!(
+        of("z"),
+        ["enabled", "quick_stop", "disabled"],
+        "{records:?}"
     );
 
     drop(guard);
