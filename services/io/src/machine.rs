@@ -7,8 +7,10 @@
 //! is evaluated at every RK4 stage of every sub-step from that stage's load positions, so the
 //! Y axis's motion changes X's stiffness within a sample period. It must not know sensors,
 //! clocks, drives or the control law: the caller says which forces act (already saturated) and
-//! for how long. [`crate::plant::Plant`] stays the one-axis plant the rest of the runtime uses; a
-//! single flexible `OwnLoad` axis here follows the same trajectory bit for bit.
+//! for how long. The I/O process's [`crate::backend::SimulatedBackend`] integrates every run on
+//! it, one axis or several; [`crate::plant::Plant`] stays the one-axis plant of the offline
+//! single-axis simulator, and a single flexible `OwnLoad` axis here follows the same trajectory
+//! (bit for bit for the same intervals; `tests/backend.rs` checks the backend against it).
 
 use crate::plant::{PlantState, MAX_SUBSTEP};
 use ipc_types::machine::{AxisPlant, RigidParams, StiffnessLaw, MAX_AXES};
