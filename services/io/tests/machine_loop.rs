@@ -435,3 +435,122 @@ fn the_coupled_stiffness_acts_in_the_loop() {
         "deflection {d_moved} vs {d_held}"
     );
 }
+
+/// 300 ms of a controller pushing every axis, then the process stalls for 600 ms and wakes
+/// once: the drives' cycles of the gap run at their own instants. Returns the rig after the
+/// stall, the instant of the last command, the wake-up, and each axis's watchdog trip and
+/// torque-off instants.
+#[allow(clippy::type_complexity)]
+fn stall(m: &MachineConfig) -> (Rig, u64, u64, [Option<u64>; 3], [Option<u64>; 3]) {
+    let mut rig = Rig::new(m);
+    let forces = [1000.0, 500.0, 50.0];
+    rig.run(1200, |i| (forces[i], true));
+    let last_applied = rig.io.drive(X).last_cmd().applied_ns;
+    for i in 0..3 {
+        assert_eq!(
+            rig.io.drive(i).last_cmd().applied_ns,
+            last_applied,
+            "one instant"
+        );
+    }
+    rig.drive_events();
+    let woke = rig.timing.at(rig.j) + 600_000_000;
+    rig.io.sub_tick(
+        Tick {
+            index: rig.j,
+            missed: 0,
+            woke_ns: woke,
+        },
+        &mut rig.commands,
+        &mut rig.frames,
+    );
+    let mut trips = [None; 3];
+    let mut off = [None; 3];
+    rig.events.drain(|e| match (e.kind, e.axis) {
+        (IoEventKind::Drive(Transition::WatchdogTripped), Some(a)) => trips[a] = Some(e.t_ns),
+        (IoEventKind::Drive(Transition::TorqueOff), Some(a)) => off[a] = Some(e.t_ns),
+        _ => {}
+    });
+    (rig, last_applied, woke, trips, off)
+}
+
+#[test]
+fn a_stalled_io_process_leaves_every_drive_to_trip_and_stop_on_time() {
+    let m = robot();
+    let (rig, last_applied, woke, trips, off) = stall(&m);
+    let watchdog = (m.runtime.watchdog_ms * 1e6) as u64;
+    for (i, trip) in trips.iter().enumerate() {
+        let trip = trip.unwrap_or_else(|| panic!("axis {i} tripped during the stall"));
+        // At the drive's first cycle at or after its last command + the watchdog.
+        assert!(
+            trip >= last_applied + watchdog
+                && trip < last_applied + watchdog + rig.timing.sub_period_ns,
+            "axis {i} tripped {} ns after its last command",
+            trip - last_applied
+        );
+        let s = rig.io.backend().truth(i).unwrap();
+        if i == X {
+            // The flexible axis ends its quick stop in torque off; its load still rings on its
+            // spring (the quick stop excites it) and pulls the braked motor at about
+            // k (x1 - x2) / c_brake.
+            let off = off[i].expect("X in torque off during the stall");
+            assert!(off < woke);
+            assert_eq!(rig.state(i), DriveState::TorqueOff);
+            let k = rig.io.backend().machine().stiffness(i).unwrap();
+            let pull = (k * (s.x1 - s.x2)).abs() / flexaxis_io::plant::HOLDING_BRAKE;
+            assert!(
+                s.v1.abs() < 5e-3 + 1.5 * pull,
+                "X at rest: {s:?}, pull {pull}"
+            );
+        } else {
+            // A rigid axis's quick stop brakes it down to the drive's velocity step per cycle
+            // (quick_stop_decel x the drive period), where it stays: see the ignored test
+            // below for why it does not end.
+            let step = m.runtime.quick_stop_decel * rig.timing.sub_period_ns as f64 * 1e-9;
+            assert!(s.v1.abs() <= 1.5 * step, "axis {i} braked: {s:?}");
+            assert!(matches!(
+                rig.state(i),
+                DriveState::TorqueOff | DriveState::QuickStopping(_)
+            ));
+        }
+    }
+    // One frame for the gap, every axis reporting the age of the command its drive held up to
+    // its trip.
+    let f = *rig.frames.0.last().unwrap();
+    assert_eq!(
+        f.t_ns,
+        rig.timing.at(rig.timing.index_at_or_before(woke) / 4 * 4)
+    );
+    assert_eq!(f.axis_count, 3);
+    for s in f.used() {
+        assert!(
+            s.held_cmd_age_ns >= watchdog && s.held_cmd_age_ns < watchdog + 5_000_000,
+            "held {} ns",
+            s.held_cmd_age_ns
+        );
+    }
+    assert_eq!(rig.io.counters().frames_missed, 600);
+}
+
+/// KNOWN ISSUE (drive_logic, not the machine loop): the quick stop ends only when |v1| <
+/// `STANDSTILL_SPEED` (1 mm/s), but a rigid axis braking at `quick_stop_decel` = 10 m/s^2
+/// changes its speed by 2.5 mm/s per 4 kHz drive cycle: it steps over the window and chatters
+/// around standstill (measured: Y at v1 = -1.3 mm/s in QuickStopping(Watchdog) 600 ms after
+/// its trip), never reaching torque off and its holding brake. A fix (e.g. standstill on a
+/// sign change of v1 during the stop, or a braking force limited to m |v1| / period) changes
+/// the single-axis drive's stop too, so it is left to a decision; this test is what it must
+/// satisfy.
+#[test]
+#[ignore = "known issue: a rigid axis's quick stop chatters around standstill (see the doc)"]
+fn a_rigid_axis_s_watchdog_quick_stop_ends_in_torque_off() {
+    let m = robot();
+    let (rig, _, woke, _, off) = stall(&m);
+    for i in [Y, Z] {
+        assert!(
+            off[i].is_some_and(|t| t < woke),
+            "axis {i}: {:?}, {:?}",
+            rig.state(i),
+            rig.io.backend().truth(i)
+        );
+    }
+}
