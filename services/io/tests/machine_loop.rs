@@ -2,8 +2,10 @@
 //! following Y's load, Eq. 3; Y and Z rigid), driven through fake ports: one frame per sample
 //! instant carries every axis at the same t_k under one seq; each axis's drive is its own (one
 //! disabled or acknowledged leaves the others as they are); a container with one bad slot is
-//! rejected whole and counted; a sensor fault acts on the axis it names; X's stiffness follows
-//! Y's load position while the loop runs.
+//! rejected whole and counted; a sensor fault acts on the axis it names and a frame fault on the
+//! whole frame; X's stiffness follows Y's load position while the loop runs; a stalled process
+//! leaves every drive to trip on time in the gap (and a rigid axis's quick stop that never
+//! ends, a known issue of the drive logic, is pinned by an ignored test).
 
 mod common;
 
@@ -553,4 +555,44 @@ fn a_rigid_axis_s_watchdog_quick_stop_ends_in_torque_off() {
             rig.io.backend().truth(i)
         );
     }
+}
+
+#[test]
+fn frame_faults_act_on_the_whole_machine_frame() {
+    let m = robot();
+    let names: Vec<&str> = m.machine.axes.iter().map(|a| a.name.as_str()).collect();
+    // Frames delayed by 2 ms for the first 10 ms, then repeated for 10 ms; the `axis` of a
+    // frame fault does not narrow it.
+    let scenario = Scenario::from_toml_str(
+        "[[fault]]\nname = \"late\"\nkind = \"frames_delayed\"\nmagnitude = 0.002\n\
+         duration_s = 0.01\naxis = \"z\"\nexpect = \"continue\"\n\
+         [[fault]]\nname = \"twice\"\nkind = \"frames_repeated\"\nat_s = 0.01\n\
+         duration_s = 0.01\nexpect = \"continue\"\n",
+    )
+    .unwrap();
+    let mut rig = Rig::new(&m);
+    rig.io
+        .set_faults(IoFaults::new(&scenario, StartClock::fixed(EPOCH), 1, &names).unwrap());
+    rig.run(120, |_| (0.0, true));
+    let frames = &rig.frames.0;
+    // 30 sample instants: the 10 delayed ones come out 2 ms late, the 10 repeated ones twice.
+    assert_eq!(frames.len(), 40);
+    assert_eq!(rig.io.counters().frames_published, 40);
+    for f in frames {
+        assert_eq!(f.axis_count, 3);
+        for s in f.used() {
+            assert_eq!(
+                (s.seq, s.t_ns),
+                (f.seq, f.t_ns),
+                "one instant for every axis"
+            );
+        }
+    }
+    // The first frame (t_0) published when the loop reaches t_0 + 2 ms, after nothing else; the
+    // last delayed one (t = 9 ms, out at 11 ms) after the first repeated one (10 ms).
+    assert_eq!(frames[0].seq, 1);
+    assert_eq!(frames[0].t_ns, EPOCH);
+    let seqs: Vec<u64> = frames.iter().map(|f| f.seq).collect();
+    assert_eq!(&seqs[..13], &[1, 2, 3, 4, 5, 6, 7, 8, 9, 11, 11, 10, 12]);
+    assert_eq!(&seqs[30..], &[21, 22, 23, 24, 25, 26, 27, 28, 29, 30]);
 }
