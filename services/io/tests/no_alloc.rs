@@ -1,5 +1,5 @@
-//! The hot path does not allocate: plant integration, drive, sensors and the backend over many
-//! steady-state cycles, counted by a global allocator (one test in this binary, counted per
+//! The hot path does not allocate: plant integration, drive, sensors and the backend (one axis,
+//! and the three coupled axes of `launch/robot.toml`) over many steady-state cycles, counted by a global allocator (one test in this binary, counted per
 //! thread so the harness's own threads do not interfere).
 
 use flexaxis_io::backend::{DriveBackend, SimulatedBackend};
@@ -49,4 +49,26 @@ fn steady_state_cycles_do_not_allocate() {
     let after = allocations();
     assert!(checksum.is_finite());
     assert_eq!(after - before, 0, "allocations in 5000 cycles");
+
+    // The three coupled axes of launch/robot.toml (realistic sensors), sampled together.
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../launch/robot.toml");
+    let robot = ipc_types::machine_config::MachineConfig::load(&path).unwrap();
+    let mut machine = flexaxis_io::io_loop::simulated_machine_backend(&robot.machine, 0.0).unwrap();
+    let mut readings = [backend.sample(0, 5.0); 3];
+    let before = allocations();
+    for k in 0..5000 {
+        let t = k as f64 * 1e-3;
+        machine.sample_all(t, &mut readings);
+        checksum += readings.iter().map(|r| r.x1 + r.a2).sum::<f64>();
+        let u = 20.0 * ((k % 50) as f64 - 25.0);
+        machine.apply_forces_at(t + 2e-4, &[u, 0.5 * u, 0.1 * u]);
+        machine.set_holding_brake(2, k % 1000 > 900);
+    }
+    let after = allocations();
+    assert!(checksum.is_finite());
+    assert_eq!(
+        after - before,
+        0,
+        "allocations in 5000 cycles of three axes"
+    );
 }
