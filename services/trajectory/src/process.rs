@@ -2,15 +2,17 @@
 //! iceoryx2 ports, feeds the supervisor the validated messages and the time every
 //! [`LOOP_PERIOD`] (a plain sleep: it is not real-time and never in the controller's path, on
 //! the normal scheduler unless `runtime.trajectory.priority > 0`), delivers what it sends, and
-//! writes `moves.json` and `trajectory_summary.json`. The protocol itself is documented in
-//! [`crate::supervisor`].
+//! writes the run folder's files: every axis's moves (`moves.json` for the first axis,
+//! `moves_<name>.json` for each other, [`crate::supervisor::moves_file_name`]) and
+//! `trajectory_summary.json`. The configuration (`--config`) is a launch file of either form
+//! (single-axis or machine). The protocol itself is documented in [`crate::supervisor`].
 
 use crate::supervisor::{Delivery, Link, Settings, Supervisor, LOOP_PERIOD};
 use anyhow::Context as _;
 use flexaxis_rt::process::{announce_ready, install_stop_handlers, stop_requested, ProcessArgs};
 use flexaxis_rt::RtSetup;
 use iceoryx2::port::SendError;
-use ipc_types::config::Config;
+use ipc_types::machine_config::MachineConfig;
 use ipc_types::messages::{ControlRequest, PlanChunk, SupervisorReply};
 use ipc_types::services::{self, Pub};
 use std::path::Path;
@@ -54,10 +56,14 @@ fn write_atomic(path: &Path, text: &str) -> std::io::Result<()> {
     std::fs::rename(&tmp, path)
 }
 
+/// Every axis's moves file.
 fn write_moves(run_dir: &Path, sup: &Supervisor) -> anyhow::Result<()> {
-    let text = serde_json::to_string_pretty(sup.moves())? + "\n";
-    let path = run_dir.join("moves.json");
-    write_atomic(&path, &text).with_context(|| format!("cannot write {}", path.display()))
+    for (name, moves) in sup.move_files() {
+        let text = serde_json::to_string_pretty(moves)? + "\n";
+        let path = run_dir.join(name);
+        write_atomic(&path, &text).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    Ok(())
 }
 
 fn write_summary(run_dir: &Path, sup: &Supervisor) -> anyhow::Result<()> {
@@ -86,7 +92,7 @@ fn write_summary(run_dir: &Path, sup: &Supervisor) -> anyhow::Result<()> {
 }
 
 /// The trajectory process (see the module doc); exit 0 on SIGTERM/SIGINT or Shutdown, after
-/// writing `moves.json` and `trajectory_summary.json`; 1 with a message on a setup error.
+/// writing the moves files and `trajectory_summary.json`; 1 with a message on a setup error.
 pub fn run(args: ProcessArgs) -> ExitCode {
     let code = match run_process(&args) {
         Ok(()) => ExitCode::SUCCESS,
@@ -108,7 +114,7 @@ pub fn run(args: ProcessArgs) -> ExitCode {
 
 fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     install_stop_handlers(args.parent_pid);
-    let cfg = Config::load(&args.config)
+    let cfg = MachineConfig::load(&args.config)
         .with_context(|| format!("configuration {}", args.config.display()))?;
     services::create_private_dir(&args.run_dir)?;
 
@@ -157,7 +163,7 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     let commands = services::subscriber(&command_svc)?;
     let events = services::subscriber(&events_svc)?;
 
-    let mut sup = Supervisor::new(Settings::from_config(&cfg));
+    let mut sup = Supervisor::new(Settings::from_machine_config(&cfg));
     write_moves(&args.run_dir, &sup)?;
     announce_ready();
 

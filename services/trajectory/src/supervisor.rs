@@ -5,27 +5,54 @@
 //! iceoryx2 and polls it every [`LOOP_PERIOD`]. It has no clock, no IPC and no file of its own,
 //! and must not compute a control law or touch the drive.
 //!
+//! The machine. The supervisor serves a machine of N axes (`Settings::machine`; N = 1 for a
+//! single-axis configuration, [`Settings::from_config`]) with one mechanism for every N: each
+//! move is the machine's straight path planned for every axis at once
+//! ([`crate::path::PathPlan`]), the work cycle runs it out (the path's start -> target) and back
+//! (the reversed path). Control requests and their replies are machine-wide (one `Enable`, one
+//! `StartPlan{plan_id}` for every axis); plan chunks, telemetry and events name their axis.
+//!
 //! Protocol with the controller (one move at a time):
 //! 1. `StartCycles` accepted: both plans of the cycle (out and back) are built first; an
 //!    infeasible one refuses the command with the planner's text (`BadRequest`).
 //! 2. `Enable`, waiting for its reply (`BadState`, i.e. no sensor frame yet, is retried every
 //!    [`ENABLE_RETRY_NS`] up to [`ENABLE_TRIES`] times; any other refusal ends the run). Then
-//!    the first telemetry record holding after the reply tells where the axis is; if it is not
-//!    at the cycle's start (a run resumed after a stop), an approach move to the start (same
-//!    limits, profile and mode) runs first, recorded in `moves.json` as direction `approach`
-//!    and not counted as a cycle move.
-//! 3. All chunks of the move's plan are streamed; a chunk the controller's buffer cannot take
-//!    (`UnableToDeliver`, or no subscriber yet) is sent again, unchanged (same `seq`), on the next
-//!    loop. The cycle origin is [`START_LEAD_NS`] after the first plan is delivered; move `n` is
-//!    due at `origin + WorkCycle::offset_ns(n)`, or as soon as its plan is delivered if later.
-//! 4. `StartPlan{plan_id}` when due, waiting for its reply. `UnknownPlan` (the controller has not
-//!    drained the last chunks yet) is retried after [`START_RETRY_NS`] up to
-//!    [`START_TRIES`] times; any other refusal is logged, counted and ends the run.
-//! 5. The move is over when the controller reports it: a telemetry record of the plan at its last
-//!    index or in `Holding`, or a `PlanCompleted` event. Only then is the next plan streamed
-//!    (choice: the controller never holds two of our plans at once, so a refused or stopped move
-//!    cannot leave a stale plan behind it; the ~1 s of hold between moves leaves ample time to
-//!    stream one).
+//!    the first telemetry record holding after the reply of each axis tells where that axis is
+//!    (its `x1_ref`); once every axis has told, if any is farther than [`APPROACH_TOLERANCE`]
+//!    from the cycle's start (a run resumed after a stop), one approach move along the straight
+//!    line from the held positions to the start (same limits, profile and modes) runs first,
+//!    recorded as direction `approach` and not counted as a cycle move.
+//! 3. All chunks of the move's plan are streamed, every axis's (`axis = i`, one `plan_id` for
+//!    the move, axis 0's chunks first, one `seq` sequence); a chunk the controller's buffer
+//!    cannot take (`UnableToDeliver`, or no subscriber yet) is sent again, unchanged (same
+//!    `seq`), on the next loop. The cycle origin is [`START_LEAD_NS`] after the first plan is
+//!    delivered; move `n` is due at `origin + WorkCycle::offset_ns(n)`, or as soon as its plan
+//!    is delivered if later.
+//! 4. One `StartPlan{plan_id}` for the machine when due and every axis's chunks are
+//!    delivered, waiting for its reply. `UnknownPlan` (the controller has not drained the last
+//!    chunks yet) is retried after [`START_RETRY_NS`] up to [`START_TRIES`] times; any other
+//!    refusal is logged, counted and ends the run.
+//! 5. The move is over when the controller has reported its end on every axis. An axis has
+//!    ended with a telemetry record of the plan at its last index or in `Holding`, or with its
+//!    own `PlanCompleted` event (`AxisEvent::axis`); the axes may end by either. A record of
+//!    the plan `Stopping`/`Stopped`/`Fault`, or a `ControlledStop`/`PlanRanDry`/`Fault` event,
+//!    on any axis ends the run as a stop (the controller stops every axis along the path).
+//!    Only then is the next plan streamed (choice: the controller never holds two of our plans
+//!    at once, so a refused or stopped move cannot leave a stale plan behind it; the ~1 s of
+//!    hold between moves leaves ample time to stream one).
+//!
+//! Inputs. Telemetry is one record per axis per control cycle, all axes of a cycle with the
+//! same `cycle`, numbered by one `seq` sequence over every axis (one gate). A record or event
+//! whose `axis` is not one of the machine's (>= N) is rejected before the gate and counted
+//! (`inputs_rejected` and `axis_out_of_range`); each other is validated against its axis's
+//! [`Limits`] (`Settings::limits`); commands and control replies against the first axis's.
+//!
+//! Records. Each move has one entry per axis ([`Supervisor::axis_moves`]), the same index,
+//! direction, plan id, length and times on every axis, and the axis's own start, target, mode,
+//! peak force and metrics from its own telemetry ([`MoveRecorder`] of that axis; a rigid axis's
+//! load metrics are those of its mass, see [`crate::work_cycle`]; laser metrics only from its
+//! records with `laser_valid`). The first axis's entries are `moves.json`, in today's format;
+//! axis `i > 0`'s are `moves_<name>.json` ([`moves_file_name`]). The process shell writes them.
 //!
 //! Replies to the supervisor: `StartCycles` is answered twice with its `request_id`, at once
 //! (accepted, `cycles_done` 0) and when the run ends (`cycles_done` so far; accepted when the
@@ -41,18 +68,19 @@
 //! fails validation is refused (`BadRequest`) and counted; a stale or repeated `seq` (a
 //! duplicate) is counted but not answered, so the first answer stands.
 
-use crate::plan::Plan;
+use crate::path::PathPlan;
 use crate::work_cycle::{
-    chunk, chunk_count, metrics_json, CycleError, Direction, LaserMetrics, MoveRecorder,
-    MoveTiming, Pushed, WorkCycle, STANDARD_RECORD_S,
+    chunk_count, metrics_json, path_chunk, plan_path, CycleError, Direction, LaserMetrics,
+    MoveRecorder, MoveTiming, Pushed, WorkCycle, STANDARD_RECORD_S,
 };
-use ipc_types::config::Config;
+use ipc_types::config::{Config, RuntimeSection};
+use ipc_types::machine::{AxisPlant, MachineParams, PathParams};
+use ipc_types::machine_config::MachineConfig;
 use ipc_types::messages::{
     AxisEvent, AxisState, ControlReply, ControlRequest, ControlRequestKind, EventKind, Limits,
     PlanChunk, Reject, ReplyReason, SeqGate, SupervisorCommand, SupervisorCommandKind,
     SupervisorReply, Telemetry,
 };
-use ipc_types::{MoveParams, PlantParams};
 use serde::Serialize;
 use std::collections::VecDeque;
 use std::time::Duration;
@@ -75,8 +103,8 @@ pub const ENABLE_RETRY_NS: u64 = 100_000_000;
 pub const ENABLE_TRIES: u32 = 50;
 /// Slack after a plan's duration before a move that never ends is abandoned (`Timeout`), ns.
 pub const PLAY_SLACK_NS: u64 = 2_000_000_000;
-/// An axis holding within this distance of the cycle's start needs no approach move, m (the
-/// controller accepts a plan starting within 1 mm of its hold).
+/// Axes holding within this distance of the cycle's start (each axis) need no approach move,
+/// m (the controller accepts a plan starting within 1 mm of its hold).
 pub const APPROACH_TOLERANCE: f64 = 0.5e-3;
 /// Slack after a record's length before it is closed without more telemetry, ns.
 pub const RECORD_SLACK_NS: u64 = 1_000_000_000;
@@ -99,36 +127,73 @@ pub trait Link {
 }
 
 /// Fixed inputs of the supervisor.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Settings {
-    pub plant: PlantParams,
-    /// Controller sample period, s (the plans' dt).
+    /// The machine's axes, and its path: the outbound move of the work cycle.
+    pub machine: MachineParams,
+    /// Controller sample period, s (the plans' dt; one loop for every axis).
     pub dt: f64,
-    /// The outbound move of the work cycle.
-    pub out_move: MoveParams,
     /// Work cycle period, s.
     pub period_s: f64,
     /// Longest record of a move, s: the standard 4.5 s, cut to half a period so that a record
     /// never overlaps the next move.
     pub record_s: f64,
-    pub limits: Limits,
+    /// Plausibility bounds per axis (as the machine's axes).
+    pub limits: Vec<Limits>,
 }
 
 impl Settings {
-    pub fn from_config(cfg: &Config) -> Self {
-        let plant = cfg.plant.params();
+    /// A machine at controller period `dt`, with the cycle period of `runtime` and each axis's
+    /// [`Limits::from_axis`].
+    pub fn from_machine(machine: MachineParams, dt: f64, runtime: &RuntimeSection) -> Self {
+        let limits = machine
+            .axes
+            .iter()
+            .map(|a| Limits::from_axis(&a.plant))
+            .collect();
         Self {
-            plant,
-            dt: cfg.controller.params().period(),
-            out_move: cfg.motion.params(),
-            period_s: cfg.runtime.cycle_period_s,
-            record_s: STANDARD_RECORD_S.min(0.5 * cfg.runtime.cycle_period_s),
-            limits: Limits::from_plant(&plant),
+            machine,
+            dt,
+            period_s: runtime.cycle_period_s,
+            record_s: STANDARD_RECORD_S.min(0.5 * runtime.cycle_period_s),
+            limits,
         }
+    }
+
+    /// A launch file resolved (either form).
+    pub fn from_machine_config(mc: &MachineConfig) -> Self {
+        let dt = mc.machine.axes[0].controller.period();
+        Self::from_machine(mc.machine.clone(), dt, &mc.runtime)
+    }
+
+    /// A single-axis configuration: the machine of one axis `x` of
+    /// [`MachineConfig::from_single`].
+    pub fn from_config(cfg: &Config) -> Self {
+        Self::from_machine_config(&MachineConfig::from_single(cfg))
+    }
+
+    pub fn axis_count(&self) -> usize {
+        self.machine.axes.len()
+    }
+
+    /// The outbound path of the work cycle.
+    pub fn out_path(&self) -> &PathParams {
+        &self.machine.path
     }
 }
 
-/// One element of `moves.json`.
+/// The file of axis `axis` (named `name`) in the run folder: `moves.json` for the first axis
+/// (the single-axis file users' scripts read), `moves_<name>.json` for every other.
+pub fn moves_file_name(axis: usize, name: &str) -> String {
+    if axis == 0 {
+        "moves.json".to_string()
+    } else {
+        format!("moves_{name}.json")
+    }
+}
+
+/// One element of `moves.json` (of `moves_<name>.json` for another axis: the same fields, of
+/// that axis).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct MoveEntry {
     /// Position in the file (moves of every run of the process).
@@ -138,17 +203,19 @@ pub struct MoveEntry {
     /// Work cycle number within its run, from 0.
     pub cycle: u64,
     pub direction: Direction,
+    /// This axis's start and target, m.
     pub start: f64,
     pub target: f64,
+    /// This axis's reference mode (`motor` for a rigid axis).
     pub mode: &'static str,
     pub profile: &'static str,
-    /// Jerk limit, m/s^3.
+    /// The path's jerk limit, m/s^3 (the move's, for one axis).
     pub jerk: f64,
     /// 0 if no plan was made.
     pub plan_id: u32,
     /// Samples of the plan.
     pub plan_len: usize,
-    /// Peak feed-forward force of the plan, N.
+    /// Peak feed-forward force of this axis's plan, N.
     pub plan_peak_force: f64,
     /// CLOCK_MONOTONIC ns the move was due.
     pub scheduled_t_ns: Option<u64>,
@@ -189,6 +256,9 @@ pub struct Counters {
     pub moves_completed: u64,
     /// Telemetry records, replies and events that failed validation.
     pub inputs_rejected: u64,
+    /// Telemetry records and events naming an axis the machine does not have (also counted in
+    /// `inputs_rejected`).
+    pub axis_out_of_range: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -220,7 +290,8 @@ enum Phase {
     EnableRetry {
         at_ns: u64,
     },
-    /// Enabled at `since_ns`: waiting for a telemetry record that says where the axis holds.
+    /// Enabled at `since_ns`: waiting for a telemetry record of every axis that says where it
+    /// holds (`Run::held`).
     Locating {
         since_ns: u64,
         deadline_ns: u64,
@@ -243,7 +314,10 @@ struct Active {
     entry: usize,
     plan_id: u32,
     plan: usize,
+    /// Chunks per axis (every axis of a path has the same number of samples).
     n_chunks: usize,
+    /// Next chunk to send over every axis's, axis-major: axis `j / n_chunks`, chunk
+    /// `j % n_chunks`.
     next_chunk: usize,
     first_seq: u64,
     chunk_t_ns: u64,
@@ -252,15 +326,19 @@ struct Active {
     start_tries: u32,
     accepted_t_ns: u64,
     play_deadline_ns: u64,
+    /// Axes that have reported the end of the plan.
+    ended: Vec<bool>,
 }
 
 #[derive(Debug)]
 struct Run {
     command_id: u64,
-    cycle: WorkCycle,
+    cycle: WorkCycle<PathParams>,
     /// Plans of the out (0) and back (1) moves, the same every cycle, and of the approach to
-    /// the start (2) when the axis was elsewhere.
-    plans: Vec<Plan>,
+    /// the start (2) when the axes were elsewhere.
+    plans: Vec<PathPlan>,
+    /// Where each axis holds after Enable (`Phase::Locating`).
+    held: Vec<Option<f64>>,
     phase: Phase,
     origin_ns: Option<u64>,
     moves_done: u64,
@@ -272,6 +350,7 @@ struct Run {
 #[derive(Debug)]
 struct OpenRecord {
     entry: usize,
+    axis: usize,
     recorder: MoveRecorder,
     wall_deadline_ns: u64,
 }
@@ -282,7 +361,8 @@ struct OpenRecord {
 pub struct Supervisor {
     settings: Settings,
     run: Option<Run>,
-    moves: Vec<MoveEntry>,
+    /// `moves[axis][index]`: every axis has an entry for every move.
+    moves: Vec<Vec<MoveEntry>>,
     moves_changed: bool,
     records: Vec<OpenRecord>,
     outstanding: Vec<Outstanding>,
@@ -323,9 +403,9 @@ fn fmt_opt(v: Option<f64>, scale: f64, digits: usize) -> String {
 impl Supervisor {
     pub fn new(settings: Settings) -> Self {
         Self {
+            moves: vec![Vec::new(); settings.axis_count()],
             settings,
             run: None,
-            moves: Vec::new(),
             moves_changed: false,
             records: Vec::new(),
             outstanding: Vec::new(),
@@ -347,8 +427,32 @@ impl Supervisor {
         }
     }
 
+    /// The first axis's moves (`moves.json`).
     pub fn moves(&self) -> &[MoveEntry] {
-        &self.moves
+        &self.moves[0]
+    }
+
+    /// Axis `axis`'s moves (its file, [`Supervisor::move_files`]).
+    ///
+    /// # Panics
+    /// If `axis >= settings().axis_count()`.
+    pub fn axis_moves(&self, axis: usize) -> &[MoveEntry] {
+        &self.moves[axis]
+    }
+
+    /// Every axis's file name in the run folder with its moves, first axis first.
+    pub fn move_files(&self) -> impl Iterator<Item = (String, &[MoveEntry])> + '_ {
+        self.settings
+            .machine
+            .axes
+            .iter()
+            .zip(&self.moves)
+            .enumerate()
+            .map(|(i, (a, m))| (moves_file_name(i, &a.name), m.as_slice()))
+    }
+
+    pub fn settings(&self) -> &Settings {
+        &self.settings
     }
 
     /// True once since the last call if `moves()` changed.
@@ -402,7 +506,7 @@ impl Supervisor {
     pub fn on_command(&mut self, cmd: &SupervisorCommand, now_ns: u64) {
         let checked = self
             .command_gate
-            .check(cmd, &self.settings.limits)
+            .check(cmd, &self.settings.limits[0])
             .and_then(|()| cmd.kind());
         let kind = match checked {
             Ok(k) => k,
@@ -439,10 +543,12 @@ impl Supervisor {
                     Err((index, e)) => {
                         self.counters.commands_refused += 1;
                         eprintln!("trajectory: StartCycles refused: move {index}: {e}");
-                        let cycle = WorkCycle::new(self.settings.out_move, cycles, 1.0);
-                        let params = cycle.map_or(self.settings.out_move, |c| c.params(index));
+                        let out = self.settings.machine.path.clone();
+                        let cycle = WorkCycle::new(out.clone(), cycles, 1.0);
+                        let params = cycle.map_or(out, |c| c.params(index));
                         let entry = self.new_entry(index, &params, None, 0, Direction::of(index));
-                        self.moves[entry].refused = Some(e.to_string());
+                        let why = e.to_string();
+                        self.each_entry(entry, |m| m.refused = Some(why.clone()));
                         self.reply(id, ReplyReason::BadRequest, now_ns);
                     }
                 }
@@ -528,7 +634,7 @@ impl Supervisor {
     }
 
     pub fn on_control_reply(&mut self, reply: &ControlReply, now_ns: u64) {
-        if let Err(e) = self.reply_gate.check(reply, &self.settings.limits) {
+        if let Err(e) = self.reply_gate.check(reply, &self.settings.limits[0]) {
             self.counters.inputs_rejected += 1;
             eprintln!("trajectory: control reply rejected: {e}");
             return;
@@ -546,11 +652,11 @@ impl Supervisor {
     }
 
     pub fn on_telemetry(&mut self, rec: &Telemetry, now_ns: u64) {
-        if self
-            .telemetry_gate
-            .check(rec, &self.settings.limits)
-            .is_err()
-        {
+        let axis = rec.axis as usize;
+        let Some(limits) = self.axis_limits(axis) else {
+            return;
+        };
+        if self.telemetry_gate.check(rec, &limits).is_err() {
             self.counters.inputs_rejected += 1;
             return;
         }
@@ -568,7 +674,11 @@ impl Supervisor {
         };
         if let Phase::Locating { since_ns, .. } = run.phase {
             if rec.t_ns >= since_ns && rec.axis_state() == Ok(AxisState::Holding) {
-                self.located(rec.x1_ref, now_ns);
+                let run = self.run.as_mut().expect("a run");
+                run.held[axis].get_or_insert(rec.x1_ref);
+                if let Some(held) = run.held.iter().copied().collect::<Option<Vec<f64>>>() {
+                    self.located(&held, now_ns);
+                }
             }
             return;
         }
@@ -580,18 +690,33 @@ impl Supervisor {
         }
         let total = run.plans[a.plan].len() as u64;
         match rec.axis_state() {
-            Ok(AxisState::Holding) => self.move_completed(now_ns),
+            Ok(AxisState::Holding) => self.axis_ended(axis, now_ns),
             Ok(AxisState::Stopping | AxisState::Stopped) => {
                 self.abort(ReplyReason::BadState, "the controller stopped the move")
             }
             Ok(AxisState::Fault) => self.abort(ReplyReason::Faulted, "the controller faulted"),
-            _ if rec.plan_index as u64 + 1 >= total => self.move_completed(now_ns),
+            _ if rec.plan_index as u64 + 1 >= total => self.axis_ended(axis, now_ns),
             _ => {}
         }
     }
 
+    /// The limits of machine axis `axis`; `None` (the input rejected and counted) if the
+    /// machine has no such axis.
+    fn axis_limits(&mut self, axis: usize) -> Option<Limits> {
+        let l = self.settings.limits.get(axis).copied();
+        if l.is_none() {
+            self.counters.inputs_rejected += 1;
+            self.counters.axis_out_of_range += 1;
+        }
+        l
+    }
+
     pub fn on_event(&mut self, ev: &AxisEvent, now_ns: u64) {
-        if self.event_gate.check(ev, &self.settings.limits).is_err() {
+        let axis = ev.axis as usize;
+        let Some(limits) = self.axis_limits(axis) else {
+            return;
+        };
+        if self.event_gate.check(ev, &limits).is_err() {
             self.counters.inputs_rejected += 1;
             return;
         }
@@ -605,7 +730,7 @@ impl Supervisor {
             .as_ref()
             .is_some_and(|a| ev.value == a.plan_id as f64);
         match kind {
-            EventKind::PlanCompleted if playing && ours => self.move_completed(now_ns),
+            EventKind::PlanCompleted if playing && ours => self.axis_ended(axis, now_ns),
             EventKind::Fault if playing => {
                 self.abort(ReplyReason::Faulted, "the controller faulted")
             }
@@ -687,9 +812,11 @@ impl Supervisor {
                     return;
                 };
                 let plan = &run.plans[a.plan];
-                while a.next_chunk < a.n_chunks {
+                let total = a.n_chunks * plan.axis_count();
+                while a.next_chunk < total {
                     let seq = a.first_seq + a.next_chunk as u64;
-                    let c = chunk(plan, a.plan_id, a.next_chunk, seq, a.chunk_t_ns);
+                    let (axis, k) = (a.next_chunk / a.n_chunks, a.next_chunk % a.n_chunks);
+                    let c = path_chunk(plan, axis, a.plan_id, k, seq, a.chunk_t_ns);
                     self.chunk_seq = self.chunk_seq.max(seq);
                     match link.send_chunk(&c) {
                         Delivery::Delivered => {
@@ -707,7 +834,7 @@ impl Supervisor {
                         }
                     }
                 }
-                if a.next_chunk == a.n_chunks {
+                if a.next_chunk == total {
                     a.due_ns = Some(if a.approach {
                         now_ns + START_LEAD_NS
                     } else {
@@ -715,8 +842,8 @@ impl Supervisor {
                         origin + run.cycle.offset_ns(a.run_move)
                     });
                     run.phase = Phase::Armed;
-                    self.moves[a.entry].scheduled_t_ns = a.due_ns;
-                    self.moves_changed = true;
+                    let (entry, due) = (a.entry, a.due_ns);
+                    self.each_entry(entry, |m| m.scheduled_t_ns = due);
                 }
             }
             Phase::Armed => {
@@ -732,8 +859,7 @@ impl Supervisor {
                 let (plan_id, entry) = (a.plan_id, a.entry);
                 if a.start_tries == 1 {
                     let late = now_ns.saturating_sub(due) as f64 * 1e-9;
-                    self.moves[entry].late_s = Some(late);
-                    self.moves_changed = true;
+                    self.each_entry(entry, |m| m.late_s = Some(late));
                 }
                 self.request(
                     ControlRequestKind::StartPlan { plan_id },
@@ -768,13 +894,15 @@ impl Supervisor {
 
     fn prepare_run(&self, command_id: u64, cycles: u32) -> Result<Run, (u64, CycleError)> {
         let s = &self.settings;
-        let cycle = WorkCycle::new(s.out_move, cycles, s.period_s).map_err(|e| (0, e))?;
-        let out = cycle.plan(0, &s.plant, s.dt).map_err(|e| (0, e))?;
-        let back = cycle.plan(1, &s.plant, s.dt).map_err(|e| (1, e))?;
+        let cycle =
+            WorkCycle::new(s.machine.path.clone(), cycles, s.period_s).map_err(|e| (0, e))?;
+        let out = cycle.plan_path(0, &s.machine, s.dt).map_err(|e| (0, e))?;
+        let back = cycle.plan_path(1, &s.machine, s.dt).map_err(|e| (1, e))?;
         Ok(Run {
             command_id,
             cycle,
             plans: vec![out, back],
+            held: vec![None; s.axis_count()],
             phase: Phase::Enabling,
             origin_ns: None,
             moves_done: 0,
@@ -784,83 +912,126 @@ impl Supervisor {
         })
     }
 
-    /// A new `moves.json` element; `plan` is (samples, peak force) of its plan, if one was made.
+    /// Applies `f` to move `entry` of every axis (the fields every axis shares).
+    fn each_entry(&mut self, entry: usize, mut f: impl FnMut(&mut MoveEntry)) {
+        for axis in &mut self.moves {
+            f(&mut axis[entry]);
+        }
+        self.moves_changed = true;
+    }
+
+    /// A new move entry on every axis for the move along `path`; `plan` is (samples, peak
+    /// force per axis) of its plan, if one was made.
     fn new_entry(
         &mut self,
         run_move: u64,
-        m: &MoveParams,
-        plan: Option<(usize, f64)>,
+        path: &PathParams,
+        plan: Option<(usize, &[f64])>,
         plan_id: u32,
         direction: Direction,
     ) -> usize {
-        let index = self.moves.len();
-        self.moves.push(MoveEntry {
-            index,
-            run_move,
-            cycle: run_move / 2,
-            direction,
-            start: m.start,
-            target: m.target,
-            mode: m.mode.name(),
-            profile: m.profile.name(),
-            jerk: m.j_max,
-            plan_id,
-            plan_len: plan.map_or(0, |p| p.0),
-            plan_peak_force: plan.map_or(0.0, |p| p.1),
-            scheduled_t_ns: None,
-            started_t_ns: None,
-            late_s: None,
-            completed: false,
-            metrics: None,
-            laser: None,
-            timing: None,
-            record_samples: 0,
-            refused: None,
-        });
+        let index = self.moves[0].len();
+        for (i, (axis, moves)) in self
+            .settings
+            .machine
+            .axes
+            .iter()
+            .zip(&mut self.moves)
+            .enumerate()
+        {
+            moves.push(MoveEntry {
+                index,
+                run_move,
+                cycle: run_move / 2,
+                direction,
+                start: path.start[i],
+                target: path.target[i],
+                mode: axis.mode.name(),
+                profile: path.profile.name(),
+                jerk: path.j_max,
+                plan_id,
+                plan_len: plan.map_or(0, |p| p.0),
+                plan_peak_force: plan.map_or(0.0, |p| p.1[i]),
+                scheduled_t_ns: None,
+                started_t_ns: None,
+                late_s: None,
+                completed: false,
+                metrics: None,
+                laser: None,
+                timing: None,
+                record_samples: 0,
+                refused: None,
+            });
+        }
         self.moves_changed = true;
         index
     }
 
-    /// The axis holds at `x` (m): the cycles begin, after an approach move to their start if
-    /// the axis is not there.
-    fn located(&mut self, x: f64, now_ns: u64) {
+    /// Every axis holds, at `held` (m, per axis): the cycles begin, after an approach move to
+    /// their start if any axis is not there.
+    fn located(&mut self, held: &[f64], now_ns: u64) {
         let Some(run) = self.run.as_mut() else {
             return;
         };
-        let start = run.cycle.params(0).start;
-        if (x - start).abs() <= APPROACH_TOLERANCE {
+        let out = run.cycle.params(0);
+        let away = held
+            .iter()
+            .zip(&out.start)
+            .any(|(x, s)| (x - s).abs() > APPROACH_TOLERANCE);
+        if !away {
             return self.next_move(now_ns);
         }
-        let m = MoveParams {
-            start: x,
-            target: start,
-            ..run.cycle.params(0)
+        let path = PathParams {
+            start: held.to_vec(),
+            target: out.start.clone(),
+            ..out
         };
-        // The axis may have stopped a little beyond the stroke (the drive's quick stop ran on):
+        // An axis may have stopped a little beyond its stroke (the drive's quick stop ran on):
         // the way back in starts from where it is, within the measurement margin.
-        let mut plant = self.settings.plant;
-        plant.stroke_min -= Limits::POSITION_MARGIN;
-        plant.stroke_max += Limits::POSITION_MARGIN;
-        let plan = match crate::work_cycle::plan_move(&m, &plant, self.settings.dt) {
+        let mut machine = MachineParams {
+            axes: self.settings.machine.axes.clone(),
+            path: path.clone(),
+        };
+        for a in &mut machine.axes {
+            match &mut a.plant {
+                AxisPlant::Flexible { plant, .. } => {
+                    plant.stroke_min -= Limits::POSITION_MARGIN;
+                    plant.stroke_max += Limits::POSITION_MARGIN;
+                }
+                AxisPlant::Rigid(r) => {
+                    r.stroke_min -= Limits::POSITION_MARGIN;
+                    r.stroke_max += Limits::POSITION_MARGIN;
+                }
+            }
+        }
+        let text = |x: &[f64]| {
+            let v: Vec<String> = x.iter().map(|x| format!("{x:.4}")).collect();
+            v.join(", ")
+        };
+        let (from, to) = (text(held), text(&path.target));
+        let plan = match plan_path(&machine, self.settings.dt) {
             Ok(p) => p,
             Err(e) => {
-                eprintln!("trajectory: the approach move {x:.4} -> {start:.4} m is refused: {e}");
+                eprintln!("trajectory: the approach move ({from}) -> ({to}) m is refused: {e}");
                 let done = run.moves_done;
-                let entry = self.new_entry(done, &m, None, 0, Direction::Approach);
-                self.moves[entry].refused = Some(format!("approach: {e}"));
+                let entry = self.new_entry(done, &path, None, 0, Direction::Approach);
+                let why = format!("approach: {e}");
+                self.each_entry(entry, |m| m.refused = Some(why.clone()));
                 return self.abort(ReplyReason::BadRequest, "approach move refused");
             }
         };
         eprintln!(
-            "trajectory: the axis holds at {x:.4} m: approach move to the start {start:.4} m first"
+            "trajectory: the axes hold at ({from}) m: approach move to the start ({to}) m first"
         );
-        let (len, peak) = (plan.len(), plan.peak_force);
-        run.plans.truncate(2);
-        run.plans.push(plan);
+        let len = plan.len();
         let done = run.moves_done;
         self.plan_id = self.plan_id.wrapping_add(1).max(1);
         let plan_id = self.plan_id;
-        let entry = self.new_entry(done, &m, Some((len, peak)), plan_id, Direction::Approach);
+        let summary = Some((len, plan.peak_force.as_slice()));
+        let entry = self.new_entry(done, &path, summary, plan_id, Direction::Approach);
+        let run = self.run.as_mut().expect("a run");
+        run.plans.truncate(2);
+        run.plans.push(plan);
         self.stream(true, done, entry, plan_id, 2, len, now_ns);
     }
 
@@ -877,6 +1048,7 @@ impl Supervisor {
         now_ns: u64,
     ) {
         let first_seq = self.chunk_seq + 1;
+        let n_axes = self.settings.axis_count();
         let Some(run) = self.run.as_mut() else {
             return;
         };
@@ -895,6 +1067,7 @@ impl Supervisor {
             start_tries: 0,
             accepted_t_ns: 0,
             play_deadline_ns: u64::MAX,
+            ended: vec![false; n_axes],
         });
         run.phase = Phase::Streaming;
     }
@@ -918,9 +1091,28 @@ impl Supervisor {
         self.plan_id = self.plan_id.wrapping_add(1).max(1);
         let plan_id = self.plan_id;
         let plan_idx = (m.index % 2) as usize;
-        let (len, peak) = (run.plans[plan_idx].len(), run.plans[plan_idx].peak_force);
-        let entry = self.new_entry(m.index, &m.params, Some((len, peak)), plan_id, m.direction);
+        let plan = &run.plans[plan_idx];
+        let (len, peaks) = (plan.len(), plan.peak_force.clone());
+        let entry = self.new_entry(
+            m.index,
+            &m.params,
+            Some((len, &peaks)),
+            plan_id,
+            m.direction,
+        );
         self.stream(false, m.index, entry, plan_id, plan_idx, len, now_ns);
+    }
+
+    /// Axis `axis` has reported the end of the playing plan: the move is over once every axis
+    /// has.
+    fn axis_ended(&mut self, axis: usize, now_ns: u64) {
+        let Some(a) = self.run.as_mut().and_then(|r| r.active.as_mut()) else {
+            return;
+        };
+        a.ended[axis] = true;
+        if a.ended.iter().all(|&e| e) {
+            self.move_completed(now_ns);
+        }
     }
 
     fn move_completed(&mut self, now_ns: u64) {
@@ -937,8 +1129,7 @@ impl Supervisor {
             }
         }
         self.counters.moves_completed += 1;
-        self.moves[a.entry].completed = true;
-        self.moves_changed = true;
+        self.each_entry(a.entry, |m| m.completed = true);
         self.next_move(now_ns);
     }
 
@@ -948,16 +1139,18 @@ impl Supervisor {
         let Some(run) = self.run.as_mut() else {
             return;
         };
-        if let Some(a) = run.active.take() {
-            let e = &mut self.moves[a.entry];
-            if e.started_t_ns.is_none() {
-                e.refused.get_or_insert_with(|| why.to_string());
+        let active = run.active.take();
+        if !matches!(run.phase, Phase::Draining { .. }) {
+            run.phase = Phase::Draining { reason };
+        }
+        if let Some(a) = active {
+            if self.moves[0][a.entry].started_t_ns.is_none() {
+                self.each_entry(a.entry, |e| {
+                    e.refused.get_or_insert_with(|| why.to_string());
+                });
                 self.records.retain(|r| r.entry != a.entry);
             }
             self.moves_changed = true;
-        }
-        if !matches!(run.phase, Phase::Draining { .. }) {
-            run.phase = Phase::Draining { reason };
         }
     }
 
@@ -982,6 +1175,7 @@ impl Supervisor {
                 }
                 match reason {
                     ReplyReason::Ok => {
+                        run.held.iter_mut().for_each(|h| *h = None);
                         run.phase = Phase::Locating {
                             since_ns: reply_t_ns,
                             deadline_ns: now_ns + REPLY_TIMEOUT_NS,
@@ -1015,22 +1209,25 @@ impl Supervisor {
                         run.phase = Phase::Playing;
                         let entry = a.entry;
                         self.counters.moves_started += 1;
-                        let e = &mut self.moves[entry];
-                        e.started_t_ns = Some(reply_t_ns);
-                        let recorder = MoveRecorder::new(
-                            plan_id,
-                            e.target,
-                            self.settings.dt,
-                            self.settings.record_s,
-                        );
-                        self.records.push(OpenRecord {
-                            entry,
-                            recorder,
-                            wall_deadline_ns: now_ns
-                                + (self.settings.record_s * 1e9) as u64
-                                + RECORD_SLACK_NS,
-                        });
-                        self.moves_changed = true;
+                        self.each_entry(entry, |e| e.started_t_ns = Some(reply_t_ns));
+                        let s = &self.settings;
+                        let wall_deadline_ns = now_ns + (s.record_s * 1e9) as u64 + RECORD_SLACK_NS;
+                        for (i, axis) in s.machine.axes.iter().enumerate() {
+                            let recorder = MoveRecorder::for_axis(
+                                plan_id,
+                                i as u8,
+                                !axis.plant.is_flexible(),
+                                self.moves[i][entry].target,
+                                s.dt,
+                                s.record_s,
+                            );
+                            self.records.push(OpenRecord {
+                                entry,
+                                axis: i,
+                                recorder,
+                                wall_deadline_ns,
+                            });
+                        }
                     }
                     ReplyReason::UnknownPlan if a.start_tries < START_TRIES => {
                         a.retry_at_ns = Some(now_ns + START_RETRY_NS);
@@ -1038,7 +1235,8 @@ impl Supervisor {
                     }
                     r => {
                         let entry = a.entry;
-                        self.moves[entry].refused = Some(format!("StartPlan: {}", reason_name(r)));
+                        let why = format!("StartPlan: {}", reason_name(r));
+                        self.each_entry(entry, |e| e.refused = Some(why.clone()));
                         self.abort(r, "StartPlan refused");
                     }
                 }
@@ -1055,13 +1253,20 @@ impl Supervisor {
 
     fn finalize(&mut self, r: OpenRecord) {
         let report = r.recorder.report();
-        let e = &mut self.moves[r.entry];
+        let name = &self.settings.machine.axes[r.axis].name;
+        // The first axis's line as it always was (scripts read it); another axis names itself.
+        let prefix = if r.axis == 0 {
+            String::new()
+        } else {
+            format!("axis {name} ")
+        };
+        let e = &mut self.moves[r.axis][r.entry];
         if let Some(t) = r.recorder.start_t_ns() {
             e.started_t_ns = Some(t);
         }
         let m = &report.metrics;
         eprintln!(
-            "trajectory: move {} {}: m_settle_0.2 {} s, l_settle_0.5 {} s, res_amp {} mm, u_max {} N ({} samples)",
+            "trajectory: {prefix}move {} {}: m_settle_0.2 {} s, l_settle_0.5 {} s, res_amp {} mm, u_max {} N ({} samples)",
             e.index,
             e.direction.name(),
             fmt_opt(m.m_settle_0_2, 1.0, 3),

@@ -1,10 +1,22 @@
-//! The paper's work cycle as pure logic: the sequence of moves (out to `move.target`, back to
-//! `move.start`, one cycle every `runtime.cycle_period_s`), their plans, the split of a plan
-//! into [`PlanChunk`] messages, and the metrics of a played move from the controller's
-//! telemetry ([`MoveRecorder`]).
+//! The paper's work cycle as pure logic: the sequence of moves (out to the target, back to the
+//! start, one cycle every `runtime.cycle_period_s`), their plans, the split of a plan into
+//! [`PlanChunk`] messages, and the metrics of a played move from the controller's telemetry
+//! ([`MoveRecorder`]).
 //!
 //! It must not do IPC, read clocks or write files: the trajectory process
 //! (`crate::process`) feeds it messages and times and publishes what it returns.
+//!
+//! One schedule for every kind of move ([`WorkCycle`] over a [`CycleMove`]): the supervisor
+//! runs a machine's straight path ([`PathParams`], planned by [`plan_path`] as a
+//! [`PathPlan`], one chunk stream per axis by [`path_chunk`]), for one axis as for several;
+//! the single-axis [`MoveParams`] with [`plan_move`] and [`chunks`] remain for the offline
+//! tools and the cross-crate tests, which play one axis without a machine.
+//!
+//! Rigid axis. It has no load of its own (its plan has x2 = x1), so its record takes the
+//! measured motor position as its load position and the motor reference as the load reference:
+//! `x2 = x1`, `x2_ref = x1_ref`, whatever the telemetry's truth fields hold. Its "load" metrics
+//! (`l_*`, `res_*`, `e2_*`) are therefore those of the rigid mass itself (the residual motion
+//! of the axis after its reference ended), and equal the motor ones.
 //!
 //! Laser metrics. A real installation has no "true" load position: the simulated truth
 //! (`Telemetry::x2_true`) exists only because the I/O side simulates the plant. What it does
@@ -14,10 +26,12 @@
 
 use crate::error::PlanError;
 use crate::metrics::{self, MoveMetrics, TraceView};
-use crate::plan::Plan;
+use crate::path::PathPlan;
+use crate::plan::{Plan, RefSample};
 use ipc_types::config::Config;
+use ipc_types::machine::{MachineParams, PathParams};
 use ipc_types::messages::{PlanChunk, PlanMode, RefPoint, Telemetry, PLAN_CHUNK_LEN, PLAN_LEN_MAX};
-use ipc_types::{MoveParams, PlantParams};
+use ipc_types::{MoveMode, MoveParams, PlantParams};
 use serde::Serialize;
 
 /// The standard record of NOTES ("4.5 s from the move start"), s.
@@ -49,6 +63,19 @@ pub fn plan_move(m: &MoveParams, plant: &PlantParams, dt: f64) -> Result<Plan, C
     Ok(plan)
 }
 
+/// Plans the straight path of `machine` at the controller's sample period `dt` (every axis)
+/// and checks it fits the controller.
+pub fn plan_path(machine: &MachineParams, dt: f64) -> Result<PathPlan, CycleError> {
+    let plan = PathPlan::build(machine, dt)?;
+    if plan.len() > PLAN_LEN_MAX as usize {
+        return Err(CycleError::TooLong {
+            len: plan.len(),
+            limit: PLAN_LEN_MAX,
+        });
+    }
+    Ok(plan)
+}
+
 /// Number of chunks a plan of `len` samples needs.
 pub fn chunk_count(len: usize) -> usize {
     len.div_ceil(PLAN_CHUNK_LEN)
@@ -59,33 +86,83 @@ pub fn chunk_count(len: usize) -> usize {
 /// # Panics
 /// If `k >= chunk_count(plan.len())`.
 pub fn chunk(plan: &Plan, plan_id: u32, k: usize, seq: u64, t_ns: u64) -> PlanChunk {
-    let len = plan.len();
-    let first = k * PLAN_CHUNK_LEN;
-    assert!(first < len, "chunk {k} of a plan of {len} samples");
-    let end = (first + PLAN_CHUNK_LEN).min(len);
-    let mut c = PlanChunk {
-        seq,
-        t_ns,
+    let axis = AxisStream {
+        axis: 0,
         dt: plan.dt,
         start: plan.start,
         target: plan.target,
-        plan_id,
-        first_index: first as u32,
-        count: (end - first) as u32,
-        total_len: len as u32,
-        mode: PlanMode::from(plan.mode) as u8,
-        last: u8::from(end == len),
-        ..PlanChunk::default()
+        mode: plan.mode,
+        samples: &plan.samples,
     };
-    for (dst, s) in c.samples.iter_mut().zip(&plan.samples[first..end]) {
-        *dst = RefPoint {
-            x1: s.x1,
-            v1: s.v1,
-            a1: s.a1,
-            x2: s.x2,
+    axis.chunk(plan_id, k, seq, t_ns)
+}
+
+/// Chunk `k` of axis `axis` of `plan` (samples `k * PLAN_CHUNK_LEN ..` of that axis, the
+/// chunk's `axis` field set to it), with sequence number `seq`. Every axis of a path has
+/// `plan.len()` samples, so the same `chunk_count`.
+///
+/// # Panics
+/// If `axis >= plan.axis_count()` or `k >= chunk_count(plan.len())`.
+pub fn path_chunk(
+    plan: &PathPlan,
+    axis: usize,
+    plan_id: u32,
+    k: usize,
+    seq: u64,
+    t_ns: u64,
+) -> PlanChunk {
+    let stream = AxisStream {
+        axis: u8::try_from(axis).expect("axis index fits a byte"),
+        dt: plan.dt,
+        start: plan.start[axis],
+        target: plan.target[axis],
+        mode: plan.modes[axis],
+        samples: plan.axis_samples(axis),
+    };
+    stream.chunk(plan_id, k, seq, t_ns)
+}
+
+/// One axis's samples as the controller receives them.
+struct AxisStream<'a> {
+    axis: u8,
+    dt: f64,
+    start: f64,
+    target: f64,
+    mode: MoveMode,
+    samples: &'a [RefSample],
+}
+
+impl AxisStream<'_> {
+    fn chunk(&self, plan_id: u32, k: usize, seq: u64, t_ns: u64) -> PlanChunk {
+        let len = self.samples.len();
+        let first = k * PLAN_CHUNK_LEN;
+        assert!(first < len, "chunk {k} of a plan of {len} samples");
+        let end = (first + PLAN_CHUNK_LEN).min(len);
+        let mut c = PlanChunk {
+            seq,
+            t_ns,
+            dt: self.dt,
+            start: self.start,
+            target: self.target,
+            plan_id,
+            first_index: first as u32,
+            count: (end - first) as u32,
+            total_len: len as u32,
+            mode: PlanMode::from(self.mode) as u8,
+            last: u8::from(end == len),
+            axis: self.axis,
+            ..PlanChunk::default()
         };
+        for (dst, s) in c.samples.iter_mut().zip(&self.samples[first..end]) {
+            *dst = RefPoint {
+                x1: s.x1,
+                v1: s.v1,
+                a1: s.a1,
+                x2: s.x2,
+            };
+        }
+        c
     }
-    c
 }
 
 /// Every chunk of `plan` in order, with sequence numbers `first_seq, first_seq + 1, ...`.
@@ -98,6 +175,33 @@ pub fn chunks(
     (0..chunk_count(plan.len())).map(move |k| chunk(plan, plan_id, k, first_seq + k as u64, t_ns))
 }
 
+/// A move a work cycle runs out and back.
+pub trait CycleMove: Clone {
+    /// The same move from its target back to its start.
+    fn reversed(&self) -> Self;
+}
+
+impl CycleMove for MoveParams {
+    fn reversed(&self) -> Self {
+        MoveParams {
+            start: self.target,
+            target: self.start,
+            ..*self
+        }
+    }
+}
+
+/// A machine's straight path: back along the same line, with the same limits and profile.
+impl CycleMove for PathParams {
+    fn reversed(&self) -> Self {
+        PathParams {
+            start: self.target.clone(),
+            target: self.start.clone(),
+            ..self.clone()
+        }
+    }
+}
+
 /// Which half of a work cycle a move is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -106,7 +210,7 @@ pub enum Direction {
     Out,
     /// `move.target -> move.start`, half a period later.
     Back,
-    /// From where the axis holds to `move.start`, before the first cycle of a run that did not
+    /// From where the axes hold to `move.start`, before the first cycle of a run that did not
     /// begin there (not part of the cycle).
     Approach,
 }
@@ -131,44 +235,71 @@ impl Direction {
 
 /// One move of the sequence, with when it is due.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ScheduledMove {
+pub struct ScheduledMove<M = MoveParams> {
     /// Move number from 0.
     pub index: u64,
     /// Work cycle number from 0 (`index / 2`).
     pub cycle: u64,
     pub direction: Direction,
-    pub params: MoveParams,
+    pub params: M,
     /// Start time after the cycle origin, s.
     pub offset_s: f64,
 }
 
 /// The work cycle: move out at `k P`, back at `k P + P / 2`, for `cycles` cycles (0: until
-/// stopped).
+/// stopped). `M` is what a move is: one axis's [`MoveParams`] or a machine's [`PathParams`].
 #[derive(Debug, Clone, PartialEq)]
-pub struct WorkCycle {
-    out: MoveParams,
+pub struct WorkCycle<M = MoveParams> {
+    out: M,
+    back: M,
     cycles: u32,
     period_s: f64,
     issued: u64,
 }
 
-impl WorkCycle {
+impl WorkCycle<MoveParams> {
+    /// The configured move and period, with `cycles` cycles.
+    pub fn from_config(cfg: &Config, cycles: u32) -> Result<Self, CycleError> {
+        Self::new(cfg.motion.params(), cycles, cfg.runtime.cycle_period_s)
+    }
+
+    /// Plans move `index` (see [`plan_move`]); an infeasible move is refused with the
+    /// planner's error text.
+    pub fn plan(&self, index: u64, plant: &PlantParams, dt: f64) -> Result<Plan, CycleError> {
+        plan_move(&self.params(index), plant, dt)
+    }
+}
+
+impl WorkCycle<PathParams> {
+    /// Plans move `index` for every axis of `machine` (its axes; its own path is not used),
+    /// see [`plan_path`].
+    pub fn plan_path(
+        &self,
+        index: u64,
+        machine: &MachineParams,
+        dt: f64,
+    ) -> Result<PathPlan, CycleError> {
+        let m = MachineParams {
+            axes: machine.axes.clone(),
+            path: self.params(index),
+        };
+        plan_path(&m, dt)
+    }
+}
+
+impl<M: CycleMove> WorkCycle<M> {
     /// `out` is the outbound move (its start and target); the return move swaps them.
-    pub fn new(out: MoveParams, cycles: u32, period_s: f64) -> Result<Self, CycleError> {
+    pub fn new(out: M, cycles: u32, period_s: f64) -> Result<Self, CycleError> {
         if !(period_s.is_finite() && period_s > 0.0) {
             return Err(CycleError::InvalidPeriod { value: period_s });
         }
         Ok(Self {
+            back: out.reversed(),
             out,
             cycles,
             period_s,
             issued: 0,
         })
-    }
-
-    /// The configured move and period, with `cycles` cycles.
-    pub fn from_config(cfg: &Config, cycles: u32) -> Result<Self, CycleError> {
-        Self::new(cfg.motion.params(), cycles, cfg.runtime.cycle_period_s)
     }
 
     pub fn period_s(&self) -> f64 {
@@ -191,15 +322,11 @@ impl WorkCycle {
     }
 
     /// The parameters of move `index`, whether or not it is in the sequence.
-    pub fn params(&self, index: u64) -> MoveParams {
+    pub fn params(&self, index: u64) -> M {
         if Direction::of(index) == Direction::Back {
-            MoveParams {
-                start: self.out.target,
-                target: self.out.start,
-                ..self.out
-            }
+            self.back.clone()
         } else {
-            self.out
+            self.out.clone()
         }
     }
 
@@ -214,7 +341,7 @@ impl WorkCycle {
     }
 
     /// Move `index` with its schedule.
-    pub fn scheduled(&self, index: u64) -> ScheduledMove {
+    pub fn scheduled(&self, index: u64) -> ScheduledMove<M> {
         ScheduledMove {
             index,
             cycle: index / 2,
@@ -225,7 +352,7 @@ impl WorkCycle {
     }
 
     /// The next move with its schedule; `None` once the cycles are done.
-    pub fn next_scheduled(&mut self) -> Option<ScheduledMove> {
+    pub fn next_scheduled(&mut self) -> Option<ScheduledMove<M>> {
         if self.total_moves().is_some_and(|n| self.issued >= n) {
             return None;
         }
@@ -235,14 +362,8 @@ impl WorkCycle {
     }
 
     /// The next move; `None` once the cycles are done.
-    pub fn next_move(&mut self) -> Option<MoveParams> {
+    pub fn next_move(&mut self) -> Option<M> {
         self.next_scheduled().map(|m| m.params)
-    }
-
-    /// Plans move `index` (see [`plan_move`]); an infeasible move is refused with the
-    /// planner's error text.
-    pub fn plan(&self, index: u64, plant: &PlantParams, dt: f64) -> Result<Plan, CycleError> {
-        plan_move(&self.params(index), plant, dt)
     }
 }
 
@@ -310,10 +431,13 @@ pub enum Pushed {
 /// cycle minus its `plan_index` (so a record lost before it does not shift the origin), and a
 /// record's time is `(cycle - origin) dt`: the controller's sample grid, not the jittery
 /// `t_ns` of publication. `x2` is `x2_true` where `truth_valid`, else NaN (never inside a band);
-/// the laser is kept only where `laser_valid`.
+/// the laser is kept only where `laser_valid`. It takes only the records of its axis
+/// (`Telemetry::axis`); a rigid axis's record has x2 = x1 and x2_ref = x1_ref (module doc).
 #[derive(Debug, Clone)]
 pub struct MoveRecorder {
     plan_id: u32,
+    axis: u8,
+    rigid: bool,
     target: f64,
     dt: f64,
     capacity: usize,
@@ -333,12 +457,28 @@ pub struct MoveRecorder {
 }
 
 impl MoveRecorder {
-    /// A record of at most `record_s` seconds of plan `plan_id` towards `target`, sampled at `dt`.
+    /// A record of at most `record_s` seconds of plan `plan_id` towards `target`, sampled at
+    /// `dt`, of axis 0 (a single flexible axis).
     pub fn new(plan_id: u32, target: f64, dt: f64, record_s: f64) -> Self {
+        Self::for_axis(plan_id, 0, false, target, dt, record_s)
+    }
+
+    /// As [`MoveRecorder::new`], of machine axis `axis`; `rigid` for an axis without a load of
+    /// its own.
+    pub fn for_axis(
+        plan_id: u32,
+        axis: u8,
+        rigid: bool,
+        target: f64,
+        dt: f64,
+        record_s: f64,
+    ) -> Self {
         let capacity = ((record_s / dt).round().max(1.0)) as usize;
         let v = || Vec::with_capacity(capacity);
         Self {
             plan_id,
+            axis,
+            rigid,
             target,
             dt,
             capacity,
@@ -360,6 +500,11 @@ impl MoveRecorder {
 
     pub fn plan_id(&self) -> u32 {
         self.plan_id
+    }
+
+    /// The machine axis recorded.
+    pub fn axis(&self) -> u8 {
+        self.axis
     }
 
     /// Most records kept.
@@ -393,7 +538,7 @@ impl MoveRecorder {
 
     /// Offers one validated telemetry record.
     pub fn push(&mut self, rec: &Telemetry) -> Pushed {
-        if self.closed {
+        if self.closed || rec.axis != self.axis {
             return Pushed::Ignored;
         }
         let origin = match self.origin_cycle {
@@ -428,13 +573,16 @@ impl MoveRecorder {
         self.last_cycle = Some(rec.cycle);
         self.t.push(k as f64 * self.dt);
         self.x1.push(rec.x1);
-        self.x2.push(if rec.truth_valid == 1 {
+        self.x2.push(if self.rigid {
+            rec.x1
+        } else if rec.truth_valid == 1 {
             rec.x2_true
         } else {
             f64::NAN
         });
         self.x1_ref.push(rec.x1_ref);
-        self.x2_ref.push(rec.x2_ref);
+        self.x2_ref
+            .push(if self.rigid { rec.x1_ref } else { rec.x2_ref });
         self.u.push(rec.u);
         self.a1_ref.push(rec.a1_ref);
         self.laser.push(if rec.laser_valid == 1 {
