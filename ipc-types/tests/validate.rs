@@ -484,3 +484,44 @@ fn law_and_mode_conversions() {
         MoveMode::Motor
     );
 }
+
+/// An axis's bounds: a flexible axis's are its plant's; a rigid axis's its own force limit and
+/// stroke with the same margins, and the same speed, acceleration and plan bounds.
+#[test]
+fn limits_of_a_machine_axis() {
+    use ipc_types::machine::{AxisPlant, RigidParams, StiffnessLaw};
+    let plant = PlantParams::default();
+    let flexible = AxisPlant::Flexible {
+        plant,
+        stiffness: StiffnessLaw::OwnLoad,
+    };
+    assert_eq!(Limits::from_axis(&flexible), Limits::from_plant(&plant));
+    let rigid = AxisPlant::Rigid(RigidParams {
+        mass: 120.0,
+        viscous: 50.0,
+        force_limit: 5000.0,
+        stroke_min: -0.1,
+        stroke_max: 0.5,
+    });
+    let l = Limits::from_axis(&rigid);
+    assert_eq!(l.force_limit, 5000.0 * (1.0 + Limits::FORCE_TOLERANCE));
+    assert_eq!(l.position_min, -0.1 - Limits::POSITION_MARGIN);
+    assert_eq!(l.position_max, 0.5 + Limits::POSITION_MARGIN);
+    let p = Limits::from_plant(&plant);
+    assert_eq!((l.speed_max, l.accel_max), (p.speed_max, p.accel_max));
+    assert_eq!(
+        (l.plan_len_max, l.plan_dt_min, l.plan_dt_max),
+        (p.plan_len_max, p.plan_dt_min, p.plan_dt_max)
+    );
+    // A telemetry record beyond the rigid stroke is refused by it, not by the flexible bounds.
+    let mut t = Telemetry {
+        seq: 1,
+        x1_ref: 0.56,
+        x2_ref: 0.56,
+        ..Telemetry::default()
+    };
+    assert!(t.validate(0, &l).is_err());
+    t.x1_ref = 0.54;
+    t.x2_ref = 0.54;
+    assert!(t.validate(0, &l).is_ok());
+}

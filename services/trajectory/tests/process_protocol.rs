@@ -266,6 +266,10 @@ fn one_cycle_runs_out_and_back_with_valid_plans_on_schedule() {
     assert_eq!(last.cycles_done, 1);
     assert!(!h.sup.is_cycling());
 
+    // One axis: every chunk is axis 0's, and the only file is moves.json.
+    assert!(h.link.chunks.iter().all(|c| c.axis == 0));
+    let files: Vec<String> = h.sup.move_files().map(|(name, _)| name).collect();
+    assert_eq!(files, ["moves.json"]);
     let moves = h.sup.moves();
     assert_eq!(moves.len(), 2);
     for (m, (start, target)) in moves.iter().zip([(0.0, 0.9), (0.9, 0.0)]) {

@@ -5,11 +5,12 @@
 use flexaxis_trajectory::metrics::{self, TraceView};
 use flexaxis_trajectory::plan::Plan;
 use flexaxis_trajectory::work_cycle::{
-    chunk_count, chunks, laser_metrics, metrics_json, plan_move, CycleError, Direction,
-    MoveRecorder, Pushed, WorkCycle,
+    chunk_count, chunks, laser_metrics, metrics_json, path_chunk, plan_move, CycleError, CycleMove,
+    Direction, MoveRecorder, Pushed, WorkCycle,
 };
 use flexaxis_trajectory::PlanError;
 use ipc_types::config::Config;
+use ipc_types::machine_config::MachineConfig;
 use ipc_types::messages::{AxisState, Limits, PlanMode, SeqGate, Telemetry, PLAN_CHUNK_LEN};
 use ipc_types::{MoveMode, MoveParams, PlantParams, ProfileKind};
 use proptest::prelude::*;
@@ -425,4 +426,147 @@ fn laser_metrics_need_the_end_of_the_reference() {
     assert!(laser_metrics(&t, &[f64::NAN; 4], 0.9, Some(0.0))
         .laser_res_amp
         .is_none());
+}
+
+/// The supervisor plans a single-axis configuration as the machine of one axis `x`
+/// (`MachineConfig::from_single`, `PathPlan`): for the default configuration in motor and load
+/// mode, out and back, its chunks are those of today's single-axis `Plan`, sample for sample
+/// (bit for bit with the S-curve, and out from 0 with either profile; the smooth profile's
+/// back move within 1e-12 of each field's largest value, 3e-15 measured: the single-axis
+/// profile works in absolute positions, the path from 0, see `tests/path.rs`), with `axis = 0`
+/// and the same peak force.
+#[test]
+fn a_one_axis_machine_cycle_streams_the_single_axis_plans() {
+    for (mode, profile, j) in [
+        (MoveMode::Motor, ProfileKind::Scurve, 500.0),
+        (MoveMode::Motor, ProfileKind::Smooth, 500.0),
+        (MoveMode::Load, ProfileKind::Smooth, 500.0),
+        (MoveMode::Load, ProfileKind::Scurve, 50.0),
+    ] {
+        let mut cfg = Config::default();
+        cfg.motion.mode = mode;
+        cfg.motion.profile = profile;
+        cfg.motion.j_max = j;
+        let (plant, dt) = (cfg.plant.params(), cfg.controller.params().period());
+        let single = WorkCycle::from_config(&cfg, 1).unwrap();
+        let mc = MachineConfig::from_single(&cfg);
+        let path = WorkCycle::new(mc.machine.path.clone(), 1, cfg.runtime.cycle_period_s).unwrap();
+        for index in 0..2 {
+            let what = format!("{} {} move {index}", mode.name(), profile.name());
+            let p = single.plan(index, &plant, dt).unwrap();
+            let q = path.plan_path(index, &mc.machine, dt).unwrap();
+            assert_eq!(q.axis_count(), 1);
+            let a: Vec<_> = chunks(&p, 7, 1, 5).collect();
+            let b: Vec<_> = (0..chunk_count(q.len()))
+                .map(|k| path_chunk(&q, 0, 7, k, 1 + k as u64, 5))
+                .collect();
+            assert_eq!(a.len(), b.len(), "{what}");
+            let rel = (q.peak_force[0] - p.peak_force).abs() / p.peak_force;
+            let mut worst = 0.0f64;
+            let mut scale = [1.0f64; 4];
+            for s in &p.samples {
+                for (m, x) in scale.iter_mut().zip([s.x1, s.v1, s.a1, s.x2]) {
+                    *m = m.max(x.abs());
+                }
+            }
+            for (ca, cb) in a.iter().zip(&b) {
+                assert_eq!(cb.axis, 0);
+                let mut cb0 = *cb;
+                cb0.samples = ca.samples;
+                assert_eq!(*ca, cb0, "{what}: the chunk headers");
+                for (sa, sb) in ca.valid_samples().iter().zip(cb.valid_samples()) {
+                    let fa = [sa.x1, sa.v1, sa.a1, sa.x2];
+                    let fb = [sb.x1, sb.v1, sb.a1, sb.x2];
+                    for i in 0..4 {
+                        worst = worst.max((fa[i] - fb[i]).abs() / scale[i]);
+                    }
+                }
+            }
+            println!(
+                "{what}: chunks bit-identical {}, worst {worst:.1e}, peak {rel:.1e}",
+                a == b
+            );
+            // The default S-curve (today's default configuration) both ways, any profile out.
+            if index == 0 || profile == ProfileKind::Scurve {
+                assert_eq!(a, b, "{what}");
+                assert_eq!(q.peak_force[0], p.peak_force, "{what}");
+            }
+            assert!(worst <= 1e-12 && rel <= 1e-12, "{what}: {worst:e} {rel:e}");
+            assert_eq!(
+                (q.t_end, q.peak_force_t[0]),
+                (p.t_end, p.peak_force_t),
+                "{what}"
+            );
+        }
+    }
+}
+
+/// The back move of a machine's path is the path reversed: the same limits and profile, start
+/// and target swapped on every axis; a single move likewise.
+#[test]
+fn the_back_move_is_the_reversed_path() {
+    let mc = MachineConfig::from_single(&Config::default());
+    let mut path = mc.machine.path.clone();
+    path.start = vec![0.1, 0.2, 0.3];
+    path.target = vec![0.4, 0.0, 0.3];
+    let wc = WorkCycle::new(path.clone(), 2, 3.0).unwrap();
+    assert_eq!(wc.params(0), path);
+    let back = wc.params(3);
+    assert_eq!((&back.start, &back.target), (&path.target, &path.start));
+    assert_eq!(
+        (back.v_max, back.j_max, back.profile),
+        (path.v_max, path.j_max, path.profile)
+    );
+    assert_eq!(back.reversed(), path);
+    let m = MoveParams::default();
+    assert_eq!(m.reversed().reversed(), m);
+    assert_eq!(
+        (m.reversed().start, m.reversed().target),
+        (m.target, m.start)
+    );
+}
+
+/// A recorder takes its own axis's records only; a rigid axis's load is its motor.
+#[test]
+fn a_recorder_takes_its_axis_only_and_a_rigid_load_is_its_motor() {
+    let rec = |axis: u8, cycle: u64, x: f64| Telemetry {
+        seq: cycle * 4 + axis as u64,
+        cycle,
+        x1: x,
+        x1_ref: x,
+        x2_ref: 123.0,
+        x2_true: 99.0,
+        truth_valid: 1,
+        plan_id: 3,
+        plan_index: cycle as u32,
+        axis,
+        axis_state: AxisState::Moving.code(),
+        ..Telemetry::default()
+    };
+    let mut rigid = MoveRecorder::for_axis(3, 1, true, 0.5, DT, 1.0);
+    let mut flexible = MoveRecorder::for_axis(3, 0, false, 0.5, DT, 1.0);
+    assert_eq!(rigid.axis(), 1);
+    for c in 0..300 {
+        let x = (c as f64 * 0.002).min(0.5);
+        for axis in 0..3 {
+            let r = rec(axis, c, if axis == 1 { x } else { 7.0 });
+            let want = |mine: bool| {
+                if mine {
+                    Pushed::Recorded
+                } else {
+                    Pushed::Ignored
+                }
+            };
+            assert_eq!(rigid.push(&r), want(axis == 1));
+            assert_eq!(flexible.push(&r), want(axis == 0));
+        }
+    }
+    assert_eq!((rigid.len(), flexible.len()), (300, 300));
+    let m = rigid.report().metrics;
+    // x2 = x1 and x2_ref = x1_ref: the truth fields are not read.
+    assert_eq!(m.e2_max, Some(0.0));
+    assert_eq!(m.l_settle_0_2, m.m_settle_0_2);
+    assert!(m.l_settle_0_2.is_some());
+    // The flexible axis reads its truth (99 m, far from its x2_ref).
+    assert!(flexible.report().metrics.e2_max.unwrap() > 1.0);
 }
