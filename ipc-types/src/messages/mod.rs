@@ -249,20 +249,6 @@ impl Limits {
             plan_dt_max: 1.0,
         }
     }
-
-    /// Bounds for one machine axis, flexible or rigid: its force limit and stroke with the
-    /// margins above (for a flexible axis exactly [`Limits::from_plant`]).
-    pub fn from_axis(axis: &crate::machine::AxisPlant) -> Self {
-        match axis {
-            crate::machine::AxisPlant::Flexible { plant, .. } => Self::from_plant(plant),
-            crate::machine::AxisPlant::Rigid(r) => Self {
-                force_limit: r.force_limit * (1.0 + Self::FORCE_TOLERANCE),
-                position_min: r.stroke_min - Self::POSITION_MARGIN,
-                position_max: r.stroke_max + Self::POSITION_MARGIN,
-                ..Self::from_plant(&PlantParams::default())
-            },
-        }
-    }
 }
 
 impl Limits {

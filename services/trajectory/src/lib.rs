@@ -5,7 +5,7 @@
 //!
 //! These, and the work-cycle sequencing and plan chunking of [`work_cycle`], are plain
 //! computation on `ipc_types` parameters with no IPC, clock or file, as is the supervisor's
-//! protocol ([`supervisor`]). Only [`process`] (the `flexaxis-trajectory` process) talks
+//! protocol for a machine of one or several axes ([`supervisor`]). Only [`process`] (the `flexaxis-trajectory` process) talks
 //! iceoryx2 and writes the run folder; it must not plan or measure anything itself.
 
 pub mod error;

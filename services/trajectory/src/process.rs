@@ -4,16 +4,17 @@
 //! the normal scheduler unless `runtime.trajectory.priority > 0`), delivers what it sends, and
 //! writes the run folder's files: every axis's moves (`moves.json` for the first axis,
 //! `moves_<name>.json` for each other, [`crate::supervisor::moves_file_name`]) and
-//! `trajectory_summary.json`. The configuration (`--config`) is a launch file of either form
-//! (single-axis or machine). The protocol itself is documented in [`crate::supervisor`].
+//! `trajectory_summary.json`. Its configuration (`--config`) is the run description the
+//! launcher resolved (`run.toml`, [`ipc_types::run::RunDescription`]). The protocol itself is
+//! documented in [`crate::supervisor`].
 
 use crate::supervisor::{Delivery, Link, Settings, Supervisor, LOOP_PERIOD};
 use anyhow::Context as _;
 use flexaxis_rt::process::{announce_ready, install_stop_handlers, stop_requested, ProcessArgs};
 use flexaxis_rt::RtSetup;
 use iceoryx2::port::SendError;
-use ipc_types::machine_config::MachineConfig;
 use ipc_types::messages::{ControlRequest, PlanChunk, SupervisorReply};
+use ipc_types::run::RunDescription;
 use ipc_types::services::{self, Pub};
 use std::path::Path;
 use std::process::ExitCode;
@@ -114,8 +115,7 @@ pub fn run(args: ProcessArgs) -> ExitCode {
 
 fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     install_stop_handlers(args.parent_pid);
-    let cfg = MachineConfig::load(&args.config)
-        .with_context(|| format!("configuration {}", args.config.display()))?;
+    let cfg = RunDescription::load(&args.config).context("loading the run description")?;
     services::create_private_dir(&args.run_dir)?;
 
     let section = cfg.runtime.trajectory;
@@ -163,7 +163,7 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     let commands = services::subscriber(&command_svc)?;
     let events = services::subscriber(&events_svc)?;
 
-    let mut sup = Supervisor::new(Settings::from_machine_config(&cfg));
+    let mut sup = Supervisor::new(Settings::from_run(&cfg));
     write_moves(&args.run_dir, &sup)?;
     announce_ready();
 

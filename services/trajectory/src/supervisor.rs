@@ -5,8 +5,9 @@
 //! iceoryx2 and polls it every [`LOOP_PERIOD`]. It has no clock, no IPC and no file of its own,
 //! and must not compute a control law or touch the drive.
 //!
-//! The machine. The supervisor serves a machine of N axes (`Settings::machine`; N = 1 for a
-//! single-axis configuration, [`Settings::from_config`]) with one mechanism for every N: each
+//! The machine. The supervisor serves a machine of N axes (`Settings::machine`, from the run
+//! description [`Settings::from_run`]; N = 1 for a single-axis configuration,
+//! [`Settings::from_config`]) with one mechanism for every N: each
 //! move is the machine's straight path planned for every axis at once
 //! ([`crate::path::PathPlan`]), the work cycle runs it out (the path's start -> target) and back
 //! (the reversed path). Control requests and their replies are machine-wide (one `Enable`, one
@@ -35,8 +36,9 @@
 //! 5. The move is over when the controller has reported its end on every axis. An axis has
 //!    ended with a telemetry record of the plan at its last index or in `Holding`, or with its
 //!    own `PlanCompleted` event (`AxisEvent::axis`); the axes may end by either. A record of
-//!    the plan `Stopping`/`Stopped`/`Fault`, or a `ControlledStop`/`PlanRanDry`/`Fault` event,
-//!    on any axis ends the run as a stop (the controller stops every axis along the path).
+//!    the plan `Stopping`/`Stopped`/`Fault`, or a `ControlledStop`/`PlanRanDry`/`MachineStop`/
+//!    `Fault` event, on any axis ends the run as a stop (the controller stops every axis along
+//!    the path).
 //!    Only then is the next plan streamed (choice: the controller never holds two of our plans
 //!    at once, so a refused or stopped move cannot leave a stale plan behind it; the ~1 s of
 //!    hold between moves leaves ample time to stream one).
@@ -81,6 +83,7 @@ use ipc_types::messages::{
     PlanChunk, Reject, ReplyReason, SeqGate, SupervisorCommand, SupervisorCommandKind,
     SupervisorReply, Telemetry,
 };
+use ipc_types::run::RunDescription;
 use serde::Serialize;
 use std::collections::VecDeque;
 use std::time::Duration;
@@ -157,6 +160,16 @@ impl Settings {
             period_s: runtime.cycle_period_s,
             record_s: STANDARD_RECORD_S.min(0.5 * runtime.cycle_period_s),
             limits,
+        }
+    }
+
+    /// The run description the launcher resolved (what the process loads): its machine, its
+    /// runtime, and each axis's limits as the launcher decided them.
+    pub fn from_run(run: &RunDescription) -> Self {
+        let dt = run.machine.axes[0].controller.period();
+        Self {
+            limits: run.limits(),
+            ..Self::from_machine(run.machine.clone(), dt, &run.runtime)
         }
     }
 
@@ -734,7 +747,9 @@ impl Supervisor {
             EventKind::Fault if playing => {
                 self.abort(ReplyReason::Faulted, "the controller faulted")
             }
-            EventKind::ControlledStop | EventKind::PlanRanDry if playing => {
+            EventKind::ControlledStop | EventKind::PlanRanDry | EventKind::MachineStop
+                if playing =>
+            {
                 self.abort(ReplyReason::BadState, "the controller stopped the move")
             }
             _ => {}

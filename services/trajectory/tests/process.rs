@@ -1,15 +1,21 @@
-//! The real `flexaxis-trajectory` binary in a fresh namespace: the test plays the controller
-//! (takes plans and requests, answers them, publishes telemetry of perfect tracking) and the
-//! launcher (StartCycles 1), and checks the process streams complete valid plans, starts them,
-//! reports the finished cycle, writes `moves.json`, and exits 0 on SIGTERM leaving no files.
+//! The real `flexaxis-trajectory` binary in a fresh namespace, given a run description
+//! (`run.toml`): the test plays the controller (takes plans and requests, answers them once for
+//! the machine, publishes one telemetry record of perfect tracking per axis per cycle) and the
+//! launcher (StartCycles 1), and checks the process streams complete valid plans for every
+//! axis, starts them, reports the finished cycle, writes every axis's moves file (`moves.json`
+//! for the first, `moves_<name>.json` for the others), and exits 0 on SIGTERM leaving no files.
+//! Once for a single-axis configuration, once for the robot of `launch/robot.toml`.
 
 use flexaxis_rt::monotonic_ns;
 use flexaxis_rt::process::ProcessArgs;
+use ipc_types::budget::BudgetLimits;
 use ipc_types::config::Config;
+use ipc_types::machine_config::MachineConfig;
 use ipc_types::messages::{
     AxisState, ControlReply, ControlRequestKind, Limits, PlanChunk, RefPoint, ReplyReason, SeqGate,
     SupervisorCommand, SupervisorCommandKind, SupervisorReply, Telemetry,
 };
+use ipc_types::run::{RunDescription, RUN_FILE};
 use ipc_types::services::{self, NamespaceGuard};
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Read};
@@ -42,14 +48,57 @@ struct Assembly {
 
 #[test]
 fn the_binary_runs_a_cycle_against_a_fake_controller_and_stops_on_sigterm() {
-    let ns = NamespaceGuard::new("traj_proc").unwrap();
-    let run_dir = ns.root().with_file_name(format!("{}run", ns.namespace()));
-    std::fs::create_dir_all(&run_dir).unwrap();
     let mut cfg = Config::default();
     cfg.runtime.trajectory.cpu = None;
-    let cfg_path = run_dir.join("config.toml");
-    std::fs::write(&cfg_path, cfg.to_toml_string()).unwrap();
-    let limits = Limits::from_plant(&cfg.plant.params());
+    let moves = run_binary("traj_proc", &MachineConfig::from_single(&cfg));
+    assert_eq!(moves.len(), 1);
+    assert_eq!(moves[0].0, "moves.json");
+    for (m, (start, target)) in moves[0].1.iter().zip([(0.0, 0.9), (0.9, 0.0)]) {
+        assert_eq!(
+            (m["start"].as_f64(), m["target"].as_f64()),
+            (Some(start), Some(target))
+        );
+        assert_eq!(m["mode"], serde_json::json!("motor"));
+    }
+}
+
+#[test]
+fn the_binary_runs_the_robot_and_writes_every_axis_moves() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../launch/robot.toml");
+    let mut mc = MachineConfig::load(&path).unwrap();
+    mc.runtime.trajectory.cpu = None;
+    let moves = run_binary("traj_robot", &mc);
+    let names: Vec<&str> = moves.iter().map(|(n, _)| n.as_str()).collect();
+    assert_eq!(names, ["moves.json", "moves_y.json", "moves_z.json"]);
+    let ends = [
+        [(0.0, 0.9), (0.9, 0.0)],
+        [(0.0, 0.4), (0.4, 0.0)],
+        [(0.315, 0.315); 2],
+    ];
+    for (axis, (name, moves)) in moves.iter().enumerate() {
+        for (k, m) in moves.iter().enumerate() {
+            let (start, target) = ends[axis][k];
+            assert_eq!(m["start"].as_f64(), Some(start), "{name}");
+            assert_eq!(m["target"].as_f64(), Some(target), "{name}");
+            assert_eq!(m["plan_id"], serde_json::json!(k + 1), "{name}");
+        }
+    }
+}
+
+/// Runs the binary on `mc` for one cycle against the fake controller; every axis's moves file
+/// (name, its moves), each checked: two completed moves with metrics.
+fn run_binary(tag: &str, mc: &MachineConfig) -> Vec<(String, Vec<serde_json::Value>)> {
+    let ns = NamespaceGuard::new(tag).unwrap();
+    let run_dir = ns.root().with_file_name(format!("{}run", ns.namespace()));
+    std::fs::create_dir_all(&run_dir).unwrap();
+    let n = mc.machine.axes.len();
+    let budgets = vec![BudgetLimits::from_margins(Some(2.7e-3), Some(13e-3), 2.0); n];
+    let run = RunDescription::new(mc, &budgets).unwrap();
+    let cfg_path = run_dir.join(RUN_FILE);
+    run.save(&cfg_path).unwrap();
+    let limits: Vec<Limits> = run.limits();
+    let names: Vec<String> = run.names().map(str::to_string).collect();
+    let mut files = Vec::new();
 
     {
         let node = services::create_node(ns.config(), "fake_controller").unwrap();
@@ -115,13 +164,14 @@ fn the_binary_runs_a_cycle_against_a_fake_controller_and_stops_on_sigterm() {
         let mut plan_gate = SeqGate::new();
         let mut reply_gate = SeqGate::new();
         let mut request_gate = SeqGate::new();
-        let mut assemblies: BTreeMap<u32, Assembly> = BTreeMap::new();
+        // Keyed by (plan id, axis).
+        let mut assemblies: BTreeMap<(u32, u8), Assembly> = BTreeMap::new();
         let mut started: Vec<u32> = Vec::new();
         let mut kinds: Vec<u32> = Vec::new();
         let mut sup_answers: Vec<SupervisorReply> = Vec::new();
         let (mut ctl_seq, mut tel_seq, mut cycle) = (0u64, 0u64, 0u64);
         let mut playing: Option<(u32, usize)> = None;
-        let mut hold_x = 0.0;
+        let mut hold_x = mc.machine.path.start.clone();
         let deadline = Instant::now() + PATIENCE;
         while sup_answers
             .iter()
@@ -135,23 +185,27 @@ fn the_binary_runs_a_cycle_against_a_fake_controller_and_stops_on_sigterm() {
             );
             while let Some(c) = plans.receive().unwrap() {
                 let c: PlanChunk = *c;
-                plan_gate.check(&c, &limits).expect("valid chunk");
-                let a = assemblies.entry(c.plan_id).or_default();
+                plan_gate
+                    .check(&c, &limits[c.axis as usize])
+                    .expect("valid chunk");
+                let a = assemblies.entry((c.plan_id, c.axis)).or_default();
                 assert_eq!(c.first_index as usize, a.points.len(), "in order");
                 a.total = c.total_len as usize;
                 a.points.extend_from_slice(c.valid_samples());
                 a.complete = c.is_last() && a.points.len() == a.total;
             }
             while let Some(r) = requests.receive().unwrap() {
-                request_gate.check(&*r, &limits).expect("valid request");
+                request_gate.check(&*r, &limits[0]).expect("valid request");
                 let kind = r.kind().unwrap();
                 kinds.push(r.kind);
                 if let ControlRequestKind::StartPlan { plan_id } = kind {
-                    let a = &assemblies[&plan_id];
-                    assert!(
-                        a.complete,
-                        "StartPlan {plan_id} before its plan was complete"
-                    );
+                    for axis in 0..n as u8 {
+                        let a = &assemblies[&(plan_id, axis)];
+                        assert!(
+                            a.complete,
+                            "StartPlan {plan_id} before axis {axis}'s plan was complete"
+                        );
+                    }
                     started.push(plan_id);
                     playing = Some((plan_id, 0));
                 }
@@ -163,62 +217,68 @@ fn the_binary_runs_a_cycle_against_a_fake_controller_and_stops_on_sigterm() {
                     ReplyReason::Ok,
                     AxisState::Holding,
                 );
-                reply_gate.check(&reply, &limits).unwrap();
+                reply_gate.check(&reply, &limits[0]).unwrap();
                 replies.send_copy(reply).unwrap();
             }
             while let Some(r) = sup_replies.receive().unwrap() {
                 sup_answers.push(*r);
             }
-            // Ten 1 ms records every loop: perfect tracking of the plan being played, then hold.
+            // Ten 1 ms cycles every loop, a record per axis: perfect tracking of the plan being
+            // played, then hold.
             for _ in 0..10 {
                 let (plan_id, k) = playing.unwrap_or((0, 0));
-                let (p, index, state) = match assemblies.get(&plan_id) {
-                    Some(a) if playing.is_some() => {
-                        let i = k.min(a.total - 1);
-                        let state = if k + 1 >= a.total {
-                            AxisState::Holding
-                        } else {
-                            AxisState::Moving
-                        };
-                        (a.points[i], i as u32, state)
-                    }
-                    _ => (
-                        RefPoint {
-                            x1: hold_x,
-                            x2: hold_x,
-                            ..RefPoint::default()
-                        },
-                        0,
-                        AxisState::Holding,
-                    ),
-                };
+                cycle += 1;
+                let mut last = Vec::new();
+                for (axis, &held) in hold_x.iter().enumerate() {
+                    let (p, index, state) = match assemblies.get(&(plan_id, axis as u8)) {
+                        Some(a) if playing.is_some() => {
+                            let i = k.min(a.total - 1);
+                            let state = if k + 1 >= a.total {
+                                AxisState::Holding
+                            } else {
+                                AxisState::Moving
+                            };
+                            (a.points[i], i as u32, state)
+                        }
+                        _ => (
+                            RefPoint {
+                                x1: held,
+                                x2: held,
+                                ..RefPoint::default()
+                            },
+                            0,
+                            AxisState::Holding,
+                        ),
+                    };
+                    last.push(p.x1);
+                    tel_seq += 1;
+                    telemetry
+                        .send_copy(Telemetry {
+                            seq: tel_seq,
+                            t_ns: monotonic_ns(),
+                            cycle,
+                            x1: p.x1,
+                            x2_true: p.x2,
+                            truth_valid: 1,
+                            x1_ref: p.x1,
+                            v1_ref: p.v1,
+                            a1_ref: p.a1,
+                            x2_ref: p.x2,
+                            plan_id,
+                            plan_index: index,
+                            axis_state: state.code(),
+                            axis: axis as u8,
+                            ..Telemetry::default()
+                        })
+                        .unwrap();
+                }
                 if let Some((id, k)) = playing.as_mut() {
                     *k += 1;
-                    if *k > assemblies[id].total + 2000 {
-                        hold_x = p.x1;
+                    if *k > assemblies[&(*id, 0)].total + 2000 {
+                        hold_x = last;
                         playing = None;
                     }
                 }
-                tel_seq += 1;
-                cycle += 1;
-                telemetry
-                    .send_copy(Telemetry {
-                        seq: tel_seq,
-                        t_ns: monotonic_ns(),
-                        cycle,
-                        x1: p.x1,
-                        x2_true: p.x2,
-                        truth_valid: 1,
-                        x1_ref: p.x1,
-                        v1_ref: p.v1,
-                        a1_ref: p.a1,
-                        x2_ref: p.x2,
-                        plan_id,
-                        plan_index: index,
-                        axis_state: state.code(),
-                        ..Telemetry::default()
-                    })
-                    .unwrap();
             }
             std::thread::sleep(Duration::from_millis(5));
         }
@@ -240,25 +300,52 @@ fn the_binary_runs_a_cycle_against_a_fake_controller_and_stops_on_sigterm() {
             "Enable before the first move"
         );
         assert_eq!(started, vec![1, 2]);
-        for (id, (from, to)) in [(1, (0.0, 0.9)), (2, (0.9, 0.0))] {
-            let a = &assemblies[&id];
-            assert!(a.complete);
-            assert_eq!((a.points[0].x1, a.points[a.total - 1].x1), (from, to));
+        let path = &mc.machine.path;
+        for axis in 0..n {
+            let (a, b) = (path.start[axis], path.target[axis]);
+            for (id, (from, to)) in [(1, (a, b)), (2, (b, a))] {
+                let a = &assemblies[&(id, axis as u8)];
+                assert!(a.complete);
+                assert_eq!((a.points[0].x1, a.points[a.total - 1].x1), (from, to));
+            }
         }
+        assert_eq!(
+            assemblies.len(),
+            2 * n,
+            "one plan id per move for every axis"
+        );
         assert_eq!(plan_gate.gaps, 0);
 
-        let moves: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(run_dir.join("moves.json")).unwrap())
-                .unwrap();
-        let moves = moves.as_array().unwrap();
-        assert_eq!(moves.len(), 2);
-        for m in moves {
-            assert_eq!(m["completed"], serde_json::json!(true), "{m}");
-            assert!(m["metrics"]["m_settle_0.2"].is_number(), "{m}");
-            assert_eq!(m["metrics"]["e1_max"], serde_json::json!(0.0), "{m}");
-            assert!(m["laser"]["laser_samples"].is_number(), "{m}");
-            assert!(m["refused"].is_null());
+        for (axis, name) in names.iter().enumerate() {
+            let file = if axis == 0 {
+                "moves.json".to_string()
+            } else {
+                format!("moves_{name}.json")
+            };
+            let text = std::fs::read_to_string(run_dir.join(&file)).unwrap();
+            let moves: serde_json::Value = serde_json::from_str(&text).unwrap();
+            let moves = moves.as_array().unwrap().clone();
+            assert_eq!(moves.len(), 2, "{file}");
+            for m in &moves {
+                assert_eq!(m["completed"], serde_json::json!(true), "{file}: {m}");
+                assert!(m["metrics"]["m_settle_0.2"].is_number(), "{file}: {m}");
+                assert_eq!(
+                    m["metrics"]["e1_max"],
+                    serde_json::json!(0.0),
+                    "{file}: {m}"
+                );
+                assert!(m["laser"]["laser_samples"].is_number(), "{file}: {m}");
+                assert!(m["refused"].is_null());
+            }
+            files.push((file, moves));
         }
+        // No other axis file.
+        let extra: Vec<_> = std::fs::read_dir(&run_dir)
+            .unwrap()
+            .filter_map(|e| e.ok()?.file_name().into_string().ok())
+            .filter(|f| f.starts_with("moves") && !files.iter().any(|(n, _)| n == f))
+            .collect();
+        assert!(extra.is_empty(), "{extra:?}");
 
         // SIGTERM: exit 0 after writing the files.
         // SAFETY: kill with a pid of our own child that has not been reaped yet.
@@ -298,4 +385,5 @@ fn the_binary_runs_a_cycle_against_a_fake_controller_and_stops_on_sigterm() {
     assert!(left.is_empty(), "left behind: {left:?}");
     assert!(services::leftover_files(ns.namespace()).unwrap().is_empty());
     std::fs::remove_dir_all(&run_dir).unwrap();
+    files
 }
