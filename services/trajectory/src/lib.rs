@@ -5,8 +5,9 @@
 //!
 //! These, and the work-cycle sequencing and plan chunking of [`work_cycle`], are plain
 //! computation on `ipc_types` parameters with no IPC, clock or file, as is the supervisor's
-//! protocol for a machine of one or several axes ([`supervisor`]). Only [`process`] (the `flexaxis-trajectory` process) talks
-//! iceoryx2 and writes the run folder; it must not plan or measure anything itself.
+//! protocol for a machine of one or several axes ([`supervisor`]). Only [`process`] (the
+//! `flexaxis-trajectory` process) talks iceoryx2 and writes the run folder; it must not plan or
+//! measure anything itself.
 
 pub mod error;
 pub mod inversion;

@@ -7,10 +7,12 @@
 //!
 //! The machine. The supervisor serves a machine of N axes (`Settings::machine`, from the run
 //! description [`Settings::from_run`]; N = 1 for a single-axis configuration,
-//! [`Settings::from_config`]) with one mechanism for every N: each
-//! move is the machine's straight path planned for every axis at once
-//! ([`crate::path::PathPlan`]), the work cycle runs it out (the path's start -> target) and back
-//! (the reversed path). Control requests and their replies are machine-wide (one `Enable`, one
+//! [`Settings::from_config`]) with one mechanism for every N: each move is the machine's
+//! straight path planned for every axis at once ([`crate::path::PathPlan`]), the work cycle runs
+//! it out (the path's start -> target) and back (the reversed path). For one axis these plans
+//! are the single-axis `Plan`s of the move (bit for bit with the S-curve; the smooth profile's
+//! back move within a few 1e-15 relative, `tests/work_cycle.rs`), so a single-axis run records
+//! what it always did. Control requests and their replies are machine-wide (one `Enable`, one
 //! `StartPlan{plan_id}` for every axis); plan chunks, telemetry and events name their axis.
 //!
 //! Protocol with the controller (one move at a time):
@@ -38,10 +40,9 @@
 //!    own `PlanCompleted` event (`AxisEvent::axis`); the axes may end by either. A record of
 //!    the plan `Stopping`/`Stopped`/`Fault`, or a `ControlledStop`/`PlanRanDry`/`MachineStop`/
 //!    `Fault` event, on any axis ends the run as a stop (the controller stops every axis along
-//!    the path).
-//!    Only then is the next plan streamed (choice: the controller never holds two of our plans
-//!    at once, so a refused or stopped move cannot leave a stale plan behind it; the ~1 s of
-//!    hold between moves leaves ample time to stream one).
+//!    the path). The next plan is streamed only once the move is over (choice: the controller
+//!    never holds two of our plans at once, so a refused or stopped move cannot leave a stale
+//!    plan behind it; the ~1 s of hold between moves leaves ample time to stream one).
 //!
 //! Inputs. Telemetry is one record per axis per control cycle, all axes of a cycle with the
 //! same `cycle`, numbered by one `seq` sequence over every axis (one gate). A record or event
@@ -60,7 +61,7 @@
 //! (accepted, `cycles_done` 0) and when the run ends (`cycles_done` so far; accepted when the
 //! cycles ran out or the supervisor's Stop/Hold/Shutdown ended them, refused with the
 //! controller's reason or `Timeout` otherwise). The final reply comes after the last move's
-//! record has closed, so `moves.json` is complete when it arrives. Stop and SetLaw are answered
+//! records (every axis's) have closed, so the moves files are complete when it arrives. Stop and SetLaw are answered
 //! with the controller's reply to the forwarded request; Hold while cycling (finish the current
 //! move, then stop cycling; the controller holds at the end of every plan) is answered at once;
 //! Hold while idle is forwarded. Shutdown stops a running cycle (Stop to the controller), answers

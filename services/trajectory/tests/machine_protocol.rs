@@ -7,6 +7,7 @@ use flexaxis_trajectory::supervisor::{
     moves_file_name, Delivery, Link, MoveEntry, Settings, Supervisor, APPROACH_TOLERANCE,
 };
 use flexaxis_trajectory::work_cycle::{plan_path, WorkCycle};
+use ipc_types::budget::BudgetLimits;
 use ipc_types::machine::MachineParams;
 use ipc_types::machine_config::MachineConfig;
 use ipc_types::messages::{
@@ -14,6 +15,7 @@ use ipc_types::messages::{
     PlanChunk, ReplyReason, SeqGate, SupervisorCommand, SupervisorCommandKind, SupervisorReply,
     Telemetry,
 };
+use ipc_types::run::RunDescription;
 use std::path::Path;
 
 const TICK_NS: u64 = 2_000_000;
@@ -611,4 +613,40 @@ fn settings_of_the_robot() {
         },
     };
     assert_eq!(back, plan_path(&reversed, s.dt).unwrap());
+}
+
+/// The settings of the run description are those of its machine, with the limits the launcher
+/// put in it.
+#[test]
+fn settings_from_the_run_description() {
+    let mc = robot();
+    let budgets = vec![BudgetLimits::from_margins(Some(2.7e-3), Some(13e-3), 2.0); 3];
+    let mut run = RunDescription::new(&mc, &budgets).unwrap();
+    assert_eq!(Settings::from_run(&run), Settings::from_machine_config(&mc));
+    run.axes[2].limits.position_max = 0.4;
+    let s = Settings::from_run(&run);
+    assert_eq!(
+        s.limits[2].position_max, 0.4,
+        "the launcher's limits, not re-derived"
+    );
+    assert_eq!(s.machine, mc.machine);
+}
+
+/// A `MachineStop` event (another axis stopped, this one follows along the path) ends the run
+/// as a stop.
+#[test]
+fn a_machine_stop_event_ends_the_run_as_a_stop() {
+    let mc = robot();
+    let mut h = Harness::new(&mc);
+    let id = h.command(SupervisorCommandKind::StartCycles { cycles: 1 });
+    h.tick();
+    h.answer();
+    h.run_until(2000, |h| h.starts() == 1);
+    h.tick();
+    h.answer();
+    h.cycle_records(1, &[0; 3], &[0.0, 0.0, 0.315], &[AxisState::Moving; 3]);
+    h.event(0, EventKind::MachineStop, 1.0);
+    h.run_until(2000, |h| h.replies_to(id).len() == 2);
+    assert_eq!(h.replies_to(id)[1].reason().unwrap(), ReplyReason::BadState);
+    assert!(!h.sup.moves()[0].completed);
 }
