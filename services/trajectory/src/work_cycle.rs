@@ -9,8 +9,8 @@
 //! One schedule for every kind of move ([`WorkCycle`] over a [`CycleMove`]): the supervisor
 //! runs a machine's straight path ([`PathParams`], planned by [`plan_path`] as a
 //! [`PathPlan`], one chunk stream per axis by [`path_chunk`]), for one axis as for several;
-//! the single-axis [`MoveParams`] with [`plan_move`] and [`chunks`] remain for the offline
-//! tools and the cross-crate tests, which play one axis without a machine.
+//! the single-axis [`MoveParams`] with [`plan_move`] and [`chunks`] remain for callers that
+//! play one axis without a machine (the cross-crate tests' virtual runtime).
 //!
 //! Rigid axis. It has no load of its own (its plan has x2 = x1), so its record takes the
 //! measured motor position as its load position and the motor reference as the load reference:
@@ -22,7 +22,9 @@
 //! (`Telemetry::x2_true`) exists only because the I/O side simulates the plant. What it does
 //! have is the verification laser, which sees the load only inside its window (20 mm by
 //! default) around the target. [`LaserMetrics`] is therefore computed from the laser alone,
-//! and is what a bench measurement of the residual vibration would report.
+//! and is what a bench measurement of the residual vibration would report. On a machine each
+//! axis's laser metrics come from its own records with `laser_valid` only: an axis without a
+//! laser (or whose laser never saw it) has `laser_samples` 0 and `laser_res_amp` null.
 
 use crate::error::PlanError;
 use crate::metrics::{self, MoveMetrics, TraceView};
