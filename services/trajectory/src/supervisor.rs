@@ -189,11 +189,6 @@ impl Settings {
     pub fn axis_count(&self) -> usize {
         self.machine.axes.len()
     }
-
-    /// The outbound path of the work cycle.
-    pub fn out_path(&self) -> &PathParams {
-        &self.machine.path
-    }
 }
 
 /// The file of axis `axis` (named `name`) in the run folder: `moves.json` for the first axis
