@@ -222,14 +222,12 @@ pub struct AxisDrive {
 pub enum IoLoopError {
     #[error("a machine of {count} axes: 1 ..= {max} (MAX_AXES)")]
     AxisCount { count: usize, max: usize },
-    #[error("the backend drives {backend} axes but {given} {what} were given: one per axis")]
+    #[error("a machine of {axes} axes but {given} {what} were given: one per axis")]
     Mismatch {
-        backend: usize,
+        axes: usize,
         given: usize,
         what: &'static str,
     },
-    #[error(transparent)]
-    Backend(#[from] BackendError),
 }
 
 /// A reading before the sensors are sampled (never published).
@@ -291,7 +289,7 @@ impl<B: DriveBackend> IoLoop<B> {
         }
         if axes.len() != n {
             return Err(IoLoopError::Mismatch {
-                backend: n,
+                axes: n,
                 given: axes.len(),
                 what: "axis drives",
             });
@@ -361,7 +359,7 @@ impl<B: DriveBackend> IoLoop<B> {
     ) -> Result<Self, IoLoopError> {
         if limits.len() != machine.axes.len() {
             return Err(IoLoopError::Mismatch {
-                backend: machine.axes.len(),
+                axes: machine.axes.len(),
                 given: limits.len(),
                 what: "axis limits",
             });

@@ -596,3 +596,36 @@ fn frame_faults_act_on_the_whole_machine_frame() {
     assert_eq!(&seqs[..13], &[1, 2, 3, 4, 5, 6, 7, 8, 9, 11, 11, 10, 12]);
     assert_eq!(&seqs[30..], &[21, 22, 23, 24, 25, 26, 27, 28, 29, 30]);
 }
+
+#[test]
+fn a_loop_needs_one_drive_and_one_limits_per_axis() {
+    let m = robot();
+    let timing = Timing::for_machine(&m.machine, &m.runtime, EPOCH);
+    let backend = || simulated_machine_backend(&m.machine, 0.0).unwrap();
+    let two = machine_limits(&m.machine)[..2].to_vec();
+    let e = IoLoop::for_machine(backend(), &m.machine, &m.runtime, &two, timing, None, None)
+        .err()
+        .unwrap();
+    assert_eq!(
+        e,
+        flexaxis_io::io_loop::IoLoopError::Mismatch {
+            axes: 3,
+            given: 2,
+            what: "axis limits"
+        }
+    );
+    let one = vec![flexaxis_io::io_loop::AxisDrive {
+        name: "x".into(),
+        drive: flexaxis_io::drive_logic::DriveLogic::new(
+            flexaxis_io::drive_logic::DriveLogicParams::for_axis(
+                &m.runtime,
+                &m.machine.axes[0].plant,
+            ),
+        ),
+        limits: machine_limits(&m.machine)[0],
+    }];
+    let e = IoLoop::new(backend(), one, timing, None, None)
+        .err()
+        .unwrap();
+    assert!(e.to_string().contains("3 axes but 1 axis drives"), "{e}");
+}
