@@ -205,6 +205,8 @@ pub struct DriveLogic {
     last_saturated: bool,
     faults: u32,
     counters: DriveCounters,
+    /// Sign of the motor speed the quick stop in progress brakes (0: none, or not known yet).
+    braking: f64,
 }
 
 impl DriveLogic {
@@ -235,6 +237,7 @@ impl DriveLogic {
             last_saturated: false,
             faults: 0,
             counters: DriveCounters::default(),
+            braking: 0.0,
         }
     }
 
@@ -323,7 +326,7 @@ impl DriveLogic {
                     Some(Transition::WatchdogTripped),
                 )
             }
-            DriveState::QuickStopping(cause) if at_standstill(v1) => match cause {
+            DriveState::QuickStopping(cause) if self.stopped(v1) => match cause {
                 StopCause::Disable => (DriveState::Disabled, Some(Transition::Disabled)),
                 StopCause::Watchdog => (DriveState::TorqueOff, Some(Transition::TorqueOff)),
             },
@@ -336,7 +339,7 @@ impl DriveLogic {
         match state {
             DriveState::Disabled | DriveState::TorqueOff => 0.0,
             DriveState::Enabled => self.commanded,
-            DriveState::QuickStopping(_) if at_standstill(v1) => 0.0,
+            DriveState::QuickStopping(_) if self.stopped(v1) => 0.0,
             DriveState::QuickStopping(_) => {
                 -v1.signum() * self.params.total_mass * self.params.quick_stop_decel
             }
@@ -370,6 +373,11 @@ impl DriveLogic {
     pub fn update(&mut self, now_ns: u64, v1: f64) -> (f64, Option<Transition>) {
         let (state, transition) = self.next_state(now_ns, v1);
         self.state = state;
+        self.braking = match state {
+            DriveState::QuickStopping(_) if self.braking == 0.0 && v1.is_finite() => v1.signum(),
+            DriveState::QuickStopping(_) => self.braking,
+            _ => 0.0,
+        };
         if transition == Some(Transition::WatchdogTripped) {
             self.faults |= FaultFlags::COMMAND_TIMEOUT;
             self.counters.watchdog_trips += 1;
@@ -406,6 +414,18 @@ impl DriveLogic {
     /// [`FaultFlags`] bits: COMMAND_TIMEOUT from a watchdog trip until the latch is cleared.
     pub fn fault_bits(&self) -> u32 {
         self.faults
+    }
+}
+
+impl DriveLogic {
+    /// Whether the quick stop in progress has brought the motor to standstill: its speed below
+    /// [`STANDSTILL_SPEED`], or through zero (a braking force steps the speed by
+    /// `quick_stop_decel` times the drive's cycle, which may be wider than the standstill
+    /// window: a drive detects zero speed by its sign change, and stops braking there instead
+    /// of pushing back and forth around it).
+    #[inline]
+    fn stopped(&self, v1: f64) -> bool {
+        at_standstill(v1) || self.braking * v1 < 0.0
     }
 }
 
@@ -622,7 +642,7 @@ mod tests {
             CommandOutcome::Accepted(None)
         );
         // No watchdog during a quick stop, however long it takes.
-        assert_eq!(d.update(100 * MS, -0.5).0, 396.0 * 4.0);
+        assert_eq!(d.update(100 * MS, 0.5).0, -396.0 * 4.0);
         assert_eq!(d.update(101 * MS, 0.0), (0.0, Some(Transition::Disabled)));
         assert_eq!(d.state(), DriveState::Disabled);
         assert_eq!(d.fault_bits(), 0);
@@ -642,10 +662,26 @@ mod tests {
         assert_eq!(d.update(1, 2.0).0, -1e4);
         assert!(DriveStatus(d.status_bits()).contains(DriveStatus::SATURATED));
         assert_eq!(d.counters().saturations, 1);
-        assert_eq!(d.update(2, -2.0).0, 1e4);
         // The flag follows the last force only.
+        assert_eq!(d.update(2, 1.0).0, -1e4);
         assert_eq!(d.update(3, 0.0).0, 0.0);
         assert!(!DriveStatus(d.status_bits()).contains(DriveStatus::SATURATED));
+    }
+
+    #[test]
+    fn a_quick_stop_ends_where_the_speed_goes_through_zero() {
+        // A braking step wider than the standstill window: +1.2 mm/s, then -1.3 mm/s. The stop
+        // ends at the sign change instead of braking back and forth around zero.
+        let mut d = enabled_at(0, 100.0);
+        d.on_command(MS, &cmd(2, MS, 0.0, false));
+        assert_eq!(d.update(MS, 0.5).0, -396.0 * 4.0);
+        assert_eq!(d.update(2 * MS, 1.2e-3).0, -396.0 * 4.0);
+        assert_eq!(d.update(3 * MS, -1.3e-3), (0.0, Some(Transition::Disabled)));
+        // Braking a negative speed: a positive one ends it the same way.
+        let mut d = enabled_at(0, 100.0);
+        d.on_command(MS, &cmd(2, MS, 0.0, false));
+        assert_eq!(d.update(MS, -0.5).0, 396.0 * 4.0);
+        assert_eq!(d.update(2 * MS, 2e-3), (0.0, Some(Transition::Disabled)));
     }
 
     #[test]

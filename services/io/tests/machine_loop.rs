@@ -534,16 +534,12 @@ fn a_stalled_io_process_leaves_every_drive_to_trip_and_stop_on_time() {
     assert_eq!(rig.io.counters().frames_missed, 600);
 }
 
-/// KNOWN ISSUE (drive_logic, not the machine loop): the quick stop ends only when |v1| <
-/// `STANDSTILL_SPEED` (1 mm/s), but a rigid axis braking at `quick_stop_decel` = 10 m/s^2
-/// changes its speed by 2.5 mm/s per 4 kHz drive cycle: it steps over the window and chatters
-/// around standstill (measured: Y at v1 = -1.3 mm/s in QuickStopping(Watchdog) 600 ms after
-/// its trip), never reaching torque off and its holding brake. A fix (e.g. standstill on a
-/// sign change of v1 during the stop, or a braking force limited to m |v1| / period) changes
-/// the single-axis drive's stop too, so it is left to a decision; this test is what it must
-/// satisfy.
+/// A rigid axis braking at `quick_stop_decel` = 10 m/s^2 changes its speed by 2.5 mm/s per
+/// 4 kHz drive cycle, more than the 2 mm/s wide standstill window: before the drive detected
+/// standstill by the speed's sign change it stepped over the window and chattered around zero
+/// (Y at v1 = -1.3 mm/s in QuickStopping(Watchdog) 600 ms after its trip), never reaching
+/// torque off and its holding brake.
 #[test]
-#[ignore = "known issue: a rigid axis's quick stop chatters around standstill (see the doc)"]
 fn a_rigid_axis_s_watchdog_quick_stop_ends_in_torque_off() {
     let m = robot();
     let (rig, _, woke, _, off) = stall(&m);
