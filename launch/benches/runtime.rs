@@ -4,18 +4,21 @@
 //! `cargo bench -p flexaxis --bench runtime`.
 //!
 //! Method for the channels: two threads pinned to CPUs 0 and 1; the sender stamps
-//! CLOCK_MONOTONIC into a 112-byte `SensorFrame`, the receiver busy-polls and records
+//! CLOCK_MONOTONIC into a one-axis `MachineFrame` (the sensor service's sample: 16 slots of
+//! 112-byte `SensorFrame`s, 1816 bytes), the receiver busy-polls and records
 //! `now - stamp`, then answers on the reverse channel; the sender waits for the answer before the
 //! next message, so nothing queues. The same busy-polling is used for all three transports.
 
 use flexaxis_controller::axis::{AxisConfig, AxisController, CycleTiming};
+use flexaxis_controller::machine::{MachineAxis, MachineController, StopSettings};
 use flexaxis_controller::budget::BudgetLimits;
 use flexaxis_controller::laws::{Law, Measurement, Reference};
 use flexaxis_rt::latency::new_histogram;
 use flexaxis_rt::monotonic_ns;
 use hdrhistogram::Histogram;
 use ipc_types::messages::{
-    ControlRequest, ControlRequestKind, DriveCommand, LawCode, Limits, SensorFrame, Telemetry,
+    ControlRequest, ControlRequestKind, DriveCommand, LawCode, Limits, MachineCommand,
+    MachineFrame, MachineSample, SensorFrame,
 };
 use ipc_types::services::{self, NamespaceGuard};
 use ipc_types::{Config, ControllerParams, LawKind, PlantParams};
@@ -36,6 +39,21 @@ fn frame(seq: u64) -> SensorFrame {
     };
     f.set_flags(false, false, false);
     f
+}
+
+/// `f` as the one axis of a machine sample.
+fn sample(f: SensorFrame) -> MachineFrame {
+    let mut m = MachineFrame::empty(f.seq, f.t_ns);
+    m.axes[0] = f;
+    m.axis_count = 1;
+    m
+}
+
+fn command(c: DriveCommand) -> MachineCommand {
+    let mut m = MachineCommand::empty(c.seq, c.t_ns);
+    m.axes[0] = c;
+    m.axis_count = 1;
+    m
 }
 
 fn pin(cpu: usize) {
@@ -61,8 +79,8 @@ fn open_ping_pong(
     node: &services::IpcNode,
     project: bool,
 ) -> (
-    services::Service<SensorFrame>,
-    services::Service<DriveCommand>,
+    services::Service<MachineFrame>,
+    services::Service<MachineCommand>,
 ) {
     if project {
         return (
@@ -72,7 +90,7 @@ fn open_ping_pong(
     }
     let ping = node
         .service_builder(&"bare/ping".try_into().unwrap())
-        .publish_subscribe::<SensorFrame>()
+        .publish_subscribe::<MachineFrame>()
         .history_size(0)
         .subscriber_max_buffer_size(2)
         .enable_safe_overflow(true)
@@ -80,7 +98,7 @@ fn open_ping_pong(
         .unwrap();
     let pong = node
         .service_builder(&"bare/pong".try_into().unwrap())
-        .publish_subscribe::<DriveCommand>()
+        .publish_subscribe::<MachineCommand>()
         .history_size(0)
         .subscriber_max_buffer_size(2)
         .enable_safe_overflow(true)
@@ -114,8 +132,8 @@ fn iceoryx2_one_way(project: bool) -> Histogram<u64> {
         let publ = pong.publisher_builder().create().unwrap();
         b2.wait();
         let mut h = new_histogram();
-        let mut gate = ipc_types::messages::SeqGate::new();
-        let limits = Limits::default();
+        let mut last_seq = 0;
+        let limits = [Limits::default()];
         for i in 0..MESSAGES + WARMUP {
             let f = loop {
                 if let Some(s) = sub.receive().unwrap() {
@@ -124,13 +142,22 @@ fn iceoryx2_one_way(project: bool) -> Histogram<u64> {
                 std::hint::spin_loop();
             };
             if project {
-                gate.check(&f, &limits).expect("valid frame");
+                f.validate(last_seq, &limits).expect("valid frame");
+                last_seq = f.seq;
             }
             let now = monotonic_ns();
             if i >= WARMUP {
                 let _ = h.record((now - f.t_ns).max(1));
             }
-            let cmd = DriveCommand::new(f.seq, now, 0.0, false, LawCode::Accfb, f.seq, f.t_ns);
+            let cmd = command(DriveCommand::new(
+                f.seq,
+                now,
+                0.0,
+                false,
+                LawCode::Accfb,
+                f.seq,
+                f.t_ns,
+            ));
             publ.loan_uninit()
                 .unwrap()
                 .write_payload(cmd)
@@ -146,7 +173,7 @@ fn iceoryx2_one_way(project: bool) -> Histogram<u64> {
     for i in 0..MESSAGES + WARMUP {
         publ.loan_uninit()
             .unwrap()
-            .write_payload(frame(i as u64 + 1))
+            .write_payload(sample(frame(i as u64 + 1)))
             .send()
             .unwrap();
         loop {
@@ -165,7 +192,7 @@ fn uds_one_way() -> Histogram<u64> {
     let (mut a, mut b) = UnixStream::pair().unwrap();
     a.set_nonblocking(true).unwrap();
     b.set_nonblocking(true).unwrap();
-    let size = std::mem::size_of::<SensorFrame>();
+    let size = std::mem::size_of::<MachineFrame>();
     let receiver = std::thread::spawn(move || {
         pin(1);
         let mut h = new_histogram();
@@ -190,10 +217,10 @@ fn uds_one_way() -> Histogram<u64> {
     pin(0);
     let mut back = [0u8; 48];
     for i in 0..MESSAGES + WARMUP {
-        let f = frame(i as u64 + 1);
-        // SAFETY: SensorFrame is repr(C), Copy and has no padding (pinned by the layout tests).
+        let f = sample(frame(i as u64 + 1));
+        // SAFETY: MachineFrame is repr(C), Copy and has no padding (pinned by the layout tests).
         let bytes =
-            unsafe { std::slice::from_raw_parts(&f as *const SensorFrame as *const u8, size) };
+            unsafe { std::slice::from_raw_parts(&f as *const MachineFrame as *const u8, size) };
         let mut sent = 0;
         while sent < size {
             if let Ok(n) = a.write(&bytes[sent..]) {
@@ -210,9 +237,9 @@ fn uds_one_way() -> Histogram<u64> {
     receiver.join().unwrap()
 }
 
-fn axis() -> AxisController {
+fn axis_config() -> AxisConfig {
     let cfg = Config::default();
-    let mut a = AxisController::new(AxisConfig {
+    AxisConfig {
         controller: cfg.controller.params(),
         sensors: cfg.sensors.params(),
         limits: Limits::from_plant(&PlantParams::default()),
@@ -221,7 +248,38 @@ fn axis() -> AxisController {
         sensor_stale_ns: 2_000_000,
         max_stale_cycles: 5,
         plan_capacity: 20_000,
+    }
+}
+
+/// The process's loop of one axis, enabled and holding.
+fn one_axis_machine() -> MachineController {
+    let mut m = MachineController::new(
+        &[MachineAxis {
+            config: axis_config(),
+            flexible: true,
+            a_max: f64::INFINITY,
+        }],
+        StopSettings {
+            path_decel: 4.0,
+            quick_stop_decel: 10.0,
+        },
+    );
+    let t0 = 1_000_000_000;
+    m.begin_cycle(t0);
+    let mut f = frame(1);
+    f.t_ns = t0;
+    f.drive_status = ipc_types::messages::DriveStatus::ENABLED;
+    m.on_frame(&sample(f));
+    m.on_request(&ControlRequest::new(1, t0, 1, ControlRequestKind::Enable));
+    m.cycle(&CycleTiming {
+        now_ns: t0,
+        ..Default::default()
     });
+    m
+}
+
+fn axis() -> AxisController {
+    let mut a = AxisController::new(axis_config());
     let t0 = 1_000_000_000;
     a.begin_cycle(t0);
     let mut f = frame(1);
@@ -296,7 +354,7 @@ fn cycle_costs() -> Vec<(String, Histogram<u64>)> {
     let cmd_sub = services::subscriber(&services::drive_command_service(&node).unwrap()).unwrap();
     let tel_pub = services::publisher(&services::telemetry_service(&node).unwrap()).unwrap();
     let tel_sub = services::subscriber(&services::telemetry_service(&node).unwrap()).unwrap();
-    let mut a = axis();
+    let mut m = one_axis_machine();
     let mut h = new_histogram();
     for k in 2..n {
         let t_ns = 1_000_000_000 + k * 1_000_000;
@@ -306,15 +364,15 @@ fn cycle_costs() -> Vec<(String, Histogram<u64>)> {
         sensor_pub
             .loan_uninit()
             .unwrap()
-            .write_payload(f)
+            .write_payload(sample(f))
             .send()
             .unwrap();
         let t = monotonic_ns();
-        a.begin_cycle(t_ns + 300_000);
+        m.begin_cycle(t_ns + 300_000);
         while let Some(s) = sensor_sub.receive().unwrap() {
-            a.on_frame(s.payload());
+            m.on_frame(s.payload());
         }
-        let o = a.cycle(&CycleTiming {
+        let o = m.cycle(&CycleTiming {
             sample_ns: t_ns,
             scheduled_ns: t_ns + 300_000,
             woke_ns: t_ns + 300_000,
@@ -325,17 +383,18 @@ fn cycle_costs() -> Vec<(String, Histogram<u64>)> {
             cmd_pub
                 .loan_uninit()
                 .unwrap()
-                .write_payload(c)
+                .write_payload(*c)
                 .send()
                 .unwrap();
         }
-        let telemetry: Telemetry = o.telemetry;
-        tel_pub
-            .loan_uninit()
-            .unwrap()
-            .write_payload(telemetry)
-            .send()
-            .unwrap();
+        for telemetry in o.telemetry {
+            tel_pub
+                .loan_uninit()
+                .unwrap()
+                .write_payload(*telemetry)
+                .send()
+                .unwrap();
+        }
         let _ = h.record((monotonic_ns() - t).max(1));
         while cmd_sub.receive().unwrap().is_some() {}
         while tel_sub.receive().unwrap().is_some() {}

@@ -87,6 +87,7 @@ fn named(
                 duration_s,
                 magnitude,
                 expect,
+                axis: None,
             }],
         },
         detected_by,

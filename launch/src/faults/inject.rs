@@ -15,7 +15,9 @@ use crate::run::recorder::Recorder;
 use flexaxis_rt::monotonic_ns;
 use flexaxis_rt::process::ProcessArgs;
 use ipc_types::faults::{write_start, Fault, FaultKind, FaultProcess, FaultSite, Scenario};
-use ipc_types::messages::{DriveCommand, LawCode, SupervisorCommand, SupervisorCommandKind};
+use ipc_types::messages::{
+    DriveCommand, LawCode, MachineCommand, SupervisorCommand, SupervisorCommandKind,
+};
 use ipc_types::services;
 use ipc_types::{Config, MoveMode, ProfileKind};
 use serde::Serialize;
@@ -457,8 +459,10 @@ impl Injector {
         match services::publisher(&service) {
             Err(e) => format!("refused: {e}"),
             Ok(p) => {
-                let cmd =
-                    DriveCommand::new(1, monotonic_ns(), force, true, LawCode::Industrial, 0, 0);
+                let t = monotonic_ns();
+                let mut cmd = MachineCommand::empty(1, t);
+                cmd.axes[0] = DriveCommand::new(1, t, force, true, LawCode::Industrial, 0, 0);
+                cmd.axis_count = 1;
                 let sent = p
                     .loan_uninit()
                     .map(|s| s.write_payload(cmd).send().is_ok())

@@ -669,6 +669,7 @@ mod tests {
             duration_s: 0.0,
             magnitude: 0.0,
             expect: Reaction::Shutdown,
+            axis: None,
         }
     }
 

@@ -636,6 +636,108 @@ mod tests {
         AxisEvent::new(seq, EPOCH + seq * 1_000_000, seq, kind, 1.0, 0.0)
     }
 
+    fn budget() -> ipc_types::budget::BudgetLimits {
+        ipc_types::budget::BudgetLimits::from_margins(Some(2.7e-3), Some(13e-3), 2.0)
+    }
+
+    /// One axis with the test's limits.
+    fn single_run() -> RunDescription {
+        let cfg = ipc_types::machine_config::MachineConfig::from_single(&ipc_types::Config::default());
+        let mut d = RunDescription::new(&cfg, &[budget()]).unwrap();
+        d.axes[0].limits = LIMITS;
+        d
+    }
+
+    fn robot_run() -> RunDescription {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/robot.toml");
+        let cfg = ipc_types::machine_config::MachineConfig::load(Path::new(path)).unwrap();
+        RunDescription::new(&cfg, &[budget(); 3]).unwrap()
+    }
+
+    #[test]
+    fn a_machine_cycle_is_one_row_and_the_path_error_is_measured_from_the_line() {
+        let run = robot_run();
+        let dir =
+            std::env::temp_dir().join(format!("flexaxis-recorder-machine-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut intake = Intake::new(
+            Vec::new(),
+            EventWriter::create(&dir.join(events::EVENTS_JSONL)).unwrap(),
+            EPOCH,
+            &run,
+        )
+        .unwrap();
+        let mut r = Recorded::for_run(&run);
+        let mut seq = 0;
+        // Cycles 1..=4 on the diagonal x = 0.9 s, y = 0.4 s; in cycle 3 Y is 1 mm off it and
+        // stopping; Y's record of cycle 2 is lost.
+        for cycle in 1..=4u64 {
+            let s = cycle as f64 * 0.1;
+            for axis in 0..3u8 {
+                seq += 1;
+                if cycle == 2 && axis == 1 {
+                    continue;
+                }
+                let x1 = match axis {
+                    0 => 0.9 * s,
+                    1 => 0.4 * s + if cycle == 3 { 1e-3 } else { 0.0 },
+                    _ => 0.315,
+                };
+                intake.telemetry(&Telemetry {
+                    seq,
+                    t_ns: EPOCH + cycle * 1_000_000,
+                    cycle,
+                    axis,
+                    x1,
+                    axis_state: if cycle == 3 && axis == 1 {
+                        AxisState::Stopping.code()
+                    } else {
+                        AxisState::Moving.code()
+                    },
+                    ..Telemetry::default()
+                });
+            }
+        }
+        let mut e = event(1, EventKind::MachineStop);
+        e.axis = 2;
+        intake.event(&e);
+        intake.write().unwrap();
+        intake.finish_trace().unwrap();
+        intake.apply(&mut r);
+        let trace = String::from_utf8(intake.trace.get_ref().clone()).unwrap();
+        let lines: Vec<&str> = trace.lines().collect();
+        let header: Vec<&str> = lines[0].split(',').collect();
+        let width = RUN_TRACE_HEADER.split(',').count();
+        assert_eq!(header.len(), 1 + 3 * (width - 1));
+        assert!(lines[0].starts_with(RUN_TRACE_HEADER));
+        assert_eq!(header[width], "y.x1");
+        assert_eq!(*header.last().unwrap(), "z.sample_t");
+        assert_eq!(lines.len(), 5, "one row per cycle");
+        for l in &lines[1..] {
+            assert_eq!(l.split(',').count(), header.len(), "{l}");
+        }
+        // Cycle 2's Y cells are empty, its X and Z cells are there.
+        let row2: Vec<&str> = lines[2].split(',').collect();
+        assert_eq!(row2[width], "");
+        assert_eq!(row2[2 * width - 1], "0.315");
+        let p = r.path.unwrap();
+        assert_eq!((p.rows, p.stopping_rows), (3, 1));
+        let u = run.machine.path.direction();
+        let expected = ipc_types::machine::distance_from_line(
+            &[0.27, 0.121, 0.315],
+            &run.machine.path.start,
+            &u,
+        );
+        assert!((p.max_m - expected).abs() < 1e-12 && expected > 0.8e-3, "{p:?}");
+        assert_eq!(p.stopping_max_m, p.max_m);
+        assert_eq!(p.max_at_s, 3e-3);
+        assert_eq!(r.status.records, 11);
+        assert_eq!(r.status.lost, 1);
+        assert_eq!(r.axes[2].last.unwrap().x1, 0.315);
+        assert_eq!(r.events.first()[0].axis, "z");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
     #[test]
     fn counts_gaps_rejects_and_writes_what_it_accepts() {
         let dir =
@@ -646,7 +748,7 @@ mod tests {
             Vec::new(),
             EventWriter::create(&jsonl).unwrap(),
             EPOCH,
-            LIMITS,
+            &single_run(),
         )
         .unwrap();
         let mut r = Recorded::default();
@@ -671,9 +773,9 @@ mod tests {
         assert_eq!((s.records, s.lost, s.rejected), (4, 2, 2));
         assert_eq!((s.events, s.event_gaps), (3, 2));
         assert_eq!(s.last.map(|t| t.seq), Some(6));
-        assert_eq!(r.series.len(), 4);
-        assert_eq!(r.series.rows()[0][0], 1e-3);
-        assert_eq!(r.max_sensor_age_ns, 300_006);
+        assert_eq!(r.series().len(), 4);
+        assert_eq!(r.series().rows()[0][0], 1e-3);
+        assert_eq!(r.max_sensor_age_ns(), 300_006);
         assert_eq!(r.events.total, 3);
         assert_eq!(r.events.first_of("degraded").map(|e| e.seq), Some(5));
 
