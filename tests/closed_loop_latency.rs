@@ -177,8 +177,9 @@ impl Run {
 /// start, every command acting `latency_ns` after its frame's sample instant.
 fn run(plant: PlantParams, latency_ns: u64, budget: BudgetLimits, record_s: f64) -> Run {
     let (plan, chunks) = plan_chunks(1);
-    let mut backend = SimulatedBackend::new(
-        Plant::at_rest(plant, plan.start),
+    let mut backend = SimulatedBackend::single(
+        plant,
+        Plant::at_rest(plant, plan.start).state(),
         Sensors::new(sensors(), plan.target),
         Drive::from_params(&plant),
         0.0,
@@ -204,12 +205,12 @@ fn run(plant: PlantParams, latency_ns: u64, budget: BudgetLimits, record_s: f64)
                 break;
             }
             let force = if c.enabled() { c.force } else { 0.0 };
-            backend.apply_force_at(sec(at), force);
+            backend.apply_forces_at(sec(at), &[force]);
             applied = Some((c, at));
             pending.pop_front();
         }
-        let reading = backend.sample(sec(t));
-        let truth = backend.truth().expect("simulated");
+        let reading = backend.sample(0, sec(t));
+        let truth = backend.truth(0).expect("simulated");
         let mut f = SensorFrame {
             seq: k + 1,
             t_ns: t,
@@ -217,7 +218,7 @@ fn run(plant: PlantParams, latency_ns: u64, budget: BudgetLimits, record_s: f64)
             v1: reading.v1,
             a2: reading.a2,
             laser: reading.laser.unwrap_or(0.0),
-            applied_force: backend.force(),
+            applied_force: backend.force(0),
             x2_true: truth.x2,
             v2_true: truth.v2,
             drive_status: DriveStatus::ENABLED,

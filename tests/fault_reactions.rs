@@ -54,7 +54,7 @@ use std::sync::OnceLock;
 
 fn config() -> &'static Config {
     static CFG: OnceLock<Config> = OnceLock::new();
-    CFG.get_or_init(|| flexaxis::run::load_launch(None).expect("the embedded launch file loads"))
+    CFG.get_or_init(|| flexaxis::run::load_single_axis_launch(None).expect("the embedded launch file loads"))
 }
 
 fn budget_limits() -> BudgetLimits {
@@ -119,7 +119,7 @@ impl FaultRun {
             fault,
             onset_ns,
             end_ns,
-            io_drive_state: rt.io().map(|io| io.drive().state()),
+            io_drive_state: rt.io().map(|io| io.drive(0).state()),
             io_rejected_commands: rt.io().map_or(0, |io| io.gate().rejects.total()),
             final_state: rt.axis().map(|a| a.state()),
             rec: rt.rec,
@@ -428,9 +428,9 @@ fn baseline_without_faults_shows_only_the_move() {
     );
     assert_eq!(rt.frames_lost(), 0);
     let io = rt.io().unwrap();
-    assert_eq!(io.drive().state(), DriveState::Enabled);
+    assert_eq!(io.drive(0).state(), DriveState::Enabled);
     assert_eq!(rt.commands_lost(), 0);
-    assert_eq!(io.drive().counters().watchdog_trips, 0);
+    assert_eq!(io.drive(0).counters().watchdog_trips, 0);
     let peak = rt
         .rec
         .cycles
@@ -438,7 +438,7 @@ fn baseline_without_faults_shows_only_the_move() {
         .filter(|c| c.t_ns >= t0)
         .filter_map(|c| c.x2.map(|x2| (x2 - c.x2_ref).abs()))
         .fold(0.0, f64::max);
-    let x2 = io.backend().truth().unwrap().x2;
+    let x2 = io.backend().truth(0).unwrap().x2;
     eprintln!("baseline: peak |x2 - x2_ref| {peak} m, x2 at the end {x2} m");
     assert!(peak < RIDE_THROUGH_EXCURSION_M, "peak {peak}");
     assert!((x2 - cfg.motion.target).abs() < 5e-3, "x2 at the end {x2}");

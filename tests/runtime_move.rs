@@ -44,7 +44,7 @@ fn read_json(p: &Path) -> Value {
 }
 
 fn config() -> ipc_types::Config {
-    let mut cfg = run::load_launch(None).unwrap();
+    let mut cfg = run::load_single_axis_launch(None).unwrap();
     // Ideal sensors make the runtime comparable to the offline simulator sample for sample.
     cfg.sensors.model = SensorModel::Ideal;
     // This test is about the processes working together, not about this host's latency: the

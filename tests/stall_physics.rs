@@ -34,7 +34,8 @@ const NOMINAL_LATENCY_S: f64 = 500e-6;
 const RECORD_S: f64 = 1.5;
 
 fn config() -> Config {
-    let mut cfg = flexaxis::run::load_launch(None).expect("the embedded launch file loads");
+    let mut cfg =
+        flexaxis::run::load_single_axis_launch(None).expect("the embedded launch file loads");
     cfg.sensors.model = SensorModel::Ideal;
     widen(&cfg)
 }
@@ -279,6 +280,7 @@ fn the_budget_reads_a_constant_latency_and_a_stall_on_one_scale() {
             duration_s: 0.3,
             magnitude: extra_s,
             expect: Reaction::Continue,
+            axis: None,
         }],
     };
     let mut rt = VirtualRuntime::new(&cfg, inert_budget(&cfg), scenario);

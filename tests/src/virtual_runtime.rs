@@ -9,12 +9,15 @@
 //!   it passed, and the drive runs them by itself), with the injected I/O sleep of
 //!   `IoLoop::injected_delay_ns` between the wake-up and the sub-tick, and the scenario's
 //!   `IoFaults` (sensor and frame faults);
-//! - the controller process: `AxisController` with the given budget, woken at
+//! Every process runs the machine of a run description ([`VirtualRuntime::for_run`]); a
+//! single-axis configuration is its machine of one axis ([`VirtualRuntime::new`]).
+//!
+//! - the controller process: `MachineController` with the given budgets, woken at
 //!   `epoch + k Ts + phase` as `flexaxis_controller::process` does: receive everything, sleep the
 //!   injected controller latency/jitter (`DelaySchedule`), then compute and send;
-//! - the trajectory process as a stub: it sends Enable, streams the plan (`work_cycle::chunks`
-//!   of the configured move) and sends StartPlan, then only waits, as the real one does while
-//!   the controller plays the plan;
+//! - the trajectory process as a stub: it sends Enable, streams the plan (`work_cycle::plan_path`
+//!   of the configured path, every axis's chunks) and sends StartPlan, then only waits, as the
+//!   real one does while the controller plays the plan;
 //! - the launcher's process faults: kill (the process runs no more), freeze (no step in
 //!   `[onset, onset + duration)`, then it resumes late with whatever its channels hold; a host
 //!   stall of one process is the same thing) and restart (kill, then a fresh instance with fresh
@@ -28,23 +31,26 @@
 //! no time. What it does not model: the scheduler (so no `cpu_hog`, no compute time), iceoryx2
 //! itself, process boundaries (start-up, READY, node clean-up), the launcher's recorder.
 
-use flexaxis_controller::axis::{AxisConfig, AxisController, CycleTiming};
+use flexaxis_controller::axis::{AxisController, CycleTiming};
 use flexaxis_controller::budget::BudgetLimits;
-use flexaxis_io::drive_logic::{DriveLogic, DriveLogicParams, DriveState, Transition};
+use flexaxis_controller::machine::MachineController;
+use flexaxis_io::drive_logic::{DriveState, Transition};
 use flexaxis_io::faults::IoFaults;
 use flexaxis_io::io_loop::{
-    simulated_backend, CommandSource, FrameSink, IoEvent, IoEventKind, IoLoop, PortError, Tick,
-    Timing,
+    simulated_machine_backend, CommandSource, FrameSink, IoEvent, IoEventKind, IoLoop, PortError,
+    Tick, Timing,
 };
 use flexaxis_io::sensors::SensorReading;
 use flexaxis_io::{DriveBackend, PlantState, SimulatedBackend};
 use flexaxis_rt::EventQueue;
-use flexaxis_trajectory::work_cycle::{chunks, plan_move};
+use flexaxis_trajectory::work_cycle::{path_chunk, plan_path};
 use ipc_types::faults::{DelaySchedule, FaultKind, Scenario, StartClock};
+use ipc_types::machine_config::MachineConfig;
 use ipc_types::messages::{
-    AxisState, ControlReply, ControlRequest, ControlRequestKind, DriveCommand, EventKind, LawCode,
-    Limits, PlanChunk, SensorFrame, Telemetry,
+    AxisState, ControlReply, ControlRequest, ControlRequestKind, EventKind, LawCode,
+    MachineCommand, MachineFrame, PlanChunk, Telemetry,
 };
+use ipc_types::run::RunDescription;
 use ipc_types::services::{self, ServiceSpec};
 use ipc_types::{Config, LawKind};
 use std::collections::VecDeque;
@@ -62,15 +68,26 @@ pub const PLAN_ID: u32 = 1;
 /// takes tens to hundreds of ms); anything beyond the watchdog gives the same reaction.
 pub const RESTART_GAP_NS: u64 = 100 * MS;
 
-/// The chunks of the configured move as plan [`PLAN_ID`].
-pub fn plan_chunks(cfg: &Config) -> Vec<PlanChunk> {
-    let plan = plan_move(
-        &cfg.motion.params(),
-        &cfg.plant.params(),
-        cfg.controller.params().period(),
-    )
-    .expect("the configured move plans");
-    chunks(&plan, PLAN_ID, 1, EPOCH_NS + STREAM_AT_NS).collect()
+/// The chunks of the run's path as plan [`PLAN_ID`], every axis's in axis order.
+pub fn plan_chunks(run: &RunDescription) -> Vec<PlanChunk> {
+    let dt = run.machine.axes[0].controller.period();
+    let plan = plan_path(&run.machine, dt).expect("the configured path plans");
+    let per_axis = plan.len().div_ceil(ipc_types::messages::PLAN_CHUNK_LEN);
+    let mut seq = 0;
+    let mut out = Vec::new();
+    for axis in 0..run.axis_count() {
+        for k in 0..per_axis {
+            seq += 1;
+            out.push(path_chunk(&plan, axis, PLAN_ID, k, seq, EPOCH_NS + STREAM_AT_NS));
+        }
+    }
+    out
+}
+
+/// The one-axis run description of `cfg` with `budget`.
+pub fn single_run(cfg: &Config, budget: BudgetLimits) -> RunDescription {
+    RunDescription::new(&MachineConfig::from_single(cfg), &[budget])
+        .expect("a valid single-axis configuration")
 }
 
 /// Controller period, ns.
@@ -85,7 +102,20 @@ pub fn phase_ns(cfg: &Config) -> u64 {
 
 /// The first move's start: the controller cycle that receives StartPlan.
 pub fn move_start_ns(cfg: &Config) -> u64 {
-    let (period, phase) = (period_ns(cfg), phase_ns(cfg));
+    run_move_start_ns(&single_run(cfg, BudgetLimits::from_margins(None, None, 1.0)))
+}
+
+fn run_period_ns(run: &RunDescription) -> u64 {
+    (1e9 / run.rate_hz()).round() as u64
+}
+
+fn run_phase_ns(run: &RunDescription) -> u64 {
+    (run.runtime.controller_phase_us * 1e3) as u64
+}
+
+/// [`move_start_ns`] of a run description.
+pub fn run_move_start_ns(run: &RunDescription) -> u64 {
+    let (period, phase) = (run_period_ns(run), run_phase_ns(run));
     EPOCH_NS + phase + (START_AT_NS - phase).div_ceil(period) * period
 }
 
@@ -127,14 +157,14 @@ impl<T> Channel<T> {
     }
 }
 
-impl CommandSource for Channel<DriveCommand> {
-    fn next_command(&mut self) -> Result<Option<DriveCommand>, PortError> {
+impl CommandSource for Channel<MachineCommand> {
+    fn next_command(&mut self) -> Result<Option<MachineCommand>, PortError> {
         Ok(self.receive())
     }
 }
 
-impl FrameSink for Channel<SensorFrame> {
-    fn publish(&mut self, frame: &SensorFrame) -> Result<(), PortError> {
+impl FrameSink for Channel<MachineFrame> {
+    fn publish(&mut self, frame: &MachineFrame) -> Result<(), PortError> {
         self.send(*frame);
         Ok(())
     }
@@ -175,46 +205,56 @@ impl Grid {
 #[derive(Debug, Clone)]
 pub struct RecordingBackend {
     inner: SimulatedBackend,
-    /// (s since the epoch, state), in time order.
+    /// (s since the epoch, the first axis's state), in time order.
     pub states: Vec<(f64, PlantState)>,
+    /// With several axes: (s since the epoch, every axis's state), in time order.
+    pub machine_states: Vec<(f64, Vec<PlantState>)>,
 }
 
 impl RecordingBackend {
     fn note(&mut self) {
-        if let Some(s) = self.inner.truth() {
+        if let Some(s) = self.inner.truth(0) {
             let t = self.inner.time();
             if self.states.last().is_none_or(|(last, _)| t > *last) {
                 self.states.push((t, s));
+                let n = self.inner.axis_count();
+                if n > 1 {
+                    let all = (0..n).filter_map(|i| self.inner.truth(i)).collect();
+                    self.machine_states.push((t, all));
+                }
             }
         }
     }
 }
 
 impl DriveBackend for RecordingBackend {
-    fn apply_force(&mut self, force: f64) {
-        self.inner.apply_force(force);
+    fn axis_count(&self) -> usize {
+        self.inner.axis_count()
     }
-    fn sample(&mut self, t: f64) -> SensorReading {
-        let r = self.inner.sample(t);
+    fn apply_forces(&mut self, forces: &[f64]) {
+        self.inner.apply_forces(forces);
+    }
+    fn sample(&mut self, axis: usize, t: f64) -> SensorReading {
+        let r = self.inner.sample(axis, t);
         self.note();
         r
     }
-    fn truth(&self) -> Option<PlantState> {
-        self.inner.truth()
+    fn truth(&self, axis: usize) -> Option<PlantState> {
+        self.inner.truth(axis)
     }
     fn advance_to(&mut self, t: f64) {
         self.inner.advance_to(t);
     }
-    fn apply_force_at(&mut self, t: f64, force: f64) {
+    fn apply_forces_at(&mut self, t: f64, forces: &[f64]) {
         self.inner.advance_to(t);
         self.note();
-        self.inner.apply_force(force);
+        self.inner.apply_forces(forces);
     }
-    fn motor_velocity(&mut self, t: f64) -> Option<f64> {
-        self.inner.motor_velocity(t)
+    fn motor_velocity(&mut self, axis: usize, t: f64) -> Option<f64> {
+        self.inner.motor_velocity(axis, t)
     }
-    fn set_holding_brake(&mut self, engaged: bool) {
-        self.inner.set_holding_brake(engaged);
+    fn set_holding_brake(&mut self, axis: usize, engaged: bool) {
+        self.inner.set_holding_brake(axis, engaged);
     }
 }
 
@@ -227,32 +267,40 @@ struct IoProc {
     /// When the last step ended.
     free_ns: u64,
     /// Its own subscriber of the drive commands.
-    commands: Channel<DriveCommand>,
+    commands: Channel<MachineCommand>,
 }
 
 impl IoProc {
     /// A fresh I/O process started at `now_ns`, as `flexaxis_io::process::run` starts.
-    fn start(cfg: &Config, scenario: &Scenario, clock: &StartClock, now_ns: u64) -> Self {
-        let timing = Timing::from_config(cfg, EPOCH_NS);
+    fn start(run: &RunDescription, scenario: &Scenario, clock: &StartClock, now_ns: u64) -> Self {
+        let timing = Timing::for_machine(&run.machine, &run.runtime, EPOCH_NS);
         let first = if now_ns <= EPOCH_NS {
             0
         } else {
             timing.first_index_after(now_ns)
         };
         let backend = RecordingBackend {
-            inner: simulated_backend(cfg, timing.secs(timing.at(first))),
+            inner: simulated_machine_backend(&run.machine, timing.secs(timing.at(first)))
+                .expect("a valid machine"),
             states: Vec::new(),
+            machine_states: Vec::new(),
         };
         let events = Arc::new(EventQueue::new(1 << 16));
-        let mut io = IoLoop::new(
+        let mut io = IoLoop::for_machine(
             backend,
-            DriveLogic::new(DriveLogicParams::from_config(cfg)),
-            Limits::from_plant(&cfg.plant.params()),
+            &run.machine,
+            &run.runtime,
+            &run.limits(),
             timing,
             None,
             Some(events.clone()),
+        )
+        .expect("a loop of every axis");
+        let names: Vec<&str> = run.names().collect();
+        io.set_faults(
+            IoFaults::new(scenario, clock.clone(), run.seed(), &names)
+                .expect("the scenario's axes exist"),
         );
-        io.set_faults(IoFaults::new(scenario, clock.clone(), cfg.sensors.seed));
         Self {
             io,
             events,
@@ -275,7 +323,7 @@ impl IoProc {
 }
 
 struct CtrlProc {
-    axis: AxisController,
+    machine: MachineController,
     grid: Grid,
     delay: DelaySchedule,
     clock: StartClock,
@@ -283,28 +331,22 @@ struct CtrlProc {
     pending: Option<(Wake, u64)>,
     previous_woke_ns: u64,
     free_ns: u64,
-    frames: Channel<SensorFrame>,
+    frames: Channel<MachineFrame>,
     plan: Channel<PlanChunk>,
     requests: Channel<ControlRequest>,
 }
 
 impl CtrlProc {
     /// A fresh controller process started at `now_ns`, as `flexaxis_controller::process` starts.
-    fn start(
-        cfg: &Config,
-        budget: BudgetLimits,
-        scenario: &Scenario,
-        clock: &StartClock,
-        now_ns: u64,
-    ) -> Self {
-        let (period, phase) = (period_ns(cfg), phase_ns(cfg));
+    fn start(run: &RunDescription, scenario: &Scenario, clock: &StartClock, now_ns: u64) -> Self {
+        let (period, phase) = (run_period_ns(run), run_phase_ns(run));
         let k = if now_ns < EPOCH_NS {
             0
         } else {
             (now_ns - EPOCH_NS) / period + 1
         };
         Self {
-            axis: AxisController::new(AxisConfig::from_config(cfg, budget)),
+            machine: MachineController::from_run(run),
             grid: Grid {
                 next_ns: EPOCH_NS + k * period + phase,
                 period_ns: period,
@@ -313,7 +355,7 @@ impl CtrlProc {
                 scenario,
                 FaultKind::ControllerLatency,
                 FaultKind::ControllerJitter,
-                cfg.sensors.seed ^ 0xc0,
+                run.seed() ^ 0xc0,
             ),
             clock: clock.clone(),
             pending: None,
@@ -369,9 +411,12 @@ pub struct Event {
     pub t_ns: u64,
     pub kind: EventKind,
     pub value: f64,
+    /// The axis it happened on.
+    pub axis: u8,
 }
 
-/// One controller cycle as recorded.
+/// One controller cycle as recorded (the first axis's; every axis's records are in
+/// [`Record::telemetry`]).
 #[derive(Debug, Clone, Copy)]
 pub struct Cycle {
     /// When it computed, ns.
@@ -397,12 +442,15 @@ pub struct Record {
     pub replies: Vec<ControlReply>,
     pub drive: Vec<(u64, DriveMark)>,
     pub cycles: Vec<Cycle>,
+    /// Every axis's telemetry record of every cycle, in publication order.
+    pub telemetry: Vec<Telemetry>,
+    /// What the drives did, per axis: (instant, axis, mark).
+    pub drives: Vec<(u64, usize, DriveMark)>,
 }
 
 /// The three processes, their channels and the launcher's process faults on one simulated clock.
 pub struct VirtualRuntime {
-    cfg: Config,
-    budget: BudgetLimits,
+    run: RunDescription,
     chunks: Vec<PlanChunk>,
     scenario: Scenario,
     clock: StartClock,
@@ -425,7 +473,12 @@ impl VirtualRuntime {
     /// The runtime of `cfg` with the jitter budget `budget` and `scenario`'s faults (the move
     /// starts at [`move_start_ns`], the faults' t0).
     pub fn new(cfg: &Config, budget: BudgetLimits, scenario: Scenario) -> Self {
-        let t0 = move_start_ns(cfg);
+        Self::for_run(&single_run(cfg, budget), scenario)
+    }
+
+    /// The runtime of the machine of `run` (every axis's budget in it) with `scenario`'s faults.
+    pub fn for_run(run: &RunDescription, scenario: Scenario) -> Self {
+        let t0 = run_move_start_ns(run);
         let clock = StartClock::fixed(t0);
         let mut actions = Vec::new();
         for f in &scenario.faults {
@@ -458,7 +511,7 @@ impl VirtualRuntime {
             }
         }
         actions.sort_by_key(|a| a.0);
-        let chunks = plan_chunks(cfg);
+        let chunks = plan_chunks(run);
         assert!(
             chunks.len() <= services::PLAN.subscriber_max_buffer_size,
             "the whole plan fits the plan service's buffer"
@@ -475,11 +528,10 @@ impl VirtualRuntime {
             ),
         ]);
         Self {
-            cfg: *cfg,
-            budget,
+            run: run.clone(),
             chunks,
-            io: Some(IoProc::start(cfg, &scenario, &clock, EPOCH_NS)),
-            ctrl: Some(CtrlProc::start(cfg, budget, &scenario, &clock, EPOCH_NS)),
+            io: Some(IoProc::start(run, &scenario, &clock, EPOCH_NS)),
+            ctrl: Some(CtrlProc::start(run, &scenario, &clock, EPOCH_NS)),
             scenario,
             clock,
             ctrl_instance: 0,
@@ -507,9 +559,14 @@ impl VirtualRuntime {
         self.io.as_ref().map(|p| &p.io)
     }
 
-    /// The controller's axis, while it lives.
+    /// The controller's first axis, while it lives.
     pub fn axis(&self) -> Option<&AxisController> {
-        self.ctrl.as_ref().map(|c| &c.axis)
+        self.ctrl.as_ref().map(|c| c.machine.axis(0))
+    }
+
+    /// The controller's loop of every axis, while it lives.
+    pub fn machine(&self) -> Option<&MachineController> {
+        self.ctrl.as_ref().map(|c| &c.machine)
     }
 
     /// Sensor frames the controller's subscriber buffer overwrote (safe overflow).
@@ -582,17 +639,11 @@ impl VirtualRuntime {
             Action::Kill(Role::Trajectory) => self.trajectory_alive = false,
             Action::Freeze(role, until) => self.frozen_until[role as usize] = until,
             Action::Spawn(Role::Io) => {
-                self.io = Some(IoProc::start(&self.cfg, &self.scenario, &self.clock, t))
+                self.io = Some(IoProc::start(&self.run, &self.scenario, &self.clock, t))
             }
             Action::Spawn(Role::Controller) => {
                 self.ctrl_instance += 1;
-                self.ctrl = Some(CtrlProc::start(
-                    &self.cfg,
-                    self.budget,
-                    &self.scenario,
-                    &self.clock,
-                    t,
-                ));
+                self.ctrl = Some(CtrlProc::start(&self.run, &self.scenario, &self.clock, t));
             }
             // A new trajectory process waits for a supervisor command no one sends again.
             Action::Spawn(Role::Trajectory) => {}
@@ -643,7 +694,7 @@ impl VirtualRuntime {
                 tick
             }
         };
-        let before = p.io.drive().state();
+        let before: Vec<DriveState> = p.io.drives().iter().map(|d| d.state()).collect();
         let mut no_subscriber = Channel::new(services::SENSOR);
         let frames = match self.ctrl.as_mut() {
             Some(c) => &mut c.frames,
@@ -660,12 +711,22 @@ impl VirtualRuntime {
                 _ => None,
             };
             if let Some(m) = mark {
-                rec.drive.push((e.t_ns, m));
+                let axis = e.axis.unwrap_or(0);
+                if axis == 0 {
+                    rec.drive.push((e.t_ns, m));
+                }
+                rec.drives.push((e.t_ns, axis, m));
             }
         });
-        let state = p.io.drive().state();
-        if state != before {
-            self.rec.drive.push((tick.woke_ns, DriveMark::State(state)));
+        for (i, (d, b)) in p.io.drives().iter().zip(before).enumerate() {
+            if d.state() != b {
+                if i == 0 {
+                    self.rec.drive.push((tick.woke_ns, DriveMark::State(d.state())));
+                }
+                self.rec
+                    .drives
+                    .push((tick.woke_ns, i, DriveMark::State(d.state())));
+            }
         }
     }
 
@@ -676,15 +737,15 @@ impl VirtualRuntime {
             None => {
                 // As `flexaxis_controller::process::cycle`: receive, then the injected delay.
                 let wake = c.grid.wait(t_ns);
-                c.axis.begin_cycle(wake.woke_ns);
+                c.machine.begin_cycle(wake.woke_ns);
                 while let Some(f) = c.frames.receive() {
-                    c.axis.on_frame(&f);
+                    c.machine.on_frame(&f);
                 }
                 while let Some(chunk) = c.plan.receive() {
-                    c.axis.on_chunk(&chunk);
+                    c.machine.on_chunk(&chunk);
                 }
                 while let Some(r) = c.requests.receive() {
-                    c.axis.on_request(&r);
+                    c.machine.on_request(&r);
                 }
                 let extra = c.delay.extra_ns(c.clock.since_start(wake.woke_ns));
                 if extra > 0 {
@@ -694,7 +755,7 @@ impl VirtualRuntime {
                 (wake, wake.woke_ns)
             }
         };
-        let (period, phase) = (period_ns(&self.cfg), phase_ns(&self.cfg));
+        let (period, phase) = (run_period_ns(&self.run), run_phase_ns(&self.run));
         let deadline = wake.scheduled_ns + wake.missed * period;
         let timing = CycleTiming {
             sample_ns: EPOCH_NS + (deadline - EPOCH_NS - phase) / period * period,
@@ -706,30 +767,33 @@ impl VirtualRuntime {
         };
         c.previous_woke_ns = wake.woke_ns;
         c.free_ns = now_ns;
-        let out = c.axis.cycle(&timing);
+        let out = c.machine.cycle(&timing);
         let command = out
             .command
-            .map(|cmd| (cmd.enabled(), cmd.law().expect("a valid law code")));
+            .map(|cmd| (cmd.axes[0].enabled(), cmd.axes[0].law().expect("a valid law code")));
         if let (Some(cmd), Some(io)) = (out.command, self.io.as_mut()) {
-            io.commands.send(cmd);
+            io.commands.send(*cmd);
         }
         self.rec.events.extend(out.events.iter().map(|e| Event {
             t_ns: e.t_ns,
             kind: e.kind().expect("a valid event kind"),
             value: e.value,
+            axis: e.axis,
         }));
         self.rec.replies.extend_from_slice(out.replies);
-        let telemetry = out.telemetry;
+        self.rec.telemetry.extend_from_slice(out.telemetry);
+        let telemetry = out.telemetry[0];
         // Only a cycle that acted on a fresh frame has measurement and reference of one instant.
         let x2 = self
             .io
             .as_ref()
             .filter(|_| telemetry.truth_valid == 1 && telemetry.fresh == 1)
             .map(|_| telemetry.x2_true);
+        let first = c.machine.axis(0);
         self.rec.cycles.push(Cycle {
             t_ns: now_ns,
-            state: c.axis.state(),
-            law: c.axis.law(),
+            state: first.state(),
+            law: first.law(),
             x2,
             x2_ref: telemetry.x2_ref,
             command,
