@@ -102,7 +102,9 @@ impl AxisRecord {
     }
 }
 
-/// The motors' largest distance from the straight line of the path (start -> target), m.
+/// The largest distance from the straight line of the path (start -> target), m: of the
+/// motors as their encoders measure them, and of the loads as the simulated truth has them
+/// (the tool's path; None without the truth).
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct PathError {
     /// Cycles with every axis's record.
@@ -113,6 +115,8 @@ pub struct PathError {
     /// Over the cycles in which some axis was stopping (the machine's stop along the path).
     pub stopping_max_m: f64,
     pub stopping_rows: u64,
+    pub load_max_m: Option<f64>,
+    pub load_stopping_max_m: Option<f64>,
 }
 
 /// The line a path's motors should stay on.
@@ -354,6 +358,13 @@ impl<W: Write> Intake<W> {
                 *x = t.map_or(f64::NAN, |t| t.x1);
             }
             let d = line.distance(&x[..self.row.len()]);
+            let truth = self.row.iter().flatten().all(|t| t.truth_valid == 1);
+            let load = truth.then(|| {
+                for (x, t) in x.iter_mut().zip(&self.row) {
+                    *x = t.map_or(f64::NAN, |t| t.x2_true);
+                }
+                line.distance(&x[..self.row.len()])
+            });
             let p = &mut self.path;
             p.rows += 1;
             if d > p.max_m {
@@ -365,9 +376,16 @@ impl<W: Write> Intake<W> {
                 .iter()
                 .flatten()
                 .any(|t| t.axis_state == AxisState::Stopping.code());
+            let most = |m: Option<f64>, v: f64| Some(m.map_or(v, |m| m.max(v)));
+            if let Some(l) = load {
+                p.load_max_m = most(p.load_max_m, l);
+            }
             if stopping {
                 p.stopping_rows += 1;
                 p.stopping_max_m = p.stopping_max_m.max(d);
+                if let Some(l) = load {
+                    p.load_stopping_max_m = most(p.load_stopping_max_m, l);
+                }
             }
         }
         self.row.iter_mut().for_each(|r| *r = None);

@@ -237,12 +237,16 @@ fn machine_sections(s: &mut String, dir: &Path, run: &RunDescription, rec: &Reco
             .map_or("?", AxisState::name);
         writeln!(
             s,
-            "| {} | {} | {} | {} | {:.1} | {:.1} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {:.1} | {} | {} | {} | {} | {} | {} |",
             a.name,
             if a.plant.is_flexible() { "flexible" } else { "rigid" },
             a.controller.law.name(),
             a.mode.name(),
-            r.budget.accfb.max_ns as f64 / 1e3,
+            if a.plant.is_flexible() {
+                format!("{:.1}", r.budget.accfb.max_ns as f64 / 1e3)
+            } else {
+                "- (no accelerometer loop)".to_string()
+            },
             r.budget.industrial.max_ns as f64 / 1e3,
             h.map_or(0, |h| h.len()),
             q(0.5),
@@ -261,7 +265,7 @@ fn machine_sections(s: &mut String, dir: &Path, run: &RunDescription, rec: &Reco
         writeln!(s, "\n## Path\n")?;
         writeln!(
             s,
-            "Straight line from ({}) to ({}), {:.4} m. The motors' largest distance from it: **{:.4} mm** (t = {:.3} s) over {} cycles with every axis's record; during stops (some axis stopping, {} cycles): **{:.4} mm**. See `path.png`.",
+            "Straight line from ({}) to ({}), {:.4} m. The motors' largest distance from it (encoders): **{:.4} mm** (t = {:.3} s) over {} cycles with every axis's record; during stops (some axis stopping, {} cycles): **{:.4} mm**. The loads' (the tool's; simulated truth): {} over the run, {} during stops. See `path.png`.",
             path.start.iter().map(|v| format!("{v}")).collect::<Vec<_>>().join(", "),
             path.target.iter().map(|v| format!("{v}")).collect::<Vec<_>>().join(", "),
             path.length(),
@@ -269,7 +273,9 @@ fn machine_sections(s: &mut String, dir: &Path, run: &RunDescription, rec: &Reco
             p.max_at_s,
             p.rows,
             p.stopping_rows,
-            p.stopping_max_m * 1e3
+            p.stopping_max_m * 1e3,
+            p.load_max_m.map_or("not known".into(), |m| format!("**{:.4} mm**", m * 1e3)),
+            p.load_stopping_max_m.map_or("-".into(), |m| format!("**{:.4} mm**", m * 1e3)),
         )?;
     }
     for i in 1..run.axis_count() {
@@ -528,13 +534,24 @@ pub fn write(dir: &Path, run: &RunDescription, info: &RunInfo, rec: &Recorded) -
     if rec.events.total == 0 {
         writeln!(s, "None: no budget breach, degradation, stop or fault.")?;
     } else {
-        writeln!(s, "| t [s] | cycle | event | value | limit |")?;
-        writeln!(s, "|---|---|---|---|---|")?;
+        let machine = run.axis_count() > 1;
+        if machine {
+            writeln!(s, "| t [s] | cycle | axis | event | value | limit |")?;
+            writeln!(s, "|---|---|---|---|---|---|")?;
+        } else {
+            writeln!(s, "| t [s] | cycle | event | value | limit |")?;
+            writeln!(s, "|---|---|---|---|---|")?;
+        }
         let shown = &rec.events.first()[..rec.events.first().len().min(EVENTS_SHOWN)];
         for e in shown {
+            let axis = if machine {
+                format!(" {} |", e.axis)
+            } else {
+                String::new()
+            };
             writeln!(
                 s,
-                "| {:.4} | {} | {} | {} | {} |",
+                "| {:.4} | {} |{axis} {} | {} | {} |",
                 e.t_s, e.cycle, e.kind, e.value, e.limit
             )?;
         }

@@ -25,8 +25,9 @@
 //!   ([`PathStop`]): each axis then follows x_i0 + v_i0 (t - t^2 / 2T), so the tool stays on the
 //!   line it was moving along. T is the shortest that keeps the path's deceleration within
 //!   `runtime.stop_decel` and each axis within its own a_max; when an axis faulted, its drive
-//!   brakes on its own at `runtime.quick_stop_decel` from its speed, which fixes T (the others
-//!   follow it, within their limits or not: the path is what is kept).
+//!   brakes on its own at `runtime.quick_stop_decel` from its speed (taken as its reference
+//!   speed at the fault: the measurement may be what failed), which fixes T (the others follow
+//!   it, within their limits or not: the path is what is kept).
 //!
 //! Telemetry (one record per axis per cycle, axis 0 first) and events are numbered by the
 //! machine, one sequence per stream, so a receiver's gaps are losses whatever the axis.
@@ -371,7 +372,7 @@ impl MachineController {
                     m += 1;
                 }
             } else if newly_faulted(i, a, &self.previous_state) {
-                forced = forced.max(a.velocity_estimate().abs() / self.stops.quick_stop_decel);
+                forced = forced.max(a.speed_at_fault().abs() / self.stops.quick_stop_decel);
             }
         }
         if m == 0 {

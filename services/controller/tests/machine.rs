@@ -365,7 +365,7 @@ fn a_fault_on_y_stops_x_in_the_time_of_y_s_quick_stop() {
     assert_eq!(states[0], AxisState::Stopping);
     assert!(out.events.contains(&(0, EventKind::MachineStop)), "{:?}", out.events);
     // X decelerates so as to reach standstill when Y's drive does: |v_y| / quick_stop_decel.
-    let vy = r.m.axis(1).velocity_estimate();
+    let vy = r.m.axis(1).speed_at_fault();
     let expected = vy.abs() / run.runtime.quick_stop_decel;
     let mut k = 0;
     while Rig::states(&r.step())[0] == AxisState::Stopping {

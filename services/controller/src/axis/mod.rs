@@ -162,6 +162,8 @@ pub struct AxisController {
     stop: StopRamp,
     /// A stop ramp began since [`AxisController::begin_cycle`].
     stop_began: bool,
+    /// The reference speed when the axis last faulted, m/s: what its drive brakes from.
+    fault_speed: f64,
     reference: RefPoint,
     /// Sample instant `reference` belongs to, ns (0: none yet).
     reference_t_ns: u64,
@@ -220,6 +222,7 @@ impl AxisController {
                 decel: cfg.stop_decel,
             },
             stop_began: false,
+            fault_speed: 0.0,
             reference: RefPoint::default(),
             reference_t_ns: 0,
             frame: SensorFrame::default(),
@@ -313,6 +316,12 @@ impl AxisController {
     /// The estimated motor velocity of the latest frame used, m/s.
     pub fn velocity_estimate(&self) -> f64 {
         self.last_v1
+    }
+
+    /// The reference speed the axis had when it last faulted, m/s: the speed its drive, told
+    /// to take the power stage off, brakes from (the measured one may be what failed).
+    pub fn speed_at_fault(&self) -> f64 {
+        self.fault_speed
     }
 
     /// Another axis of the machine (index `cause_axis`) stopped or faulted: this one, if
@@ -585,6 +594,7 @@ impl AxisController {
         if self.state != AxisState::Fault {
             self.event(cause, value, 0.0);
             self.event(EventKind::Fault, value, 0.0);
+            self.fault_speed = self.reference.v1;
         }
         self.state = AxisState::Fault;
         self.enabled = false;
