@@ -344,8 +344,8 @@ fn sim_of_a_machine_file_writes_every_axis() {
     }
 }
 
-/// A bad machine file is refused naming the axis and the key; `run` refuses a good one (the
-/// real-time runtime runs one axis so far) before anything starts.
+/// A bad machine file is refused naming the axis and the key, by `sim` and by `run` before
+/// anything starts; `soak` (one axis so far) refuses a good one, naming its axes.
 #[test]
 fn a_bad_machine_file_is_refused_naming_axis_and_key() {
     let tmp = TempDir::new("bad-machine");
@@ -368,8 +368,16 @@ fn a_bad_machine_file_is_refused_naming_axis_and_key() {
         "{e}"
     );
     assert!(!out.exists(), "nothing written");
-    let e = flexaxis(&["run", ROBOT]).unwrap_err();
-    assert!(e.contains("runs one axis so far"), "{e}");
+    let run_out = tmp.path("run-refused");
+    let e = flexaxis(&["run", file.to_str().unwrap(), "--out", run_out.to_str().unwrap()])
+        .unwrap_err();
+    assert!(
+        e.contains("[[axis]] `z`: invalid `plant.mass` = -30"),
+        "{e}"
+    );
+    assert!(!run_out.exists(), "nothing written");
+    let e = flexaxis(&["soak", ROBOT, "--duration", "1s"]).unwrap_err();
+    assert!(e.contains("runs one axis so far") && e.contains("3 axes"), "{e}");
 }
 
 /// `sim --table` on a machine file runs the paper's matrix on its flexible axis, with the path
