@@ -54,7 +54,9 @@ use std::sync::OnceLock;
 
 fn config() -> &'static Config {
     static CFG: OnceLock<Config> = OnceLock::new();
-    CFG.get_or_init(|| flexaxis::run::load_single_axis_launch(None).expect("the embedded launch file loads"))
+    CFG.get_or_init(|| {
+        flexaxis::run::load_single_axis_launch(None).expect("the embedded launch file loads")
+    })
 }
 
 fn budget_limits() -> BudgetLimits {

@@ -84,10 +84,22 @@ fn the_robot_moves_on_the_diagonal_within_half_a_millimetre() {
         "{:?}",
         rt.rec.events
     );
-    let last = rt.io().unwrap().backend().machine_states.last().unwrap().1.clone();
+    let last = rt
+        .io()
+        .unwrap()
+        .backend()
+        .machine_states
+        .last()
+        .unwrap()
+        .1
+        .clone();
     for (i, s) in last.iter().enumerate() {
         let target = run.machine.path.target[i];
-        assert!((s.x2 - target).abs() < 1e-3, "axis {i} at {} (target {target})", s.x2);
+        assert!(
+            (s.x2 - target).abs() < 1e-3,
+            "axis {i} at {} (target {target})",
+            s.x2
+        );
     }
     let (motors, loads) = off_line(&run, &rt, secs(start), f64::INFINITY);
     assert!(motors < 0.5e-3, "motors {} mm off the line", motors * 1e3);
@@ -150,8 +162,7 @@ fn a_fault_on_y_stops_x_and_y_on_the_path() {
         .drives
         .iter()
         .find(|(_, axis, m)| {
-            *axis == 1
-                && *m == DriveMark::State(flexaxis_io::drive_logic::DriveState::Disabled)
+            *axis == 1 && *m == DriveMark::State(flexaxis_io::drive_logic::DriveState::Disabled)
         })
         .map(|(t, ..)| *t)
         .expect("Y's drive disabled");

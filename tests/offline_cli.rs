@@ -369,15 +369,23 @@ fn a_bad_machine_file_is_refused_naming_axis_and_key() {
     );
     assert!(!out.exists(), "nothing written");
     let run_out = tmp.path("run-refused");
-    let e = flexaxis(&["run", file.to_str().unwrap(), "--out", run_out.to_str().unwrap()])
-        .unwrap_err();
+    let e = flexaxis(&[
+        "run",
+        file.to_str().unwrap(),
+        "--out",
+        run_out.to_str().unwrap(),
+    ])
+    .unwrap_err();
     assert!(
         e.contains("[[axis]] `z`: invalid `plant.mass` = -30"),
         "{e}"
     );
     assert!(!run_out.exists(), "nothing written");
     let e = flexaxis(&["soak", ROBOT, "--duration", "1s"]).unwrap_err();
-    assert!(e.contains("runs one axis so far") && e.contains("3 axes"), "{e}");
+    assert!(
+        e.contains("runs one axis so far") && e.contains("3 axes"),
+        "{e}"
+    );
 }
 
 /// `sim --table` on a machine file runs the paper's matrix on its flexible axis, with the path

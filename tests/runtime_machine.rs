@@ -83,8 +83,16 @@ fn check_the_run_folder(dir: &Path) {
         report.contains("shared memory after the run: nothing left"),
         "{report}"
     );
-    for section in ["## Axes", "## Path", "## Moves of axis `y`", "## Moves of axis `z`"] {
-        assert!(report.contains(section), "{section} missing from the report");
+    for section in [
+        "## Axes",
+        "## Path",
+        "## Moves of axis `y`",
+        "## Moves of axis `z`",
+    ] {
+        assert!(
+            report.contains(section),
+            "{section} missing from the report"
+        );
     }
     for f in [
         "trace.csv",
@@ -102,7 +110,10 @@ fn check_the_run_folder(dir: &Path) {
     assert_eq!(run.names().collect::<Vec<_>>(), ["x", "y", "z"]);
     let budget = read_json(&dir.join("budget.json"));
     assert_eq!(budget["axes"].as_object().unwrap().len(), 3);
-    assert_eq!(budget["accfb"], budget["axes"]["x"]["accfb"], "top level = first axis");
+    assert_eq!(
+        budget["accfb"], budget["axes"]["x"]["accfb"],
+        "top level = first axis"
+    );
     let text = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
     let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
     for c in ["x1", "y.x1", "z.x1", "y.axis_state", "z.loop_latency_ns"] {
@@ -139,7 +150,11 @@ fn the_default_launch_moves_the_robot_on_the_diagonal() {
         let degraded = events(&dir.0).iter().any(|e| e["kind"] == "degraded");
         if outcome == Outcome::Completed {
             for f in ["moves.json", "moves_y.json", "moves_z.json"] {
-                assert_eq!(read_json(&dir.0.join(f)).as_array().unwrap().len(), 2, "{f}");
+                assert_eq!(
+                    read_json(&dir.0.join(f)).as_array().unwrap().len(),
+                    2,
+                    "{f}"
+                );
             }
             let max = path["max_m"].as_f64().unwrap();
             // A host stall beyond acceleration feedback's budget hands X to the industrial
@@ -164,7 +179,10 @@ fn the_default_launch_moves_the_robot_on_the_diagonal() {
         assert!(
             kinds.iter().any(|k| matches!(
                 k.as_str(),
-                "sensor_stale" | "drive_watchdog" | "deadline_misses" | "budget_max_exceeded"
+                "sensor_stale"
+                    | "drive_watchdog"
+                    | "deadline_misses"
+                    | "budget_max_exceeded"
                     | "budget_percentile_exceeded"
             )),
             "run ended with {outcome:?} without a timing event: {kinds:?}"

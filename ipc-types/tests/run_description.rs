@@ -29,7 +29,10 @@ fn the_robot_round_trips() {
     assert!(back.single.is_none());
     // Rigid Y: its own stroke and force limit, not the default plant's.
     let y = &cfg.machine.axes[1];
-    assert_eq!(back.axes[1].limits.force_limit, y.plant.force_limit() * (1.0 + 1e-9));
+    assert_eq!(
+        back.axes[1].limits.force_limit,
+        y.plant.force_limit() * (1.0 + 1e-9)
+    );
 }
 
 #[test]
@@ -47,7 +50,10 @@ fn a_single_axis_file_round_trips_with_its_infinite_limits() {
 fn inconsistent_descriptions_are_refused_naming_the_field() {
     let cfg = robot();
     let err = RunDescription::new(&cfg, &budgets(2)).unwrap_err();
-    assert!(matches!(err, RunDescriptionError::Invalid { field: "axes", .. }), "{err}");
+    assert!(
+        matches!(err, RunDescriptionError::Invalid { field: "axes", .. }),
+        "{err}"
+    );
     let mut d = RunDescription::new(&cfg, &budgets(3)).unwrap();
     d.machine.path.target.pop();
     let text = d.to_toml_string();

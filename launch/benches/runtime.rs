@@ -10,9 +10,9 @@
 //! next message, so nothing queues. The same busy-polling is used for all three transports.
 
 use flexaxis_controller::axis::{AxisConfig, AxisController, CycleTiming};
-use flexaxis_controller::machine::{MachineAxis, MachineController, StopSettings};
 use flexaxis_controller::budget::BudgetLimits;
 use flexaxis_controller::laws::{Law, Measurement, Reference};
+use flexaxis_controller::machine::{MachineAxis, MachineController, StopSettings};
 use flexaxis_rt::latency::new_histogram;
 use flexaxis_rt::monotonic_ns;
 use hdrhistogram::Histogram;

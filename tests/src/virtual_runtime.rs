@@ -2,6 +2,9 @@
 //! free of the host's scheduler, for the tests that check what the runtime does when timing goes
 //! wrong (`fault_reactions.rs`, `stall_physics.rs`).
 //!
+//! Every process runs the machine of a run description ([`VirtualRuntime::for_run`]); a
+//! single-axis configuration is its machine of one axis ([`VirtualRuntime::new`]).
+//!
 //! [`VirtualRuntime`] composes the same pure logic the three processes run:
 //! - the I/O process: `IoLoop` on the configuration's `SimulatedBackend` (wrapped to record the
 //!   plant at every drive cycle) and `DriveLogic`, woken on its sub-tick grid as
@@ -9,9 +12,6 @@
 //!   it passed, and the drive runs them by itself), with the injected I/O sleep of
 //!   `IoLoop::injected_delay_ns` between the wake-up and the sub-tick, and the scenario's
 //!   `IoFaults` (sensor and frame faults);
-//! Every process runs the machine of a run description ([`VirtualRuntime::for_run`]); a
-//! single-axis configuration is its machine of one axis ([`VirtualRuntime::new`]).
-//!
 //! - the controller process: `MachineController` with the given budgets, woken at
 //!   `epoch + k Ts + phase` as `flexaxis_controller::process` does: receive everything, sleep the
 //!   injected controller latency/jitter (`DelaySchedule`), then compute and send;
@@ -78,7 +78,14 @@ pub fn plan_chunks(run: &RunDescription) -> Vec<PlanChunk> {
     for axis in 0..run.axis_count() {
         for k in 0..per_axis {
             seq += 1;
-            out.push(path_chunk(&plan, axis, PLAN_ID, k, seq, EPOCH_NS + STREAM_AT_NS));
+            out.push(path_chunk(
+                &plan,
+                axis,
+                PLAN_ID,
+                k,
+                seq,
+                EPOCH_NS + STREAM_AT_NS,
+            ));
         }
     }
     out
@@ -102,7 +109,10 @@ pub fn phase_ns(cfg: &Config) -> u64 {
 
 /// The first move's start: the controller cycle that receives StartPlan.
 pub fn move_start_ns(cfg: &Config) -> u64 {
-    run_move_start_ns(&single_run(cfg, BudgetLimits::from_margins(None, None, 1.0)))
+    run_move_start_ns(&single_run(
+        cfg,
+        BudgetLimits::from_margins(None, None, 1.0),
+    ))
 }
 
 fn run_period_ns(run: &RunDescription) -> u64 {
@@ -721,7 +731,9 @@ impl VirtualRuntime {
         for (i, (d, b)) in p.io.drives().iter().zip(before).enumerate() {
             if d.state() != b {
                 if i == 0 {
-                    self.rec.drive.push((tick.woke_ns, DriveMark::State(d.state())));
+                    self.rec
+                        .drive
+                        .push((tick.woke_ns, DriveMark::State(d.state())));
                 }
                 self.rec
                     .drives
@@ -768,9 +780,12 @@ impl VirtualRuntime {
         c.previous_woke_ns = wake.woke_ns;
         c.free_ns = now_ns;
         let out = c.machine.cycle(&timing);
-        let command = out
-            .command
-            .map(|cmd| (cmd.axes[0].enabled(), cmd.axes[0].law().expect("a valid law code")));
+        let command = out.command.map(|cmd| {
+            (
+                cmd.axes[0].enabled(),
+                cmd.axes[0].law().expect("a valid law code"),
+            )
+        });
         if let (Some(cmd), Some(io)) = (out.command, self.io.as_mut()) {
             io.commands.send(*cmd);
         }

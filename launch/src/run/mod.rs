@@ -20,11 +20,11 @@ use anyhow::Context;
 use children::{ChildProcess, Role};
 use flexaxis_rt::monotonic_ns;
 use flexaxis_rt::process::ProcessArgs;
+use ipc_types::machine_config::LaunchFile;
 use ipc_types::messages::{
     AxisState, Limits, ReplyReason, SeqGate, SupervisorCommand, SupervisorCommandKind,
     SupervisorReply,
 };
-use ipc_types::machine_config::LaunchFile;
 use ipc_types::run::RunDescription;
 use ipc_types::services::{self, Pub, Sub};
 use ipc_types::Config;
@@ -325,7 +325,6 @@ pub fn run_with_faults(
         run_dir: out.clone(),
         epoch_ns,
         parent_pid: Some(std::process::id() as i32),
-        budget: None,
         faults: faults.as_ref().map(|_| faults_path.clone()),
     };
     let started = Instant::now();
@@ -344,9 +343,9 @@ pub fn run_with_faults(
         }
     }
     let startup = started.elapsed();
-    let mut injector = faults
-        .as_ref()
-        .map(|s| crate::faults::inject::Injector::new(s, &out, &req.exe, &args, &icfg, &run.runtime));
+    let mut injector = faults.as_ref().map(|s| {
+        crate::faults::inject::Injector::new(s, &out, &req.exe, &args, &icfg, &run.runtime)
+    });
 
     let mut watch = Watch {
         supervisor: &mut supervisor,
@@ -468,7 +467,11 @@ fn read_drive_summary(dir: &Path) -> DriveSummary {
         torque_off: d.and_then(|d| d["torque_off"].as_bool()),
     };
     // A machine: every drive's power stage must be off.
-    if let Some(axes) = v.as_ref().and_then(|v| v["axes"].as_object()).filter(|a| a.len() > 1) {
+    if let Some(axes) = v
+        .as_ref()
+        .and_then(|v| v["axes"].as_object())
+        .filter(|a| a.len() > 1)
+    {
         let drives: Vec<(&String, &serde_json::Value)> =
             axes.iter().map(|(n, a)| (n, &a["drive"])).collect();
         summary.state = Some(

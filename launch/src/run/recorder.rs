@@ -179,7 +179,11 @@ impl Recorded {
 
     /// Highest sensor age over the axes, ns.
     pub fn max_sensor_age_ns(&self) -> u64 {
-        self.axes.iter().map(|a| a.max_sensor_age_ns).max().unwrap_or(0)
+        self.axes
+            .iter()
+            .map(|a| a.max_sensor_age_ns)
+            .max()
+            .unwrap_or(0)
     }
 
     /// Highest end-to-end latency over the axes, ns.
@@ -268,7 +272,12 @@ pub fn trace_header(names: &[String]) -> String {
 }
 
 impl<W: Write> Intake<W> {
-    fn new(trace: W, events: EventWriter, epoch_ns: u64, run: &RunDescription) -> std::io::Result<Self> {
+    fn new(
+        trace: W,
+        events: EventWriter,
+        epoch_ns: u64,
+        run: &RunDescription,
+    ) -> std::io::Result<Self> {
         let names: Vec<String> = run.names().map(String::from).collect();
         let mut trace = BufWriter::with_capacity(1 << 20, trace);
         writeln!(trace, "{}", trace_header(&names))?;
@@ -291,11 +300,13 @@ impl<W: Write> Intake<W> {
 
     fn telemetry(&mut self, t: &Telemetry) {
         let Some(limits) = self.limits.get(t.axis as usize) else {
-            self.telemetry_gate.rejects.record(&ipc_types::messages::Reject::BadCount {
-                field: "axis",
-                value: t.axis as u64,
-                limit: self.limits.len() as u64,
-            });
+            self.telemetry_gate
+                .rejects
+                .record(&ipc_types::messages::Reject::BadCount {
+                    field: "axis",
+                    value: t.axis as u64,
+                    limit: self.limits.len() as u64,
+                });
             return;
         };
         if self.telemetry_gate.check(t, limits).is_ok() {
@@ -306,7 +317,8 @@ impl<W: Write> Intake<W> {
     fn event(&mut self, e: &AxisEvent) {
         let limits = self.limits[(e.axis as usize).min(self.limits.len() - 1)];
         if self.event_gate.check(e, &limits).is_ok() {
-            self.new_events.push(to_recorded(e, self.epoch_ns, &self.names));
+            self.new_events
+                .push(to_recorded(e, self.epoch_ns, &self.names));
         }
     }
 
@@ -660,7 +672,8 @@ mod tests {
 
     /// One axis with the test's limits.
     fn single_run() -> RunDescription {
-        let cfg = ipc_types::machine_config::MachineConfig::from_single(&ipc_types::Config::default());
+        let cfg =
+            ipc_types::machine_config::MachineConfig::from_single(&ipc_types::Config::default());
         let mut d = RunDescription::new(&cfg, &[budget()]).unwrap();
         d.axes[0].limits = LIMITS;
         d
@@ -746,7 +759,10 @@ mod tests {
             &run.machine.path.start,
             &u,
         );
-        assert!((p.max_m - expected).abs() < 1e-12 && expected > 0.8e-3, "{p:?}");
+        assert!(
+            (p.max_m - expected).abs() < 1e-12 && expected > 0.8e-3,
+            "{p:?}"
+        );
         assert_eq!(p.stopping_max_m, p.max_m);
         assert_eq!(p.max_at_s, 3e-3);
         assert_eq!(r.status.records, 11);

@@ -220,7 +220,12 @@ fn moves_table(s: &mut String, moves: &Value, file: &str) -> std::fmt::Result {
 }
 
 /// The machine's sections: every axis's law, budget and loop latency, and the path.
-fn machine_sections(s: &mut String, dir: &Path, run: &RunDescription, rec: &Recorded) -> std::fmt::Result {
+fn machine_sections(
+    s: &mut String,
+    dir: &Path,
+    run: &RunDescription,
+    rec: &Recorded,
+) -> std::fmt::Result {
     writeln!(s, "\n## Axes\n")?;
     writeln!(s, "One controller loop computes every axis each cycle; each axis has the jitter budget of its own loop (a flexible axis's over the stiffness its coupled axis spans, a rigid axis's industrial loop on its mass). A stop of any axis stops every axis along the path.\n")?;
     writeln!(s, "| axis | model | law | mode | budget max accfb [us] | budget max industrial [us] | loop latency checked | p50 [us] | p99 [us] | max [us] | within its law's budget | final state |")?;
@@ -228,7 +233,11 @@ fn machine_sections(s: &mut String, dir: &Path, run: &RunDescription, rec: &Reco
     for (i, (a, r)) in run.machine.axes.iter().zip(&run.axes).enumerate() {
         let rec_axis = rec.axes.get(i);
         let h = rec_axis.map(|x| &x.loop_latency);
-        let q = |p: f64| h.filter(|h| !h.is_empty()).map_or("-".to_string(), |h| format!("{:.1}", h.value_at_quantile(p) as f64 / 1e3));
+        let q = |p: f64| {
+            h.filter(|h| !h.is_empty()).map_or("-".to_string(), |h| {
+                format!("{:.1}", h.value_at_quantile(p) as f64 / 1e3)
+            })
+        };
         let law_max = r.budget.for_law(a.controller.law).max_ns;
         let max = h.filter(|h| !h.is_empty()).map(|h| h.max());
         let state = rec_axis
@@ -239,7 +248,11 @@ fn machine_sections(s: &mut String, dir: &Path, run: &RunDescription, rec: &Reco
             s,
             "| {} | {} | {} | {} | {} | {:.1} | {} | {} | {} | {} | {} | {} |",
             a.name,
-            if a.plant.is_flexible() { "flexible" } else { "rigid" },
+            if a.plant.is_flexible() {
+                "flexible"
+            } else {
+                "rigid"
+            },
             a.controller.law.name(),
             a.mode.name(),
             if a.plant.is_flexible() {
@@ -287,7 +300,12 @@ fn machine_sections(s: &mut String, dir: &Path, run: &RunDescription, rec: &Reco
     Ok(())
 }
 
-pub fn write(dir: &Path, run: &RunDescription, info: &RunInfo, rec: &Recorded) -> anyhow::Result<()> {
+pub fn write(
+    dir: &Path,
+    run: &RunDescription,
+    info: &RunInfo,
+    rec: &Recorded,
+) -> anyhow::Result<()> {
     let budget = read_json(&dir.join(BUDGET_FILE)).unwrap_or(Value::Null);
     let ctrl_lat = read_json(&dir.join("controller_latency.json")).unwrap_or(Value::Null);
     let io_lat = read_json(&dir.join("io_latency.json")).unwrap_or(Value::Null);
@@ -350,7 +368,11 @@ pub fn write(dir: &Path, run: &RunDescription, info: &RunInfo, rec: &Recorded) -
                 .map(|a| format!(
                     "`{}` {} {}",
                     a.name,
-                    if a.plant.is_flexible() { "flexible" } else { "rigid" },
+                    if a.plant.is_flexible() {
+                        "flexible"
+                    } else {
+                        "rigid"
+                    },
                     a.controller.law.name()
                 ))
                 .collect::<Vec<_>>()
@@ -593,7 +615,11 @@ pub fn write(dir: &Path, run: &RunDescription, info: &RunInfo, rec: &Recorded) -
 
     write_figures(dir, rec, &ctrl_lat, &io_lat, accfb_max)?;
     for a in rec.axes.iter().skip(1) {
-        write_positions(&dir.join(format!("{}_positions.png", a.name)), &a.series, &a.name)?;
+        write_positions(
+            &dir.join(format!("{}_positions.png", a.name)),
+            &a.series,
+            &a.name,
+        )?;
     }
     if rec.path.is_some() {
         write_path(dir, run, rec)?;
@@ -614,7 +640,12 @@ fn write_path(dir: &Path, run: &RunDescription, rec: &Recorded) -> anyhow::Resul
     };
     let rows = rec.axes.iter().map(|x| x.series.len()).min().unwrap_or(0);
     let plane: Vec<(f64, f64)> = (0..rows)
-        .map(|k| (rec.axes[a].series.rows()[k][1], rec.axes[b].series.rows()[k][1]))
+        .map(|k| {
+            (
+                rec.axes[a].series.rows()[k][1],
+                rec.axes[b].series.rows()[k][1],
+            )
+        })
         .collect();
     let mut p = vec![0.0; rec.axes.len()];
     let deviation: Vec<(f64, f64)> = (0..rows)
@@ -641,7 +672,10 @@ fn write_path(dir: &Path, run: &RunDescription, rec: &Recorded) -> anyhow::Resul
                 series: vec![
                     Series::new(
                         "straight path",
-                        vec![(path.start[a], path.start[b]), (path.target[a], path.target[b])],
+                        vec![
+                            (path.start[a], path.start[b]),
+                            (path.target[a], path.target[b]),
+                        ],
                         plots::REFERENCE,
                         3,
                     ),

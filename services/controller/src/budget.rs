@@ -10,7 +10,6 @@
 
 use ipc_types::LawKind;
 
-
 pub use ipc_types::budget::{BudgetLimits, LawBudget};
 
 /// What one cycle's check concluded.

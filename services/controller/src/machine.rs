@@ -35,13 +35,14 @@
 //! Allocates only in `new`; a cycle fills fixed storage. It must not read a clock, touch
 //! iceoryx2 or judge latencies itself (each axis's budget does).
 
-use crate::axis::{AxisConfig, AxisController, CycleTiming, MAX_EVENTS_PER_CYCLE, MAX_REPLIES_PER_CYCLE};
+use crate::axis::{
+    AxisConfig, AxisController, CycleTiming, MAX_EVENTS_PER_CYCLE, MAX_REPLIES_PER_CYCLE,
+};
 use crate::path_stop::PathStop;
 use ipc_types::machine::MAX_AXES;
 use ipc_types::messages::{
-    AxisEvent, AxisState, ControlReply, ControlRequest, ControlRequestKind, DriveCommand,
-    LawCode, MachineCommand, MachineFrame, MachineSample, Message, PlanChunk, ReplyReason,
-    Telemetry,
+    AxisEvent, AxisState, ControlReply, ControlRequest, ControlRequestKind, DriveCommand, LawCode,
+    MachineCommand, MachineFrame, MachineSample, Message, PlanChunk, ReplyReason, Telemetry,
 };
 use ipc_types::run::RunDescription;
 
@@ -220,10 +221,7 @@ impl MachineController {
                     .find(|&r| r != ReplyReason::Ok);
                 match refusal {
                     None => self.axes.iter_mut().for_each(|a| a.on_request(request)),
-                    Some(reason) => self
-                        .axes
-                        .iter_mut()
-                        .for_each(|a| a.refuse(request, reason)),
+                    Some(reason) => self.axes.iter_mut().for_each(|a| a.refuse(request, reason)),
                 }
             }
             Ok(ControlRequestKind::SetLaw { .. }) => {
@@ -338,10 +336,9 @@ impl MachineController {
     /// Every axis stops when one does, along the path, all at one instant (module doc).
     fn machine_stop(&mut self) {
         let n = self.axes.len();
-        let newly_faulted =
-            |i: usize, a: &AxisController, prev: &[AxisState; MAX_AXES]| {
-                a.state() == AxisState::Fault && prev[i] != AxisState::Fault
-            };
+        let newly_faulted = |i: usize, a: &AxisController, prev: &[AxisState; MAX_AXES]| {
+            a.state() == AxisState::Fault && prev[i] != AxisState::Fault
+        };
         let cause = (0..n).find(|&i| {
             self.axes[i].stop_began() || newly_faulted(i, &self.axes[i], &self.previous_state)
         });

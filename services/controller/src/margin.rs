@@ -235,7 +235,10 @@ fn assemble(
     let c = &q.controller;
     let u_row: DVector<f64> = match q.law {
         LawKind::Accfb => {
-            assert!(a2.is_some(), "acceleration feedback needs a load accelerometer");
+            assert!(
+                a2.is_some(),
+                "acceleration feedback needs a load accelerometer"
+            );
             let a2_mes = if lay.acc_len == 0 {
                 a2_row.clone()
             } else {
@@ -324,11 +327,18 @@ pub fn rigid_latency_limit(
                     mass: rigid.mass * f,
                     ..*rigid
                 };
-                let rho =
-                    linalg::spectral_radius(&rigid_closed_loop_matrix(&r, controller, sensors, latency_s));
+                let rho = linalg::spectral_radius(&rigid_closed_loop_matrix(
+                    &r, controller, sensors, latency_s,
+                ));
                 (rho, format!("rigid mass x{f}"))
             })
-            .fold((f64::NEG_INFINITY, String::new()), |a, b| if b.0 > a.0 { b } else { a })
+            .fold((f64::NEG_INFINITY, String::new()), |a, b| {
+                if b.0 > a.0 {
+                    b
+                } else {
+                    a
+                }
+            })
     };
     scan(LawKind::Industrial, max_latency_s, worst)
 }
@@ -578,7 +588,11 @@ mod tests {
         ];
         for i in 0..2 {
             for j in 0..2 {
-                assert!((m[(i, j)] - expected[i][j]).abs() < 1e-12, "M[{i},{j}] = {}", m[(i, j)]);
+                assert!(
+                    (m[(i, j)] - expected[i][j]).abs() < 1e-12,
+                    "M[{i},{j}] = {}",
+                    m[(i, j)]
+                );
             }
         }
     }
@@ -599,9 +613,13 @@ mod tests {
         let limit = m.latency_limit_s.expect("stable at zero latency");
         assert!(!m.beyond_range && limit > 1e-3 && limit < 0.05, "{limit}");
         // The nominal mass alone survives at least as much latency as the worst mass error.
-        let nominal = (0..).map(|i| i as f64 * 25e-6).take_while(|&l| {
-            linalg::spectral_radius(&rigid_closed_loop_matrix(&r, &c, &s, l)) < 1.0
-        }).last().unwrap();
+        let nominal = (0..)
+            .map(|i| i as f64 * 25e-6)
+            .take_while(|&l| {
+                linalg::spectral_radius(&rigid_closed_loop_matrix(&r, &c, &s, l)) < 1.0
+            })
+            .last()
+            .unwrap();
         assert!(nominal + 25e-6 >= limit, "nominal {nominal} vs {limit}");
     }
 

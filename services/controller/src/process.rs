@@ -215,10 +215,18 @@ fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
 
     let first = axis.axis(0);
     counters.frames_accepted = first.frame_gate().accepted;
-    counters.frames_rejected = axis.axes().iter().map(|a| a.frame_gate().rejects.total()).sum();
+    counters.frames_rejected = axis
+        .axes()
+        .iter()
+        .map(|a| a.frame_gate().rejects.total())
+        .sum();
     counters.frame_gaps = first.frame_gate().gaps;
     counters.chunks_rejected = axis.counters().chunks_rejected
-        + axis.axes().iter().map(|a| a.chunk_gate().rejects.total()).sum::<u64>();
+        + axis
+            .axes()
+            .iter()
+            .map(|a| a.chunk_gate().rejects.total())
+            .sum::<u64>();
     counters.requests_rejected = first.request_gate().rejects.total();
     counters.commands_withdrawn = axis.counters().commands_withdrawn;
     counters.machine_stops = axis.counters().machine_stops;

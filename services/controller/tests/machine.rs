@@ -167,13 +167,20 @@ impl Rig {
             replies: out.replies.to_vec(),
         };
         if let Some(c) = out.command {
-            c.validate(self.last_cmd.map_or(0, |p| p.seq), &vec![self.m.axis(0).config().limits; self.n])
-                .unwrap_or_else(|e| panic!("the machine's command is valid: {e}"));
+            c.validate(
+                self.last_cmd.map_or(0, |p| p.seq),
+                &vec![self.m.axis(0).config().limits; self.n],
+            )
+            .unwrap_or_else(|e| panic!("the machine's command is valid: {e}"));
             self.last_cmd = Some(c);
         }
         for (i, t) in out.telemetry.iter().enumerate() {
             assert_eq!(t.axis as usize, i);
-            assert_eq!(t.seq, self.telemetry_seq + 1, "one telemetry sequence for the machine");
+            assert_eq!(
+                t.seq,
+                self.telemetry_seq + 1,
+                "one telemetry sequence for the machine"
+            );
             self.telemetry_seq = t.seq;
             if t.fresh == 1 {
                 self.x[i] = t.x1_ref;
@@ -196,7 +203,10 @@ impl Rig {
     }
 
     fn states(out: &Out) -> Vec<AxisState> {
-        out.telemetry.iter().map(|t| t.axis_state().unwrap()).collect()
+        out.telemetry
+            .iter()
+            .map(|t| t.axis_state().unwrap())
+            .collect()
     }
 }
 
@@ -225,7 +235,10 @@ fn loaded(run: &RunDescription, n_samples: usize) -> Rig {
     assert_eq!(out.replies.len(), 1, "one answer for the machine");
     assert_eq!(out.replies[0].reason().unwrap(), ReplyReason::Ok);
     assert_eq!(Rig::states(&out), vec![AxisState::Holding; 3]);
-    let (s, e) = (run.machine.path.start.clone(), run.machine.path.target.clone());
+    let (s, e) = (
+        run.machine.path.start.clone(),
+        run.machine.path.target.clone(),
+    );
     let mut chunks = Vec::new();
     for i in 0..3 {
         chunks.extend(r.chunks(i as u8, 7, &ramp(s[i], e[i], n_samples)));
@@ -293,7 +306,11 @@ fn a_chunk_for_no_axis_and_a_frame_with_one_bad_slot_are_refused_whole() {
     assert_eq!(r.m.counters().frames_rejected, 1);
     let after: Vec<u64> = r.m.axes().iter().map(|a| a.frame_gate().accepted).collect();
     assert_eq!(before, after, "no axis took the sample");
-    assert!(out.events.contains(&(1, EventKind::SensorRejected)), "{:?}", out.events);
+    assert!(
+        out.events.contains(&(1, EventKind::SensorRejected)),
+        "{:?}",
+        out.events
+    );
     // Another sample with the container's seq on one slot only.
     let mut f = r.frame();
     f.axes[2].seq += 1;
@@ -314,14 +331,32 @@ fn a_budget_stop_on_y_stops_x_and_z_along_the_path_at_one_instant() {
     r.held_age[1] = 20_000_000;
     let out = r.step();
     r.held_age[1] = 0;
-    assert!(out.events.contains(&(1, EventKind::BudgetMaxExceeded)), "{:?}", out.events);
-    assert!(out.events.contains(&(0, EventKind::MachineStop)), "{:?}", out.events);
-    assert!(out.events.contains(&(2, EventKind::MachineStop)), "{:?}", out.events);
+    assert!(
+        out.events.contains(&(1, EventKind::BudgetMaxExceeded)),
+        "{:?}",
+        out.events
+    );
+    assert!(
+        out.events.contains(&(0, EventKind::MachineStop)),
+        "{:?}",
+        out.events
+    );
+    assert!(
+        out.events.contains(&(2, EventKind::MachineStop)),
+        "{:?}",
+        out.events
+    );
     assert_eq!(Rig::states(&out), vec![AxisState::Stopping; 3]);
     let (x0, y0) = (out.telemetry[0].x1_ref, out.telemetry[1].x1_ref);
     let (vx, vy) = (out.telemetry[0].v1_ref, out.telemetry[1].v1_ref);
-    assert!(vx > 0.5 && vy > 0.2, "moving fast along the diagonal: {vx} {vy}");
-    assert!((vy / vx - 0.4 / 0.9).abs() < 1e-9, "on the diagonal: {vx} {vy}");
+    assert!(
+        vx > 0.5 && vy > 0.2,
+        "moving fast along the diagonal: {vx} {vy}"
+    );
+    assert!(
+        (vy / vx - 0.4 / 0.9).abs() < 1e-9,
+        "on the diagonal: {vx} {vy}"
+    );
     let mut stopped_at = [None; 3];
     for k in 0..2000 {
         let out = r.step();
@@ -339,12 +374,18 @@ fn a_budget_stop_on_y_stops_x_and_z_along_the_path_at_one_instant() {
             break;
         }
     }
-    assert_eq!(stopped_at[0], stopped_at[1], "X and Y reach standstill together");
+    assert_eq!(
+        stopped_at[0], stopped_at[1],
+        "X and Y reach standstill together"
+    );
     // The path's deceleration was the runtime's stop deceleration.
     let speed = vx.hypot(vy);
     let t_stop = stopped_at[0].unwrap() as f64 * 1e-3;
     let expected = speed / run.runtime.stop_decel;
-    assert!((t_stop - expected).abs() < 2e-3, "stop took {t_stop} s, expected {expected} s");
+    assert!(
+        (t_stop - expected).abs() < 2e-3,
+        "stop took {t_stop} s, expected {expected} s"
+    );
     assert_eq!(r.m.counters().machine_stops, 1);
 }
 
@@ -363,7 +404,11 @@ fn a_fault_on_y_stops_x_in_the_time_of_y_s_quick_stop() {
     let states = Rig::states(&out);
     assert_eq!(states[1], AxisState::Fault);
     assert_eq!(states[0], AxisState::Stopping);
-    assert!(out.events.contains(&(0, EventKind::MachineStop)), "{:?}", out.events);
+    assert!(
+        out.events.contains(&(0, EventKind::MachineStop)),
+        "{:?}",
+        out.events
+    );
     // X decelerates so as to reach standstill when Y's drive does: |v_y| / quick_stop_decel.
     let vy = r.m.axis(1).speed_at_fault();
     let expected = vy.abs() / run.runtime.quick_stop_decel;
@@ -373,5 +418,8 @@ fn a_fault_on_y_stops_x_in_the_time_of_y_s_quick_stop() {
         assert!(k < 5000);
     }
     let t_stop = k as f64 * 1e-3;
-    assert!(vy > 0.2 && (t_stop - expected).abs() < 2e-3, "X stopped in {t_stop} s, Y's quick stop takes {expected} s");
+    assert!(
+        vy > 0.2 && (t_stop - expected).abs() < 2e-3,
+        "X stopped in {t_stop} s, Y's quick stop takes {expected} s"
+    );
 }

@@ -104,11 +104,11 @@ fn the_machine_cycle_does_not_allocate() {
         for k in 0..30_000u64 {
             let t = T0 + k * TS;
             let mut f = MachineFrame::empty(k + 1, t);
-            for i in 0..3 {
+            for (i, &xi) in x.iter().enumerate() {
                 let mut s = SensorFrame {
                     seq: k + 1,
                     t_ns: t,
-                    x1: x[i],
+                    x1: xi,
                     drive_status: DriveStatus::ENABLED,
                     held_cmd_age_ns: if k == 600 && i == 1 { 20_000_000 } else { 0 },
                     ..SensorFrame::default()

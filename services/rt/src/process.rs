@@ -3,7 +3,8 @@
 //! and the latency recorder that runs beside the real-time loop.
 //!
 //! A process is started as `<program> --config FILE --namespace NS --root DIR --run-dir DIR
-//! --epoch-ns T [--parent-pid P] [--budget FILE] [--faults FILE]`. It prints its preflight on
+//! --epoch-ns T [--parent-pid P] [--faults FILE]`, `FILE` the run description the launcher
+//! resolved (`run.toml`: every axis, its limits and budget). It prints its preflight on
 //! stderr, then exactly one line `READY` on stdout once its ports exist and its real-time setup
 //! is done. SIGTERM or SIGINT from the launcher (or any signal once the launcher is gone) asks it
 //! to finish: it leaves its loop, writes its files and exits 0. While the launcher lives, a
@@ -24,7 +25,7 @@ use std::time::Duration;
 /// Arguments common to every process.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ProcessArgs {
-    /// The run's resolved configuration (TOML).
+    /// The run description the launcher resolved (`run.toml`, `ipc_types::run`).
     pub config: PathBuf,
     /// The run's iceoryx2 namespace (prefix).
     pub namespace: String,
@@ -36,8 +37,6 @@ pub struct ProcessArgs {
     pub epoch_ns: u64,
     /// The launcher's pid: the process exits when it is gone.
     pub parent_pid: Option<i32>,
-    /// The jitter budget the launcher derived (`budget.json`), for the controller.
-    pub budget: Option<PathBuf>,
     /// A fault-injection scenario (`flexaxis run --faults`): injected only when given here,
     /// never because a file happens to be in the run folder.
     pub faults: Option<PathBuf>,
@@ -69,7 +68,6 @@ impl ProcessArgs {
         let mut run_dir = None;
         let mut epoch_ns = None;
         let mut parent_pid = None;
-        let mut budget = None;
         let mut faults = None;
         let mut it = args.into_iter();
         while let Some(flag) = it.next() {
@@ -82,7 +80,6 @@ impl ProcessArgs {
                 "--namespace" => namespace = Some(value()?),
                 "--root" => root = Some(PathBuf::from(value()?)),
                 "--run-dir" => run_dir = Some(PathBuf::from(value()?)),
-                "--budget" => budget = Some(PathBuf::from(value()?)),
                 "--faults" => faults = Some(PathBuf::from(value()?)),
                 "--epoch-ns" => {
                     let v = value()?;
@@ -110,7 +107,6 @@ impl ProcessArgs {
             run_dir: run_dir.ok_or(ArgsError::Missing("--run-dir"))?,
             epoch_ns: epoch_ns.ok_or(ArgsError::Missing("--epoch-ns"))?,
             parent_pid,
-            budget,
             faults,
         })
     }
@@ -133,11 +129,9 @@ impl ProcessArgs {
             v.push("--parent-pid".into());
             v.push(p.to_string());
         }
-        for (flag, path) in [("--budget", &self.budget), ("--faults", &self.faults)] {
-            if let Some(p) = path {
-                v.push(flag.into());
-                v.push(p.display().to_string());
-            }
+        if let Some(p) = &self.faults {
+            v.push("--faults".into());
+            v.push(p.display().to_string());
         }
         v
     }
@@ -387,8 +381,7 @@ mod tests {
             run_dir: "/tmp/d".into(),
             epoch_ns: 42,
             parent_pid: Some(7),
-            budget: Some("/tmp/d/budget.json".into()),
-            faults: None,
+            faults: Some("/tmp/d/faults.toml".into()),
         };
         assert_eq!(ProcessArgs::parse(a.to_args()).unwrap(), a);
         let e = ProcessArgs::parse(["--config".to_string()]).unwrap_err();

@@ -122,7 +122,6 @@ fn run_binary(tag: &str, mc: &MachineConfig) -> Vec<(String, Vec<serde_json::Val
             run_dir: run_dir.clone(),
             epoch_ns: monotonic_ns(),
             parent_pid: None,
-            budget: None,
             faults: None,
         };
         let mut child = Command::new(env!("CARGO_BIN_EXE_flexaxis-trajectory"))
