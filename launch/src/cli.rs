@@ -738,6 +738,32 @@ fn run_margin(args: MarginArgs) -> anyhow::Result<ExitCode> {
             println!();
         }
     }
+    // The rigid axes' PI loops: on their mass, over the mass errors.
+    for a in &m.axes {
+        if let ipc_types::machine::AxisPlant::Rigid(r) = &a.plant {
+            let lm = margin::rigid_latency_limit(
+                r,
+                &a.controller,
+                &a.sensors,
+                args.max_latency_us * 1e-6,
+            );
+            let i = m.index_of(&a.name).expect("an axis of the machine");
+            let b = flexaxis_controller::budget::resolve_axis(m, i, &machine.budget, 1)
+                .with_context(|| format!("the jitter budget of axis `{}`", a.name))?;
+            println!(
+                "Axis `{}` (rigid, {} kg, industrial loop, mass x 0.75 / 1 / 1.25): stable up to a latency of {}; jitter budget {:.1} us (no acceleration feedback).",
+                a.name,
+                r.mass,
+                lm.latency_limit_s
+                    .map_or("none (unstable at zero latency)".into(), |l| format!(
+                        "{:.1} us{}",
+                        l * 1e6,
+                        if lm.beyond_range { " (or more)" } else { "" }
+                    )),
+                b.industrial.max_ns as f64 * 1e-3
+            );
+        }
+    }
     Ok(ExitCode::SUCCESS)
 }
 
