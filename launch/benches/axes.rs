@@ -2,9 +2,11 @@
 //! this machine, in one run. Prints markdown tables; run with
 //! `cargo bench -p flexaxis --bench axes`.
 //!
-//! - Controller cycle logic: N `AxisController`s, each fed a fresh frame and cycled once per
-//!   period (validate frame, budget, state machine, law), holding under acceleration feedback
-//!   with an enabled drive: the loop the controller process runs, without IPC.
+//! - Controller cycle logic: the `MachineController` the controller process runs, without IPC:
+//!   one `MachineFrame` of N fresh frames validated and taken, every axis's cycle (budget, state
+//!   machine, law), the machine's stop check and its `MachineCommand`, every axis holding under
+//!   acceleration feedback with an enabled drive. A machine holds at most 16 axes; 64 axes are
+//!   four machines of 16 in the same loop.
 //! - I/O loop physics: the coupled `Machine` advanced over one controller period as the I/O
 //!   process does at its 4 kHz drive rate (4 x 250 us, RK4), plus every axis's sensors sampled
 //!   once. A machine holds at most 16 axes (`MAX_AXES`); 64 axes are four machines of 16.
@@ -15,8 +17,9 @@
 //! Each figure is the distribution of one whole cycle's duration (CLOCK_MONOTONIC around it),
 //! after a warm-up, with the process pinned to CPU 1 when allowed.
 
-use flexaxis_controller::axis::{AxisConfig, AxisController, CycleTiming};
+use flexaxis_controller::axis::{AxisConfig, CycleTiming};
 use flexaxis_controller::budget::BudgetLimits;
+use flexaxis_controller::machine::{MachineAxis, MachineController, StopSettings};
 use flexaxis_io::machine::Machine;
 use flexaxis_io::sensors::Sensors;
 use flexaxis_rt::latency::new_histogram;
@@ -59,9 +62,9 @@ fn frame(seq: u64, t_ns: u64) -> SensorFrame {
     f
 }
 
-fn holding_axis(t0: u64) -> AxisController {
+fn axis_config() -> AxisConfig {
     let cfg = Config::default();
-    let mut a = AxisController::new(AxisConfig {
+    AxisConfig {
         controller: cfg.controller.params(),
         sensors: cfg.sensors.params(),
         limits: Limits::from_plant(&PlantParams::default()),
@@ -70,20 +73,53 @@ fn holding_axis(t0: u64) -> AxisController {
         sensor_stale_ns: 2_000_000,
         max_stale_cycles: 5,
         plan_capacity: 20_000,
-    });
-    a.begin_cycle(t0);
-    a.on_frame(&frame(1, t0));
-    a.on_request(&ControlRequest::new(1, t0, 1, ControlRequestKind::Enable));
-    a.cycle(&CycleTiming {
+    }
+}
+
+/// The sample of `n` axes' frames of sample `seq`.
+fn sample(n: usize, seq: u64, t_ns: u64) -> MachineFrame {
+    let mut m = MachineFrame::empty(seq, t_ns);
+    for slot in &mut m.axes[..n] {
+        *slot = frame(seq, t_ns);
+    }
+    m.axis_count = n as u32;
+    m
+}
+
+/// A machine of `n` <= 16 axes, enabled and holding.
+fn holding_machine(n: usize, t0: u64) -> MachineController {
+    let axes = vec![
+        MachineAxis {
+            config: axis_config(),
+            flexible: true,
+            a_max: f64::INFINITY,
+        };
+        n
+    ];
+    let mut m = MachineController::new(
+        &axes,
+        StopSettings {
+            path_decel: 4.0,
+            quick_stop_decel: 10.0,
+        },
+    );
+    m.begin_cycle(t0);
+    m.on_frame(&sample(n, 1, t0));
+    m.on_request(&ControlRequest::new(1, t0, 1, ControlRequestKind::Enable));
+    m.cycle(&CycleTiming {
         now_ns: t0,
         ..Default::default()
     });
-    a
+    m
 }
 
 fn controller_loop(n: usize) -> Histogram<u64> {
     let t0 = 1_000_000_000;
-    let mut axes: Vec<AxisController> = (0..n).map(|_| holding_axis(t0)).collect();
+    let sizes: Vec<usize> = (0..n.div_ceil(MAX_AXES))
+        .map(|i| (n - i * MAX_AXES).min(MAX_AXES))
+        .collect();
+    let mut machines: Vec<MachineController> =
+        sizes.iter().map(|&m| holding_machine(m, t0)).collect();
     let mut h = new_histogram();
     for k in 2..CYCLES + WARMUP {
         let t_ns = t0 + k * 1_000_000;
@@ -94,12 +130,12 @@ fn controller_loop(n: usize) -> Histogram<u64> {
             now_ns: t_ns + 300_010,
             ..Default::default()
         };
-        let f = frame(k, t_ns);
+        let frames: Vec<MachineFrame> = sizes.iter().map(|&m| sample(m, k, t_ns)).collect();
         let t = monotonic_ns();
-        for a in &mut axes {
-            a.begin_cycle(t_ns + 300_000);
-            a.on_frame(&f);
-            std::hint::black_box(a.cycle(&timing).command);
+        for (m, f) in machines.iter_mut().zip(&frames) {
+            m.begin_cycle(t_ns + 300_000);
+            m.on_frame(f);
+            std::hint::black_box(m.cycle(&timing).command);
         }
         let dt = monotonic_ns() - t;
         if k >= WARMUP {
@@ -107,8 +143,11 @@ fn controller_loop(n: usize) -> Histogram<u64> {
         }
     }
     // The figures are those of axes that ran their law to the end, not of stopped ones.
-    for a in &axes {
-        assert_eq!(a.state(), AxisState::Holding, "an axis left holding");
+    for m in &machines {
+        assert!(
+            m.axes().iter().all(|a| a.state() == AxisState::Holding),
+            "an axis left holding"
+        );
     }
     h
 }
