@@ -180,3 +180,17 @@ fn type_names_are_pinned() {
         assert_eq!(SupervisorReply::type_name(), "flexaxis::SupervisorReply/1");
     }
 }
+
+#[test]
+fn an_event_kind_in_files_is_its_name() {
+    use ipc_types::messages::EventKind;
+    #[derive(serde::Serialize, serde::Deserialize, PartialEq, Debug)]
+    struct Line {
+        kind: EventKind,
+    }
+    for kind in EventKind::ALL {
+        let text = toml::to_string(&Line { kind }).unwrap();
+        assert_eq!(text.trim(), format!("kind = \"{}\"", kind.name()));
+        assert_eq!(toml::from_str::<Line>(&text).unwrap(), Line { kind });
+    }
+}

@@ -6,8 +6,12 @@
 use super::{check_finite, check_reserved, check_seq, Limits, Message, Reject};
 use iceoryx2::prelude::ZeroCopySend;
 
-/// What happened (wire code `u32`; 0 is not an event, so zeroed memory is rejected).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+/// What happened (wire code `u32`; 0 is not an event, so zeroed memory is rejected). In files
+/// (serde) an event kind is its [`EventKind::name`].
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "snake_case")]
 #[repr(u32)]
 pub enum EventKind {
     /// One cycle's compute time exceeded the budget's maximum; value/limit in ns.

@@ -193,7 +193,7 @@ impl Injector {
             Some(t) => t,
             None => {
                 let started = recorder
-                    .first_event("plan_started")
+                    .first_event(ipc_types::messages::EventKind::PlanStarted)
                     .map(|e| self.epoch_ns + (e.t_s * 1e9) as u64);
                 match started {
                     Some(t) => {

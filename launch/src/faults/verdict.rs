@@ -16,7 +16,9 @@
 //! frames), the load's travel from the onset to rest is checked against the closed form of a
 //! held force then the quick stop ([`expected_travel`]). It must not run anything.
 
+use crate::run::recorder::events::{EventLines, RecordedEvent, EVENTS_JSONL};
 use ipc_types::faults::{DriveHold, Evidence, Fault, FaultKind, Reaction};
+use ipc_types::messages::EventKind;
 use serde::Serialize;
 use serde_json::Value;
 use std::path::Path;
@@ -168,26 +170,10 @@ fn read_json(path: &Path) -> Value {
         .unwrap_or(Value::Null)
 }
 
-struct Event {
-    t_s: f64,
-    kind: String,
-    value: f64,
-    limit: f64,
-}
-
-fn events(dir: &Path) -> Vec<Event> {
-    read_json(&dir.join("events.json"))
-        .as_array()
-        .map(|a| {
-            a.iter()
-                .map(|e| Event {
-                    t_s: e["t_s"].as_f64().unwrap_or(f64::NAN),
-                    kind: e["kind"].as_str().unwrap_or("").to_string(),
-                    value: e["value"].as_f64().unwrap_or(0.0),
-                    limit: e["limit"].as_f64().unwrap_or(f64::INFINITY),
-                })
-                .collect()
-        })
+/// The run's events (`events.jsonl`, read by the recorder's own type).
+fn events(dir: &Path) -> Vec<RecordedEvent> {
+    EventLines::open(&dir.join(EVENTS_JSONL))
+        .map(|lines| lines.collect())
         .unwrap_or_default()
 }
 
@@ -326,23 +312,25 @@ pub fn not_injected(dir: &Path, fault: &Fault, outcome: &str) -> Option<String> 
         .then(|| format!("the axis was already {state} at the onset ({outcome})"))
 }
 
-/// Event codes of budget causes (`EventKind` 1..=3).
+/// Whether a degrade's or a stop's value (its cause's event code) names a budget cause.
 fn budget_cause(code: f64) -> bool {
-    (1.0..=3.0).contains(&code)
+    code.fract() == 0.0
+        && (0.0..=u32::MAX as f64).contains(&code)
+        && EventKind::from_code("value", code as u32).is_ok_and(is_budget_kind)
 }
 
-const DETECTING: [&str; 11] = [
-    "sensor_stale",
-    "sensor_rejected",
-    "accel_fault",
-    "encoder_fault",
-    "drive_watchdog",
-    "fault",
-    "degraded",
-    "controlled_stop",
-    "budget_max_exceeded",
-    "budget_percentile_exceeded",
-    "deadline_misses",
+const DETECTING: [EventKind; 11] = [
+    EventKind::SensorStale,
+    EventKind::SensorRejected,
+    EventKind::AccelFault,
+    EventKind::EncoderFault,
+    EventKind::DriveWatchdog,
+    EventKind::Fault,
+    EventKind::Degraded,
+    EventKind::ControlledStop,
+    EventKind::BudgetMaxExceeded,
+    EventKind::BudgetPercentileExceeded,
+    EventKind::DeadlineMisses,
 ];
 
 /// How long the drive holds its last force before it stops the axis on its own after `kind`,
@@ -454,7 +442,7 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
     // is the host stalling the I/O process. The window ends there (noted).
     if spec.sensor {
         if let Some(e) = evs.iter().find(|e| {
-            e.t_s >= tf && e.t_s <= t_end && e.kind == "sensor_stale" && e.value > e.limit
+            e.t_s >= tf && e.t_s <= t_end && e.kind == EventKind::SensorStale && e.value > e.limit
         }) {
             row.note(&format!(
                 "host stall at {:.0} ms after the onset (frame {:.1} ms old): window cut there",
@@ -465,11 +453,11 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
         }
     }
     let timing = spec.timing;
-    let window: Vec<&Event> = evs
+    let window: Vec<&RecordedEvent> = evs
         .iter()
         .filter(|e| e.t_s >= tf && e.t_s <= t_end)
         .collect();
-    let budget_events = window.iter().filter(|e| is_budget_kind(&e.kind)).count();
+    let budget_events = window.iter().filter(|e| is_budget_kind(e.kind)).count();
     let drive = drive_transitions(dir);
     let trip = drive
         .iter()
@@ -480,16 +468,16 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
     // code; a fault follows its cause in the same cycle).
     let mut reaction = Reaction::Continue;
     let mut decided_by_budget = false;
-    let first = |k: &str| window.iter().find(|e| e.kind == k);
-    if let Some(e) = first("degraded") {
+    let first = |k: EventKind| window.iter().find(|e| e.kind == k);
+    if let Some(e) = first(EventKind::Degraded) {
         reaction = Reaction::Degrade;
         decided_by_budget = budget_cause(e.value);
     }
-    if let Some(e) = first("controlled_stop") {
+    if let Some(e) = first(EventKind::ControlledStop) {
         reaction = Reaction::ControlledStop;
         decided_by_budget = budget_cause(e.value);
     }
-    if first("fault").is_some() {
+    if first(EventKind::Fault).is_some() {
         reaction = Reaction::Fault;
         decided_by_budget = false;
     }
@@ -501,10 +489,10 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
     // faults that hold frames back; a budget event only faults about timing.
     let detection = window
         .iter()
-        .filter(|e| DETECTING.contains(&e.kind.as_str()))
-        .filter(|e| e.kind != "sensor_stale" || spec.holds_frames_back)
-        .filter(|e| timing || !is_budget_kind(&e.kind))
-        .map(|e| (e.t_s, e.kind.clone()))
+        .filter(|e| DETECTING.contains(&e.kind))
+        .filter(|e| e.kind != EventKind::SensorStale || spec.holds_frames_back)
+        .filter(|e| timing || !is_budget_kind(e.kind))
+        .map(|e| (e.t_s, e.kind.name().to_string()))
         .chain(trip.map(|t| (t, "drive watchdog".to_string())))
         .min_by(|a, b| a.0.total_cmp(&b.0));
     if let Some((t, what)) = detection {
@@ -650,10 +638,12 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
     row
 }
 
-fn is_budget_kind(kind: &str) -> bool {
+fn is_budget_kind(kind: EventKind) -> bool {
     matches!(
         kind,
-        "budget_max_exceeded" | "budget_percentile_exceeded" | "deadline_misses"
+        EventKind::BudgetMaxExceeded
+            | EventKind::BudgetPercentileExceeded
+            | EventKind::DeadlineMisses
     )
 }
 

@@ -22,7 +22,7 @@ use flexaxis_rt::monotonic_ns;
 use flexaxis_rt::process::ProcessArgs;
 use ipc_types::machine_config::LaunchFile;
 use ipc_types::messages::{
-    AxisState, Limits, ReplyReason, SeqGate, SupervisorCommand, SupervisorCommandKind,
+    AxisState, EventKind, Limits, ReplyReason, SeqGate, SupervisorCommand, SupervisorCommandKind,
     SupervisorReply,
 };
 use ipc_types::run::RunDescription;
@@ -137,17 +137,19 @@ fn time_resumes(resumes: &mut [Resume], events_file: &Path) {
     let Ok(lines) = recorder::events::EventLines::open(events_file) else {
         return;
     };
-    let events: Vec<(f64, String)> = lines.map(|e| (e.t_s, e.kind)).collect();
+    let events: Vec<(f64, EventKind)> = lines.map(|e| (e.t_s, e.kind)).collect();
     for r in resumes.iter_mut() {
         r.stop_event_s = events
             .iter()
-            .filter(|(t, k)| *t <= r.stopped_at_s && (k == "controlled_stop" || k == "fault"))
+            .filter(|(t, k)| {
+                *t <= r.stopped_at_s && matches!(k, EventKind::ControlledStop | EventKind::Fault)
+            })
             .map(|(t, _)| *t)
             .next_back();
         r.moving_again_s = r.resumed_at_s.and_then(|from| {
             events
                 .iter()
-                .find(|(t, k)| *t >= from && k == "plan_started")
+                .find(|(t, k)| *t >= from && *k == EventKind::PlanStarted)
                 .map(|(t, _)| *t)
         });
         r.time_to_resume_s = match (r.stop_event_s, r.moving_again_s) {
@@ -731,26 +733,31 @@ impl crate::faults::inject::RawSupervisor for Supervisor {
 /// What made the axis stop or fault first (or, without a stop, degrade): the first cause
 /// event recorded in the cycle of that reaction.
 fn first_cause(events: &[recorder::RecordedEvent]) -> Option<String> {
-    const REACTIONS: [&str; 6] = [
-        "law_changed",
-        "degraded",
-        "controlled_stop",
-        "fault",
-        "request_refused",
+    const REACTIONS: [EventKind; 6] = [
+        EventKind::LawChanged,
+        EventKind::Degraded,
+        EventKind::ControlledStop,
+        EventKind::Fault,
+        EventKind::RequestRefused,
         // The other axes stopping with the one that caused it.
-        "machine_stop",
+        EventKind::MachineStop,
     ];
     let reaction = events
         .iter()
-        .find(|e| e.kind == "controlled_stop" || e.kind == "fault")
-        .or_else(|| events.iter().find(|e| e.kind == "degraded"))?;
+        .find(|e| matches!(e.kind, EventKind::ControlledStop | EventKind::Fault))
+        .or_else(|| events.iter().find(|e| e.kind == EventKind::Degraded))?;
     let cause = events
         .iter()
-        .find(|c| c.cycle == reaction.cycle && !REACTIONS.contains(&c.kind.as_str()))
+        .find(|c| c.cycle == reaction.cycle && !REACTIONS.contains(&c.kind))
         .unwrap_or(reaction);
     Some(format!(
         "{} then {} on axis `{}` at t = {:.3} s (value {}, limit {})",
-        cause.kind, reaction.kind, cause.axis, cause.t_s, cause.value, cause.limit
+        cause.kind.name(),
+        reaction.kind.name(),
+        cause.axis,
+        cause.t_s,
+        cause.value,
+        cause.limit
     ))
 }
 

@@ -224,8 +224,9 @@ impl Recorded {
     }
 }
 
-fn to_recorded(e: &AxisEvent, epoch_ns: u64, names: &[String]) -> RecordedEvent {
-    RecordedEvent {
+/// `e` as recorded; it passed validation, so its kind is known.
+fn to_recorded(e: &AxisEvent, epoch_ns: u64, names: &[String]) -> Option<RecordedEvent> {
+    Some(RecordedEvent {
         axis: names
             .get(e.axis as usize)
             .cloned()
@@ -233,10 +234,10 @@ fn to_recorded(e: &AxisEvent, epoch_ns: u64, names: &[String]) -> RecordedEvent 
         seq: e.seq,
         t_s: (e.t_ns.saturating_sub(epoch_ns)) as f64 * 1e-9,
         cycle: e.cycle,
-        kind: e.kind().map_or("unknown", EventKind::name).to_string(),
+        kind: e.kind().ok()?,
         value: e.value,
         limit: e.limit,
-    }
+    })
 }
 
 /// The recorder thread's work without its subscribers: validates what arrives, writes it to
@@ -318,7 +319,7 @@ impl<W: Write> Intake<W> {
         let limits = self.limits[(e.axis as usize).min(self.limits.len() - 1)];
         if self.event_gate.check(e, &limits).is_ok() {
             self.new_events
-                .push(to_recorded(e, self.epoch_ns, &self.names));
+                .extend(to_recorded(e, self.epoch_ns, &self.names));
         }
     }
 
@@ -543,7 +544,7 @@ impl Recorder {
     }
 
     /// The first event of `kind` received so far.
-    pub fn first_event(&self, kind: &str) -> Option<RecordedEvent> {
+    pub fn first_event(&self, kind: EventKind) -> Option<RecordedEvent> {
         self.shared
             .lock()
             .expect("recorder state")
@@ -769,6 +770,7 @@ mod tests {
         assert_eq!(r.status.lost, 1);
         assert_eq!(r.axes[2].last.unwrap().x1, 0.315);
         assert_eq!(r.events.first()[0].axis, "z");
+        assert_eq!(r.events.first()[0].kind, EventKind::MachineStop);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
@@ -811,7 +813,10 @@ mod tests {
         assert_eq!(r.series().rows()[0][0], 1e-3);
         assert_eq!(r.max_sensor_age_ns(), 300_006);
         assert_eq!(r.events.total, 3);
-        assert_eq!(r.events.first_of("degraded").map(|e| e.seq), Some(5));
+        assert_eq!(
+            r.events.first_of(EventKind::Degraded).map(|e| e.seq),
+            Some(5)
+        );
 
         // Every event is on disk as soon as its batch is written (no flush at the end needed).
         let on_disk: Vec<u64> = events::EventLines::open(&jsonl)

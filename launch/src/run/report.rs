@@ -574,7 +574,11 @@ pub fn write(
             writeln!(
                 s,
                 "| {:.4} | {} |{axis} {} | {} | {} |",
-                e.t_s, e.cycle, e.kind, e.value, e.limit
+                e.t_s,
+                e.cycle,
+                e.kind.name(),
+                e.value,
+                e.limit
             )?;
         }
         if rec.events.total > shown.len() as u64 {

@@ -425,7 +425,10 @@ pub fn write(
             writeln!(
                 s,
                 "| {k} | {n} | {} |",
-                if super::verdict::BUDGET_EVENTS.contains(&k.as_str()) {
+                if super::verdict::BUDGET_EVENTS
+                    .iter()
+                    .any(|e| e.name() == k.as_str())
+                {
                     "yes"
                 } else {
                     "-"

@@ -155,14 +155,15 @@ pub(super) fn read_runtime_turn(
     match crate::run::recorder::events::EventLines::open(&jsonl) {
         Ok(mut lines) => {
             for e in lines.by_ref() {
-                let mut kind = e.kind;
                 // The stop the launcher asks for at the end of every turn is not a breach.
-                if kind == EventKind::ControlledStop.name()
+                let kind = if e.kind == EventKind::ControlledStop
                     && e.value == EventKind::ControlledStop.code() as f64
                 {
-                    kind = REQUESTED_STOP.to_string();
-                }
-                *events.entry(kind).or_insert(0u64) += 1;
+                    REQUESTED_STOP
+                } else {
+                    e.kind.name()
+                };
+                *events.entry(kind.to_string()).or_insert(0u64) += 1;
             }
             if lines.unreadable > 0 {
                 notes.push(format!(
@@ -186,7 +187,7 @@ pub(super) fn read_runtime_turn(
     }
     let budget_events = BUDGET_EVENTS
         .iter()
-        .map(|k| events.get(*k).copied().unwrap_or(0))
+        .map(|k| events.get(k.name()).copied().unwrap_or(0))
         .sum();
     let turn = RuntimeTurn {
         index: slot.index,

@@ -5,11 +5,16 @@
 //! [`super::report`]).
 
 use super::turns::RuntimeTurn;
+use ipc_types::messages::EventKind;
 use serde::Serialize;
 
 /// Event kinds that mean the budget was broken (what the controller does about a breach).
 /// A `controlled_stop` counts only when something made it (its value is the cause's code).
-pub(super) const BUDGET_EVENTS: [&str; 3] = ["degraded", "controlled_stop", "fault"];
+pub(super) const BUDGET_EVENTS: [EventKind; 3] = [
+    EventKind::Degraded,
+    EventKind::ControlledStop,
+    EventKind::Fault,
+];
 /// Exit code of a soak that broke the budget.
 pub(super) const EXIT_VIOLATION: u8 = 3;
 /// Exit code of a soak stopped by Ctrl-C before its end (the conventional 128 + SIGINT).
@@ -100,7 +105,7 @@ pub(super) fn judge(
         if t.budget_events > 0 {
             let list: Vec<String> = BUDGET_EVENTS
                 .iter()
-                .filter_map(|e| t.events.get(*e).map(|n| format!("{e} x{n}")))
+                .filter_map(|e| t.events.get(e.name()).map(|n| format!("{} x{n}", e.name())))
                 .collect();
             reasons.push(format!(
                 "runtime turn {k}: {} budget events ({})",

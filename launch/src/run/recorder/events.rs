@@ -32,7 +32,8 @@ pub struct RecordedEvent {
     /// From the run's epoch, s.
     pub t_s: f64,
     pub cycle: u64,
-    pub kind: String,
+    /// What happened (its name in the file).
+    pub kind: EventKind,
     pub value: f64,
     pub limit: f64,
 }
@@ -43,20 +44,20 @@ fn first_axis() -> String {
 
 /// One element of `events.json`: the fields it has always had.
 #[derive(Serialize)]
-struct ArrayElement<'a> {
+struct ArrayElement {
     t_s: f64,
     cycle: u64,
-    kind: &'a str,
+    kind: &'static str,
     value: f64,
     limit: f64,
 }
 
-impl<'a> From<&'a RecordedEvent> for ArrayElement<'a> {
-    fn from(e: &'a RecordedEvent) -> Self {
+impl From<&RecordedEvent> for ArrayElement {
+    fn from(e: &RecordedEvent) -> Self {
         Self {
             t_s: e.t_s,
             cycle: e.cycle,
-            kind: &e.kind,
+            kind: e.kind.name(),
             value: e.value,
             limit: e.limit,
         }
@@ -161,12 +162,12 @@ impl Serialize for Owned {
     }
 }
 
-fn is_stop(kind: &str) -> bool {
-    kind == EventKind::ControlledStop.name() || kind == EventKind::Fault.name()
+fn is_stop(kind: EventKind) -> bool {
+    matches!(kind, EventKind::ControlledStop | EventKind::Fault)
 }
 
-fn is_degraded(kind: &str) -> bool {
-    kind == EventKind::Degraded.name()
+fn is_degraded(kind: EventKind) -> bool {
+    kind == EventKind::Degraded
 }
 
 /// What the launcher keeps of the events while the run goes on, bounded whatever its length:
@@ -177,10 +178,11 @@ fn is_degraded(kind: &str) -> bool {
 pub struct EventSummary {
     /// Events accepted.
     pub total: u64,
+    /// Counts by kind, by name (as `recorder_summary.json` has them).
     pub by_kind: BTreeMap<String, u64>,
     first: Vec<RecordedEvent>,
     capacity: usize,
-    first_of_kind: BTreeMap<String, RecordedEvent>,
+    first_of_kind: BTreeMap<EventKind, RecordedEvent>,
     reactions: Vec<RecordedEvent>,
     cycle: Vec<RecordedEvent>,
     stop_cycle: Option<u64>,
@@ -212,10 +214,10 @@ impl EventSummary {
     /// Takes the next event (in sequence order).
     pub fn push(&mut self, e: RecordedEvent) {
         self.total += 1;
-        *self.by_kind.entry(e.kind.clone()).or_insert(0) += 1;
-        if !self.first_of_kind.contains_key(&e.kind) {
-            self.first_of_kind.insert(e.kind.clone(), e.clone());
-        }
+        *self.by_kind.entry(e.kind.name().to_string()).or_insert(0) += 1;
+        self.first_of_kind
+            .entry(e.kind)
+            .or_insert_with(|| e.clone());
         if self.cycle.first().is_some_and(|c| c.cycle != e.cycle) {
             self.cycle.clear();
         }
@@ -223,11 +225,11 @@ impl EventSummary {
             self.cycle.push(e.clone());
         }
         let mut first_reaction = false;
-        if is_stop(&e.kind) && self.stop_cycle.is_none() {
+        if is_stop(e.kind) && self.stop_cycle.is_none() {
             self.stop_cycle = Some(e.cycle);
             first_reaction = true;
         }
-        if is_degraded(&e.kind) && self.degraded_cycle.is_none() {
+        if is_degraded(e.kind) && self.degraded_cycle.is_none() {
             self.degraded_cycle = Some(e.cycle);
             first_reaction = true;
         }
@@ -255,8 +257,8 @@ impl EventSummary {
     }
 
     /// The first event of `kind`, however late it came.
-    pub fn first_of(&self, kind: &str) -> Option<&RecordedEvent> {
-        self.first_of_kind.get(kind)
+    pub fn first_of(&self, kind: EventKind) -> Option<&RecordedEvent> {
+        self.first_of_kind.get(&kind)
     }
 
     /// Every event kept, in sequence order: the first ones and those of the first reactions'
@@ -283,13 +285,20 @@ mod tests {
         "fault",
     ];
 
+    fn named(kind: &str) -> EventKind {
+        *EventKind::ALL
+            .iter()
+            .find(|k| k.name() == kind)
+            .unwrap_or_else(|| panic!("no event kind {kind}"))
+    }
+
     fn event(seq: u64, cycle: u64, kind: &str, value: f64) -> RecordedEvent {
         RecordedEvent {
             seq,
             axis: "x".into(),
             t_s: cycle as f64 * 1e-3 + 1.0 / 3.0,
             cycle,
-            kind: kind.into(),
+            kind: named(kind),
             value,
             limit: 1_346_191.0,
         }
@@ -320,7 +329,7 @@ mod tests {
                 axis: "x".into(),
                 t_s,
                 cycle,
-                kind: kind.into(),
+                kind: named(kind),
                 value,
                 limit,
             })
@@ -397,8 +406,11 @@ mod tests {
             s.first().iter().map(|e| e.seq).collect::<Vec<_>>(),
             [1, 2, 3]
         );
-        assert_eq!(s.first_of("plan_started").map(|e| e.value), Some(7.0));
-        assert_eq!(s.first_of("sensor_stale").map(|e| e.seq), Some(2));
+        assert_eq!(
+            s.first_of(EventKind::PlanStarted).map(|e| e.value),
+            Some(7.0)
+        );
+        assert_eq!(s.first_of(EventKind::SensorStale).map(|e| e.seq), Some(2));
         assert_eq!(s.kept().len(), 3, "no reaction: only the first events");
     }
 
@@ -426,7 +438,7 @@ mod tests {
             let kept = s.kept();
             prop_assert!(kept.windows(2).all(|w| w[0].seq < w[1].seq));
             prop_assert_eq!(&kept[..capacity.min(all.len())], &all[..capacity.min(all.len())]);
-            let first_cycle = |f: fn(&str) -> bool| all.iter().find(|e| f(&e.kind)).map(|e| e.cycle);
+            let first_cycle = |f: fn(EventKind) -> bool| all.iter().find(|e| f(e.kind)).map(|e| e.cycle);
             for c in [first_cycle(is_stop), first_cycle(is_degraded)].into_iter().flatten() {
                 let whole: Vec<&RecordedEvent> = all.iter().filter(|e| e.cycle == c).collect();
                 let here: Vec<&RecordedEvent> = kept.iter().filter(|e| e.cycle == c).collect();
