@@ -3,6 +3,8 @@
 
 use super::recorder::{events, Recorded, SUMMARY_FILE};
 use crate::plots::{self, Panel, Series};
+use flexaxis_trajectory::supervisor::{moves_file_name, read_moves, MoveEntry};
+use flexaxis_trajectory::work_cycle::Direction;
 use ipc_types::messages::AxisState;
 use ipc_types::run::RunDescription;
 use serde_json::Value;
@@ -170,50 +172,44 @@ pub fn budget_json(run: &RunDescription) -> Value {
     v
 }
 
-/// The moves file of axis `i`: `moves.json` for the first, `moves_<name>.json` for the others.
-pub fn moves_file(run: &RunDescription, i: usize) -> String {
-    if i == 0 {
-        "moves.json".to_string()
-    } else {
-        format!("moves_{}.json", run.machine.axes[i].name)
-    }
-}
-
-fn moves_table(s: &mut String, moves: &Value, file: &str) -> std::fmt::Result {
+fn moves_table(s: &mut String, moves: &Result<Vec<MoveEntry>, String>) -> std::fmt::Result {
     writeln!(s, "| # | from | to | m_settle_0.2 [s] | l_settle_0.5 [s] | l_settle_0.2 [s] | res_amp [mm] | laser res_amp [mm] | e1_max [mm] | u_max [N] | longest loop latency [ms] | note |")?;
     writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|")?;
-    if let Some(list) = moves.as_array() {
-        for (i, m) in list.iter().enumerate() {
-            let metrics = &m["metrics"];
-            let laser = m
-                .get("laser_res_amp")
-                .or_else(|| m.get("laser").and_then(|l| l.get("laser_res_amp")));
-            writeln!(
+    let list = match moves {
+        Ok(list) => list,
+        Err(why) => {
+            return writeln!(
                 s,
-                "| {}{} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
-                m.get("index").and_then(Value::as_u64).unwrap_or(i as u64),
-                if m["direction"] == "approach" {
-                    " (approach)"
-                } else {
-                    ""
-                },
-                opt_num(m.get("start"), 1.0, 3),
-                opt_num(m.get("target"), 1.0, 3),
-                opt_num(metrics.get("m_settle_0.2"), 1.0, 3),
-                opt_num(metrics.get("l_settle_0.5"), 1.0, 3),
-                opt_num(metrics.get("l_settle_0.2"), 1.0, 3),
-                opt_num(metrics.get("res_amp"), 1e3, 3),
-                opt_num(laser, 1e3, 3),
-                opt_num(metrics.get("e1_max"), 1e3, 3),
-                opt_num(metrics.get("u_max"), 1.0, 0),
-                opt_num(m["timing"].get("loop_latency_max_s"), 1e3, 2),
-                m.get("refused").and_then(Value::as_str).unwrap_or("")
-            )?;
+                "| - | no moves from the trajectory process ({why}) | | | | | | | | | | |"
+            )
         }
-    } else {
+    };
+    for m in list {
+        let metric = |k: &str| m.metrics.as_ref().and_then(|x| x.get(k));
+        let num = |v: Option<f64>, scale: f64, digits: usize| match v {
+            Some(x) => format!("{:.*}", digits, x * scale),
+            None => "never".into(),
+        };
         writeln!(
             s,
-            "| - | no {file} from the trajectory process | | | | | | | | | | |"
+            "| {}{} | {:.3} | {:.3} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            m.index,
+            if m.direction == Direction::Approach {
+                " (approach)"
+            } else {
+                ""
+            },
+            m.start,
+            m.target,
+            opt_num(metric("m_settle_0.2"), 1.0, 3),
+            opt_num(metric("l_settle_0.5"), 1.0, 3),
+            opt_num(metric("l_settle_0.2"), 1.0, 3),
+            opt_num(metric("res_amp"), 1e3, 3),
+            num(m.laser.and_then(|l| l.laser_res_amp), 1e3, 3),
+            opt_num(metric("e1_max"), 1e3, 3),
+            opt_num(metric("u_max"), 1.0, 0),
+            num(m.timing.map(|t| t.loop_latency_max_s), 1e3, 2),
+            m.refused.as_deref().unwrap_or("")
         )?;
     }
     Ok(())
@@ -291,11 +287,9 @@ fn machine_sections(
             p.load_stopping_max_m.map_or("-".into(), |m| format!("**{:.4} mm**", m * 1e3)),
         )?;
     }
-    for i in 1..run.axis_count() {
-        let file = moves_file(run, i);
-        writeln!(s, "\n## Moves of axis `{}`\n", run.machine.axes[i].name)?;
-        let moves = read_json(&dir.join(&file)).unwrap_or(Value::Null);
-        moves_table(s, &moves, &file)?;
+    for (i, a) in run.machine.axes.iter().enumerate().skip(1) {
+        writeln!(s, "\n## Moves of axis `{}`\n", a.name)?;
+        moves_table(s, &read_moves(&dir.join(moves_file_name(i, &a.name))))?;
     }
     Ok(())
 }
@@ -309,7 +303,7 @@ pub fn write(
     let budget = read_json(&dir.join(BUDGET_FILE)).unwrap_or(Value::Null);
     let ctrl_lat = read_json(&dir.join("controller_latency.json")).unwrap_or(Value::Null);
     let io_lat = read_json(&dir.join("io_latency.json")).unwrap_or(Value::Null);
-    let moves = read_json(&dir.join("moves.json")).unwrap_or(Value::Null);
+    let moves = read_moves(&dir.join(moves_file_name(0, &run.machine.axes[0].name)));
     let mut s = String::new();
     let realtime: Vec<(String, bool, Vec<String>)> = ["io", "controller", "trajectory"]
         .iter()
@@ -490,7 +484,7 @@ pub fn write(
     )?;
 
     writeln!(s, "## Moves\n")?;
-    moves_table(&mut s, &moves, "moves.json")?;
+    moves_table(&mut s, &moves)?;
     if run.axis_count() > 1 {
         machine_sections(&mut s, dir, run, rec)?;
     }

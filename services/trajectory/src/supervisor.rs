@@ -201,9 +201,16 @@ pub fn moves_file_name(axis: usize, name: &str) -> String {
     }
 }
 
+/// The moves of a `moves.json` (or `moves_<name>.json`) file.
+pub fn read_moves(path: &std::path::Path) -> Result<Vec<MoveEntry>, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
+}
+
 /// One element of `moves.json` (of `moves_<name>.json` for another axis: the same fields, of
-/// that axis).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// that axis): written by the trajectory process, read back by the launcher's report
+/// ([`read_moves`]).
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct MoveEntry {
     /// Position in the file (moves of every run of the process).
     pub index: usize,
@@ -216,8 +223,8 @@ pub struct MoveEntry {
     pub start: f64,
     pub target: f64,
     /// This axis's reference mode (`motor` for a rigid axis).
-    pub mode: &'static str,
-    pub profile: &'static str,
+    pub mode: String,
+    pub profile: String,
     /// The path's jerk limit, m/s^3 (the move's, for one axis).
     pub jerk: f64,
     /// 0 if no plan was made.
@@ -957,8 +964,8 @@ impl Supervisor {
                 direction,
                 start: path.start[i],
                 target: path.target[i],
-                mode: axis.mode.name(),
-                profile: path.profile.name(),
+                mode: axis.mode.name().to_string(),
+                profile: path.profile.name().to_string(),
                 jerk: path.j_max,
                 plan_id,
                 plan_len: plan.map_or(0, |p| p.0),

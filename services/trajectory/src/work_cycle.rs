@@ -205,7 +205,7 @@ impl CycleMove for PathParams {
 }
 
 /// Which half of a work cycle a move is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Direction {
     /// `move.start -> move.target`, at the cycle's start.
@@ -370,7 +370,7 @@ impl<M: CycleMove> WorkCycle<M> {
 }
 
 /// Metrics from the verification laser alone.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, serde::Deserialize)]
 pub struct LaserMetrics {
     /// max |laser - target| over the valid laser samples at t >= t_ref_end, m; null without any.
     pub laser_res_amp: Option<f64>,
@@ -379,7 +379,7 @@ pub struct LaserMetrics {
 }
 
 /// The loop's timing over one move's record: what explains a force peak the plan does not.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, serde::Deserialize)]
 pub struct MoveTiming {
     /// Largest loop latency the jitter budget checked, s (a controller or I/O stall reads as
     /// about its length).

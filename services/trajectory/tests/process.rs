@@ -325,6 +325,17 @@ fn run_binary(tag: &str, mc: &MachineConfig) -> Vec<(String, Vec<serde_json::Val
             let moves: serde_json::Value = serde_json::from_str(&text).unwrap();
             let moves = moves.as_array().unwrap().clone();
             assert_eq!(moves.len(), 2, "{file}");
+            // The file reads back as the type it was written from (the launcher's report
+            // reads it so).
+            let typed = flexaxis_trajectory::supervisor::read_moves(&run_dir.join(&file))
+                .unwrap_or_else(|e| panic!("{e}"));
+            assert_eq!(typed.len(), 2, "{file}");
+            assert!(typed.iter().all(|m| m.completed), "{file}");
+            assert_eq!(
+                serde_json::to_value(&typed).unwrap(),
+                serde_json::Value::Array(moves.clone()),
+                "{file}: written and read by the same type"
+            );
             for m in &moves {
                 assert_eq!(m["completed"], serde_json::json!(true), "{file}: {m}");
                 assert!(m["metrics"]["m_settle_0.2"].is_number(), "{file}: {m}");
