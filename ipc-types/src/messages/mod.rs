@@ -395,14 +395,7 @@ impl SeqGate {
     pub fn check<M: Message>(&mut self, msg: &M, limits: &Limits) -> Result<(), Reject> {
         match msg.validate(self.last_seq, limits) {
             Ok(()) => {
-                let seq = msg.seq();
-                // Before the first accepted message nothing was expected: a late subscriber
-                // does not count the publisher's earlier messages as lost.
-                if self.last_seq != 0 {
-                    self.gaps = self.gaps.saturating_add(seq - self.last_seq - 1);
-                }
-                self.last_seq = seq;
-                self.accepted += 1;
+                self.accept(msg.seq());
                 Ok(())
             }
             Err(e) => {
@@ -414,6 +407,19 @@ impl SeqGate {
 }
 
 impl SeqGate {
+    /// Counts an accepted message of sequence number `seq` (> `last_seq`), validated by the
+    /// caller: advances `last_seq` and counts the gap before it. Before the first accepted
+    /// message nothing was expected: a late subscriber does not count the publisher's earlier
+    /// messages as lost.
+    #[inline]
+    pub fn accept(&mut self, seq: u64) {
+        if self.last_seq != 0 {
+            self.gaps = self.gaps.saturating_add(seq - self.last_seq - 1);
+        }
+        self.last_seq = seq;
+        self.accepted += 1;
+    }
+
     /// Validates a machine sample (its container and every used slot, against `limits`, one
     /// per axis, see [`MachineSample::validate`]) as [`SeqGate::check`] does a single message:
     /// on success advances `last_seq` to the container's seq and counts gaps; on failure counts
@@ -427,12 +433,7 @@ impl SeqGate {
     ) -> Result<(), MachineReject> {
         match sample.validate(self.last_seq, limits) {
             Ok(()) => {
-                let seq = sample.header().seq;
-                if self.last_seq != 0 {
-                    self.gaps = self.gaps.saturating_add(seq - self.last_seq - 1);
-                }
-                self.last_seq = seq;
-                self.accepted += 1;
+                self.accept(sample.header().seq);
                 Ok(())
             }
             Err(e) => {

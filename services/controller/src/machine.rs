@@ -197,7 +197,7 @@ impl MachineController {
             }
         }
         for (a, slot) in self.axes.iter_mut().zip(frame.used()) {
-            a.on_frame(slot);
+            a.on_validated_frame(slot);
         }
         self.frame_seq = frame.seq;
     }

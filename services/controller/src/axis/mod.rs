@@ -386,12 +386,21 @@ impl AxisController {
     /// A received sensor frame: validated, counted, the newest valid one kept.
     pub fn on_frame(&mut self, frame: &SensorFrame) {
         match self.frame_gate.check(frame, &self.cfg.limits) {
-            Ok(()) => {
-                self.frame = *frame;
-                self.have_frame = true;
-            }
+            Ok(()) => self.keep_frame(frame),
             Err(reject) => self.event(EventKind::SensorRejected, reject.kind() as u8 as f64, 0.0),
         }
+    }
+
+    /// A frame the caller has validated against this axis's limits and gate (a machine's
+    /// sample, checked whole before any axis takes its slot): counted and kept.
+    pub(crate) fn on_validated_frame(&mut self, frame: &SensorFrame) {
+        self.frame_gate.accept(frame.seq);
+        self.keep_frame(frame);
+    }
+
+    fn keep_frame(&mut self, frame: &SensorFrame) {
+        self.frame = *frame;
+        self.have_frame = true;
     }
 
     /// A received plan chunk: validated and stored in the loading buffer.
