@@ -12,7 +12,7 @@
 //! (`machine_stop`). The physics of that stop is checked on the simulated clock by
 //! `machine_runtime.rs`.
 
-use flexaxis_tests::report_skipped;
+use flexaxis_tests::{read_json, report_skipped, TempDir};
 
 use flexaxis::run::{self, Outcome, RunRequest};
 use ipc_types::faults::{Fault, FaultKind, Reaction, Scenario};
@@ -20,30 +20,6 @@ use ipc_types::machine_config::LaunchFile;
 use ipc_types::run::RunDescription;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(tag: &str) -> Self {
-        let p = std::env::temp_dir().join(format!("flexaxis-test-{tag}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).unwrap();
-        TempDir(p)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-fn read_json(p: &Path) -> Value {
-    serde_json::from_str(
-        &std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())),
-    )
-    .unwrap()
-}
 
 /// The embedded default (the robot) with the limits `runtime_move.rs` widens for the same
 /// reason: this test is about the processes working together, not this host's latency.

@@ -11,37 +11,12 @@
 //! which `.ci/run` prints), never passed silently; the same physics is checked on the simulated
 //! clock, whatever the host, by `stall_physics.rs`.
 
-use flexaxis_tests::report_skipped;
+use flexaxis_tests::{read_json, report_skipped, TempDir};
 
 use flexaxis::run::{self, Outcome, RunRequest};
 use flexaxis::sim::{simulate, SimSpec};
 use ipc_types::{LawKind, SensorModel};
-use serde_json::Value;
 use std::path::{Path, PathBuf};
-
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(tag: &str) -> Self {
-        let p = std::env::temp_dir().join(format!("flexaxis-test-{tag}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).unwrap();
-        TempDir(p)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-fn read_json(p: &Path) -> Value {
-    serde_json::from_str(
-        &std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())),
-    )
-    .unwrap()
-}
 
 fn config() -> ipc_types::Config {
     let mut cfg = run::load_single_axis_launch(None).unwrap();

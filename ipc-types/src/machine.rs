@@ -195,6 +195,18 @@ impl PathParams {
 
     /// The path's limits lowered so that no axis exceeds its own: axis i moves at |u_i| times
     /// the path's speed, acceleration and jerk.
+    /// The axes of the plane a path is drawn in: the first two moving axes (the first two
+    /// axes, moving ones first, when fewer than two move); None with fewer than two axes.
+    pub fn plane(&self) -> Option<(usize, usize)> {
+        let u = self.direction();
+        let mut order: Vec<usize> = (0..u.len()).filter(|&i| u[i] != 0.0).collect();
+        order.extend((0..u.len()).filter(|&i| u[i] == 0.0));
+        match order[..] {
+            [a, b, ..] => Some((a, b)),
+            _ => None,
+        }
+    }
+
     pub fn effective_limits(&self, axes: &[AxisParams]) -> AxisLimits {
         let mut l = AxisLimits {
             v_max: self.v_max,

@@ -164,12 +164,10 @@ fn write_path_figure(dir: &Path, runs: &[&MachineResult]) -> anyhow::Result<()> 
     let first = runs[0];
     let path = &first.spec.machine.path;
     let u = path.direction();
-    let mut moving: Vec<usize> = (0..u.len()).filter(|&i| u[i] != 0.0).collect();
-    moving.extend((0..u.len()).filter(|&i| u[i] == 0.0));
-    let (a, b) = match moving[..] {
-        [a, b, ..] => (a, b),
-        [a] => (a, a),
-        [] => return Ok(()),
+    let (a, b) = match (path.plane(), u.len()) {
+        (Some(plane), _) => plane,
+        (None, 0) => return Ok(()),
+        (None, _) => (0, 0),
     };
     let names: Vec<&str> = first.names().collect();
     let mut plane = vec![Series::new(

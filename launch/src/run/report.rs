@@ -630,11 +630,8 @@ pub fn write(
 fn write_path(dir: &Path, run: &RunDescription, rec: &Recorded) -> anyhow::Result<()> {
     let path = &run.machine.path;
     let u = path.direction();
-    let mut moving: Vec<usize> = (0..u.len()).filter(|&i| u[i] != 0.0).collect();
-    moving.extend((0..u.len()).filter(|&i| u[i] == 0.0));
-    let (a, b) = match moving[..] {
-        [a, b, ..] => (a, b),
-        _ => return Ok(()),
+    let Some((a, b)) = path.plane() else {
+        return Ok(());
     };
     let rows = rec.axes.iter().map(|x| x.series.len()).min().unwrap_or(0);
     let plane: Vec<(f64, f64)> = (0..rows)
