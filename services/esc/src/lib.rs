@@ -8,4 +8,5 @@
 //! the same code answers a raw socket in the virtual drive and a byte buffer in the tests.
 
 pub mod coe;
+pub mod mailbox;
 pub mod sii;
