@@ -7,6 +7,26 @@
 //! It must not open sockets or read clocks: frames come in as bytes, time as an argument, so
 //! the same code answers a raw socket in the virtual drive and a byte buffer in the tests.
 
+pub mod al;
+pub mod chain;
 pub mod coe;
+pub mod dc;
+pub mod description;
+pub mod eeprom;
+pub mod fmmu;
+pub mod frame;
 pub mod mailbox;
+pub mod registers;
 pub mod sii;
+pub mod subdevice;
+pub mod sync_manager;
+
+pub use al::{AlState, AlStatusCode};
+pub use chain::{Chain, ChainStats};
+pub use description::{
+    AlBehaviour, DcUnit, DescriptionError, DeviceDescription, EscIdentity, ProcessDataDirection,
+    ProcessDataSm, SiiReadSize, SiiTiming,
+};
+pub use frame::FrameError;
+pub use mailbox::MailboxHandler;
+pub use subdevice::{PortTimes, SubDevice, SubDeviceCounters};
