@@ -86,9 +86,9 @@ impl Chain {
         let count = self.devices.len() as u64;
         for (position, device) in self.devices.iter_mut().enumerate() {
             let position = position as u64;
-            let arrival_ns = now_ns + position * self.hop_delay_ns;
+            let arrival_ns = now_ns.saturating_add(position * self.hop_delay_ns);
             let return_ns = (position + 1 < count)
-                .then(|| now_ns + (2 * (count - 1) - position) * self.hop_delay_ns);
+                .then(|| now_ns.saturating_add((2 * (count - 1) - position) * self.hop_delay_ns));
             let times = PortTimes {
                 arrival_ns,
                 return_ns,

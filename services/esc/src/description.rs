@@ -155,7 +155,7 @@ pub struct ProcessDataSm {
 }
 
 /// Everything a SubDevice is built from besides its SII image.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct DeviceDescription {
     pub identity: EscIdentity,
     pub sii_timing: SiiTiming,
@@ -166,18 +166,6 @@ pub struct DeviceDescription {
     /// The local clock's reading at emulator time 0, in ns: real devices power up at
     /// different times, so their local clocks differ.
     pub local_clock_origin_ns: u64,
-}
-
-impl Default for DeviceDescription {
-    fn default() -> Self {
-        Self {
-            identity: EscIdentity::default(),
-            sii_timing: SiiTiming::default(),
-            al_behaviour: None,
-            process_data: Vec::new(),
-            local_clock_origin_ns: 0,
-        }
-    }
 }
 
 impl DeviceDescription {

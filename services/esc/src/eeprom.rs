@@ -137,12 +137,10 @@ impl EepromInterface {
                 Completion::Read(data)
             }
             COMMAND_WRITE => {
-                let address = pending.word_address as usize;
-                if address >= self.words.len() {
-                    self.words.resize(address + 1, 0xFFFF);
-                }
-                self.words[address] = pending.write_word;
-                self.write_cycle_until_ns = pending.done_at_ns + self.timing.write_cycle_ns;
+                self.words[pending.word_address as usize] = pending.write_word;
+                self.write_cycle_until_ns = pending
+                    .done_at_ns
+                    .saturating_add(self.timing.write_cycle_ns);
                 Completion::Write
             }
             _ => {
@@ -171,6 +169,11 @@ impl EepromInterface {
             self.errors |= STATUS_WRITE_ERROR;
             return;
         }
+        // The image is the whole chip: a word beyond it does not acknowledge its address.
+        if command == COMMAND_WRITE && word_address as usize >= self.words.len() {
+            self.errors |= STATUS_COMMAND_ERROR;
+            return;
+        }
         let cycle_left = self.write_cycle_until_ns.saturating_sub(now_ns);
         if cycle_left > self.timing.acknowledge_wait_ns {
             self.errors |= STATUS_COMMAND_ERROR;
@@ -184,7 +187,7 @@ impl EepromInterface {
             command,
             word_address,
             write_word: data,
-            done_at_ns: now_ns + cycle_left + busy,
+            done_at_ns: now_ns.saturating_add(cycle_left).saturating_add(busy),
         });
     }
 }

@@ -31,7 +31,9 @@ pub struct Overlap {
 impl Overlap {
     /// The run is whole bytes on both sides.
     pub fn is_byte_aligned(&self) -> bool {
-        self.frame_bit % 8 == 0 && self.physical_bit % 8 == 0 && self.bits % 8 == 0
+        self.frame_bit.is_multiple_of(8)
+            && self.physical_bit.is_multiple_of(8)
+            && self.bits.is_multiple_of(8)
     }
 }
 

@@ -435,29 +435,21 @@ impl SubDevice {
     ) {
         let ado = u32::from(datagram.ado());
         let len = datagram.data.len();
-        match command {
+        let increment = match command {
             Command::Aprd | Command::Fprd if addressed => {
-                if self.ecat_read(ado, datagram.data, ReadInto::Replace, times) > 0 {
-                    datagram.add_wkc(1);
-                }
+                u16::from(self.ecat_read(ado, datagram.data, ReadInto::Replace, times) > 0)
             }
             Command::Apwr | Command::Fpwr | Command::Bwr if addressed => {
-                if self.ecat_write(ado, datagram.data, times) {
-                    datagram.add_wkc(1);
-                }
+                u16::from(self.ecat_write(ado, datagram.data, times))
             }
             Command::Aprw | Command::Fprw if addressed => {
                 let mut incoming = [0u8; MAX_DATAGRAM_DATA_LEN];
                 incoming[..len].copy_from_slice(datagram.data);
                 let read = self.ecat_read(ado, datagram.data, ReadInto::Replace, times) > 0;
                 let written = self.ecat_write(ado, &incoming[..len], times);
-                datagram.add_wkc(u16::from(read) + 2 * u16::from(written));
+                u16::from(read) + 2 * u16::from(written)
             }
-            Command::Brd => {
-                if self.ecat_read(ado, datagram.data, ReadInto::Or, times) > 0 {
-                    datagram.add_wkc(1);
-                }
-            }
+            Command::Brd => u16::from(self.ecat_read(ado, datagram.data, ReadInto::Or, times) > 0),
             Command::Brw => {
                 let mut previous = [0u8; MAX_DATAGRAM_DATA_LEN];
                 let read = self.ecat_read(ado, &mut previous[..len], ReadInto::Replace, times) > 0;
@@ -465,20 +457,16 @@ impl SubDevice {
                 for (byte, old) in datagram.data.iter_mut().zip(&previous[..len]) {
                     *byte |= old;
                 }
-                datagram.add_wkc(u16::from(read) + 2 * u16::from(written));
+                u16::from(read) + 2 * u16::from(written)
             }
-            Command::Armw | Command::Frmw => {
-                let succeeded = if addressed {
-                    self.ecat_read(ado, datagram.data, ReadInto::Replace, times) > 0
-                } else {
-                    self.ecat_write(ado, datagram.data, times)
-                };
-                if succeeded {
-                    datagram.add_wkc(1);
-                }
+            // The addressed device reads, every other one writes what the frame carries.
+            Command::Armw | Command::Frmw if addressed => {
+                u16::from(self.ecat_read(ado, datagram.data, ReadInto::Replace, times) > 0)
             }
-            _ => {}
-        }
+            Command::Armw | Command::Frmw => u16::from(self.ecat_write(ado, datagram.data, times)),
+            _ => 0,
+        };
+        datagram.add_wkc(increment);
     }
 
     fn logical(&mut self, command: Command, datagram: &mut DatagramMut, times: PortTimes) {
@@ -809,7 +797,8 @@ impl SubDevice {
     fn sm_registers_written(&mut self, index: usize) {
         let config = self.sm_config(index);
         let state = &mut self.sync_managers[index];
-        if config.enabled != state.was_enabled {
+        let resized = usize::from(config.length) != state.committed.len() && !state.written;
+        if config.enabled != state.was_enabled || resized {
             state.was_enabled = config.enabled;
             state.mailbox_full = false;
             state.written = false;
@@ -847,7 +836,8 @@ impl SubDevice {
                 let config = self.sm_config(index);
                 let start = usize::from(config.start);
                 let sm_len = usize::from(config.length);
-                let declared = usize::from(get_u16(&self.memory, config.start));
+                let header = |offset: usize| self.memory.get(start + offset).copied().unwrap_or(0);
+                let declared = usize::from(u16::from_le_bytes([header(0), header(1)]));
                 let len = (MAILBOX_HEADER_LEN + declared).min(sm_len);
                 let request = &self.memory[start..start + len];
                 match self.mailbox_handler.as_mut() {
@@ -871,6 +861,9 @@ impl SubDevice {
         let config = self.sm_config(index);
         let start = usize::from(config.start);
         let sm_len = usize::from(config.length);
+        if start + sm_len > self.memory.len() {
+            return;
+        }
         if reply.len() > sm_len {
             self.counters.mailbox_replies_truncated += 1;
         }
@@ -917,7 +910,7 @@ impl SubDevice {
             AlBehaviour::Application { response_delay_ns } => {
                 self.al.pending = Some(PendingAlRequest {
                     control: written[0],
-                    due_ns: now_ns + response_delay_ns,
+                    due_ns: now_ns.saturating_add(response_delay_ns),
                 });
                 if response_delay_ns == 0 {
                     self.al.pending = None;
