@@ -655,7 +655,7 @@ impl SubDevice {
         for index in 0..self.sync_managers.len() {
             if read_complete & (1 << index) != 0 && self.sm_config(index).mode() == SmMode::Mailbox
             {
-                self.sync_managers[index].mailbox_full = false;
+                self.sync_managers[index].complete_read();
             }
         }
         count
@@ -708,7 +708,7 @@ impl SubDevice {
         let config = self.sm_config(index);
         match config.mode() {
             SmMode::Mailbox => {
-                self.sync_managers[index].mailbox_full = true;
+                self.sync_managers[index].complete_write();
             }
             SmMode::Buffered => {
                 let start = usize::from(config.start);
@@ -800,7 +800,7 @@ impl SubDevice {
         let resized = usize::from(config.length) != state.committed.len() && !state.written;
         if config.enabled != state.was_enabled || resized {
             state.was_enabled = config.enabled;
-            state.mailbox_full = false;
+            state.reset_mailbox();
             state.written = false;
             state.committed.clear();
             state.committed.resize(usize::from(config.length), 0);
@@ -831,7 +831,7 @@ impl SubDevice {
     fn service_mailbox(&mut self) {
         if let Some(index) = self.mailbox_channel(SmDirection::MasterWrites) {
             if self.sync_managers[index].mailbox_full {
-                self.sync_managers[index].mailbox_full = false;
+                self.sync_managers[index].complete_read();
                 self.counters.mailbox_requests += 1;
                 let config = self.sm_config(index);
                 let start = usize::from(config.start);
@@ -870,7 +870,7 @@ impl SubDevice {
         let len = reply.len().min(sm_len);
         self.memory[start..start + len].copy_from_slice(&reply[..len]);
         self.memory[start + len..start + sm_len].fill(0);
-        self.sync_managers[index].mailbox_full = true;
+        self.sync_managers[index].complete_write();
     }
 
     fn check_watchdog(&mut self, now_ns: u64) {
@@ -962,7 +962,7 @@ impl SubDevice {
             self.mailbox_replies.clear();
             self.last_mailbox_reply = None;
             for state in &mut self.sync_managers {
-                state.mailbox_full = false;
+                state.reset_mailbox();
             }
         }
         if self.al.state != target {

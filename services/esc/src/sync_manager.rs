@@ -91,6 +91,10 @@ impl SyncManagerConfig {
 pub(crate) struct SmState {
     /// Mailbox: a complete mailbox waits for its reader.
     pub(crate) mailbox_full: bool,
+    /// Status bit 0: the buffer was completely written (and not read since).
+    pub(crate) write_event: bool,
+    /// Status bit 1: the buffer was completely read (and not written since).
+    pub(crate) read_event: bool,
     /// Buffered, master writes: the last complete buffer, as the application sees it.
     pub(crate) committed: Vec<u8>,
     /// A complete buffer has arrived since the application entered SAFE-OP.
@@ -101,18 +105,35 @@ pub(crate) struct SmState {
     pub(crate) repeat_ack: bool,
 }
 
-/// Register 0x0805 (status) from the channel's state.
-pub(crate) fn status_register(config: &SyncManagerConfig, state: &SmState) -> u8 {
-    match config.mode() {
-        SmMode::Mailbox if state.mailbox_full => {
-            let event = match config.direction() {
-                SmDirection::MasterWrites => 0x01,
-                _ => 0x02,
-            };
-            0x08 | event
-        }
-        _ => 0,
+impl SmState {
+    /// The writer (master or application) finished the buffer.
+    pub(crate) fn complete_write(&mut self) {
+        self.mailbox_full = true;
+        self.write_event = true;
+        self.read_event = false;
     }
+
+    /// The reader (master or application) finished the buffer.
+    pub(crate) fn complete_read(&mut self) {
+        self.mailbox_full = false;
+        self.read_event = true;
+        self.write_event = false;
+    }
+
+    /// Disabled, or the application went back to INIT: nothing waits, no events.
+    pub(crate) fn reset_mailbox(&mut self) {
+        self.mailbox_full = false;
+        self.write_event = false;
+        self.read_event = false;
+    }
+}
+
+/// Register 0x0805 (status) from the channel's state: bit 0 written, bit 1 read, bit 3
+/// mailbox full (ET1100 datasheet, SyncManager status). The bits of the buffers in use
+/// (6, 7) only show while an access is under way, which never spans frames here.
+pub(crate) fn status_register(config: &SyncManagerConfig, state: &SmState) -> u8 {
+    let full = config.mode() == SmMode::Mailbox && state.mailbox_full;
+    u8::from(state.write_event) | (u8::from(state.read_event) << 1) | (u8::from(full) << 3)
 }
 
 #[cfg(test)]
@@ -140,13 +161,18 @@ mod tests {
         assert_eq!(mailbox_out.mode(), SmMode::Mailbox);
         assert_eq!(mailbox_out.direction(), SmDirection::MasterWrites);
         assert_eq!(mailbox_out.last_address(), 0x107F);
+        // The EL3004 in replay-ek1914-el3004-configure: SM0 0x09 once the master wrote it,
+        // 0x02 once the firmware read it; SM1 0x09 once the firmware wrote a reply.
         let mut state = SmState::default();
         assert_eq!(status_register(&mailbox_out, &state), 0x00);
-        state.mailbox_full = true;
+        state.complete_write();
         assert_eq!(status_register(&mailbox_out, &state), 0x09);
+        state.complete_read();
+        assert_eq!(status_register(&mailbox_out, &state), 0x02);
         let mailbox_in =
             SyncManagerConfig::from_registers(&[0x80, 0x10, 0x80, 0x00, 0x22, 0x00, 0x01, 0x00]);
         assert_eq!(mailbox_in.direction(), SmDirection::MasterReads);
-        assert_eq!(status_register(&mailbox_in, &state), 0x0A);
+        state.complete_write();
+        assert_eq!(status_register(&mailbox_in, &state), 0x09);
     }
 }

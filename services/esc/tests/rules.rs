@@ -582,9 +582,14 @@ fn mailbox_full_and_empty_handshake() {
     );
     let expected_reply: Vec<u8> = request[..8].iter().rev().copied().chain([0; 120]).collect();
     assert_eq!(
+        one(&mut chain, T0, fprd(0x1000, 0x0805, 1)).data,
+        vec![0x02],
+        "SM0 read by the firmware"
+    );
+    assert_eq!(
         one(&mut chain, T0, fprd(0x1000, 0x080D, 1)).data,
-        vec![0x0A],
-        "SM1 full"
+        vec![0x09],
+        "SM1 written by the firmware, full"
     );
     let first = one(&mut chain, T0, fprd(0x1000, MAILBOX_IN, 128));
     assert_eq!((first.wkc, &first.data), (1, &expected_reply));
@@ -596,13 +601,14 @@ fn mailbox_full_and_empty_handshake() {
     );
     assert_eq!(
         one(&mut chain, T0, fprd(0x1000, 0x080D, 1)).data,
-        vec![0x00]
+        vec![0x02],
+        "read by the master, empty"
     );
     let repeat = Datagram::physical(Command::Fpwr, 0, 0x1000, 0x080E, vec![0x03]);
     assert_eq!(one(&mut chain, T0, repeat).wkc, 1);
     assert_eq!(
         one(&mut chain, T0, fprd(0x1000, 0x080D, 3)).data,
-        vec![0x0A, 0x03, 0x02],
+        vec![0x09, 0x03, 0x02],
         "repeated, acked"
     );
     assert_eq!(
