@@ -8,9 +8,11 @@
 use std::collections::BTreeMap;
 use std::fs::File;
 
+use flexaxis_esc::eeprom::configuration_checksum;
 use flexaxis_esc::frame::{decode_frame, Command, Datagram};
 use flexaxis_esc::sii::SiiImage;
-use flexaxis_esc::{Chain, DcUnit, DeviceDescription, EscIdentity, SubDevice};
+use flexaxis_esc::AlState;
+use flexaxis_esc::{AlBehaviour, Chain, DcUnit, DeviceDescription, EscIdentity, SubDevice};
 use pcap_file::pcapng::{Block, PcapNgReader};
 
 const CAPTURES: &str = "/work/shared/ethercat/captures";
@@ -129,6 +131,88 @@ fn ek1100_el2828_el2889() -> Chain {
     ])
 }
 
+/// The EEPROM words a capture's own SII reads show for `station` (FPWR 0x0502 with the read
+/// command, then the FPRD 0x0508 answer). Words the master never read are 0xFFFF, except the
+/// ESC configuration area (words 0-7, never read by ethercrab): zeros with a valid checksum,
+/// which is all the ESC needs of them here (its AL behaviour is given explicitly).
+fn sii_from_capture(name: &str, station: u16) -> SiiImage {
+    let mut words = vec![0xFFFFu16; 0x400];
+    words[..8].fill(0);
+    let mut pending = None;
+    for (_, sent, returned) in read_capture(name) {
+        let request = decode_frame(&sent).unwrap();
+        let answer = decode_frame(&returned).unwrap();
+        for (asked, answered) in request.datagrams.iter().zip(&answer.datagrams) {
+            if asked.adp() != station {
+                continue;
+            }
+            let is_read_command = asked.command == Command::Fpwr
+                && asked.ado() == 0x0502
+                && asked.data.len() >= 6
+                && asked.data[1] & 0x01 != 0;
+            if is_read_command {
+                pending = Some(u32::from_le_bytes(asked.data[2..6].try_into().unwrap()) as usize);
+            }
+            if asked.command == Command::Fprd && asked.ado() == 0x0508 && answered.wkc == 1 {
+                if let Some(address) = pending.take() {
+                    for (offset, word) in answered.data.chunks(2).enumerate() {
+                        if let Some(slot) = words.get_mut(address + offset) {
+                            *slot = u16::from_le_bytes([word[0], word[1]]);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    words[7] = u16::from(configuration_checksum(&words));
+    SiiImage::from_words(words)
+}
+
+/// The bus of the EK1914/EL3004 captures, both with firmware (AL requests answered by the
+/// application). No SII images exist: the words are the capture's own SII answers
+/// ([`sii_from_capture`]). Identity as for [`ek1100_el2828_el2889`]: features from FPRD 0x0008,
+/// DL status bit 1 from FPRD 0x0110, 0x0502 bit 4 from FPRD 0x0502; neither answers at
+/// 0x0910-0x09FF (BWR 0x0910 WKC 0) but both latch receive times (BWR 0x0900 WKC 2). BWRs to
+/// 0x0630-0x0670 and 0x0820-0x0838 count one device: 8 FMMUs and SMs are given to the
+/// EK1914, 3 and 4 to the EL3004 (the capture does not say which; the ET1200-class terminal
+/// is the likelier). BRD 0x0000 ORs the ESC types to 0x13.
+fn ek1914_el3004(name: &str) -> Chain {
+    let firmware = Some(AlBehaviour::Application {
+        response_delay_ns: 0,
+    });
+    let ek1914 = DeviceDescription {
+        identity: EscIdentity {
+            esc_type: 0x11,
+            features: 0x00FC,
+            dc: DcUnit::ReceiveTimesOnly,
+            pdi_watchdog_reloaded: true,
+            ..EscIdentity::default()
+        },
+        al_behaviour: firmware,
+        local_clock_origin_ns: 11_000_000_000_000,
+        ..DeviceDescription::default()
+    };
+    let el3004 = DeviceDescription {
+        identity: EscIdentity {
+            esc_type: 0x12,
+            fmmu_count: 3,
+            sync_manager_count: 4,
+            features: 0x01FC,
+            dc: DcUnit::ReceiveTimesOnly,
+            sii_control_fixed_bits: 0x0010,
+            pdi_watchdog_reloaded: true,
+            ..EscIdentity::default()
+        },
+        al_behaviour: firmware,
+        local_clock_origin_ns: 13_000_000_000_000,
+        ..DeviceDescription::default()
+    };
+    Chain::new(vec![
+        SubDevice::new(&sii_from_capture(name, 0x1000), ek1914).unwrap(),
+        SubDevice::new(&sii_from_capture(name, 0x1001), el3004).unwrap(),
+    ])
+}
+
 fn reads_device_data(command: Command) -> bool {
     !matches!(
         command,
@@ -171,7 +255,10 @@ fn compare_datagram(frame: usize, expected: &Datagram, got: &Datagram, outcome: 
     }
     let mut excluded_here = false;
     for (offset, (want, have)) in expected.data.iter().zip(&got.data).enumerate() {
-        let excluded = (!expected.command.is_logical() && reads_device_data(expected.command))
+        // Only where a device answered: a datagram nobody counted carries the master's bytes.
+        let excluded = (!expected.command.is_logical()
+            && reads_device_data(expected.command)
+            && expected.wkc > 0)
             .then(|| u32::from(expected.ado()) + offset as u32)
             .and_then(|register| {
                 EXCLUSIONS.iter().find(|exclusion| {
@@ -204,9 +291,41 @@ fn compare_datagram(frame: usize, expected: &Datagram, got: &Datagram, outcome: 
     }
 }
 
-fn replay(name: &str, mut chain: Chain) -> Chain {
+/// How much of a capture to replay, and which firmware timing to forgive.
+#[derive(Clone, Copy, Default)]
+struct Plan {
+    /// Stop before the first frame that writes a mailbox (the rest needs the CoE server).
+    until_first_mailbox: bool,
+    /// The devices run firmware that answers AL requests after its own reaction time; the
+    /// emulated firmware answers at once.
+    firmware_al_timing: bool,
+}
+
+const FIRMWARE_AL_TIMING: &str =
+    "0x0130 polled while the real firmware had not yet acted on the AL request (the emulated one acts at once)";
+
+fn writes_a_mailbox(frame: &[Datagram]) -> bool {
+    frame
+        .iter()
+        .any(|datagram| datagram.command == Command::Fpwr && datagram.ado() >= 0x1000)
+}
+
+fn replay(name: &str, chain: Chain) -> Chain {
+    replay_with(name, chain, Plan::default())
+}
+
+fn replay_with(name: &str, mut chain: Chain, plan: Plan) -> Chain {
     let mut outcome = Outcome::default();
+    // Per station: the AL state the capture showed last, and the one requested since.
+    let mut al_seen: BTreeMap<u16, u8> = BTreeMap::new();
+    let mut al_requested: BTreeMap<u16, (u8, u8)> = BTreeMap::new();
+    let mut frames = 0;
     for (frame, (now_ns, sent, returned)) in read_capture(name).into_iter().enumerate() {
+        let request = decode_frame(&sent).expect("the captured request decodes");
+        if plan.until_first_mailbox && writes_a_mailbox(&request.datagrams) {
+            break;
+        }
+        frames += 1;
         let mut answer = sent.clone();
         chain
             .process_frame(&mut answer, now_ns)
@@ -221,9 +340,31 @@ fn replay(name: &str, mut chain: Chain) -> Chain {
         }
         assert_eq!(expected.datagrams.len(), got.datagrams.len());
         for (want, have) in expected.datagrams.iter().zip(&got.datagrams) {
+            let station = want.adp();
+            let is_al_status_read =
+                want.command == Command::Fprd && want.ado() == 0x0130 && want.wkc == 1;
+            if plan.firmware_al_timing && is_al_status_read && want.data != have.data {
+                let transitional = al_requested.get(&station).is_some_and(|&(from, to)| {
+                    want.data[0] & 0x0F == from && have.data[0] & 0x0F == to
+                });
+                if transitional {
+                    outcome.compared += 1;
+                    outcome.with_exclusions += 1;
+                    *outcome.reasons.entry(FIRMWARE_AL_TIMING).or_default() += 1;
+                    continue;
+                }
+            }
+            if is_al_status_read {
+                al_seen.insert(station, want.data[0] & 0x0F);
+            }
+            if want.command == Command::Fpwr && want.ado() == 0x0120 {
+                let from = al_seen.get(&station).copied().unwrap_or(0x01);
+                al_requested.insert(station, (from, want.data[0] & 0x0F));
+            }
             compare_datagram(frame * 2, want, have, &mut outcome);
         }
     }
+    println!("{name}: replayed {frames} frames");
     let reasons: Vec<String> = outcome
         .reasons
         .iter()
@@ -278,4 +419,39 @@ fn dc_static_sync_and_sync0() {
 #[test]
 fn issue_255_init() {
     replay("replay-issue-255.pcapng", ek1100_el2828_el2889());
+}
+
+const UNTIL_FIRST_MAILBOX: Plan = Plan {
+    until_first_mailbox: true,
+    firmware_al_timing: true,
+};
+
+/// Init, SII, DC receive times and INIT -> PRE-OP with the mailbox check of both devices; the
+/// SDO configuration after it needs the CoE server.
+#[test]
+fn ek1914_el3004_configure_until_the_first_mailbox() {
+    let name = "replay-ek1914-el3004-configure.pcapng";
+    let chain = replay_with(name, ek1914_el3004(name), UNTIL_FIRST_MAILBOX);
+    assert!(chain
+        .devices()
+        .iter()
+        .all(|device| device.al_state() == AlState::PreOp));
+}
+
+#[test]
+fn ek1914_el3004_mailbox_until_the_first_mailbox() {
+    let name = "replay-ek1914-el3004-mailbox.pcapng";
+    replay_with(name, ek1914_el3004(name), UNTIL_FIRST_MAILBOX);
+}
+
+#[test]
+fn ek1914_segmented_upload_until_the_first_mailbox() {
+    let name = "replay-ek1914-segmented-upload.pcapng";
+    replay_with(name, ek1914_el3004(name), UNTIL_FIRST_MAILBOX);
+}
+
+#[test]
+fn ek1914_no_complete_access_until_the_first_mailbox() {
+    let name = "replay-ek1914-no-complete-access.pcapng";
+    replay_with(name, ek1914_el3004(name), UNTIL_FIRST_MAILBOX);
 }
