@@ -69,8 +69,9 @@ pub struct EscIdentity {
     pub dc: DcUnit,
     /// Bytes per SII read, advertised in 0x0502 bit 6.
     pub sii_read_size: SiiReadSize,
-    /// Further fixed bits the ESC shows in 0x0502-0x0503 besides the read size (some ESCs
-    /// show bit 4; it has no function here).
+    /// Further fixed bits the ESC shows in 0x0502-0x0503 besides the read size. The EL2828
+    /// and EL3004 show bit 4, which no document explains (the EL3004 drops it once its
+    /// firmware had the EEPROM, see `replay-ek1914-no-complete-access`); it has no function.
     pub sii_control_fixed_bits: u16,
     /// DL status bit 1: the PDI watchdog has been reloaded, i.e. a PDI application is running.
     pub pdi_watchdog_reloaded: bool,

@@ -12,7 +12,9 @@ use flexaxis_esc::eeprom::configuration_checksum;
 use flexaxis_esc::frame::{decode_frame, Command, Datagram};
 use flexaxis_esc::sii::SiiImage;
 use flexaxis_esc::AlState;
-use flexaxis_esc::{AlBehaviour, Chain, DcUnit, DeviceDescription, EscIdentity, SubDevice};
+use flexaxis_esc::{
+    AlBehaviour, Chain, DcUnit, DeviceDescription, EscIdentity, MailboxHandler, SubDevice,
+};
 use pcap_file::pcapng::{Block, PcapNgReader};
 
 const CAPTURES: &str = "/work/shared/ethercat/captures";
@@ -299,6 +301,94 @@ struct Plan {
     /// The devices run firmware that answers AL requests after its own reaction time; the
     /// emulated firmware answers at once.
     firmware_al_timing: bool,
+    /// The mailboxes are answered by [`CapturedMailbox`] stand-ins, at once, where the real
+    /// firmware took its time and left stale bytes behind its replies.
+    mailbox_stand_in: bool,
+    /// Forgive 0x0502 bit 4 where the real device dropped it and the emulated one shows it.
+    sii_bit4_dropped: bool,
+}
+
+const SII_BIT4_DROPPED: &str =
+    "0x0502 bit 4 (undocumented): the real EL3004 dropped it after its firmware had the EEPROM";
+
+const MAILBOX_REPLY_TIMING: &str =
+    "SM1 status polled while the real firmware prepared its reply (the stand-in answers at once)";
+const MAILBOX_READ_ACKNOWLEDGED: &str =
+    "SM1 status after the master's read: the real firmware took the read event (bit 1 cleared, by the EL3004 with the buffer opened, bit 7)";
+const MAILBOX_STALE_BYTES: &str =
+    "SM1 bytes past the mailbox's length: stale memory of the real device";
+
+/// Stands in for the CoE server: answers each request with the reply the real device gave to
+/// it in the capture, and records requests that differ from the captured ones.
+struct CapturedMailbox {
+    exchanges: std::collections::VecDeque<(Vec<u8>, Vec<u8>)>,
+    unexpected: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
+}
+
+impl MailboxHandler for CapturedMailbox {
+    fn on_mailbox(&mut self, request: &[u8]) -> Vec<Vec<u8>> {
+        let Some((expected, reply)) = self.exchanges.pop_front() else {
+            self.unexpected
+                .lock()
+                .unwrap()
+                .push(format!("no captured exchange left for {request:02x?}"));
+            return Vec::new();
+        };
+        if request != expected.as_slice() {
+            self.unexpected
+                .lock()
+                .unwrap()
+                .push(format!("request {request:02x?}, captured {expected:02x?}"));
+        }
+        vec![reply]
+    }
+}
+
+/// The mailbox exchanges of `station` in a capture: each complete SM0 write and the next
+/// SM1 read, both from the mailbox header on, as long as the header says.
+fn captured_mailbox(
+    name: &str,
+    station: u16,
+    unexpected: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
+) -> CapturedMailbox {
+    let mailbox = |data: &[u8]| {
+        let len = 6 + usize::from(u16::from_le_bytes([data[0], data[1]]));
+        data[..len.min(data.len())].to_vec()
+    };
+    let mut exchanges = std::collections::VecDeque::new();
+    let mut waiting: Option<Vec<u8>> = None;
+    let (mut mailbox_out, mut mailbox_in) = (None, None);
+    for (_, sent, returned) in read_capture(name) {
+        let request = decode_frame(&sent).unwrap();
+        let answer = decode_frame(&returned).unwrap();
+        for (asked, answered) in request.datagrams.iter().zip(&answer.datagrams) {
+            if asked.adp() != station || answered.wkc != 1 {
+                continue;
+            }
+            let sm_start = |data: &[u8]| u16::from_le_bytes([data[0], data[1]]);
+            match (asked.command, asked.ado()) {
+                (Command::Fpwr, 0x0800) if asked.data.len() >= 16 => {
+                    mailbox_out = Some(sm_start(&asked.data));
+                    mailbox_in = Some(sm_start(&asked.data[8..]));
+                }
+                (Command::Fpwr, 0x0800) => mailbox_out = Some(sm_start(&asked.data)),
+                (Command::Fpwr, 0x0808) => mailbox_in = Some(sm_start(&asked.data)),
+                (Command::Fpwr, ado) if Some(ado) == mailbox_out => {
+                    waiting = Some(mailbox(&asked.data));
+                }
+                (Command::Fprd, ado) if Some(ado) == mailbox_in => {
+                    if let Some(request) = waiting.take() {
+                        exchanges.push_back((request, mailbox(&answered.data)));
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+    CapturedMailbox {
+        exchanges,
+        unexpected,
+    }
 }
 
 const FIRMWARE_AL_TIMING: &str =
@@ -360,6 +450,56 @@ fn replay_with(name: &str, mut chain: Chain, plan: Plan) -> Chain {
             if want.command == Command::Fpwr && want.ado() == 0x0120 {
                 let from = al_seen.get(&station).copied().unwrap_or(0x01);
                 al_requested.insert(station, (from, want.data[0] & 0x0F));
+            }
+            let sii_bit4_only = want.command == Command::Fprd
+                && want.ado() == 0x0502
+                && want.data.len() == 2
+                && want.data[0] | 0x10 == have.data[0]
+                && want.data[1] == have.data[1]
+                && want.data[0] != have.data[0];
+            if plan.sii_bit4_dropped && sii_bit4_only {
+                outcome.compared += 1;
+                outcome.with_exclusions += 1;
+                *outcome.reasons.entry(SII_BIT4_DROPPED).or_default() += 1;
+                continue;
+            }
+            let mailbox_in = chain
+                .devices()
+                .iter()
+                .find(|device| device.configured_address() == station)
+                .and_then(|device| device.sync_manager(1))
+                .filter(|_| {
+                    plan.mailbox_stand_in && want.command == Command::Fprd && want.wkc == 1
+                });
+            if let Some(mailbox_in) = mailbox_in {
+                if want.ado() == 0x080D && want.data != have.data {
+                    let reason = match (want.data[0], have.data[0]) {
+                        (real, ours) if real & 0x08 == 0 && ours & 0x08 != 0 => {
+                            Some(MAILBOX_REPLY_TIMING)
+                        }
+                        (0x80 | 0x00, 0x02) => Some(MAILBOX_READ_ACKNOWLEDGED),
+                        _ => None,
+                    };
+                    if let Some(reason) = reason {
+                        outcome.compared += 1;
+                        outcome.with_exclusions += 1;
+                        *outcome.reasons.entry(reason).or_default() += 1;
+                        continue;
+                    }
+                }
+                if want.ado() == mailbox_in.start && want.data.len() >= 6 {
+                    let len = 6 + usize::from(u16::from_le_bytes([want.data[0], want.data[1]]));
+                    if len < want.data.len() {
+                        let cut = |datagram: &Datagram| Datagram {
+                            data: datagram.data[..len].to_vec(),
+                            ..datagram.clone()
+                        };
+                        *outcome.reasons.entry(MAILBOX_STALE_BYTES).or_default() += 1;
+                        outcome.with_exclusions += 1;
+                        compare_datagram(frame * 2, &cut(want), &cut(have), &mut outcome);
+                        continue;
+                    }
+                }
             }
             compare_datagram(frame * 2, want, have, &mut outcome);
         }
@@ -424,6 +564,8 @@ fn issue_255_init() {
 const UNTIL_FIRST_MAILBOX: Plan = Plan {
     until_first_mailbox: true,
     firmware_al_timing: true,
+    mailbox_stand_in: false,
+    sii_bit4_dropped: false,
 };
 
 /// Init, SII, DC receive times and INIT -> PRE-OP with the mailbox check of both devices; the
@@ -436,6 +578,42 @@ fn ek1914_el3004_configure_until_the_first_mailbox() {
         .devices()
         .iter()
         .all(|device| device.al_state() == AlState::PreOp));
+}
+
+/// The whole capture, with the CoE answers taken from the capture itself: this checks the
+/// ESC's mailbox handshake (SM0 full, SM1 full and empty, WKCs, status bits) against the
+/// real devices, not the CoE server, which is `coe.rs`'s to answer.
+fn replay_with_captured_mailboxes(name: &str) -> Chain {
+    replay_with_captured_mailboxes_and(name, false)
+}
+
+fn replay_with_captured_mailboxes_and(name: &str, sii_bit4_dropped: bool) -> Chain {
+    let unexpected = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let mut chain = ek1914_el3004(name);
+    for (position, device) in chain.devices_mut().iter_mut().enumerate() {
+        let station = 0x1000 + position as u16;
+        device.set_mailbox_handler(Box::new(captured_mailbox(
+            name,
+            station,
+            unexpected.clone(),
+        )));
+    }
+    let plan = Plan {
+        firmware_al_timing: true,
+        mailbox_stand_in: true,
+        sii_bit4_dropped,
+        ..Plan::default()
+    };
+    let chain = replay_with(name, chain, plan);
+    let unexpected = unexpected.lock().unwrap();
+    assert!(unexpected.is_empty(), "{name}: {unexpected:?}");
+    chain
+}
+
+#[test]
+fn ek1914_el3004_configure_with_captured_mailboxes() {
+    let chain = replay_with_captured_mailboxes("replay-ek1914-el3004-configure.pcapng");
+    assert!(chain.devices()[1].counters().mailbox_requests > 0);
 }
 
 #[test]
@@ -454,4 +632,19 @@ fn ek1914_segmented_upload_until_the_first_mailbox() {
 fn ek1914_no_complete_access_until_the_first_mailbox() {
     let name = "replay-ek1914-no-complete-access.pcapng";
     replay_with(name, ek1914_el3004(name), UNTIL_FIRST_MAILBOX);
+}
+
+#[test]
+fn ek1914_el3004_mailbox_with_captured_mailboxes() {
+    replay_with_captured_mailboxes("replay-ek1914-el3004-mailbox.pcapng");
+}
+
+#[test]
+fn ek1914_segmented_upload_with_captured_mailboxes() {
+    replay_with_captured_mailboxes("replay-ek1914-segmented-upload.pcapng");
+}
+
+#[test]
+fn ek1914_no_complete_access_with_captured_mailboxes() {
+    replay_with_captured_mailboxes_and("replay-ek1914-no-complete-access.pcapng", true);
 }
