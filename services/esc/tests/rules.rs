@@ -757,3 +757,113 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn eeprom_write_and_reload_load_a_new_alias() {
+    let mut chain = drives(1);
+    address_all(&mut chain, T0);
+    let timing = DeviceDescription::default().sii_timing;
+    let mut now = T0;
+    let write_word = |chain: &mut Chain, now: &mut u64, address: u8, word: u16| {
+        one(chain, *now, fpwr(0x1000, 0x0508, &word.to_le_bytes()));
+        one(
+            chain,
+            *now,
+            fpwr(0x1000, 0x0502, &[0x01, 0x02, address, 0, 0, 0]),
+        );
+        *now += timing.write_busy_ns + timing.write_cycle_ns;
+        let status = one(chain, *now, fprd(0x1000, 0x0502, 2)).data;
+        assert_eq!(status, vec![0x40, 0x00], "word {address} written");
+    };
+    let mut words = drive_sii().words().to_vec();
+    words[4] = 0xABCD;
+    let checksum = u16::from(configuration_checksum(&words));
+    write_word(&mut chain, &mut now, 4, 0xABCD);
+    write_word(&mut chain, &mut now, 7, checksum);
+    assert_eq!(chain.devices()[0].eeprom_words()[4], 0xABCD);
+    assert_eq!(
+        chain.devices()[0].station_alias(),
+        0,
+        "the alias loads at reload only"
+    );
+    one(&mut chain, now, fpwr(0x1000, 0x0502, &[0x00, 0x04]));
+    now += timing.read_busy_ns;
+    assert_eq!(
+        one(&mut chain, now, fprd(0x1000, 0x0502, 2)).data,
+        vec![0x40, 0x00]
+    );
+    assert_eq!(chain.devices()[0].station_alias(), 0xABCD);
+    assert_eq!(
+        one(&mut chain, now, fprd(0x1000, 0x0012, 2)).data,
+        vec![0xCD, 0xAB]
+    );
+}
+
+#[test]
+fn a_bad_configuration_checksum_shows_and_loads_no_alias() {
+    let mut words = drive_sii().words().to_vec();
+    words[4] = 0x0BAD;
+    let device = SubDevice::new(&SiiImage::from_words(words), drive_description()).unwrap();
+    assert_eq!(device.station_alias(), 0);
+    let mut chain = Chain::new(vec![device]);
+    let status = one(
+        &mut chain,
+        T0,
+        Datagram::physical(Command::Aprd, 0, 0, 0x0502, vec![0; 2]),
+    );
+    assert_eq!(status.data, vec![0x40, 0x08], "checksum error bit 11");
+}
+
+#[test]
+fn masked_ecat_events_reach_the_irq_field() {
+    let mut chain = drives(1);
+    address_all(&mut chain, T0);
+    configure_mailbox(&mut chain, T0, 0x1000);
+    assert_eq!(
+        one(&mut chain, T0, fprd(0x1000, 0x0130, 2)).irq,
+        0,
+        "nothing masked in"
+    );
+    one(
+        &mut chain,
+        T0,
+        fpwr(0x1000, 0x0200, &0x0008u16.to_le_bytes()),
+    );
+    let request = one(&mut chain, T0, fpwr(0x1000, 0x0120, &[0x02, 0]));
+    assert_eq!(request.irq, 0x0008, "AL status changed");
+    let read = one(&mut chain, T0, fprd(0x1000, 0x0130, 2));
+    assert_eq!(read.data, vec![0x02, 0]);
+    assert_eq!(
+        one(&mut chain, T0, fprd(0x1000, 0x0210, 2)).data,
+        vec![0, 0],
+        "cleared by the read"
+    );
+}
+
+#[test]
+fn the_device_model_changes_its_process_data_and_raises_errors() {
+    let mut chain = drives(1);
+    address_all(&mut chain, T0);
+    configure_mailbox(&mut chain, T0, 0x1000);
+    request_state(&mut chain, T0, 0x1000, 0x02);
+    let outputs_8 = vec![ProcessDataSm {
+        sm: 2,
+        direction: ProcessDataDirection::Outputs,
+        length: 8,
+    }];
+    chain.devices_mut()[0].set_process_data(outputs_8).unwrap();
+    configure_process_data(&mut chain, T0, 0x1000, 4, 6);
+    assert_eq!(request_state(&mut chain, T0, 0x1000, 0x04), (0x12, 0x001D));
+    configure_process_data(&mut chain, T0, 0x1000, 8, 0);
+    assert_eq!(request_state(&mut chain, T0, 0x1000, 0x14), (0x04, 0));
+    let out_of_range = vec![ProcessDataSm {
+        sm: 9,
+        direction: ProcessDataDirection::Inputs,
+        length: 1,
+    }];
+    assert!(chain.devices_mut()[0]
+        .set_process_data(out_of_range)
+        .is_err());
+    chain.devices_mut()[0].raise_al_error(AlState::PreOp, AlStatusCode::UNSPECIFIED_ERROR);
+    assert_eq!(al_status(&mut chain, T0, 0x1000), (0x12, 0x0001));
+}
