@@ -29,4 +29,4 @@ pub use description::{
 };
 pub use frame::FrameError;
 pub use mailbox::MailboxHandler;
-pub use subdevice::{PortTimes, SubDevice, SubDeviceCounters};
+pub use subdevice::{SubDevice, SubDeviceCounters};

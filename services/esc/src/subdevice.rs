@@ -4,22 +4,28 @@
 //! distributed clock.
 //!
 //! Owns everything one ESC does with a datagram that passes it, and the process image the
-//! device model behind it reads and writes between frames. It must not know about the other
-//! devices of the ring (the [`crate::chain::Chain`] does) or read a clock (time comes in).
+//! device model behind it reads and writes between frames; the access rules are in
+//! `subdevice/access.rs`, the firmware's AL, mailbox and watchdog rules in `application.rs`. It must not
+//! know about the other devices of the ring (the [`crate::chain::Chain`] does) or read a
+//! clock (time comes in).
+
+mod access;
+mod application;
 
 use std::collections::VecDeque;
 
-use crate::al::{self, AlState, AlStatusCode, AL_ERROR_FLAG, AL_STATE_MASK};
+use access::ReadInto;
+
+use crate::al::{AlState, AlStatusCode, AL_ERROR_FLAG};
 use crate::dc::{self, DcClock, Sync0};
 use crate::description::{
-    check_process_data, AlBehaviour, DcUnit, DescriptionError, DeviceDescription,
-    ProcessDataDirection, ProcessDataSm,
+    check_process_data, AlBehaviour, DcUnit, DescriptionError, DeviceDescription, ProcessDataSm,
 };
 use crate::eeprom::{Completion, EepromInterface};
-use crate::fmmu::{Fmmu, Overlap};
+use crate::fmmu::Fmmu;
 use crate::frame::{Command, DatagramMut, MAX_DATAGRAM_DATA_LEN};
 use crate::mailbox::MailboxHandler;
-use crate::registers::{self as reg, RegisterAttributes, PRESENT, WRITABLE};
+use crate::registers::{self as reg, RegisterAttributes};
 use crate::sii::SiiImage;
 use crate::sync_manager::{self, SmDirection, SmMode, SmState, SyncManagerConfig};
 
@@ -41,20 +47,11 @@ const ECAT_EVENT_AL_STATUS: u16 = 1 << 3;
 
 /// When a frame passed the device, in ns of the emulator's clock.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct PortTimes {
+pub(crate) struct PortTimes {
     /// The frame arrived at port 0 (from the master).
-    pub arrival_ns: u64,
+    pub(crate) arrival_ns: u64,
     /// The frame came back at port 1 from the devices behind; `None` for the last device.
-    pub return_ns: Option<u64>,
-}
-
-impl PortTimes {
-    pub fn at(now_ns: u64) -> Self {
-        Self {
-            arrival_ns: now_ns,
-            return_ns: None,
-        }
-    }
+    pub(crate) return_ns: Option<u64>,
 }
 
 /// Things that happened which the wire does not show, for the device model and the tests.
@@ -89,33 +86,6 @@ struct PendingAlRequest {
 struct Watchdog {
     last_trigger_ns: Option<u64>,
     expired: bool,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Access {
-    Read,
-    Write,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum ReadInto {
-    Replace,
-    Or,
-}
-
-/// The enabled sync managers of one access, without allocating.
-struct Windows {
-    entries: [(usize, SyncManagerConfig); 16],
-    count: usize,
-}
-
-impl Windows {
-    fn find(&self, address: u32) -> Option<(usize, SyncManagerConfig)> {
-        self.entries[..self.count]
-            .iter()
-            .find(|(_, config)| config.contains(address))
-            .copied()
-    }
 }
 
 /// An emulated SubDevice (ESC plus the behaviour of its firmware at the AL and mailbox).
@@ -500,234 +470,6 @@ impl SubDevice {
         datagram.add_wkc(u16::from(read) + write_increment * u16::from(written));
     }
 
-    fn fmmu_read(&mut self, overlap: Overlap, frame: &mut [u8], times: PortTimes) -> bool {
-        let physical_byte = overlap.physical_bit / 8;
-        if overlap.is_byte_aligned() {
-            let start = overlap.frame_bit / 8;
-            let end = start + overlap.bits / 8;
-            return self.ecat_read(
-                physical_byte,
-                &mut frame[start..end],
-                ReadInto::Replace,
-                times,
-            ) > 0;
-        }
-        let span = physical_span(overlap);
-        let mut physical = [0u8; MAX_DATAGRAM_DATA_LEN + 1];
-        if self.ecat_read(
-            physical_byte,
-            &mut physical[..span],
-            ReadInto::Replace,
-            times,
-        ) == 0
-        {
-            return false;
-        }
-        let first_bit = (overlap.physical_bit % 8) as usize;
-        for bit in 0..overlap.bits {
-            let value = get_bit(&physical, first_bit + bit);
-            set_bit(frame, overlap.frame_bit + bit, value);
-        }
-        true
-    }
-
-    fn fmmu_write(&mut self, overlap: Overlap, frame: &[u8], times: PortTimes) -> bool {
-        let physical_byte = overlap.physical_bit / 8;
-        if overlap.is_byte_aligned() {
-            let start = overlap.frame_bit / 8;
-            let end = start + overlap.bits / 8;
-            return self.ecat_write(physical_byte, &frame[start..end], times);
-        }
-        let span = physical_span(overlap);
-        let mut physical = [0u8; MAX_DATAGRAM_DATA_LEN + 1];
-        for (offset, byte) in physical[..span].iter_mut().enumerate() {
-            *byte = self
-                .memory
-                .get(physical_byte as usize + offset)
-                .copied()
-                .unwrap_or(0);
-        }
-        let first_bit = (overlap.physical_bit % 8) as usize;
-        for bit in 0..overlap.bits {
-            set_bit(
-                &mut physical,
-                first_bit + bit,
-                get_bit(frame, overlap.frame_bit + bit),
-            );
-        }
-        self.ecat_write(physical_byte, &physical[..span], times)
-    }
-
-    fn readable(&self, address: u32) -> bool {
-        if address < u32::from(reg::PROCESS_RAM_START) {
-            self.attributes.of(address as u16) & PRESENT != 0
-        } else {
-            (address as usize) < self.memory.len()
-        }
-    }
-
-    fn writable(&self, address: u32) -> bool {
-        if address < u32::from(reg::PROCESS_RAM_START) {
-            self.attributes.of(address as u16) & WRITABLE != 0
-        } else {
-            (address as usize) < self.memory.len()
-        }
-    }
-
-    /// The PDI (firmware) keeps a channel closed until its state allows it.
-    fn pdi_disabled(&self, config: &SyncManagerConfig) -> bool {
-        match self.al_behaviour {
-            AlBehaviour::DeviceEmulation => false,
-            AlBehaviour::Application { .. } => match config.mode() {
-                SmMode::Mailbox => self.al.state == AlState::Init,
-                _ => !matches!(self.al.state, AlState::SafeOp | AlState::Op),
-            },
-        }
-    }
-
-    fn sm_allows(&self, index: usize, config: &SyncManagerConfig, access: Access) -> bool {
-        if self.pdi_disabled(config) {
-            return false;
-        }
-        let full = self.sync_managers[index].mailbox_full;
-        match (config.mode(), config.direction(), access) {
-            (SmMode::Mailbox, SmDirection::MasterWrites, Access::Write) => !full,
-            (SmMode::Mailbox, SmDirection::MasterReads, Access::Read) => full,
-            (SmMode::Buffered, SmDirection::MasterWrites, _) => true,
-            (SmMode::Buffered, SmDirection::MasterReads, Access::Read) => true,
-            _ => false,
-        }
-    }
-
-    fn windows(&self) -> Windows {
-        let mut windows = Windows {
-            entries: [(0, SyncManagerConfig::default()); 16],
-            count: 0,
-        };
-        for index in 0..self.sync_managers.len() {
-            let config = self.sm_config(index);
-            if config.is_active() {
-                windows.entries[windows.count] = (index, config);
-                windows.count += 1;
-            }
-        }
-        windows
-    }
-
-    /// Reads through the access rules; returns how many bytes were read.
-    fn ecat_read(
-        &mut self,
-        address: u32,
-        out: &mut [u8],
-        into: ReadInto,
-        times: PortTimes,
-    ) -> usize {
-        if address < u32::from(reg::PROCESS_RAM_START) {
-            self.refresh_registers(times.arrival_ns);
-        }
-        let windows = self.windows();
-        let mut count = 0;
-        let mut read_complete = 0u16;
-        for (offset, byte) in out.iter_mut().enumerate() {
-            let at = address + offset as u32;
-            if !self.readable(at) {
-                continue;
-            }
-            if let Some((index, config)) = windows.find(at) {
-                if !self.sm_allows(index, &config, Access::Read) {
-                    continue;
-                }
-                if at == config.last_address() {
-                    read_complete |= 1 << index;
-                }
-            }
-            let value = self.memory[at as usize];
-            match into {
-                ReadInto::Replace => *byte = value,
-                ReadInto::Or => *byte |= value,
-            }
-            count += 1;
-        }
-        let al_status = u32::from(reg::AL_STATUS);
-        if address <= al_status && al_status < address + out.len() as u32 {
-            self.al_event = false;
-        }
-        for index in 0..self.sync_managers.len() {
-            if read_complete & (1 << index) != 0 && self.sm_config(index).mode() == SmMode::Mailbox
-            {
-                self.sync_managers[index].complete_read();
-            }
-        }
-        count
-    }
-
-    /// Writes through the access rules, then lets the written registers take effect; returns
-    /// whether any byte was written.
-    fn ecat_write(&mut self, address: u32, data: &[u8], times: PortTimes) -> bool {
-        if address < u32::from(reg::PROCESS_RAM_START) {
-            self.refresh_registers(times.arrival_ns);
-        }
-        let windows = self.windows();
-        let mut any = false;
-        let mut registers_written: Option<(u32, u32)> = None;
-        let mut write_complete = 0u16;
-        for (offset, &byte) in data.iter().enumerate() {
-            let at = address + offset as u32;
-            if !self.writable(at) {
-                continue;
-            }
-            if let Some((index, config)) = windows.find(at) {
-                if !self.sm_allows(index, &config, Access::Write) {
-                    continue;
-                }
-                if at == config.last_address() {
-                    write_complete |= 1 << index;
-                }
-            }
-            self.memory[at as usize] = byte;
-            any = true;
-            if at < u32::from(reg::PROCESS_RAM_START) {
-                registers_written = Some(match registers_written {
-                    Some((first, _)) => (first, at),
-                    None => (at, at),
-                });
-            }
-        }
-        for index in 0..self.sync_managers.len() {
-            if write_complete & (1 << index) != 0 {
-                self.on_buffer_written(index, times.arrival_ns);
-            }
-        }
-        if let Some((first, last)) = registers_written {
-            self.on_registers_written(first, last, times);
-        }
-        any
-    }
-
-    fn on_buffer_written(&mut self, index: usize, now_ns: u64) {
-        let config = self.sm_config(index);
-        match config.mode() {
-            SmMode::Mailbox => {
-                self.sync_managers[index].complete_write();
-            }
-            SmMode::Buffered => {
-                let start = usize::from(config.start);
-                let end = start + usize::from(config.length);
-                let state = &mut self.sync_managers[index];
-                state.committed.clear();
-                state.committed.extend_from_slice(&self.memory[start..end]);
-                state.written = true;
-                if config.triggers_watchdog() {
-                    self.watchdog = Watchdog {
-                        last_trigger_ns: Some(now_ns),
-                        expired: false,
-                    };
-                }
-            }
-            SmMode::Reserved => {}
-        }
-    }
-
     fn on_registers_written(&mut self, first: u32, last: u32, times: PortTimes) {
         let touches = |start: u16, len: u16| {
             let start = u32::from(start);
@@ -817,227 +559,6 @@ impl SubDevice {
                 self.sync_managers[index].repeat_ack = config.repeat;
             }
         }
-    }
-
-    fn mailbox_channel(&self, direction: SmDirection) -> Option<usize> {
-        (0..self.sync_managers.len()).find(|&index| {
-            let config = self.sm_config(index);
-            config.is_active()
-                && config.mode() == SmMode::Mailbox
-                && config.direction() == direction
-        })
-    }
-
-    fn service_mailbox(&mut self) {
-        if let Some(index) = self.mailbox_channel(SmDirection::MasterWrites) {
-            if self.sync_managers[index].mailbox_full {
-                self.sync_managers[index].complete_read();
-                self.counters.mailbox_requests += 1;
-                let config = self.sm_config(index);
-                let start = usize::from(config.start);
-                let sm_len = usize::from(config.length);
-                let header = |offset: usize| self.memory.get(start + offset).copied().unwrap_or(0);
-                let declared = usize::from(u16::from_le_bytes([header(0), header(1)]));
-                let len = (MAILBOX_HEADER_LEN + declared).min(sm_len);
-                let request = &self.memory[start..start + len];
-                match self.mailbox_handler.as_mut() {
-                    Some(handler) => self.mailbox_replies.extend(handler.on_mailbox(request)),
-                    None => self.counters.mailbox_requests_unanswered += 1,
-                }
-            }
-        }
-        if let Some(index) = self.mailbox_channel(SmDirection::MasterReads) {
-            if !self.sync_managers[index].mailbox_full {
-                if let Some(reply) = self.mailbox_replies.pop_front() {
-                    self.load_mailbox_reply(index, &reply);
-                    self.counters.mailbox_replies += 1;
-                    self.last_mailbox_reply = Some(reply);
-                }
-            }
-        }
-    }
-
-    fn load_mailbox_reply(&mut self, index: usize, reply: &[u8]) {
-        let config = self.sm_config(index);
-        let start = usize::from(config.start);
-        let sm_len = usize::from(config.length);
-        if start + sm_len > self.memory.len() {
-            return;
-        }
-        if reply.len() > sm_len {
-            self.counters.mailbox_replies_truncated += 1;
-        }
-        let len = reply.len().min(sm_len);
-        self.memory[start..start + len].copy_from_slice(&reply[..len]);
-        self.memory[start + len..start + sm_len].fill(0);
-        self.sync_managers[index].complete_write();
-    }
-
-    fn check_watchdog(&mut self, now_ns: u64) {
-        let time = self.watchdog_time_ns();
-        let Some(last) = self.watchdog.last_trigger_ns else {
-            return;
-        };
-        if self.watchdog.expired || time == 0 || now_ns.saturating_sub(last) <= time {
-            return;
-        }
-        self.watchdog.expired = true;
-        self.counters.watchdog_expiries += 1;
-        let counter = &mut self.memory[usize::from(reg::SM_WATCHDOG_COUNTER)];
-        *counter = counter.saturating_add(1);
-        if matches!(self.al_behaviour, AlBehaviour::Application { .. })
-            && self.al.state == AlState::Op
-        {
-            self.enter(AlState::SafeOp);
-            self.fail(AlState::SafeOp, AlStatusCode::SYNC_MANAGER_WATCHDOG);
-        }
-    }
-
-    fn al_control_written(&mut self, now_ns: u64) {
-        let written = [
-            self.memory[usize::from(reg::AL_CONTROL)],
-            self.memory[usize::from(reg::AL_CONTROL) + 1],
-        ];
-        match self.al_behaviour {
-            AlBehaviour::DeviceEmulation => {
-                self.al.mirrored = Some(written);
-                if let Some(state) = AlState::from_code(written[0] & AL_STATE_MASK) {
-                    self.enter(state);
-                }
-                self.al.error = written[0] & AL_ERROR_FLAG != 0;
-                self.al_event = true;
-            }
-            AlBehaviour::Application { response_delay_ns } => {
-                self.al.pending = Some(PendingAlRequest {
-                    control: written[0],
-                    due_ns: now_ns.saturating_add(response_delay_ns),
-                });
-                if response_delay_ns == 0 {
-                    self.al.pending = None;
-                    self.run_al_request(written[0]);
-                }
-            }
-        }
-    }
-
-    fn run_al_request(&mut self, control: u8) {
-        let current = self.al.state;
-        if self.al.error {
-            if control & AL_ERROR_FLAG != 0 {
-                self.al.error = false;
-                self.al.code = AlStatusCode::NO_ERROR;
-                self.al_event = true;
-            } else {
-                let upward = AlState::from_code(control & AL_STATE_MASK)
-                    .is_none_or(|requested| requested.is_above(current));
-                if upward {
-                    return;
-                }
-            }
-        }
-        match al::request(current, control) {
-            al::Request::Stay => {}
-            al::Request::Refuse(code) => self.fail(current, code),
-            al::Request::Move(target) => match self.check_configuration(current, target) {
-                Ok(()) => self.enter(target),
-                Err(code) => self.fail(current, code),
-            },
-        }
-    }
-
-    fn fail(&mut self, state: AlState, code: AlStatusCode) {
-        self.al.state = state;
-        self.al.error = true;
-        self.al.code = code;
-        self.al_event = true;
-    }
-
-    fn enter(&mut self, target: AlState) {
-        if !matches!(target, AlState::SafeOp | AlState::Op) {
-            for state in &mut self.sync_managers {
-                state.written = false;
-            }
-        }
-        if target == AlState::Init {
-            self.mailbox_replies.clear();
-            self.last_mailbox_reply = None;
-            for state in &mut self.sync_managers {
-                state.reset_mailbox();
-            }
-        }
-        if self.al.state != target {
-            self.al_event = true;
-        }
-        self.al.state = target;
-        if !self.al.error {
-            self.al.code = AlStatusCode::NO_ERROR;
-        }
-    }
-
-    fn check_configuration(&self, current: AlState, target: AlState) -> Result<(), AlStatusCode> {
-        match (current, target) {
-            (AlState::Init, AlState::PreOp) => self.check_mailbox(SII_STANDARD_MAILBOX, false),
-            (AlState::Init, AlState::Bootstrap) => self.check_mailbox(SII_BOOTSTRAP_MAILBOX, true),
-            (AlState::PreOp, AlState::SafeOp) => self.check_process_data(),
-            _ => Ok(()),
-        }
-    }
-
-    /// The mailbox channels SM0 (out) and SM1 (in) must be the ones the SII describes.
-    fn check_mailbox(&self, sii_words: u32, bootstrap: bool) -> Result<(), AlStatusCode> {
-        let word = |offset: u32| self.eeprom.word(sii_words + offset);
-        let (out_start, out_len, in_start, in_len) = (word(0), word(1), word(2), word(3));
-        if out_len == 0 && in_len == 0 {
-            return if bootstrap {
-                Err(AlStatusCode::BOOTSTRAP_NOT_SUPPORTED)
-            } else {
-                Ok(())
-            };
-        }
-        let expect = |sm: usize, start: u16, len: u16, direction: SmDirection| {
-            let config = self.sm_config(sm);
-            config.enabled
-                && config.mode() == SmMode::Mailbox
-                && config.direction() == direction
-                && config.start == start
-                && config.length == len
-        };
-        if self.sync_managers.len() >= 2
-            && expect(0, out_start, out_len, SmDirection::MasterWrites)
-            && expect(1, in_start, in_len, SmDirection::MasterReads)
-        {
-            Ok(())
-        } else {
-            Err(AlStatusCode::INVALID_MAILBOX_CONFIGURATION)
-        }
-    }
-
-    fn check_process_data(&self) -> Result<(), AlStatusCode> {
-        for wanted in [ProcessDataDirection::Outputs, ProcessDataDirection::Inputs] {
-            for expected in self
-                .description
-                .process_data
-                .iter()
-                .filter(|pd| pd.direction == wanted)
-            {
-                let config = self.sm_config(usize::from(expected.sm));
-                let direction = match wanted {
-                    ProcessDataDirection::Outputs => SmDirection::MasterWrites,
-                    ProcessDataDirection::Inputs => SmDirection::MasterReads,
-                };
-                let matches = config.enabled
-                    && config.mode() == SmMode::Buffered
-                    && config.direction() == direction
-                    && config.length == expected.length;
-                if expected.length > 0 && !matches {
-                    return Err(match wanted {
-                        ProcessDataDirection::Outputs => AlStatusCode::INVALID_OUTPUT_CONFIGURATION,
-                        ProcessDataDirection::Inputs => AlStatusCode::INVALID_INPUT_CONFIGURATION,
-                    });
-                }
-            }
-        }
-        Ok(())
     }
 
     /// Words 0-7 of the EEPROM into the registers they configure, as at power-on or reload.
@@ -1145,24 +666,6 @@ impl SubDevice {
         let mut bytes = [0u8; 16];
         bytes.copy_from_slice(&self.memory[base..base + 16]);
         Fmmu::from_registers(&bytes)
-    }
-}
-
-fn physical_span(overlap: Overlap) -> usize {
-    let first = overlap.physical_bit as usize;
-    let last = first + overlap.bits - 1;
-    last / 8 - first / 8 + 1
-}
-
-fn get_bit(bytes: &[u8], bit: usize) -> bool {
-    bytes[bit / 8] & (1 << (bit % 8)) != 0
-}
-
-fn set_bit(bytes: &mut [u8], bit: usize, value: bool) {
-    if value {
-        bytes[bit / 8] |= 1 << (bit % 8);
-    } else {
-        bytes[bit / 8] &= !(1 << (bit % 8));
     }
 }
 
