@@ -4,10 +4,10 @@
 //! distributed clock.
 //!
 //! Owns everything one ESC does with a datagram that passes it, and the process image the
-//! device model behind it reads and writes between frames; the access rules are in
-//! `subdevice/access.rs`, the firmware's AL, mailbox and watchdog rules in `application.rs`. It must not
-//! know about the other devices of the ring (the [`crate::chain::Chain`] does) or read a
-//! clock (time comes in).
+//! device model behind it reads and writes between frames (the access rules are in
+//! `subdevice/access.rs`, the firmware's AL, mailbox and watchdog rules in
+//! `subdevice/application.rs`). It must not know about the other devices of the ring (the
+//! [`crate::chain::Chain`] does) or read a clock (time comes in).
 
 mod access;
 mod application;
