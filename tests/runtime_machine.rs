@@ -18,6 +18,7 @@ use flexaxis::run::{self, Outcome, RunRequest};
 use ipc_types::faults::{Fault, FaultKind, Reaction, Scenario};
 use ipc_types::machine_config::LaunchFile;
 use ipc_types::run::RunDescription;
+use ipc_types::summary::{ControllerSummary, IoSummary, CONTROLLER_SUMMARY_FILE, IO_SUMMARY_FILE};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
@@ -96,14 +97,11 @@ fn check_the_run_folder(dir: &Path) {
         assert!(header.contains(&c), "trace column {c} missing");
     }
     // Every drive ends with its power stage off.
-    let io = read_json(&dir.join("io_summary.json"));
-    for name in ["x", "y", "z"] {
-        assert_eq!(
-            io["axes"][name]["drive"]["torque_off"],
-            Value::Bool(true),
-            "drive {name}: {}",
-            io["axes"][name]
-        );
+    let io = IoSummary::load(&dir.join(IO_SUMMARY_FILE)).unwrap();
+    let names: Vec<&str> = io.drives().into_iter().map(|(n, _)| n).collect();
+    assert_eq!(names, ["x", "y", "z"]);
+    for (name, drive) in io.drives() {
+        assert!(drive.torque_off, "drive {name}: {drive:?}");
     }
 }
 
@@ -217,9 +215,9 @@ fn a_fault_on_y_stops_every_axis() {
         }
         assert_eq!(of("machine_stop", "x"), Some(fault_cycle), "{ev:?}");
         assert_eq!(of("machine_stop", "z"), Some(fault_cycle), "{ev:?}");
-        let ctl = read_json(&dir.0.join("controller_summary.json"));
-        assert_eq!(ctl["axes"]["y"]["final_state"], "fault");
-        assert!(ctl["machine_stops"].as_u64().unwrap() >= 1);
+        let ctl = ControllerSummary::load(&dir.0.join(CONTROLLER_SUMMARY_FILE)).unwrap();
+        assert_eq!(ctl.axes["y"].final_state, "fault");
+        assert!(ctl.machine_stops >= 1);
         let report = std::fs::read_to_string(dir.0.join("report.md")).unwrap();
         assert!(report.contains("on axis `y`"), "the outcome names Y");
         return;

@@ -15,6 +15,7 @@ use flexaxis_tests::{read_json, report_skipped, TempDir};
 
 use flexaxis::run::{self, Outcome, RunRequest};
 use flexaxis::sim::{simulate, SimSpec};
+use ipc_types::summary::{IoSummary, IO_SUMMARY_FILE};
 use ipc_types::{LawKind, SensorModel};
 use std::path::{Path, PathBuf};
 
@@ -387,9 +388,7 @@ fn check_what_the_system_did(d: &Path) {
         report.contains("motor at standstill yes") && report.contains("drive power off yes"),
         "the run must end at rest with the drive off: {report}"
     );
-    assert_eq!(
-        read_json(&d.join("io_summary.json"))["drive"]["torque_off"],
-        true
-    );
+    let io = IoSummary::load(&d.join(IO_SUMMARY_FILE)).unwrap();
+    assert!(io.drives().iter().all(|(_, d)| d.torque_off), "{io:?}");
     assert!(report.contains("faults injected: none"), "{report}");
 }

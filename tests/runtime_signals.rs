@@ -10,6 +10,7 @@
 //! the signal: that is reported as skipped (visibly, counted), never passed.
 
 use flexaxis_tests::report_skipped;
+use ipc_types::summary::{IoSummary, IO_SUMMARY_FILE};
 use serde_json::Value;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -30,10 +31,6 @@ impl Drop for TempDir {
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.0);
     }
-}
-
-fn read_json(p: &Path) -> Value {
-    serde_json::from_str(&std::fs::read_to_string(p).unwrap_or_default()).unwrap_or(Value::Null)
 }
 
 /// The trace's rows as (axis_state, v2) so far.
@@ -148,9 +145,11 @@ fn check_stopped_in_order(dir: &Path, code: Option<i32>, load_at_rest: bool) {
         report.contains("shared memory after the run: nothing left"),
         "{report}"
     );
-    let drive = &read_json(&dir.join("io_summary.json"))["drive"];
-    assert_eq!(drive["state"], "disabled", "{drive}");
-    assert_eq!(drive["torque_off"], true);
+    let io = IoSummary::load(&dir.join(IO_SUMMARY_FILE)).unwrap();
+    for (name, drive) in io.drives() {
+        assert_eq!(drive.state, "disabled", "drive {name}: {drive:?}");
+        assert!(drive.torque_off, "drive {name}");
+    }
     let events = std::fs::read_to_string(dir.join("events.jsonl")).unwrap();
     assert!(
         events.contains("\"controlled_stop\""),

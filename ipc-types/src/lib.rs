@@ -17,6 +17,7 @@ pub mod messages;
 pub mod params;
 pub mod run;
 pub mod services;
+pub mod summary;
 
 pub use config::{Config, ConfigError};
 pub use params::*;

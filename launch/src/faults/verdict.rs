@@ -19,6 +19,7 @@
 use crate::run::recorder::events::{EventLines, RecordedEvent, EVENTS_JSONL};
 use ipc_types::faults::{DriveHold, Evidence, Fault, FaultKind, Reaction};
 use ipc_types::messages::EventKind;
+use ipc_types::summary::{ControllerSummary, IoSummary, CONTROLLER_SUMMARY_FILE, IO_SUMMARY_FILE};
 use serde::Serialize;
 use serde_json::Value;
 use std::path::Path;
@@ -596,7 +597,10 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
             Reaction::DriveQuickStop | Reaction::Fault | Reaction::ControlledStop
         ) {
             let expected = expected_travel(v0, u, j.total_mass, hold, j.quick_stop_decel);
-            let at_rest = read_json(&dir.join("io_summary.json"))["final_plant"]["x2"].as_f64();
+            let at_rest = IoSummary::load(&dir.join(IO_SUMMARY_FILE))
+                .ok()
+                .and_then(|s| s.final_plant)
+                .map(|p| p.x2);
             row.expected_travel_m = Some(expected.abs());
             if let Some(x_end) = at_rest {
                 let travel = (x_end - x0).abs();
@@ -621,11 +625,10 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
     }
     // The woken controller must never resume: it ends in Fault.
     if spec.never_resumes {
-        let ctrl = read_json(&dir.join("controller_summary.json"));
-        let state = ctrl["final_state"].as_str().unwrap_or("?").to_string();
-        let ignored = read_json(&dir.join("io_summary.json"))["commands"]["ignored"]
-            .as_u64()
-            .unwrap_or(0);
+        let state = ControllerSummary::load(&dir.join(CONTROLLER_SUMMARY_FILE))
+            .map_or_else(|e| format!("? ({e})"), |c| c.final_state);
+        let ignored = IoSummary::load(&dir.join(IO_SUMMARY_FILE))
+            .map_or_else(|e| format!("? ({e})"), |s| s.commands.ignored.to_string());
         let resumed = drive.iter().any(|(t, what)| *t > tf && what == "enabled");
         if resumed {
             verdict = Verdict::Fail;

@@ -27,6 +27,7 @@ use ipc_types::messages::{
 };
 use ipc_types::run::RunDescription;
 use ipc_types::services::{self, Pub, Sub};
+use ipc_types::summary::{IoSummary, IO_SUMMARY_FILE};
 use ipc_types::Config;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -406,7 +407,7 @@ pub fn run_with_faults(
     }
     drop(procs);
     let recorded = recorder.finish()?;
-    let drive = read_drive_summary(&out);
+    let drive = read_final_drives(&out);
     if outcome == Outcome::Interrupted && drive.torque_off != Some(true) {
         outcome = Outcome::AxisFault(format!(
             "interrupted, but the drive did not confirm its power stage off (io_summary.json: {})",
@@ -452,43 +453,34 @@ pub fn run_with_faults(
     Ok(outcome)
 }
 
-/// The drive's final state as the I/O process wrote it (`io_summary.json`).
+/// The drives' final state as the I/O process wrote it (`io_summary.json`): `None` when the
+/// file could not be read.
 #[derive(Debug, Clone, Default, Serialize)]
-pub struct DriveSummary {
+pub struct FinalDrives {
+    /// The one drive's state, or for a machine every drive's as `name: state, ...`.
     pub state: Option<String>,
+    /// Every drive's power stage off.
     pub torque_off: Option<bool>,
 }
 
-fn read_drive_summary(dir: &Path) -> DriveSummary {
-    let v: Option<serde_json::Value> = std::fs::read_to_string(dir.join("io_summary.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok());
-    let d = v.as_ref().map(|v| &v["drive"]);
-    let mut summary = DriveSummary {
-        state: d.and_then(|d| d["state"].as_str().map(String::from)),
-        torque_off: d.and_then(|d| d["torque_off"].as_bool()),
+fn read_final_drives(dir: &Path) -> FinalDrives {
+    let Ok(summary) = IoSummary::load(&dir.join(IO_SUMMARY_FILE)) else {
+        return FinalDrives::default();
     };
-    // A machine: every drive's power stage must be off.
-    if let Some(axes) = v
-        .as_ref()
-        .and_then(|v| v["axes"].as_object())
-        .filter(|a| a.len() > 1)
-    {
-        let drives: Vec<(&String, &serde_json::Value)> =
-            axes.iter().map(|(n, a)| (n, &a["drive"])).collect();
-        summary.state = Some(
-            drives
-                .iter()
-                .map(|(n, d)| format!("{n}: {}", d["state"].as_str().unwrap_or("?")))
-                .collect::<Vec<_>>()
-                .join(", "),
-        );
-        summary.torque_off = drives
+    let drives = summary.drives();
+    let state = if drives.len() == 1 {
+        drives[0].1.state.clone()
+    } else {
+        drives
             .iter()
-            .map(|(_, d)| d["torque_off"].as_bool())
-            .try_fold(true, |all, t| t.map(|t| all && t));
+            .map(|(n, d)| format!("{n}: {}", d.state))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    FinalDrives {
+        state: Some(state),
+        torque_off: Some(drives.iter().all(|(_, d)| d.torque_off)),
     }
-    summary
 }
 
 /// What the work of a run is.

@@ -7,6 +7,7 @@ use flexaxis_trajectory::supervisor::{moves_file_name, read_moves, MoveEntry};
 use flexaxis_trajectory::work_cycle::Direction;
 use ipc_types::messages::AxisState;
 use ipc_types::run::RunDescription;
+use ipc_types::summary::{ControllerSummary, IoSummary, CONTROLLER_SUMMARY_FILE, IO_SUMMARY_FILE};
 use serde_json::Value;
 use std::fmt::Write as _;
 use std::path::Path;
@@ -27,7 +28,7 @@ pub struct RunInfo {
     /// How the axis was brought to rest at the end.
     pub stop: super::stop::StopReport,
     /// The drive's final state from `io_summary.json`.
-    pub drive: super::DriveSummary,
+    pub drive: super::FinalDrives,
     /// Safe stops the run came back from.
     pub resumes: Vec<super::Resume>,
 }
@@ -57,35 +58,36 @@ pub struct RecordLosses {
 impl RecordLosses {
     pub fn read(dir: &Path) -> Self {
         let mut unknown = Vec::new();
-        let mut count = |file: &str, keys: &[&str]| -> u64 {
-            let v = read_json(&dir.join(file));
-            let mut n = None;
-            for key in keys {
-                let found = match &v {
-                    // `*_latency.json`: one summary per metric, each with the queue's count.
-                    Some(Value::Array(list)) => list.iter().filter_map(|m| m[key].as_u64()).max(),
-                    Some(v) => v[key].as_u64(),
-                    None => None,
-                };
-                n = n.max(found);
-            }
-            n.unwrap_or_else(|| {
-                unknown.push(format!("{file} ({})", keys.join(", ")));
+        let ctrl = ControllerSummary::load(&dir.join(CONTROLLER_SUMMARY_FILE))
+            .map_err(|e| unknown.push(format!("{CONTROLLER_SUMMARY_FILE} ({e})")))
+            .ok();
+        let io = IoSummary::load(&dir.join(IO_SUMMARY_FILE))
+            .map_err(|e| unknown.push(format!("{IO_SUMMARY_FILE} ({e})")))
+            .ok();
+        let mut count = |file: &str, key: &str| -> u64 {
+            let found = match read_json(&dir.join(file)) {
+                // `*_latency.json`: one summary per metric, each with the queue's count.
+                Some(Value::Array(list)) => list.iter().filter_map(|m| m[key].as_u64()).max(),
+                Some(v) => v[key].as_u64(),
+                None => None,
+            };
+            found.unwrap_or_else(|| {
+                unknown.push(format!("{file} ({key})"));
                 0
             })
         };
         // A process's summary and its `*_latency.json` count the same queue: the larger is
         // the later reading.
-        let controller = count("controller_summary.json", &["latency_samples_dropped"])
-            .max(count("controller_latency.json", &["dropped"]));
-        let io = count("io_summary.json", &["latency_dropped"])
-            .max(count("io_latency.json", &["dropped"]));
+        let controller_latency_dropped = count("controller_latency.json", "dropped")
+            .max(ctrl.map_or(0, |c| c.latency_samples_dropped));
+        let io_latency_dropped =
+            count("io_latency.json", "dropped").max(io.as_ref().map_or(0, |s| s.latency_dropped));
         Self {
-            event_gaps: count(SUMMARY_FILE, &["event_gaps"]),
-            telemetry_lost: count(SUMMARY_FILE, &["lost"]),
-            controller_latency_dropped: controller,
-            io_latency_dropped: io,
-            io_events_dropped: count("io_summary.json", &["events_dropped"]),
+            event_gaps: count(SUMMARY_FILE, "event_gaps"),
+            telemetry_lost: count(SUMMARY_FILE, "lost"),
+            controller_latency_dropped,
+            io_latency_dropped,
+            io_events_dropped: io.map_or(0, |s| s.events_dropped),
             unknown,
         }
     }
@@ -838,18 +840,21 @@ mod tests {
             SUMMARY_FILE,
             serde_json::json!({"lost": 0, "event_gaps": 0}),
         );
-        put(
-            "controller_summary.json",
-            serde_json::json!({"latency_samples_dropped": 0}),
-        );
+        let ctrl = |dropped| ControllerSummary {
+            latency_samples_dropped: dropped,
+            ..ControllerSummary::default()
+        };
+        let io = |latency_dropped, events_dropped| IoSummary {
+            latency_dropped,
+            events_dropped,
+            ..IoSummary::default()
+        };
+        ctrl(0).save(&dir.join(CONTROLLER_SUMMARY_FILE)).unwrap();
         put(
             "controller_latency.json",
             serde_json::json!([{"name": "wake", "dropped": 0}]),
         );
-        put(
-            "io_summary.json",
-            serde_json::json!({"latency_dropped": 0, "events_dropped": 0}),
-        );
+        io(0, 0).save(&dir.join(IO_SUMMARY_FILE)).unwrap();
         put(
             "io_latency.json",
             serde_json::json!([{"name": "wake", "dropped": 0}]),
@@ -866,18 +871,12 @@ mod tests {
             serde_json::json!({"lost": 4, "event_gaps": 3}),
         );
         // Both count the controller's one queue: the later, larger reading wins, not the sum.
-        put(
-            "controller_summary.json",
-            serde_json::json!({"latency_samples_dropped": 5}),
-        );
+        ctrl(5).save(&dir.join(CONTROLLER_SUMMARY_FILE)).unwrap();
         put(
             "controller_latency.json",
             serde_json::json!([{"name": "wake", "dropped": 7}, {"name": "e2e", "dropped": 7}]),
         );
-        put(
-            "io_summary.json",
-            serde_json::json!({"latency_dropped": 2, "events_dropped": 1}),
-        );
+        io(2, 1).save(&dir.join(IO_SUMMARY_FILE)).unwrap();
         std::fs::remove_file(dir.join("io_latency.json")).unwrap();
         let l = RecordLosses::read(&dir);
         assert_eq!(
@@ -900,6 +899,16 @@ mod tests {
         assert!(
             line.contains("unknown: io_latency.json (dropped)"),
             "{line}"
+        );
+        // A summary that cannot be read leaves its counts unknown, named with the reason.
+        std::fs::write(dir.join(IO_SUMMARY_FILE), "{\"latency_dropped\": 2}").unwrap();
+        let l = RecordLosses::read(&dir);
+        assert!(
+            l.unknown
+                .iter()
+                .any(|u| u.starts_with("io_summary.json (") && u.contains("missing field")),
+            "{:?}",
+            l.unknown
         );
         std::fs::remove_dir_all(&dir).unwrap();
     }

@@ -23,6 +23,7 @@ use ipc_types::messages::{
 };
 use ipc_types::run::RunDescription;
 use ipc_types::services::{self, Pub, Sub};
+use ipc_types::summary::{ControllerAxisSummary, ControllerSummary, CONTROLLER_SUMMARY_FILE};
 use std::process::ExitCode;
 
 /// Latency metrics the controller records, in [`LatencySample::values`] order.
@@ -61,31 +62,6 @@ struct Ports {
     reply: Pub<ControlReply>,
     events: Pub<AxisEvent>,
     telemetry: Pub<Telemetry>,
-}
-
-/// What the loop counts, written to `controller_summary.json` at the end.
-#[derive(Debug, Default, serde::Serialize)]
-struct Counters {
-    cycles: u64,
-    missed_deadlines: u64,
-    commands: u64,
-    telemetry_not_delivered: u64,
-    frames_accepted: u64,
-    frames_rejected: u64,
-    frame_gaps: u64,
-    chunks_rejected: u64,
-    requests_rejected: u64,
-    /// Cycles in which only some axes commanded: nothing was sent.
-    commands_withdrawn: u64,
-    /// Stops of every axis along the path because one axis stopped or faulted.
-    machine_stops: u64,
-    latency_samples_dropped: u64,
-    /// SIGINT/SIGTERM from someone other than the launcher while it lived, ignored.
-    ignored_stop_signals: u64,
-    final_state: String,
-    final_law: String,
-    /// Every axis's final state and law, by name (the top-level ones are the first axis's).
-    axes: serde_json::Map<String, serde_json::Value>,
 }
 
 fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
@@ -149,7 +125,7 @@ fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
     let now = monotonic_ns();
     let k = now.saturating_sub(args.epoch_ns) / period_ns + 1;
     let mut periodic = Periodic::starting_at(args.epoch_ns + k * period_ns + phase_ns, period_ns);
-    let mut counters = Counters::default();
+    let mut counters = ControllerSummary::default();
     let mut previous_woke = 0u64;
 
     let clock = LoopClock {
@@ -233,12 +209,12 @@ fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
     for (a, name) in axis.axes().iter().zip(run.names()) {
         counters.axes.insert(
             name.to_string(),
-            serde_json::json!({
-                "final_state": a.state().name(),
-                "final_law": a.law().name(),
-                "frames_rejected": a.frame_gate().rejects.total(),
-                "chunks_rejected": a.chunk_gate().rejects.total(),
-            }),
+            ControllerAxisSummary {
+                final_state: a.state().name().to_string(),
+                final_law: a.law().name().to_string(),
+                frames_rejected: a.frame_gate().rejects.total(),
+                chunks_rejected: a.chunk_gate().rejects.total(),
+            },
         );
     }
     counters.latency_samples_dropped = latency_queue.dropped();
@@ -247,10 +223,9 @@ fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
     counters.final_law = axis.axis(0).law().name().to_string();
     drop(applied);
     let summaries = recorder.finish().context("writing latency logs")?;
-    std::fs::write(
-        args.run_dir.join("controller_summary.json"),
-        serde_json::to_string_pretty(&counters)? + "\n",
-    )?;
+    counters
+        .save(&args.run_dir.join(CONTROLLER_SUMMARY_FILE))
+        .context("writing the controller summary")?;
     eprintln!(
         "flexaxis-controller: {} cycles, {} missed deadlines, {} frames rejected, wake p99 {} us",
         counters.cycles,

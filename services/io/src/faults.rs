@@ -30,10 +30,10 @@ use ipc_types::faults::{
 };
 use ipc_types::machine::MAX_AXES;
 use ipc_types::messages::{FaultFlags, Limits, MachineFrame};
+use ipc_types::summary::{FaultSummary, InjectedFault};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
-use serde_json::json;
 
 /// Range of the load accelerometer, m/s^2 (+-50 g): a reading at or beyond it is the rail.
 pub const ACCEL_FULL_SCALE: f64 = 490.0;
@@ -365,30 +365,30 @@ impl IoFaults {
 
     /// What was injected and flagged, for `io_summary.json`: the drive's own checks of the
     /// first axis at the top level (as for a single axis); a sensor fault names its axis.
-    pub fn summary(&self) -> serde_json::Value {
-        let faults: Vec<_> = self
+    pub fn summary(&self) -> FaultSummary {
+        let injected = self
             .armed
             .iter()
-            .map(|a| {
-                let mut v =
-                    json!({ "name": a.fault.name, "kind": a.fault.kind.name(), "hits": a.hits });
-                if a.fault.kind.spec().sensor {
-                    v["axis"] = self
-                        .axis_names
+            .map(|a| InjectedFault {
+                name: a.fault.name.clone(),
+                kind: a.fault.kind.name().to_string(),
+                hits: a.hits,
+                axis: a.fault.kind.spec().sensor.then(|| {
+                    self.axis_names
                         .get(a.axis)
-                        .map_or(json!(a.axis), |n| json!(n));
-                }
-                v
+                        .cloned()
+                        .unwrap_or_else(|| a.axis.to_string())
+                }),
             })
             .collect();
-        json!({
-            "injected": faults,
-            "loop_delays": self.loop_delays,
-            "delayed_frames_overflow": self.pending_overflow,
-            "accel_flagged": self.checks[0].accel_flagged,
-            "encoder_flagged": self.checks[0].encoder_flagged,
-            "t0_ns": self.clock.as_ref().map_or(0, StartClock::t0_ns),
-        })
+        FaultSummary {
+            injected,
+            loop_delays: self.loop_delays,
+            delayed_frames_overflow: self.pending_overflow,
+            accel_flagged: self.checks[0].accel_flagged,
+            encoder_flagged: self.checks[0].encoder_flagged,
+            t0_ns: self.clock.as_ref().map_or(0, StartClock::t0_ns),
+        }
     }
 }
 
@@ -563,7 +563,7 @@ mod tests {
             f.sense(i, t0 + MS, r);
         }
         assert_eq!([rs[0].a2, rs[1].a2, rs[2].a2], [1.0, 3.0, 1.0]);
-        assert_eq!(f.summary()["injected"][0]["axis"], "y");
+        assert_eq!(f.summary().injected[0].axis.as_deref(), Some("y"));
         // Each axis has its own encoder check: a step on z latches z only.
         let mut z = reading(0.3 + 0.5, 1.0);
         assert_eq!(f.sense(2, t0 + 2 * MS, &mut z), FaultFlags::ENCODER);

@@ -56,8 +56,10 @@ use ipc_types::config::RuntimeSection;
 use ipc_types::machine::{MachineParams, MAX_AXES};
 use ipc_types::machine_config::MachineConfig;
 use ipc_types::messages::{Limits, MachineCommand, MachineFrame, RejectKind, SensorFrame, SeqGate};
+use ipc_types::summary::{
+    CommandCounts, DriveSummary, IoAxisSummary, IoSummary, PlantTruth, SensorChecks,
+};
 use ipc_types::Config;
-use serde_json::json;
 use std::sync::Arc;
 
 /// Most commands taken from the subscriber in one sub-tick: bounds the loop's work if a
@@ -741,98 +743,91 @@ impl<B: DriveBackend> IoLoop<B> {
     }
 
     /// Axis `i`'s drive, as the summary's `drive` object.
-    fn drive_summary(&self, i: usize) -> serde_json::Value {
+    fn drive_summary(&self, i: usize) -> DriveSummary {
         let drive = &self.drives[i];
         let d = drive.counters();
-        json!({
-            "state": drive.state().name(),
-            // One key for every way a run ends: no torque (disabled, or the latched torque
-            // off of a watchdog trip) and the holding brake engaged.
-            "torque_off": torque_off(drive.state()),
-            "status_bits": drive.status_bits(),
-            "fault_bits": drive.fault_bits(),
-            "enables": d.enables,
-            "quick_stops": d.quick_stops,
-            "watchdog_trips": d.watchdog_trips,
-            "latch_clears": d.latch_clears,
-            "saturations": d.saturations,
-            "last_cmd_seq": drive.last_cmd().seq,
-            "applied_force": self.applied_force[i],
+        DriveSummary {
+            state: drive.state().name().to_string(),
+            torque_off: torque_off(drive.state()),
+            status_bits: drive.status_bits(),
+            fault_bits: drive.fault_bits(),
+            enables: d.enables,
+            quick_stops: d.quick_stops,
+            watchdog_trips: d.watchdog_trips,
+            latch_clears: d.latch_clears,
+            saturations: d.saturations,
+            last_cmd_seq: drive.last_cmd().seq,
+            applied_force: self.applied_force[i],
+            ignored: d.ignored,
+            rejected_slots: self.rejects_by_axis[i],
+        }
+    }
+
+    fn plant_summary(&self, i: usize) -> Option<PlantTruth> {
+        self.backend.truth(i).map(|s| PlantTruth {
+            x1: s.x1,
+            v1: s.v1,
+            x2: s.x2,
+            v2: s.v2,
         })
     }
 
-    fn plant_summary(&self, i: usize) -> serde_json::Value {
-        json!(self
-            .backend
-            .truth(i)
-            .map(|s| json!({ "x1": s.x1, "v1": s.v1, "x2": s.x2, "v2": s.v2 })))
-    }
-
-    /// Every counter and the final state, for `io_summary.json`, with the stop signals the
-    /// process ignored (the shell's count, see `flexaxis_rt::process::ignored_stop_signals`).
-    ///
-    /// The top level is the single-axis summary of the FIRST axis (`drive`, `final_plant`,
-    /// `commands.ignored` are axis 0's; the other counters are the machine's: one frame and one
-    /// command container for all axes); `axes` holds every axis by name: its `drive` (with its
-    /// own `ignored` and `rejected_slots`), its `final_plant` and its `sensor_checks`.
-    pub fn summary(&self, ignored_stop_signals: u64) -> serde_json::Value {
+    /// Every counter and the final state, for `io_summary.json` ([`IoSummary`]: the top level
+    /// is the first axis's, `axes` every axis's), with the stop signals the process ignored
+    /// (the shell's count, see `flexaxis_rt::process::ignored_stop_signals`).
+    pub fn summary(&self, ignored_stop_signals: u64) -> IoSummary {
         let c = &self.counters;
-        let rejected: serde_json::Map<String, serde_json::Value> = self
+        let rejected_by_kind = self
             .gate
             .rejects
             .iter()
             .filter(|(_, n)| *n > 0)
-            .map(|(k, n)| (k.name().to_string(), json!(n)))
+            .map(|(k, n)| (k.name().to_string(), n))
             .collect();
-        let rejected_by_axis: serde_json::Map<String, serde_json::Value> = (0..self.n)
+        let rejected_by_axis = (0..self.n)
             .filter(|&i| self.rejects_by_axis[i] > 0)
-            .map(|i| (self.names[i].clone(), json!(self.rejects_by_axis[i])))
+            .map(|i| (self.names[i].clone(), self.rejects_by_axis[i]))
             .collect();
-        let axes: serde_json::Map<String, serde_json::Value> = (0..self.n)
+        let axes = (0..self.n)
             .map(|i| {
-                let mut drive = self.drive_summary(i);
-                drive["ignored"] = json!(self.drives[i].counters().ignored);
-                drive["rejected_slots"] = json!(self.rejects_by_axis[i]);
                 let checks = self.faults.checks(i);
-                (
-                    self.names[i].clone(),
-                    json!({
-                        "drive": drive,
-                        "final_plant": self.plant_summary(i),
-                        "sensor_checks": {
-                            "accel_flagged": checks.accel_flagged,
-                            "encoder_flagged": checks.encoder_flagged,
-                        },
-                    }),
-                )
+                let axis = IoAxisSummary {
+                    drive: self.drive_summary(i),
+                    final_plant: self.plant_summary(i),
+                    sensor_checks: SensorChecks {
+                        accel_flagged: checks.accel_flagged,
+                        encoder_flagged: checks.encoder_flagged,
+                    },
+                };
+                (self.names[i].clone(), axis)
             })
             .collect();
-        json!({
-            "sub_ticks": c.sub_ticks,
-            "missed_sub_ticks": c.missed_sub_ticks,
-            "frames_published": c.frames_published,
-            "frames_missed": c.frames_missed,
-            "publish_failures": c.publish_failures,
-            "commands": {
-                "received": c.commands_received,
-                "accepted": self.gate.accepted,
-                "rejected": self.gate.rejects.total(),
-                "rejected_by_kind": rejected,
-                "rejected_by_axis": rejected_by_axis,
-                "rejected_container": self.rejects_container,
-                "seq_gaps": self.gate.gaps,
-                "ignored": self.drives[0].counters().ignored,
-                "receive_failures": c.receive_failures,
-                "stream_restarts": c.command_stream_restarts,
+        IoSummary {
+            sub_ticks: c.sub_ticks,
+            missed_sub_ticks: c.missed_sub_ticks,
+            frames_published: c.frames_published,
+            frames_missed: c.frames_missed,
+            publish_failures: c.publish_failures,
+            commands: CommandCounts {
+                received: c.commands_received,
+                accepted: self.gate.accepted,
+                rejected: self.gate.rejects.total(),
+                rejected_by_kind,
+                rejected_by_axis,
+                rejected_container: self.rejects_container,
+                seq_gaps: self.gate.gaps,
+                ignored: self.drives[0].counters().ignored,
+                receive_failures: c.receive_failures,
+                stream_restarts: c.command_stream_restarts,
             },
-            "drive": self.drive_summary(0),
-            "final_plant": self.plant_summary(0),
-            "axes": axes,
-            "faults": self.faults.summary(),
-            "events_dropped": self.events.as_ref().map_or(0, |q| q.dropped()),
-            "ignored_stop_signals": ignored_stop_signals,
-            "latency_dropped": self.latency.as_ref().map_or(0, |q| q.dropped()),
-        })
+            drive: self.drive_summary(0),
+            final_plant: self.plant_summary(0),
+            axes,
+            faults: self.faults.summary(),
+            events_dropped: self.events.as_ref().map_or(0, |q| q.dropped()),
+            ignored_stop_signals,
+            latency_dropped: self.latency.as_ref().map_or(0, |q| q.dropped()),
+        }
     }
 }
 

@@ -297,7 +297,9 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     drop(rt.dma_guard);
 
     let summary = io.summary(flexaxis_rt::process::ignored_stop_signals());
-    write_json(&args.run_dir.join("io_summary.json"), &summary)?;
+    summary
+        .save(&args.run_dir.join(ipc_types::summary::IO_SUMMARY_FILE))
+        .context("writing the I/O summary")?;
     logger.finish();
     let latency = recorder.finish().context("writing the latency summary")?;
     let c = io.counters();

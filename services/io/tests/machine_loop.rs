@@ -266,24 +266,16 @@ fn each_axis_has_its_own_drive() {
 
     // The summary: the first axis at the top level, every axis under its name.
     let s = rig.io.summary(0);
-    assert_eq!(s["drive"]["state"], "torque_off");
-    assert_eq!(s["axes"]["x"]["drive"]["state"], "torque_off");
-    assert_eq!(s["axes"]["y"]["drive"]["state"], "enabled");
-    assert_eq!(s["axes"]["z"]["drive"]["state"], "disabled");
-    assert_eq!(s["axes"]["z"]["drive"]["torque_off"], true);
-    assert_eq!(s["axes"]["y"]["drive"]["watchdog_trips"], 0);
-    assert_eq!(s["commands"]["ignored"], s["axes"]["x"]["drive"]["ignored"]);
-    for key in [
-        "state",
-        "torque_off",
-        "watchdog_trips",
-        "enables",
-        "applied_force",
-    ] {
-        assert_eq!(s["drive"][key], s["axes"]["x"]["drive"][key], "{key}");
-    }
-    assert_eq!(s["final_plant"], s["axes"]["x"]["final_plant"]);
-    assert!(s["axes"]["z"]["final_plant"]["x1"].as_f64().is_some());
+    assert_eq!(s.drive.state, "torque_off");
+    assert_eq!(s.axes["x"].drive.state, "torque_off");
+    assert_eq!(s.axes["y"].drive.state, "enabled");
+    assert_eq!(s.axes["z"].drive.state, "disabled");
+    assert!(s.axes["z"].drive.torque_off);
+    assert_eq!(s.axes["y"].drive.watchdog_trips, 0);
+    assert_eq!(s.commands.ignored, s.axes["x"].drive.ignored);
+    assert_eq!(s.drive, s.axes["x"].drive);
+    assert_eq!(s.final_plant, s.axes["x"].final_plant);
+    assert!(s.axes["z"].final_plant.is_some());
 }
 
 #[test]
@@ -344,10 +336,10 @@ fn a_container_with_one_bad_slot_is_rejected_whole_and_counted() {
         assert_eq!(rig.io.drive(i).last_force(), 100.0, "axis {i}");
     }
     let s = rig.io.summary(0);
-    assert_eq!(s["commands"]["rejected"], 2);
-    assert_eq!(s["commands"]["rejected_by_axis"]["z"], 1);
-    assert_eq!(s["commands"]["rejected_container"], 1);
-    assert_eq!(s["axes"]["z"]["drive"]["rejected_slots"], 1);
+    assert_eq!(s.commands.rejected, 2);
+    assert_eq!(s.commands.rejected_by_axis["z"], 1);
+    assert_eq!(s.commands.rejected_container, 1);
+    assert_eq!(s.axes["z"].drive.rejected_slots, 1);
 }
 
 #[test]
@@ -373,9 +365,9 @@ fn a_sensor_fault_acts_on_the_axis_it_names() {
         assert!(!f.axes[i].drive_status().contains(DriveStatus::FAULT));
     }
     let s = rig.io.summary(0);
-    assert_eq!(s["axes"]["y"]["sensor_checks"]["accel_flagged"], 10);
-    assert_eq!(s["axes"]["x"]["sensor_checks"]["accel_flagged"], 0);
-    assert_eq!(s["faults"]["injected"][0]["axis"], "y");
+    assert_eq!(s.axes["y"].sensor_checks.accel_flagged, 10);
+    assert_eq!(s.axes["x"].sensor_checks.accel_flagged, 0);
+    assert_eq!(s.faults.injected[0].axis.as_deref(), Some("y"));
     // A name the machine does not have is refused when the faults are built.
     let bad = Scenario::from_toml_str(
         "[[fault]]\nname = \"w_nan\"\nkind = \"accel_nan\"\naxis = \"w\"\nexpect = \"fault\"\n",

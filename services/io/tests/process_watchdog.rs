@@ -19,6 +19,7 @@ use ipc_types::messages::{
 };
 use ipc_types::run::RunDescription;
 use ipc_types::services::{self, NamespaceGuard, Pub, Sub};
+use ipc_types::summary::IoSummary;
 use ipc_types::Config;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -219,7 +220,7 @@ fn start(ns: &NamespaceGuard, run_dir: &Path, run_path: &Path) -> ChildGuard {
 }
 
 /// SIGTERM, exit 0, and the summary it wrote.
-fn stop(guard: &mut ChildGuard, run_dir: &Path) -> serde_json::Value {
+fn stop(guard: &mut ChildGuard, run_dir: &Path) -> IoSummary {
     // SAFETY: kill with a pid of our own, not yet reaped child.
     assert_eq!(
         unsafe { libc::kill(guard.child.id() as libc::pid_t, libc::SIGTERM) },
@@ -229,8 +230,7 @@ fn stop(guard: &mut ChildGuard, run_dir: &Path) -> serde_json::Value {
         .wait_exit(Duration::from_secs(20))
         .expect("exits after SIGTERM");
     assert_eq!(exit.code(), Some(0), "exit code");
-    serde_json::from_str(&std::fs::read_to_string(run_dir.join("io_summary.json")).unwrap())
-        .unwrap()
+    IoSummary::load(&run_dir.join(ipc_types::summary::IO_SUMMARY_FILE)).unwrap()
 }
 
 #[test]
@@ -308,26 +308,17 @@ fn watchdog_trips_latches_and_is_acknowledged() {
     }
 
     let summary = stop(&mut guard, &run_dir);
-    let n = |path: &[&str]| {
-        path.iter()
-            .fold(&summary, |v, k| &v[*k])
-            .as_u64()
-            .unwrap_or_else(|| panic!("{path:?} in {summary}"))
-    };
-    assert!(n(&["frames_published"]) > 0);
-    assert_eq!(n(&["drive", "watchdog_trips"]), 1);
-    assert_eq!(n(&["drive", "latch_clears"]), 1);
+    assert!(summary.frames_published > 0);
+    assert_eq!(summary.drive.watchdog_trips, 1);
+    assert_eq!(summary.drive.latch_clears, 1);
     assert!(
-        n(&["commands", "ignored"]) >= 1,
+        summary.commands.ignored >= 1,
         "the enable=1 commands reached the drive"
     );
-    assert_eq!(n(&["commands", "rejected"]), 0);
+    assert_eq!(summary.commands.rejected, 0);
     // The machine's view of the one axis: the same drive under its name.
-    assert_eq!(
-        summary["axes"]["x"]["drive"]["watchdog_trips"],
-        summary["drive"]["watchdog_trips"]
-    );
-    assert_eq!(summary["axes"]["x"]["final_plant"], summary["final_plant"]);
+    assert_eq!(summary.axes["x"].drive, summary.drive);
+    assert_eq!(summary.axes["x"].final_plant, summary.final_plant);
     // The drive's transitions, each naming its axis.
     let records = flexaxis_io::records::read_drive_transitions(&run_dir);
     let names: Vec<&str> = records.iter().map(|r| r.transition.as_str()).collect();
@@ -338,7 +329,7 @@ fn watchdog_trips_latches_and_is_acknowledged() {
     assert!(records.iter().all(|r| r.axis == "x"), "{records:?}");
     assert!(run_dir.join("io_preflight.json").exists());
     let latency = std::fs::read_to_string(run_dir.join("io_latency.json")).unwrap();
-    eprintln!("io_summary.json: {summary:#}\nio_latency.json: {latency}");
+    eprintln!("io_summary.json: {summary:#?}\nio_latency.json: {latency}");
     eprintln!(
         "---- flexaxis-io stderr ----\n{}",
         std::fs::read_to_string(&stderr_log).unwrap_or_default()
@@ -398,20 +389,14 @@ fn a_machine_run_serves_every_axis_with_its_own_drive() {
     // Shut down with X and Z enabled: their drives' own quick stops ended them in Disabled.
     for name in ["x", "y", "z"] {
         assert_eq!(
-            summary["axes"][name]["drive"]["state"], "disabled",
-            "{name}: {summary:#}"
+            summary.axes[name].drive.state, "disabled",
+            "{name}: {summary:#?}"
         );
-        assert_eq!(summary["axes"][name]["drive"]["watchdog_trips"], 0);
+        assert_eq!(summary.axes[name].drive.watchdog_trips, 0);
     }
-    assert_eq!(summary["axes"]["y"]["drive"]["quick_stops"], 1);
-    assert_eq!(summary["drive"], {
-        let mut d = summary["axes"]["x"]["drive"].clone();
-        let o = d.as_object_mut().unwrap();
-        o.remove("ignored");
-        o.remove("rejected_slots");
-        d
-    });
-    assert_eq!(summary["commands"]["rejected"], 0);
+    assert_eq!(summary.axes["y"].drive.quick_stops, 1);
+    assert_eq!(summary.drive, summary.axes["x"].drive);
+    assert_eq!(summary.commands.rejected, 0);
     let records = flexaxis_io::records::read_drive_transitions(&run_dir);
     let of = |axis: &str| {
         records
