@@ -14,6 +14,7 @@
 
 use flexaxis_tests::{read_json, report_skipped, TempDir};
 
+use flexaxis::run::recorder::RecorderSummary;
 use flexaxis::run::{self, Outcome, RunRequest};
 use ipc_types::faults::{Fault, FaultKind, Reaction, Scenario};
 use ipc_types::machine_config::LaunchFile;
@@ -112,8 +113,8 @@ fn the_default_launch_moves_the_robot_on_the_diagonal() {
         let dir = TempDir::new(&format!("robot-{attempt}"));
         let outcome = run_once(&dir.0, None);
         check_the_run_folder(&dir.0);
-        let summary = read_json(&dir.0.join("recorder_summary.json"));
-        let path = &summary["path_error"];
+        let summary = RecorderSummary::load(&dir.0).unwrap();
+        let path = summary.path_error.expect("a path's error on a machine run");
         let worst_loop = read_json(&dir.0.join("controller_latency.json"))
             .as_array()
             .unwrap()
@@ -130,7 +131,7 @@ fn the_default_launch_moves_the_robot_on_the_diagonal() {
                     "{f}"
                 );
             }
-            let max = path["max_m"].as_f64().unwrap();
+            let max = path.max_m;
             // A host stall beyond acceleration feedback's budget hands X to the industrial
             // loop, whose path is not the one the bound is for.
             if !degraded {

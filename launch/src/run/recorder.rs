@@ -19,12 +19,15 @@
 pub mod decimate;
 pub mod events;
 
+use anyhow::Context;
 use decimate::Decimator;
 pub use events::RecordedEvent;
 use events::{EventSummary, EventWriter};
 use ipc_types::messages::{AxisEvent, AxisState, EventKind, LawCode, Limits, SeqGate, Telemetry};
 use ipc_types::run::RunDescription;
 use ipc_types::services;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -105,7 +108,7 @@ impl AxisRecord {
 /// The largest distance from the straight line of the path (start -> target), m: of the
 /// motors as their encoders measure them, and of the loads as the simulated truth has them
 /// (the tool's path; None without the truth).
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct PathError {
     /// Cycles with every axis's record.
     pub rows: u64,
@@ -202,25 +205,70 @@ impl Recorded {
     }
 
     /// `recorder_summary.json`.
-    pub fn summary_json(&self) -> serde_json::Value {
+    pub fn summary(&self) -> RecorderSummary {
         let s = &self.status;
         let series = self.series();
-        serde_json::json!({
-            "records": s.records,
-            "lost": s.lost,
-            "rejected": s.rejected,
-            "events": s.events,
-            "event_gaps": s.event_gaps,
-            "events_by_kind": self.events.by_kind,
-            "events_file": events::EVENTS_JSONL,
-            "events_in_memory": self.events.first().len(),
-            "series_rows": series.len(),
-            "series_stride": series.stride(),
-            "series_capacity": series.capacity(),
-            "max_sensor_age_ns": self.max_sensor_age_ns(),
-            "max_e2e_ns": self.max_e2e_ns(),
-            "path_error": self.path,
-        })
+        RecorderSummary {
+            records: s.records,
+            lost: s.lost,
+            rejected: s.rejected,
+            events: s.events,
+            event_gaps: s.event_gaps,
+            events_by_kind: self.events.by_kind.clone(),
+            events_file: events::EVENTS_JSONL.to_string(),
+            events_in_memory: self.events.first().len() as u64,
+            series_rows: series.len() as u64,
+            series_stride: series.stride() as u64,
+            series_capacity: series.capacity() as u64,
+            max_sensor_age_ns: self.max_sensor_age_ns(),
+            max_e2e_ns: self.max_e2e_ns(),
+            path_error: self.path,
+            events_json: EventsJson::default(),
+        }
+    }
+}
+
+/// `recorder_summary.json`: what the recorder received, lost and rejected, written by
+/// [`Recorder::finish`] and read back by the report and the tests.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecorderSummary {
+    /// Telemetry records accepted.
+    pub records: u64,
+    /// Telemetry records lost (sequence gaps).
+    pub lost: u64,
+    /// Telemetry records and events that failed validation.
+    pub rejected: u64,
+    pub events: u64,
+    /// Controller events never received (sequence gaps).
+    pub event_gaps: u64,
+    pub events_by_kind: BTreeMap<String, u64>,
+    pub events_file: String,
+    pub events_in_memory: u64,
+    pub series_rows: u64,
+    pub series_stride: u64,
+    pub series_capacity: u64,
+    pub max_sensor_age_ns: u64,
+    pub max_e2e_ns: u64,
+    /// On a path of several axes, the distance from its line.
+    pub path_error: Option<PathError>,
+    pub events_json: EventsJson,
+}
+
+/// How `events.json` was written from `events.jsonl`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EventsJson {
+    pub written: u64,
+    pub unreadable_lines: u64,
+}
+
+impl RecorderSummary {
+    pub fn load(dir: &Path) -> anyhow::Result<Self> {
+        let path = dir.join(SUMMARY_FILE);
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("reading {}", path.display()))?;
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
     }
 }
 
@@ -569,9 +617,11 @@ impl Recorder {
         let (written, unreadable) = events::write_json_array(&jsonl, &json).map_err(|e| {
             anyhow::anyhow!("writing {} from {}: {e}", json.display(), jsonl.display())
         })?;
-        let mut summary = recorded.summary_json();
-        summary["events_json"] =
-            serde_json::json!({ "written": written, "unreadable_lines": unreadable });
+        let mut summary = recorded.summary();
+        summary.events_json = EventsJson {
+            written,
+            unreadable_lines: unreadable,
+        };
         std::fs::write(
             self.dir.join(SUMMARY_FILE),
             serde_json::to_string_pretty(&summary)? + "\n",
@@ -831,10 +881,10 @@ mod tests {
         assert_eq!(lines.len(), 5);
         assert!(lines[3].starts_with("0.005,0.0005,"), "{}", lines[3]);
 
-        let summary = r.summary_json();
-        assert_eq!(summary["lost"], 2);
-        assert_eq!(summary["event_gaps"], 2);
-        assert_eq!(summary["events_by_kind"]["sensor_stale"], 1);
+        let summary = r.summary();
+        assert_eq!(summary.lost, 2);
+        assert_eq!(summary.event_gaps, 2);
+        assert_eq!(summary.events_by_kind["sensor_stale"], 1);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -1,7 +1,7 @@
 //! The run folder's `report.md` and figures, written from what the processes left there
 //! (latency summaries, budget, preflights, moves) and what the recorder saw.
 
-use super::recorder::{events, Recorded, SUMMARY_FILE};
+use super::recorder::{events, Recorded, RecorderSummary, SUMMARY_FILE};
 use crate::plots::{self, Panel, Series};
 use flexaxis_trajectory::supervisor::{moves_file_name, read_moves, MoveEntry};
 use flexaxis_trajectory::work_cycle::Direction;
@@ -64,6 +64,9 @@ impl RecordLosses {
         let io = IoSummary::load(&dir.join(IO_SUMMARY_FILE))
             .map_err(|e| unknown.push(format!("{IO_SUMMARY_FILE} ({e})")))
             .ok();
+        let recorder = RecorderSummary::load(dir)
+            .map_err(|e| unknown.push(format!("{SUMMARY_FILE} ({e:#})")))
+            .ok();
         let mut count = |file: &str, key: &str| -> u64 {
             let found = match read_json(&dir.join(file)) {
                 // `*_latency.json`: one summary per metric, each with the queue's count.
@@ -83,8 +86,8 @@ impl RecordLosses {
         let io_latency_dropped =
             count("io_latency.json", "dropped").max(io.as_ref().map_or(0, |s| s.latency_dropped));
         Self {
-            event_gaps: count(SUMMARY_FILE, "event_gaps"),
-            telemetry_lost: count(SUMMARY_FILE, "lost"),
+            event_gaps: recorder.as_ref().map_or(0, |r| r.event_gaps),
+            telemetry_lost: recorder.as_ref().map_or(0, |r| r.lost),
             controller_latency_dropped,
             io_latency_dropped,
             io_events_dropped: io.map_or(0, |s| s.events_dropped),
@@ -836,10 +839,15 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("flexaxis-losses-test-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let put = |f: &str, v: Value| std::fs::write(dir.join(f), v.to_string()).unwrap();
-        put(
-            SUMMARY_FILE,
-            serde_json::json!({"lost": 0, "event_gaps": 0}),
-        );
+        let recorder = |lost, event_gaps| {
+            let s = RecorderSummary {
+                lost,
+                event_gaps,
+                ..RecorderSummary::default()
+            };
+            put(SUMMARY_FILE, serde_json::to_value(s).unwrap());
+        };
+        recorder(0, 0);
         let ctrl = |dropped| ControllerSummary {
             latency_samples_dropped: dropped,
             ..ControllerSummary::default()
@@ -866,10 +874,7 @@ mod tests {
             .starts_with("record: complete (0 event sequence gaps"));
         assert!(!clean.line().contains("**"));
 
-        put(
-            SUMMARY_FILE,
-            serde_json::json!({"lost": 4, "event_gaps": 3}),
-        );
+        recorder(4, 3);
         // Both count the controller's one queue: the later, larger reading wins, not the sum.
         ctrl(5).save(&dir.join(CONTROLLER_SUMMARY_FILE)).unwrap();
         put(
