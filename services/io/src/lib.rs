@@ -11,6 +11,7 @@
 
 pub mod backend;
 pub mod drive_logic;
+pub mod ethercat;
 pub mod faults;
 pub mod io_loop;
 pub mod machine;

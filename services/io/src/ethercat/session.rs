@@ -1,0 +1,297 @@
+//! One EtherCAT master session on a named interface, with `ethercrab`: bring the bus up,
+//! assign every drive's process data by SDO, go to OP, then exchange the process image once
+//! per call.
+//!
+//! Owns the bus and its PDU storage (one per session, leaked: a process opens one bus per run)
+//! and the TX/RX thread. It must not know what the bytes of a SubDevice's process image mean:
+//! that is the backend's, through `flexaxis-cia402`.
+
+use ethercrab::subdevice_group::Op;
+use ethercrab::{
+    std::ethercat_now, MainDevice, MainDeviceConfig, PduStorage, SubDeviceGroup, Timeouts,
+};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// Most SubDevices on one bus (a power of two, as ethercrab requires).
+pub const MAX_SUBDEVICES: usize = 32;
+/// Largest process image of the bus, bytes.
+pub const MAX_PDI: usize = 1024;
+const MAX_FRAMES: usize = 16;
+const MAX_PDU_DATA: usize = PduStorage::element_size(1100);
+
+type Storage = PduStorage<MAX_FRAMES, MAX_PDU_DATA>;
+type Group = SubDeviceGroup<MAX_SUBDEVICES, MAX_PDI, ethercrab::DefaultLock, Op>;
+
+/// Why the bus could not be brought up or exchanged with.
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    #[error("opening {interface}: {source} (a raw socket needs CAP_NET_RAW: run as root, or `setcap cap_net_raw+ep` the binary)")]
+    Open {
+        interface: String,
+        source: std::io::Error,
+    },
+    #[error("bringing the bus on {interface} up ({step}): {source}")]
+    Init {
+        interface: String,
+        step: &'static str,
+        source: ethercrab::error::Error,
+    },
+    #[error("SubDevice {position} ({name}): {step}: {source}")]
+    Configure {
+        position: usize,
+        name: String,
+        step: String,
+        source: ethercrab::error::Error,
+    },
+    #[error("process data exchange: {0}")]
+    Exchange(ethercrab::error::Error),
+}
+
+/// A PDO assignment written by SDO in PRE-OP: `assign` (0x1C12 for outputs, 0x1C13 for inputs)
+/// lists `pdo` (e.g. 0x1600), whose `entries` are `index << 16 | sub << 8 | bits`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PdoAssignment {
+    pub assign: u16,
+    pub pdo: u16,
+    pub entries: Vec<u32>,
+}
+
+/// What to configure on one SubDevice before OP, by its position on the bus (0 = first).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SubDeviceSetup {
+    pub position: usize,
+    /// Expedited SDO writes of one byte, two or four, in order, before the PDO assignment
+    /// (e.g. modes of operation 0x6060 = 10).
+    pub writes: Vec<(u16, u8, u32, u8)>,
+    pub pdos: Vec<PdoAssignment>,
+}
+
+/// The session's settings.
+#[derive(Debug, Clone)]
+pub struct SessionConfig {
+    pub interface: String,
+    /// How long one exchange may take before it is a timeout.
+    pub pdu_timeout: Duration,
+    pub setups: Vec<SubDeviceSetup>,
+}
+
+/// One SubDevice as the master found it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FoundSubDevice {
+    pub position: usize,
+    pub name: String,
+    pub vendor_id: u32,
+    pub product_id: u32,
+    pub configured_address: u16,
+    pub inputs: usize,
+    pub outputs: usize,
+}
+
+/// The outcome of one exchange.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Exchange {
+    pub working_counter: u16,
+    /// Send to answer, ns.
+    pub round_trip_ns: u64,
+}
+
+/// An open bus in OP.
+pub struct Session {
+    main: Arc<MainDevice<'static>>,
+    group: Group,
+    txrx: Option<std::thread::JoinHandle<()>>,
+    found: Vec<FoundSubDevice>,
+    interface: String,
+}
+
+impl Session {
+    /// Brings the bus on `cfg.interface` to OP: init (addresses, EEPROM, mailboxes), the
+    /// setups' SDO writes and PDO assignments in PRE-OP, then SAFE-OP and OP. Blocks.
+    pub fn open(cfg: &SessionConfig) -> Result<Self, SessionError> {
+        let storage: &'static Storage = Box::leak(Box::new(Storage::new()));
+        let (tx, rx, pdu_loop) = storage.try_split().expect("a new storage splits");
+        let task = ethercrab::std::tx_rx_task(&cfg.interface, tx, rx).map_err(|source| {
+            SessionError::Open {
+                interface: cfg.interface.clone(),
+                source,
+            }
+        })?;
+        let txrx = std::thread::Builder::new()
+            .name("ethercat-txrx".into())
+            .spawn(move || {
+                let _ = futures_lite::future::block_on(task);
+            })
+            .map_err(|source| SessionError::Open {
+                interface: cfg.interface.clone(),
+                source,
+            })?;
+        let main = Arc::new(MainDevice::new(
+            pdu_loop,
+            Timeouts {
+                pdu: cfg.pdu_timeout,
+                state_transition: Duration::from_secs(5),
+                mailbox_response: Duration::from_secs(1),
+                ..Timeouts::default()
+            },
+            MainDeviceConfig {
+                dc_static_sync_iterations: 0,
+                ..MainDeviceConfig::default()
+            },
+        ));
+        let init = |step, source| SessionError::Init {
+            interface: cfg.interface.clone(),
+            step,
+            source,
+        };
+        let group = futures_lite::future::block_on(
+            main.init_single_group::<MAX_SUBDEVICES, MAX_PDI>(ethercat_now),
+        )
+        .map_err(|e| init("init", e))?;
+        for setup in &cfg.setups {
+            let sub = group
+                .subdevice(&main, setup.position)
+                .map_err(|e| init("finding a configured SubDevice", e))?;
+            let fail = |step: String, source| SessionError::Configure {
+                position: setup.position,
+                name: sub.name().to_string(),
+                step,
+                source,
+            };
+            futures_lite::future::block_on(async {
+                for &(index, subindex, value, size) in &setup.writes {
+                    let r = match size {
+                        1 => sub.sdo_write(index, subindex, value as u8).await,
+                        2 => sub.sdo_write(index, subindex, value as u16).await,
+                        _ => sub.sdo_write(index, subindex, value).await,
+                    };
+                    r.map_err(|e| fail(format!("SDO write {index:#06x}:{subindex}"), e))?;
+                }
+                for p in &setup.pdos {
+                    let step =
+                        |what: &str| format!("PDO {:#06x} in {:#06x}: {what}", p.pdo, p.assign);
+                    sub.sdo_write(p.assign, 0, 0u8)
+                        .await
+                        .map_err(|e| fail(step("clear the assignment"), e))?;
+                    sub.sdo_write(p.pdo, 0, 0u8)
+                        .await
+                        .map_err(|e| fail(step("clear the mapping"), e))?;
+                    for (i, &entry) in p.entries.iter().enumerate() {
+                        sub.sdo_write(p.pdo, (i + 1) as u8, entry)
+                            .await
+                            .map_err(|e| fail(step(&format!("entry {}", i + 1)), e))?;
+                    }
+                    sub.sdo_write(p.pdo, 0, p.entries.len() as u8)
+                        .await
+                        .map_err(|e| fail(step("entry count"), e))?;
+                    sub.sdo_write(p.assign, 1, p.pdo)
+                        .await
+                        .map_err(|e| fail(step("assign"), e))?;
+                    sub.sdo_write(p.assign, 0, 1u8)
+                        .await
+                        .map_err(|e| fail(step("assignment count"), e))?;
+                }
+                Ok::<(), SessionError>(())
+            })?;
+        }
+        let group = futures_lite::future::block_on(group.into_op(&main))
+            .map_err(|e| init("PRE-OP -> SAFE-OP -> OP", e))?;
+        let found = group
+            .iter(&main)
+            .enumerate()
+            .map(|(position, s)| {
+                let io = s.io_raw();
+                FoundSubDevice {
+                    position,
+                    name: s.name().to_string(),
+                    vendor_id: s.identity().vendor_id,
+                    product_id: s.identity().product_id,
+                    configured_address: s.configured_address(),
+                    inputs: io.inputs().len(),
+                    outputs: io.outputs().len(),
+                }
+            })
+            .collect();
+        Ok(Self {
+            main,
+            group,
+            txrx: Some(txrx),
+            found,
+            interface: cfg.interface.clone(),
+        })
+    }
+
+    /// Takes the bus back to INIT (every drive loses its outputs' validity and stops as its
+    /// own watchdog says), then ends the TX/RX thread.
+    pub fn close(self) -> Result<(), SessionError> {
+        let Self {
+            main,
+            group,
+            txrx,
+            interface,
+            ..
+        } = self;
+        let back = futures_lite::future::block_on(async {
+            let g = group.into_safe_op(&main).await?;
+            let g = g.into_pre_op(&main).await?;
+            g.into_init(&main).await.map(|_| ())
+        });
+        if let Ok(main) = Arc::try_unwrap(main) {
+            // SAFETY: every exchange has completed (none is in flight) and the group, the
+            // only other holder of the storage, is gone.
+            let _ = unsafe { main.release_all() };
+            if let Some(t) = txrx {
+                let _ = t.join();
+            }
+        }
+        back.map_err(|source| SessionError::Init {
+            interface,
+            step: "OP -> INIT",
+            source,
+        })
+    }
+
+    pub fn interface(&self) -> &str {
+        &self.interface
+    }
+
+    pub fn subdevices(&self) -> &[FoundSubDevice] {
+        &self.found
+    }
+
+    /// Sends the outputs and receives the inputs of every SubDevice, once. Blocks up to the
+    /// PDU timeout.
+    pub fn exchange(&self) -> Result<Exchange, SessionError> {
+        let start = Instant::now();
+        let r = futures_lite::future::block_on(self.group.tx_rx(&self.main))
+            .map_err(SessionError::Exchange)?;
+        Ok(Exchange {
+            working_counter: r.working_counter,
+            round_trip_ns: start.elapsed().as_nanos() as u64,
+        })
+    }
+
+    /// Copies SubDevice `position`'s inputs (as of the last exchange) into `out`; returns the
+    /// number of bytes.
+    pub fn read_inputs(&self, position: usize, out: &mut [u8]) -> usize {
+        match self.group.subdevice(&self.main, position) {
+            Ok(s) => {
+                let io = s.io_raw();
+                let n = io.inputs().len().min(out.len());
+                out[..n].copy_from_slice(&io.inputs()[..n]);
+                n
+            }
+            Err(_) => 0,
+        }
+    }
+
+    /// Writes `data` into SubDevice `position`'s outputs, sent at the next exchange.
+    pub fn write_outputs(&self, position: usize, data: &[u8]) {
+        if let Ok(s) = self.group.subdevice(&self.main, position) {
+            let mut io = s.io_raw_mut();
+            let outputs = io.outputs();
+            let n = outputs.len().min(data.len());
+            outputs[..n].copy_from_slice(&data[..n]);
+        }
+    }
+}
