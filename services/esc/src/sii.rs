@@ -40,16 +40,31 @@ pub enum SiiError {
         "category {category_type} at word {word:#06x} claims {len_words} words, past the image's \
          end at word {image_words:#06x}"
     )]
-    CategoryOverrun { category_type: u16, word: u16, len_words: u16, image_words: usize },
+    CategoryOverrun {
+        category_type: u16,
+        word: u16,
+        len_words: u16,
+        image_words: usize,
+    },
     #[error("{category} category at word {word:#06x}: {field} needs byte {needed}, the category has {len}")]
-    CategoryTooShort { category: &'static str, word: u16, field: &'static str, needed: usize, len: usize },
+    CategoryTooShort {
+        category: &'static str,
+        word: u16,
+        field: &'static str,
+        needed: usize,
+        len: usize,
+    },
 }
 
 /// Why a description cannot be written as an image: a count or length beyond its field.
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
 pub enum SiiGenerateError {
     #[error("{field} is {value}, its field holds at most {max}")]
-    TooMany { field: &'static str, value: usize, max: usize },
+    TooMany {
+        field: &'static str,
+        value: usize,
+        max: usize,
+    },
 }
 
 /// Mailbox protocols (word 0x1C, ETG.1000.6 Table 18).
@@ -294,8 +309,8 @@ pub struct RawCategory {
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct DeviceDescription {
     pub identity: Identity,
-    /// The strings category; index `i` in the image is `strings[i - 1]`. Bytes that are not
-    /// UTF-8 are read lossily.
+    /// The strings category; index `i` in the image is `strings[i - 1]`. A string ends at its
+    /// first NUL; bytes that are not UTF-8 are read lossily.
     pub strings: Vec<String>,
     pub general: Option<General>,
     pub fmmus: Vec<FmmuUsage>,
@@ -324,7 +339,13 @@ impl DeviceDescription {
 /// CRC-8 with polynomial 0x07 and initial value 0xFF, no reflection (ETG.1000.6 Table 16).
 pub fn crc8(bytes: &[u8]) -> u8 {
     bytes.iter().fold(0xFF, |crc, &byte| {
-        (0..8).fold(crc ^ byte, |crc, _| if crc & 0x80 != 0 { (crc << 1) ^ 0x07 } else { crc << 1 })
+        (0..8).fold(crc ^ byte, |crc, _| {
+            if crc & 0x80 != 0 {
+                (crc << 1) ^ 0x07
+            } else {
+                crc << 1
+            }
+        })
     })
 }
 
@@ -347,25 +368,34 @@ impl SiiImage {
     /// dumps in the reference data are raw bytes despite their name.
     pub fn from_dump(contents: &[u8]) -> Result<Self, SiiError> {
         let is_text = !contents.is_empty()
-            && contents
-                .iter()
-                .all(|b| b.is_ascii_hexdigit() || b.is_ascii_whitespace() || matches!(b, b',' | b'x' | b'X'));
+            && contents.iter().all(|b| {
+                b.is_ascii_hexdigit() || b.is_ascii_whitespace() || matches!(b, b',' | b'x' | b'X')
+            });
         if !is_text {
             return Ok(Self::from_bytes(contents));
         }
-        let text = String::from_utf8_lossy(contents).replace("0x", " ").replace("0X", " ");
+        let text = String::from_utf8_lossy(contents)
+            .replace("0x", " ")
+            .replace("0X", " ");
         let mut digits = Vec::new();
         for (offset, c) in text.char_indices() {
             if c.is_ascii_whitespace() || c == ',' {
                 continue;
             }
-            let digit = c.to_digit(16).ok_or(SiiError::HexDigit { offset, found: c })?;
+            let digit = c
+                .to_digit(16)
+                .ok_or(SiiError::HexDigit { offset, found: c })?;
             digits.push(digit as u8);
         }
         if digits.len() % 2 != 0 {
-            return Err(SiiError::HexOddDigits { digits: digits.len() });
+            return Err(SiiError::HexOddDigits {
+                digits: digits.len(),
+            });
         }
-        let bytes: Vec<u8> = digits.chunks(2).map(|pair| pair[0] << 4 | pair[1]).collect();
+        let bytes: Vec<u8> = digits
+            .chunks(2)
+            .map(|pair| pair[0] << 4 | pair[1])
+            .collect();
         Ok(Self::from_bytes(&bytes))
     }
 
@@ -395,7 +425,9 @@ impl SiiImage {
 
     /// The checksum over words 0..=6, as the ESC computes it when it loads the image.
     pub fn computed_checksum(&self) -> u8 {
-        let bytes: Vec<u8> = (0..CHECKSUM_WORD).flat_map(|a| self.word(a).to_le_bytes()).collect();
+        let bytes: Vec<u8> = (0..CHECKSUM_WORD)
+            .flat_map(|a| self.word(a).to_le_bytes())
+            .collect();
         crc8(&bytes)
     }
 
@@ -420,7 +452,10 @@ impl SiiImage {
     pub fn identity(&self) -> Result<Identity, SiiError> {
         let needed = usize::from(FIRST_CATEGORY_WORD);
         if self.words.len() < needed {
-            return Err(SiiError::TooShortForIdentity { words: self.words.len(), needed });
+            return Err(SiiError::TooShortForIdentity {
+                words: self.words.len(),
+                needed,
+            });
         }
         Ok(Identity {
             pdi_control: self.word(0),
@@ -461,7 +496,10 @@ impl SiiImage {
                     image_words: self.words.len(),
                 });
             }
-            categories.push(RawCategory { category_type, words: self.words[body..end].to_vec() });
+            categories.push(RawCategory {
+                category_type,
+                words: self.words[body..end].to_vec(),
+            });
             address = end;
         }
         Ok(categories)
@@ -469,11 +507,22 @@ impl SiiImage {
 
     /// The whole description: identity and categories.
     pub fn parse(&self) -> Result<DeviceDescription, SiiError> {
-        let mut description = DeviceDescription { identity: self.identity()?, ..Default::default() };
+        let mut description = DeviceDescription {
+            identity: self.identity()?,
+            ..Default::default()
+        };
         let mut word = FIRST_CATEGORY_WORD;
         for category in self.categories()? {
-            let bytes: Vec<u8> = category.words.iter().flat_map(|w| w.to_le_bytes()).collect();
-            let reader = CategoryReader { bytes: &bytes, word, name: category_name(category.category_type) };
+            let bytes: Vec<u8> = category
+                .words
+                .iter()
+                .flat_map(|w| w.to_le_bytes())
+                .collect();
+            let reader = CategoryReader {
+                bytes: &bytes,
+                word,
+                name: category_name(category.category_type),
+            };
             match category.category_type {
                 10 => description.strings.extend(reader.strings()?),
                 30 => description.general = Some(reader.general()?),
@@ -526,7 +575,14 @@ impl SiiImage {
             push(60, dc.iter().flat_map(|w| w.to_le_bytes()).collect());
         }
         for category in &description.other_categories {
-            push(category.category_type, category.words.iter().flat_map(|w| w.to_le_bytes()).collect());
+            push(
+                category.category_type,
+                category
+                    .words
+                    .iter()
+                    .flat_map(|w| w.to_le_bytes())
+                    .collect(),
+            );
         }
         let category_words = words.len();
         let max_category_words = usize::from(u16::MAX);
@@ -553,7 +609,10 @@ fn identity_words(identity: &Identity) -> Vec<u16> {
     words[2] = identity.sync_impulse_length;
     words[3] = identity.pdi_configuration_2;
     words[4] = identity.station_alias;
-    let checksum = SiiImage { words: words.clone() }.computed_checksum();
+    let checksum = SiiImage {
+        words: words.clone(),
+    }
+    .computed_checksum();
     words[7] = u16::from(checksum);
     for (address, value) in [
         (0x08, identity.vendor_id),
@@ -564,9 +623,16 @@ fn identity_words(identity: &Identity) -> Vec<u16> {
         words[address] = value as u16;
         words[address + 1] = (value >> 16) as u16;
     }
-    for (first, area) in [(0x14, identity.bootstrap_mailbox), (0x18, identity.standard_mailbox)] {
-        words[first..first + 4]
-            .copy_from_slice(&[area.receive_offset, area.receive_size, area.send_offset, area.send_size]);
+    for (first, area) in [
+        (0x14, identity.bootstrap_mailbox),
+        (0x18, identity.standard_mailbox),
+    ] {
+        words[first..first + 4].copy_from_slice(&[
+            area.receive_offset,
+            area.receive_size,
+            area.send_offset,
+            area.send_size,
+        ]);
     }
     words[0x1C] = identity.mailbox_protocols.0;
     words[0x3E] = identity.eeprom_size;
@@ -593,13 +659,15 @@ struct CategoryReader<'a> {
 
 impl CategoryReader<'_> {
     fn slice(&self, start: usize, len: usize, field: &'static str) -> Result<&[u8], SiiError> {
-        self.bytes.get(start..start + len).ok_or(SiiError::CategoryTooShort {
-            category: self.name,
-            word: self.word,
-            field,
-            needed: start + len,
-            len: self.bytes.len(),
-        })
+        self.bytes
+            .get(start..start + len)
+            .ok_or(SiiError::CategoryTooShort {
+                category: self.name,
+                word: self.word,
+                field,
+                needed: start + len,
+                len: self.bytes.len(),
+            })
     }
 
     fn strings(&self) -> Result<Vec<String>, SiiError> {
@@ -611,6 +679,8 @@ impl CategoryReader<'_> {
         for _ in 0..count {
             let len = self.slice(position, 1, "string length")?[0];
             let text = self.slice(position + 1, usize::from(len), "string text")?;
+            // Some images pad strings with NULs inside their length; the text ends at the first.
+            let text = text.split(|&b| b == 0).next().unwrap_or_default();
             strings.push(String::from_utf8_lossy(text).into_owned());
             position += 1 + usize::from(len);
         }
@@ -641,7 +711,11 @@ impl CategoryReader<'_> {
     fn sync_managers(&self) -> Result<Vec<SyncManagerEntry>, SiiError> {
         (0..self.bytes.len() / SYNC_MANAGER_LEN_BYTES)
             .map(|n| {
-                let b = self.slice(n * SYNC_MANAGER_LEN_BYTES, SYNC_MANAGER_LEN_BYTES, "sync manager")?;
+                let b = self.slice(
+                    n * SYNC_MANAGER_LEN_BYTES,
+                    SYNC_MANAGER_LEN_BYTES,
+                    "sync manager",
+                )?;
                 Ok(SyncManagerEntry {
                     start_address: u16::from_le_bytes([b[0], b[1]]),
                     length: u16::from_le_bytes([b[2], b[3]]),
@@ -698,12 +772,20 @@ fn parse_fmmus(bytes: &[u8]) -> Vec<FmmuUsage> {
 fn strings_bytes(strings: &[String]) -> Result<Vec<u8>, SiiGenerateError> {
     let max = usize::from(u8::MAX);
     if strings.len() > max {
-        return Err(SiiGenerateError::TooMany { field: "strings", value: strings.len(), max });
+        return Err(SiiGenerateError::TooMany {
+            field: "strings",
+            value: strings.len(),
+            max,
+        });
     }
     let mut bytes = vec![strings.len() as u8];
     for string in strings {
         if string.len() > max {
-            return Err(SiiGenerateError::TooMany { field: "string bytes", value: string.len(), max });
+            return Err(SiiGenerateError::TooMany {
+                field: "string bytes",
+                value: string.len(),
+                max,
+            });
         }
         bytes.push(string.len() as u8);
         bytes.extend_from_slice(string.as_bytes());
@@ -713,7 +795,12 @@ fn strings_bytes(strings: &[String]) -> Result<Vec<u8>, SiiGenerateError> {
 
 fn general_bytes(general: &General) -> Vec<u8> {
     let mut b = vec![0u8; GENERAL_LEN_BYTES];
-    b[..4].copy_from_slice(&[general.group_index, general.image_index, general.order_index, general.name_index]);
+    b[..4].copy_from_slice(&[
+        general.group_index,
+        general.image_index,
+        general.order_index,
+        general.name_index,
+    ]);
     b[5..12].copy_from_slice(&[
         general.coe_details.0,
         general.foe_details,
@@ -737,7 +824,16 @@ fn sync_manager_bytes(sync_managers: &[SyncManagerEntry]) -> Vec<u8> {
         .flat_map(|sm| {
             let [start_lo, start_hi] = sm.start_address.to_le_bytes();
             let [len_lo, len_hi] = sm.length.to_le_bytes();
-            [start_lo, start_hi, len_lo, len_hi, sm.control, 0, sm.enable, sm.sm_type.to_byte()]
+            [
+                start_lo,
+                start_hi,
+                len_lo,
+                len_hi,
+                sm.control,
+                0,
+                sm.enable,
+                sm.sm_type.to_byte(),
+            ]
         })
         .collect()
 }
@@ -747,14 +843,28 @@ fn pdo_bytes(pdos: &[Pdo]) -> Result<Vec<u8>, SiiGenerateError> {
     for pdo in pdos {
         let max = usize::from(u8::MAX);
         if pdo.entries.len() > max {
-            return Err(SiiGenerateError::TooMany { field: "PDO entries", value: pdo.entries.len(), max });
+            return Err(SiiGenerateError::TooMany {
+                field: "PDO entries",
+                value: pdo.entries.len(),
+                max,
+            });
         }
         bytes.extend_from_slice(&pdo.index.to_le_bytes());
-        bytes.extend_from_slice(&[pdo.entries.len() as u8, pdo.sync_manager, pdo.dc_sync, pdo.name_index]);
+        bytes.extend_from_slice(&[
+            pdo.entries.len() as u8,
+            pdo.sync_manager,
+            pdo.dc_sync,
+            pdo.name_index,
+        ]);
         bytes.extend_from_slice(&pdo.flags.to_le_bytes());
         for entry in &pdo.entries {
             bytes.extend_from_slice(&entry.index.to_le_bytes());
-            bytes.extend_from_slice(&[entry.subindex, entry.name_index, entry.data_type, entry.bit_length]);
+            bytes.extend_from_slice(&[
+                entry.subindex,
+                entry.name_index,
+                entry.data_type,
+                entry.bit_length,
+            ]);
             bytes.extend_from_slice(&entry.flags.to_le_bytes());
         }
     }
@@ -804,9 +914,21 @@ struct EntrySpec {
     bit_length: u8,
 }
 
-const PADDING_BYTE: EntrySpec = EntrySpec { index: 0, subindex: 0, name: "", data_type: 0, bit_length: 8 };
+const PADDING_BYTE: EntrySpec = EntrySpec {
+    index: 0,
+    subindex: 0,
+    name: "",
+    data_type: 0,
+    bit_length: 8,
+};
 
-fn pdo(strings: &mut StringTable, index: u16, sync_manager: u8, name: &str, entries: &[EntrySpec]) -> Pdo {
+fn pdo(
+    strings: &mut StringTable,
+    index: u16,
+    sync_manager: u8,
+    name: &str,
+    entries: &[EntrySpec],
+) -> Pdo {
     Pdo {
         index,
         sync_manager,
@@ -818,7 +940,11 @@ fn pdo(strings: &mut StringTable, index: u16, sync_manager: u8, name: &str, entr
             .map(|e| PdoEntry {
                 index: e.index,
                 subindex: e.subindex,
-                name_index: if e.name.is_empty() { 0 } else { strings.add(e.name) },
+                name_index: if e.name.is_empty() {
+                    0
+                } else {
+                    strings.add(e.name)
+                },
                 data_type: e.data_type,
                 bit_length: e.bit_length,
                 flags: 0,
@@ -853,10 +979,34 @@ fn mailbox_device_identity(product_code: u32) -> Identity {
 fn sync_managers(out_length: u16, in_length: u16) -> Vec<SyncManagerEntry> {
     let enabled_if = |length: u16| u8::from(length > 0);
     vec![
-        SyncManagerEntry { start_address: MAILBOX_OUT_START, length: MAILBOX_SIZE, control: 0x26, enable: 1, sm_type: SyncManagerType::MailboxOut },
-        SyncManagerEntry { start_address: MAILBOX_IN_START, length: MAILBOX_SIZE, control: 0x22, enable: 1, sm_type: SyncManagerType::MailboxIn },
-        SyncManagerEntry { start_address: PROCESS_DATA_OUT_START, length: out_length, control: 0x64, enable: enabled_if(out_length), sm_type: SyncManagerType::ProcessDataOut },
-        SyncManagerEntry { start_address: PROCESS_DATA_IN_START, length: in_length, control: 0x20, enable: enabled_if(in_length), sm_type: SyncManagerType::ProcessDataIn },
+        SyncManagerEntry {
+            start_address: MAILBOX_OUT_START,
+            length: MAILBOX_SIZE,
+            control: 0x26,
+            enable: 1,
+            sm_type: SyncManagerType::MailboxOut,
+        },
+        SyncManagerEntry {
+            start_address: MAILBOX_IN_START,
+            length: MAILBOX_SIZE,
+            control: 0x22,
+            enable: 1,
+            sm_type: SyncManagerType::MailboxIn,
+        },
+        SyncManagerEntry {
+            start_address: PROCESS_DATA_OUT_START,
+            length: out_length,
+            control: 0x64,
+            enable: enabled_if(out_length),
+            sm_type: SyncManagerType::ProcessDataOut,
+        },
+        SyncManagerEntry {
+            start_address: PROCESS_DATA_IN_START,
+            length: in_length,
+            control: 0x20,
+            enable: enabled_if(in_length),
+            sm_type: SyncManagerType::ProcessDataIn,
+        },
     ]
 }
 
@@ -874,21 +1024,87 @@ impl DeviceDescription {
         let order_index = strings.add("FA-S402");
         let group_index = strings.add("Drives");
         let name_index = strings.add("flexaxis servo drive CST/CSP (CoE)");
-        let rx_pdo = pdo(&mut strings, 0x1600, 2, "Outputs", &[
-            EntrySpec { index: 0x6040, subindex: 0, name: "Controlword", data_type: UNSIGNED16, bit_length: 16 },
-            EntrySpec { index: 0x6060, subindex: 0, name: "Modes of operation", data_type: INTEGER8, bit_length: 8 },
-            PADDING_BYTE,
-            EntrySpec { index: 0x6071, subindex: 0, name: "Target torque", data_type: INTEGER16, bit_length: 16 },
-        ]);
-        let tx_pdo = pdo(&mut strings, 0x1A00, 3, "Inputs", &[
-            EntrySpec { index: 0x6041, subindex: 0, name: "Statusword", data_type: UNSIGNED16, bit_length: 16 },
-            EntrySpec { index: 0x6061, subindex: 0, name: "Modes of operation display", data_type: INTEGER8, bit_length: 8 },
-            PADDING_BYTE,
-            EntrySpec { index: 0x6064, subindex: 0, name: "Position actual value", data_type: INTEGER32, bit_length: 32 },
-            EntrySpec { index: 0x606C, subindex: 0, name: "Velocity actual value", data_type: INTEGER32, bit_length: 32 },
-            EntrySpec { index: 0x6077, subindex: 0, name: "Torque actual value", data_type: INTEGER16, bit_length: 16 },
-            EntrySpec { index: 0x603F, subindex: 0, name: "Error code", data_type: UNSIGNED16, bit_length: 16 },
-        ]);
+        let rx_pdo = pdo(
+            &mut strings,
+            0x1600,
+            2,
+            "Outputs",
+            &[
+                EntrySpec {
+                    index: 0x6040,
+                    subindex: 0,
+                    name: "Controlword",
+                    data_type: UNSIGNED16,
+                    bit_length: 16,
+                },
+                EntrySpec {
+                    index: 0x6060,
+                    subindex: 0,
+                    name: "Modes of operation",
+                    data_type: INTEGER8,
+                    bit_length: 8,
+                },
+                PADDING_BYTE,
+                EntrySpec {
+                    index: 0x6071,
+                    subindex: 0,
+                    name: "Target torque",
+                    data_type: INTEGER16,
+                    bit_length: 16,
+                },
+            ],
+        );
+        let tx_pdo = pdo(
+            &mut strings,
+            0x1A00,
+            3,
+            "Inputs",
+            &[
+                EntrySpec {
+                    index: 0x6041,
+                    subindex: 0,
+                    name: "Statusword",
+                    data_type: UNSIGNED16,
+                    bit_length: 16,
+                },
+                EntrySpec {
+                    index: 0x6061,
+                    subindex: 0,
+                    name: "Modes of operation display",
+                    data_type: INTEGER8,
+                    bit_length: 8,
+                },
+                PADDING_BYTE,
+                EntrySpec {
+                    index: 0x6064,
+                    subindex: 0,
+                    name: "Position actual value",
+                    data_type: INTEGER32,
+                    bit_length: 32,
+                },
+                EntrySpec {
+                    index: 0x606C,
+                    subindex: 0,
+                    name: "Velocity actual value",
+                    data_type: INTEGER32,
+                    bit_length: 32,
+                },
+                EntrySpec {
+                    index: 0x6077,
+                    subindex: 0,
+                    name: "Torque actual value",
+                    data_type: INTEGER16,
+                    bit_length: 16,
+                },
+                EntrySpec {
+                    index: 0x603F,
+                    subindex: 0,
+                    name: "Error code",
+                    data_type: UNSIGNED16,
+                    bit_length: 16,
+                },
+            ],
+        );
         let (rx_pdos, tx_pdos) = (vec![rx_pdo], vec![tx_pdo]);
         Self {
             identity: mailbox_device_identity(FLEXAXIS_SERVO_PRODUCT_CODE),
@@ -896,12 +1112,19 @@ impl DeviceDescription {
                 group_index,
                 order_index,
                 name_index,
-                coe_details: CoeDetails::SDO | CoeDetails::PDO_ASSIGN | CoeDetails::PDO_CONFIG | CoeDetails::COMPLETE_ACCESS,
+                coe_details: CoeDetails::SDO
+                    | CoeDetails::PDO_ASSIGN
+                    | CoeDetails::PDO_CONFIG
+                    | CoeDetails::COMPLETE_ACCESS,
                 ds402_channels: 1,
                 physical_ports: 0x0011,
                 ..General::default()
             }),
-            fmmus: vec![FmmuUsage::Outputs, FmmuUsage::Inputs, FmmuUsage::SyncManagerStatus],
+            fmmus: vec![
+                FmmuUsage::Outputs,
+                FmmuUsage::Inputs,
+                FmmuUsage::SyncManagerStatus,
+            ],
             sync_managers: sync_managers(pdo_bytes_of(&rx_pdos), pdo_bytes_of(&tx_pdos)),
             strings: strings.0,
             rx_pdos,
@@ -920,14 +1143,50 @@ impl DeviceDescription {
         let group_index = strings.add("AnaIn");
         let name_index = strings.add("flexaxis 2-channel analog input (accelerometer, laser)");
         let tx_pdos = vec![
-            pdo(&mut strings, 0x1A00, 3, "AI Accelerometer", &[
-                EntrySpec { index: 0x6000, subindex: 1, name: "Status", data_type: UNSIGNED16, bit_length: 16 },
-                EntrySpec { index: 0x6000, subindex: 2, name: "Value", data_type: INTEGER16, bit_length: 16 },
-            ]),
-            pdo(&mut strings, 0x1A01, 3, "AI Laser", &[
-                EntrySpec { index: 0x6010, subindex: 1, name: "Status", data_type: UNSIGNED16, bit_length: 16 },
-                EntrySpec { index: 0x6010, subindex: 2, name: "Value", data_type: INTEGER16, bit_length: 16 },
-            ]),
+            pdo(
+                &mut strings,
+                0x1A00,
+                3,
+                "AI Accelerometer",
+                &[
+                    EntrySpec {
+                        index: 0x6000,
+                        subindex: 1,
+                        name: "Status",
+                        data_type: UNSIGNED16,
+                        bit_length: 16,
+                    },
+                    EntrySpec {
+                        index: 0x6000,
+                        subindex: 2,
+                        name: "Value",
+                        data_type: INTEGER16,
+                        bit_length: 16,
+                    },
+                ],
+            ),
+            pdo(
+                &mut strings,
+                0x1A01,
+                3,
+                "AI Laser",
+                &[
+                    EntrySpec {
+                        index: 0x6010,
+                        subindex: 1,
+                        name: "Status",
+                        data_type: UNSIGNED16,
+                        bit_length: 16,
+                    },
+                    EntrySpec {
+                        index: 0x6010,
+                        subindex: 2,
+                        name: "Value",
+                        data_type: INTEGER16,
+                        bit_length: 16,
+                    },
+                ],
+            ),
         ];
         Self {
             identity: mailbox_device_identity(FLEXAXIS_ANALOG_PRODUCT_CODE),
