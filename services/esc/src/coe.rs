@@ -48,7 +48,9 @@ pub enum AbortCode {
     ValueRangeExceeded = 0x0609_0030,
     #[error("value of parameter written too high (0x06090031)")]
     ValueTooHigh = 0x0609_0031,
-    #[error("data cannot be transferred or stored because of the present device state (0x08000022)")]
+    #[error(
+        "data cannot be transferred or stored because of the present device state (0x08000022)"
+    )]
     NotInThisState = 0x0800_0022,
 }
 
@@ -277,11 +279,15 @@ impl PdoDirection {
     }
 
     fn of_mapping(index: u16) -> Option<Self> {
-        [Self::Rx, Self::Tx].into_iter().find(|d| d.mapping_range().contains(&index))
+        [Self::Rx, Self::Tx]
+            .into_iter()
+            .find(|d| d.mapping_range().contains(&index))
     }
 
     fn of_assignment(index: u16) -> Option<Self> {
-        [Self::Rx, Self::Tx].into_iter().find(|d| d.assignment_index() == index)
+        [Self::Rx, Self::Tx]
+            .into_iter()
+            .find(|d| d.assignment_index() == index)
     }
 }
 
@@ -300,7 +306,14 @@ pub struct Entry {
 impl Entry {
     fn new(data_type: DataType, access: Access, value: Vec<u8>) -> Self {
         let capacity = value.len();
-        Self { data_type, access, writable_in: AlStates::ANY_MAILBOX, mappable: None, value, capacity }
+        Self {
+            data_type,
+            access,
+            writable_in: AlStates::ANY_MAILBOX,
+            mappable: None,
+            value,
+            capacity,
+        }
     }
 
     pub fn read_only<T: CoeValue>(value: T) -> Self {
@@ -317,22 +330,39 @@ impl Entry {
 
     /// A read-only VISIBLE_STRING.
     pub fn string(text: &str) -> Self {
-        Self::new(DataType::VisibleString, Access::ReadOnly, text.as_bytes().to_vec())
+        Self::new(
+            DataType::VisibleString,
+            Access::ReadOnly,
+            text.as_bytes().to_vec(),
+        )
     }
 
     /// A writable VISIBLE_STRING of at most `capacity` bytes.
     pub fn writable_string(text: &str, capacity: usize) -> Self {
-        Self { capacity: capacity.max(text.len()), ..Self::new(DataType::VisibleString, Access::ReadWrite, text.as_bytes().to_vec()) }
+        Self {
+            capacity: capacity.max(text.len()),
+            ..Self::new(
+                DataType::VisibleString,
+                Access::ReadWrite,
+                text.as_bytes().to_vec(),
+            )
+        }
     }
 
     /// Writes allowed only in these AL states (the default: every state with a mailbox).
     pub fn writable_in(self, states: AlStates) -> Self {
-        Self { writable_in: states, ..self }
+        Self {
+            writable_in: states,
+            ..self
+        }
     }
 
     /// May be mapped into PDOs of this direction.
     pub fn mappable(self, direction: PdoDirection) -> Self {
-        Self { mappable: Some(direction), ..self }
+        Self {
+            mappable: Some(direction),
+            ..self
+        }
     }
 
     pub fn data_type(&self) -> DataType {
@@ -387,7 +417,12 @@ pub struct Object {
 
 impl Object {
     pub fn variable(name: &str, entry: Entry) -> Self {
-        Self { name: name.to_owned(), code: ObjectCode::Variable, complete_access: false, entries: BTreeMap::from([(0, entry)]) }
+        Self {
+            name: name.to_owned(),
+            code: ObjectCode::Variable,
+            complete_access: false,
+            entries: BTreeMap::from([(0, entry)]),
+        }
     }
 
     /// A record of `entries` (subindex, entry); subindex 0 is read-only and holds the highest
@@ -396,21 +431,38 @@ impl Object {
         let highest = entries.iter().map(|(sub, _)| *sub).max().unwrap_or(0);
         let mut map: BTreeMap<u8, Entry> = entries.into_iter().collect();
         map.insert(0, Entry::read_only(highest));
-        Self { name: name.to_owned(), code: ObjectCode::Record, complete_access: true, entries: map }
+        Self {
+            name: name.to_owned(),
+            code: ObjectCode::Record,
+            complete_access: true,
+            entries: map,
+        }
     }
 
     /// An array of `elements` at subindex 1.., subindex 0 being `count` (entries past it
     /// exist but are not in use); `count_entry` gives subindex 0's access, so a writable array
     /// takes `Entry::read_write(count)`.
     pub fn array(name: &str, count_entry: Entry, elements: Vec<Entry>) -> Self {
-        let mut map: BTreeMap<u8, Entry> = elements.into_iter().enumerate().map(|(i, e)| (i as u8 + 1, e)).collect();
+        let mut map: BTreeMap<u8, Entry> = elements
+            .into_iter()
+            .enumerate()
+            .map(|(i, e)| (i as u8 + 1, e))
+            .collect();
         map.insert(0, count_entry);
-        Self { name: name.to_owned(), code: ObjectCode::Array, complete_access: true, entries: map }
+        Self {
+            name: name.to_owned(),
+            code: ObjectCode::Array,
+            complete_access: true,
+            entries: map,
+        }
     }
 
     /// Refuses complete access (abort 0x06010004), as for records with gaps and BOOLEANs.
     pub fn without_complete_access(self) -> Self {
-        Self { complete_access: false, ..self }
+        Self {
+            complete_access: false,
+            ..self
+        }
     }
 
     pub fn name(&self) -> &str {
@@ -442,13 +494,32 @@ pub enum ObjectError {
     #[error("object {index:#06x} has no subindex {subindex}")]
     NoSubindex { index: u16, subindex: u8 },
     #[error("{index:#06x}:{subindex} is {stored:?}, accessed as {requested:?}")]
-    TypeMismatch { index: u16, subindex: u8, stored: DataType, requested: DataType },
+    TypeMismatch {
+        index: u16,
+        subindex: u8,
+        stored: DataType,
+        requested: DataType,
+    },
     #[error("{index:#06x}:{subindex} holds at most {capacity} bytes, given {len}")]
-    TooLong { index: u16, subindex: u8, capacity: usize, len: usize },
+    TooLong {
+        index: u16,
+        subindex: u8,
+        capacity: usize,
+        len: usize,
+    },
     #[error("{assignment:#06x}:{subindex} assigns {pdo:#06x}, which is not a mapping object of that direction")]
-    BadAssignment { assignment: u16, subindex: u8, pdo: u16 },
+    BadAssignment {
+        assignment: u16,
+        subindex: u8,
+        pdo: u16,
+    },
     #[error("{pdo:#06x}:{subindex} maps {mapping:#010x}, which is no {direction:?}-mappable entry of that bit length")]
-    BadMapping { pdo: u16, subindex: u8, mapping: u32, direction: PdoDirection },
+    BadMapping {
+        pdo: u16,
+        subindex: u8,
+        mapping: u32,
+        direction: PdoDirection,
+    },
 }
 
 /// An object mapped into process data, where it lies in the sync manager's buffer.
@@ -477,7 +548,9 @@ impl ProcessDataLayout {
     }
 
     pub fn find(&self, index: u16, subindex: u8) -> Option<&MappedObject> {
-        self.objects.iter().find(|o| o.index == index && o.subindex == subindex)
+        self.objects
+            .iter()
+            .find(|o| o.index == index && o.subindex == subindex)
     }
 }
 
@@ -527,16 +600,31 @@ impl ObjectDictionary {
     pub fn get<T: CoeValue>(&self, index: u16, subindex: u8) -> Result<T, ObjectError> {
         let entry = self.entry(index, subindex)?;
         if entry.data_type != T::DATA_TYPE {
-            return Err(ObjectError::TypeMismatch { index, subindex, stored: entry.data_type, requested: T::DATA_TYPE });
+            return Err(ObjectError::TypeMismatch {
+                index,
+                subindex,
+                stored: entry.data_type,
+                requested: T::DATA_TYPE,
+            });
         }
         Ok(T::from_le_slice(&entry.value))
     }
 
     /// Sets the entry's value as the device does, whatever its SDO access.
-    pub fn set<T: CoeValue>(&mut self, index: u16, subindex: u8, value: T) -> Result<(), ObjectError> {
+    pub fn set<T: CoeValue>(
+        &mut self,
+        index: u16,
+        subindex: u8,
+        value: T,
+    ) -> Result<(), ObjectError> {
         let entry = self.entry_mut(index, subindex)?;
         if entry.data_type != T::DATA_TYPE {
-            return Err(ObjectError::TypeMismatch { index, subindex, stored: entry.data_type, requested: T::DATA_TYPE });
+            return Err(ObjectError::TypeMismatch {
+                index,
+                subindex,
+                stored: entry.data_type,
+                requested: T::DATA_TYPE,
+            });
         }
         entry.value = value.to_le_vec();
         Ok(())
@@ -551,10 +639,20 @@ impl ObjectDictionary {
     pub fn set_string(&mut self, index: u16, subindex: u8, text: &str) -> Result<(), ObjectError> {
         let entry = self.entry_mut(index, subindex)?;
         if entry.data_type.fixed_len().is_some() {
-            return Err(ObjectError::TypeMismatch { index, subindex, stored: entry.data_type, requested: DataType::VisibleString });
+            return Err(ObjectError::TypeMismatch {
+                index,
+                subindex,
+                stored: entry.data_type,
+                requested: DataType::VisibleString,
+            });
         }
         if text.len() > entry.capacity {
-            return Err(ObjectError::TooLong { index, subindex, capacity: entry.capacity, len: text.len() });
+            return Err(ObjectError::TooLong {
+                index,
+                subindex,
+                capacity: entry.capacity,
+                len: text.len(),
+            });
         }
         entry.value = text.as_bytes().to_vec();
         Ok(())
@@ -562,22 +660,40 @@ impl ObjectDictionary {
 
     /// The process data of one direction from the current assignment (0x1C12/0x1C13) and
     /// mapping objects.
-    pub fn process_data_layout(&self, direction: PdoDirection) -> Result<ProcessDataLayout, ObjectError> {
+    pub fn process_data_layout(
+        &self,
+        direction: PdoDirection,
+    ) -> Result<ProcessDataLayout, ObjectError> {
         let assignment = direction.assignment_index();
         let mut layout = ProcessDataLayout::default();
         for subindex in 1..=self.get::<u8>(assignment, 0)? {
             let pdo = self.get::<u16>(assignment, subindex)?;
             if !direction.mapping_range().contains(&pdo) || self.object(pdo).is_none() {
-                return Err(ObjectError::BadAssignment { assignment, subindex, pdo });
+                return Err(ObjectError::BadAssignment {
+                    assignment,
+                    subindex,
+                    pdo,
+                });
             }
             for mapping_subindex in 1..=self.get::<u8>(pdo, 0)? {
                 let mapping = self.get::<u32>(pdo, mapping_subindex)?;
                 let (index, subindex, bit_length) = split_mapping(mapping);
                 if !self.mapping_is_valid(direction, mapping) {
-                    return Err(ObjectError::BadMapping { pdo, subindex: mapping_subindex, mapping, direction });
+                    return Err(ObjectError::BadMapping {
+                        pdo,
+                        subindex: mapping_subindex,
+                        mapping,
+                        direction,
+                    });
                 }
                 if index != 0 {
-                    layout.objects.push(MappedObject { pdo, index, subindex, bit_offset: layout.bit_length, bit_length });
+                    layout.objects.push(MappedObject {
+                        pdo,
+                        index,
+                        subindex,
+                        bit_offset: layout.bit_length,
+                        bit_length,
+                    });
                 }
                 layout.bit_length += u32::from(bit_length);
             }
@@ -586,19 +702,39 @@ impl ObjectDictionary {
     }
 
     /// Writes the mapped objects' values into a TxPDO buffer (SM3's), as `layout` places them.
-    pub fn write_process_data(&self, layout: &ProcessDataLayout, buffer: &mut [u8]) -> Result<(), ObjectError> {
+    pub fn write_process_data(
+        &self,
+        layout: &ProcessDataLayout,
+        buffer: &mut [u8],
+    ) -> Result<(), ObjectError> {
         for object in &layout.objects {
             let value = self.bytes(object.index, object.subindex)?;
-            copy_bits(value, 0, buffer, object.bit_offset as usize, usize::from(object.bit_length));
+            copy_bits(
+                value,
+                0,
+                buffer,
+                object.bit_offset as usize,
+                usize::from(object.bit_length),
+            );
         }
         Ok(())
     }
 
     /// Reads the mapped objects' values out of an RxPDO buffer (SM2's), as `layout` places them.
-    pub fn read_process_data(&mut self, layout: &ProcessDataLayout, buffer: &[u8]) -> Result<(), ObjectError> {
+    pub fn read_process_data(
+        &mut self,
+        layout: &ProcessDataLayout,
+        buffer: &[u8],
+    ) -> Result<(), ObjectError> {
         for object in &layout.objects {
             let entry = self.entry_mut(object.index, object.subindex)?;
-            copy_bits(buffer, object.bit_offset as usize, &mut entry.value, 0, usize::from(object.bit_length));
+            copy_bits(
+                buffer,
+                object.bit_offset as usize,
+                &mut entry.value,
+                0,
+                usize::from(object.bit_length),
+            );
         }
         Ok(())
     }
@@ -609,7 +745,8 @@ impl ObjectDictionary {
             return bit_length > 0;
         }
         self.entry(index, subindex).is_ok_and(|entry| {
-            entry.mappable == Some(direction) && entry.data_type.bit_length() == Some(u32::from(bit_length))
+            entry.mappable == Some(direction)
+                && entry.data_type.bit_length() == Some(u32::from(bit_length))
         })
     }
 
@@ -619,8 +756,16 @@ impl ObjectDictionary {
 
     /// An SDO upload: the entry's bytes, or with complete access all entries from
     /// `subindex` (0 or 1) to the count in subindex 0, subindex 0 itself padded to 16 bits.
-    pub fn upload(&self, index: u16, subindex: u8, complete_access: bool) -> Result<Vec<u8>, AbortCode> {
-        let object = self.objects.get(&index).ok_or(AbortCode::ObjectDoesNotExist)?;
+    pub fn upload(
+        &self,
+        index: u16,
+        subindex: u8,
+        complete_access: bool,
+    ) -> Result<Vec<u8>, AbortCode> {
+        let object = self
+            .objects
+            .get(&index)
+            .ok_or(AbortCode::ObjectDoesNotExist)?;
         if complete_access {
             let subindices = complete_access_subindices(object, subindex, object.count())?;
             let mut bytes = Vec::new();
@@ -636,7 +781,10 @@ impl ObjectDictionary {
             }
             return Ok(bytes);
         }
-        let entry = object.entries.get(&subindex).ok_or(AbortCode::SubindexDoesNotExist)?;
+        let entry = object
+            .entries
+            .get(&subindex)
+            .ok_or(AbortCode::SubindexDoesNotExist)?;
         if entry.access == Access::WriteOnly {
             return Err(AbortCode::WriteOnly);
         }
@@ -645,12 +793,24 @@ impl ObjectDictionary {
 
     /// Whether an SDO download to the entry (or object, with complete access) may start in
     /// `state`: it exists, is writable, and the state allows it.
-    pub fn check_download(&self, index: u16, subindex: u8, complete_access: bool, state: AlState) -> Result<(), AbortCode> {
-        let object = self.objects.get(&index).ok_or(AbortCode::ObjectDoesNotExist)?;
+    pub fn check_download(
+        &self,
+        index: u16,
+        subindex: u8,
+        complete_access: bool,
+        state: AlState,
+    ) -> Result<(), AbortCode> {
+        let object = self
+            .objects
+            .get(&index)
+            .ok_or(AbortCode::ObjectDoesNotExist)?;
         let subindices = if complete_access {
             complete_access_subindices(object, subindex, object.count())?
         } else {
-            object.entries.get(&subindex).ok_or(AbortCode::SubindexDoesNotExist)?;
+            object
+                .entries
+                .get(&subindex)
+                .ok_or(AbortCode::SubindexDoesNotExist)?;
             vec![subindex]
         };
         for sub in subindices {
@@ -668,11 +828,22 @@ impl ObjectDictionary {
     /// An SDO download of `data` to the entry, or with complete access to the entries from
     /// `subindex` (0 or 1), subindex 0 taking 16 bits and giving the count of the rest.
     /// Nothing changes unless every entry takes its value.
-    pub fn download(&mut self, index: u16, subindex: u8, complete_access: bool, data: &[u8], state: AlState) -> Result<(), AbortCode> {
+    pub fn download(
+        &mut self,
+        index: u16,
+        subindex: u8,
+        complete_access: bool,
+        data: &[u8],
+        state: AlState,
+    ) -> Result<(), AbortCode> {
         self.check_download(index, subindex, complete_access, state)?;
         let object = &self.objects[&index];
         let writes: Vec<(u8, Vec<u8>)> = if complete_access {
-            let count = if subindex == 0 { *data.first().ok_or(AbortCode::LengthMismatch)? } else { object.count() };
+            let count = if subindex == 0 {
+                *data.first().ok_or(AbortCode::LengthMismatch)?
+            } else {
+                object.count()
+            };
             if count > object.entries.keys().copied().max().unwrap_or(0) {
                 return Err(AbortCode::ValueTooHigh);
             }
@@ -680,8 +851,17 @@ impl ObjectDictionary {
             let mut writes = Vec::new();
             for sub in complete_access_subindices(object, subindex, count)? {
                 let entry = &object.entries[&sub];
-                let len = if sub == 0 { 2 } else { entry.data_type.fixed_len().ok_or(AbortCode::CompleteAccessUnsupported)? };
-                let bytes = data.get(position..position + len).ok_or(AbortCode::LengthMismatch)?;
+                let len = if sub == 0 {
+                    2
+                } else {
+                    entry
+                        .data_type
+                        .fixed_len()
+                        .ok_or(AbortCode::CompleteAccessUnsupported)?
+                };
+                let bytes = data
+                    .get(position..position + len)
+                    .ok_or(AbortCode::LengthMismatch)?;
                 // Subindex 0 is an UNSIGNED8 padded to 16 bits.
                 writes.push((sub, bytes[..len.min(entry.value.len())].to_vec()));
                 position += len;
@@ -709,15 +889,32 @@ impl ObjectDictionary {
 
     /// A PDO assignment or mapping object may only count valid entries, and an entry written
     /// must be valid or 0 (cleared).
-    fn validate_pdo_configuration(&self, index: u16, object: &Object, written: &[u8]) -> Result<(), AbortCode> {
-        let (valid, invalid_code): (Box<dyn Fn(&[u8]) -> bool>, AbortCode) =
-            if let Some(direction) = PdoDirection::of_assignment(index) {
-                (Box::new(move |v| self.assignment_is_valid(direction, <u16 as CoeValue>::from_le_slice(v))), AbortCode::ValueRangeExceeded)
-            } else if let Some(direction) = PdoDirection::of_mapping(index) {
-                (Box::new(move |v| self.mapping_is_valid(direction, <u32 as CoeValue>::from_le_slice(v))), AbortCode::CannotBeMapped)
+    fn validate_pdo_configuration(
+        &self,
+        index: u16,
+        object: &Object,
+        written: &[u8],
+    ) -> Result<(), AbortCode> {
+        let (direction, is_assignment) = match (
+            PdoDirection::of_assignment(index),
+            PdoDirection::of_mapping(index),
+        ) {
+            (Some(direction), _) => (direction, true),
+            (None, Some(direction)) => (direction, false),
+            (None, None) => return Ok(()),
+        };
+        let valid = |value: &[u8]| {
+            if is_assignment {
+                self.assignment_is_valid(direction, <u16 as CoeValue>::from_le_slice(value))
             } else {
-                return Ok(());
-            };
+                self.mapping_is_valid(direction, <u32 as CoeValue>::from_le_slice(value))
+            }
+        };
+        let invalid_code = if is_assignment {
+            AbortCode::ValueRangeExceeded
+        } else {
+            AbortCode::CannotBeMapped
+        };
         let highest = object.entries.keys().copied().max().unwrap_or(0);
         if object.count() > highest {
             return Err(AbortCode::ValueTooHigh);
@@ -739,7 +936,11 @@ fn is_pdo_configuration(index: u16) -> bool {
 }
 
 /// The subindices a complete access from `subindex` covers when subindex 0 says `count`.
-fn complete_access_subindices(object: &Object, subindex: u8, count: u8) -> Result<Vec<u8>, AbortCode> {
+fn complete_access_subindices(
+    object: &Object,
+    subindex: u8,
+    count: u8,
+) -> Result<Vec<u8>, AbortCode> {
     if object.code == ObjectCode::Variable || !object.complete_access {
         return Err(AbortCode::CompleteAccessUnsupported);
     }
@@ -747,7 +948,10 @@ fn complete_access_subindices(object: &Object, subindex: u8, count: u8) -> Resul
         return Err(AbortCode::UnsupportedAccess);
     }
     let in_use = (1..=count).filter(|s| object.entries.contains_key(s));
-    Ok(std::iter::once(0).filter(|_| subindex == 0).chain(in_use).collect())
+    Ok(std::iter::once(0)
+        .filter(|_| subindex == 0)
+        .chain(in_use)
+        .collect())
 }
 
 /// A PDO mapping entry: index, subindex and bit length of the mapped object.
@@ -816,8 +1020,21 @@ const LAST_SEGMENT: u8 = 0x01;
 
 #[derive(Debug, Clone, PartialEq)]
 enum Transfer {
-    Download { index: u16, subindex: u8, complete_access: bool, size: usize, data: Vec<u8>, toggle: bool },
-    Upload { index: u16, subindex: u8, data: Vec<u8>, sent: usize, toggle: bool },
+    Download {
+        index: u16,
+        subindex: u8,
+        complete_access: bool,
+        size: usize,
+        data: Vec<u8>,
+        toggle: bool,
+    },
+    Upload {
+        index: u16,
+        subindex: u8,
+        data: Vec<u8>,
+        sent: usize,
+        toggle: bool,
+    },
 }
 
 /// The SDO server: answers each CoE mailbox from the dictionary, in the AL state the ESC core
@@ -875,7 +1092,11 @@ impl CoeServer {
     /// The counter for the next reply: 1..=7, then 1 again (ETG.1000.4 5.6, 0 only before the
     /// first).
     fn next_counter(&mut self) -> u8 {
-        self.reply_counter = if self.reply_counter >= 7 { 1 } else { self.reply_counter + 1 };
+        self.reply_counter = if self.reply_counter >= 7 {
+            1
+        } else {
+            self.reply_counter + 1
+        };
         self.reply_counter
     }
 
@@ -914,7 +1135,11 @@ impl CoeServer {
 
     fn segment_reply(&mut self, command: u8, data: &[u8]) -> Vec<u8> {
         let unused = SEGMENT_MIN_DATA.saturating_sub(data.len());
-        let mut body = vec![0x00, COE_SERVICE_SDO_RESPONSE << 4, command | (unused as u8) << 1];
+        let mut body = vec![
+            0x00,
+            COE_SERVICE_SDO_RESPONSE << 4,
+            command | (unused as u8) << 1,
+        ];
         body.extend_from_slice(data);
         body.resize(3 + data.len().max(SEGMENT_MIN_DATA), 0);
         self.reply(MAILBOX_TYPE_COE, &body)
@@ -938,23 +1163,43 @@ impl CoeServer {
         }
     }
 
-    fn initiate_download(&mut self, sdo: &[u8], index: u16, subindex: u8, complete_access: bool) -> Vec<u8> {
+    fn initiate_download(
+        &mut self,
+        sdo: &[u8],
+        index: u16,
+        subindex: u8,
+        complete_access: bool,
+    ) -> Vec<u8> {
         self.transfer = None;
         let command = sdo[2];
         // The reply keeps the request's 4 data bytes in its reserved field, as the EL3004 and
         // EK1914 in the reference captures do.
         let echoed = sdo[6..10].to_vec();
-        if let Err(code) = self.dictionary.check_download(index, subindex, complete_access, self.al_state) {
+        if let Err(code) =
+            self.dictionary
+                .check_download(index, subindex, complete_access, self.al_state)
+        {
             return self.abort(index, subindex, code);
         }
         if command & EXPEDITED != 0 {
             let len = if command & SIZE_INDICATED != 0 {
                 4 - usize::from(command >> 2 & 0x03)
             } else {
-                let entry = self.dictionary.object(index).and_then(|o| o.entry(subindex));
-                entry.and_then(|e| e.data_type.fixed_len()).map_or(4, |len| len.min(4))
+                let entry = self
+                    .dictionary
+                    .object(index)
+                    .and_then(|o| o.entry(subindex));
+                entry
+                    .and_then(|e| e.data_type.fixed_len())
+                    .map_or(4, |len| len.min(4))
             };
-            let result = self.dictionary.download(index, subindex, complete_access, &sdo[6..6 + len], self.al_state);
+            let result = self.dictionary.download(
+                index,
+                subindex,
+                complete_access,
+                &sdo[6..6 + len],
+                self.al_state,
+            );
             return match result {
                 Ok(()) => self.sdo_reply(scs::INITIATE_DOWNLOAD, index, subindex, &echoed),
                 Err(code) => self.abort(index, subindex, code),
@@ -966,8 +1211,24 @@ impl CoeServer {
         } else {
             in_frame.len()
         };
+        if !complete_access {
+            if let Some(Err(code)) = self
+                .dictionary
+                .object(index)
+                .and_then(|o| o.entry(subindex))
+                .map(|e| e.check_len(size))
+            {
+                return self.abort(index, subindex, code);
+            }
+        }
         if size <= in_frame.len() {
-            return match self.dictionary.download(index, subindex, complete_access, &in_frame[..size], self.al_state) {
+            return match self.dictionary.download(
+                index,
+                subindex,
+                complete_access,
+                &in_frame[..size],
+                self.al_state,
+            ) {
                 Ok(()) => self.sdo_reply(scs::INITIATE_DOWNLOAD, index, subindex, &echoed),
                 Err(code) => self.abort(index, subindex, code),
             };
@@ -975,13 +1236,28 @@ impl CoeServer {
         if size > usize::from(u16::MAX) {
             return self.abort(index, subindex, AbortCode::TooLong);
         }
-        self.transfer = Some(Transfer::Download { index, subindex, complete_access, size, data: in_frame.to_vec(), toggle: false });
+        self.transfer = Some(Transfer::Download {
+            index,
+            subindex,
+            complete_access,
+            size,
+            data: in_frame.to_vec(),
+            toggle: false,
+        });
         self.sdo_reply(scs::INITIATE_DOWNLOAD, index, subindex, &echoed)
     }
 
     fn download_segment(&mut self, sdo: &[u8]) -> Vec<u8> {
         let command = sdo[2];
-        let Some(Transfer::Download { index, subindex, complete_access, size, mut data, toggle }) = self.transfer.take() else {
+        let Some(Transfer::Download {
+            index,
+            subindex,
+            complete_access,
+            size,
+            mut data,
+            toggle,
+        }) = self.transfer.take()
+        else {
             return self.abort(0, 0, AbortCode::CommandSpecifierInvalid);
         };
         if (command & TOGGLE != 0) != toggle {
@@ -999,13 +1275,23 @@ impl CoeServer {
         }
         let reply_command = scs::DOWNLOAD_SEGMENT | if toggle { TOGGLE } else { 0 };
         if command & LAST_SEGMENT == 0 {
-            self.transfer = Some(Transfer::Download { index, subindex, complete_access, size, data, toggle: !toggle });
+            self.transfer = Some(Transfer::Download {
+                index,
+                subindex,
+                complete_access,
+                size,
+                data,
+                toggle: !toggle,
+            });
             return self.segment_reply(reply_command, &[]);
         }
         if data.len() != size {
             return self.abort(index, subindex, AbortCode::LengthMismatch);
         }
-        match self.dictionary.download(index, subindex, complete_access, &data, self.al_state) {
+        match self
+            .dictionary
+            .download(index, subindex, complete_access, &data, self.al_state)
+        {
             Ok(()) => self.segment_reply(reply_command, &[]),
             Err(code) => self.abort(index, subindex, code),
         }
@@ -1020,35 +1306,66 @@ impl CoeServer {
         let access_flag = if complete_access { COMPLETE_ACCESS } else { 0 };
         if (1..=4).contains(&data.len()) {
             let unused = (4 - data.len()) as u8;
-            let command = scs::INITIATE_UPLOAD | access_flag | unused << 2 | EXPEDITED | SIZE_INDICATED;
+            let command =
+                scs::INITIATE_UPLOAD | access_flag | unused << 2 | EXPEDITED | SIZE_INDICATED;
             let mut padded = data;
             padded.resize(4, 0);
             return self.sdo_reply(command, index, subindex, &padded);
         }
         // Data that does not fit starts in this reply and goes on in segments (ETG.1000.6
         // 5.6.2.4.2), as SOEM reads it.
-        let first = data.len().min(self.mailbox_in_size - NORMAL_UPLOAD_OVERHEAD);
+        let first = data
+            .len()
+            .min(self.mailbox_in_size - NORMAL_UPLOAD_OVERHEAD);
         let mut body = (data.len() as u32).to_le_bytes().to_vec();
         body.extend_from_slice(&data[..first]);
         if first < data.len() {
-            self.transfer = Some(Transfer::Upload { index, subindex, data, sent: first, toggle: false });
+            self.transfer = Some(Transfer::Upload {
+                index,
+                subindex,
+                data,
+                sent: first,
+                toggle: false,
+            });
         }
-        self.sdo_reply(scs::INITIATE_UPLOAD | access_flag | SIZE_INDICATED, index, subindex, &body)
+        self.sdo_reply(
+            scs::INITIATE_UPLOAD | access_flag | SIZE_INDICATED,
+            index,
+            subindex,
+            &body,
+        )
     }
 
     fn upload_segment(&mut self, command: u8) -> Vec<u8> {
-        let Some(Transfer::Upload { index, subindex, data, sent, toggle }) = self.transfer.take() else {
+        let Some(Transfer::Upload {
+            index,
+            subindex,
+            data,
+            sent,
+            toggle,
+        }) = self.transfer.take()
+        else {
             return self.abort(0, 0, AbortCode::CommandSpecifierInvalid);
         };
         if (command & TOGGLE != 0) != toggle {
             return self.abort(index, subindex, AbortCode::ToggleBitNotAlternated);
         }
-        let end = data.len().min(sent + self.mailbox_in_size - SEGMENT_OVERHEAD);
+        let end = data
+            .len()
+            .min(sent + self.mailbox_in_size - SEGMENT_OVERHEAD);
         let last = end == data.len();
-        let reply_command = scs::UPLOAD_SEGMENT | if toggle { TOGGLE } else { 0 } | if last { LAST_SEGMENT } else { 0 };
+        let reply_command = scs::UPLOAD_SEGMENT
+            | if toggle { TOGGLE } else { 0 }
+            | if last { LAST_SEGMENT } else { 0 };
         let reply = self.segment_reply(reply_command, &data[sent..end]);
         if !last {
-            self.transfer = Some(Transfer::Upload { index, subindex, data, sent: end, toggle: !toggle });
+            self.transfer = Some(Transfer::Upload {
+                index,
+                subindex,
+                data,
+                sent: end,
+                toggle: !toggle,
+            });
         }
         reply
     }
@@ -1131,7 +1448,11 @@ pub mod analog {
 const CONFIGURABLE_MAPPING_ENTRIES: usize = 8;
 
 fn mapping_object(pdo: &Pdo, writable: bool) -> Object {
-    let mut mappings: Vec<u32> = pdo.entries.iter().map(|e| mapping_entry(e.index, e.subindex, e.bit_length)).collect();
+    let mut mappings: Vec<u32> = pdo
+        .entries
+        .iter()
+        .map(|e| mapping_entry(e.index, e.subindex, e.bit_length))
+        .collect();
     let count = mappings.len() as u8;
     let entry = |value: u32| {
         if writable {
@@ -1143,22 +1464,48 @@ fn mapping_object(pdo: &Pdo, writable: bool) -> Object {
     if writable {
         mappings.resize(mappings.len().max(CONFIGURABLE_MAPPING_ENTRIES), 0);
     }
-    let direction = if PdoDirection::of_mapping(pdo.index) == Some(PdoDirection::Rx) { "RxPDO" } else { "TxPDO" };
-    let count_entry = if writable { Entry::read_write(count).writable_in(AlStates::PRE_OP) } else { Entry::read_only(count) };
-    Object::array(&format!("{direction} mapping {:#06x}", pdo.index), count_entry, mappings.into_iter().map(entry).collect())
+    let direction = if PdoDirection::of_mapping(pdo.index) == Some(PdoDirection::Rx) {
+        "RxPDO"
+    } else {
+        "TxPDO"
+    };
+    let count_entry = if writable {
+        Entry::read_write(count).writable_in(AlStates::PRE_OP)
+    } else {
+        Entry::read_only(count)
+    };
+    Object::array(
+        &format!("{direction} mapping {:#06x}", pdo.index),
+        count_entry,
+        mappings.into_iter().map(entry).collect(),
+    )
 }
 
 fn assignment_object(pdos: &[Pdo], sync_manager: u8, writable: bool) -> Object {
-    let assigned: Vec<u16> = pdos.iter().filter(|p| p.sync_manager == sync_manager).map(|p| p.index).collect();
-    let others = pdos.iter().filter(|p| p.sync_manager != sync_manager).map(|p| p.index);
+    let assigned: Vec<u16> = pdos
+        .iter()
+        .filter(|p| p.sync_manager == sync_manager)
+        .map(|p| p.index)
+        .collect();
+    let others = pdos
+        .iter()
+        .filter(|p| p.sync_manager != sync_manager)
+        .map(|p| p.index);
     let count = assigned.len() as u8;
     let all: Vec<u16> = assigned.into_iter().chain(others).collect();
     let (count_entry, entry): (Entry, fn(u16) -> Entry) = if writable {
-        (Entry::read_write(count).writable_in(AlStates::PRE_OP), |pdo| Entry::read_write(pdo).writable_in(AlStates::PRE_OP))
+        (
+            Entry::read_write(count).writable_in(AlStates::PRE_OP),
+            |pdo| Entry::read_write(pdo).writable_in(AlStates::PRE_OP),
+        )
     } else {
         (Entry::read_only(count), Entry::read_only)
     };
-    Object::array(&format!("SM{sync_manager} PDO assignment"), count_entry, all.into_iter().map(entry).collect())
+    Object::array(
+        &format!("SM{sync_manager} PDO assignment"),
+        count_entry,
+        all.into_iter().map(entry).collect(),
+    )
 }
 
 /// 0x1C32/0x1C33 as a master reads them (ETG.1020 21.1): free run by default, DC SYNC0 and
@@ -1168,14 +1515,20 @@ fn sync_manager_parameter(name: &str, cycle_time_ns: u32) -> Object {
         name,
         vec![
             (0x01, Entry::read_write(0u16).writable_in(AlStates::PRE_OP)),
-            (0x02, Entry::read_write(cycle_time_ns).writable_in(AlStates::PRE_OP)),
+            (
+                0x02,
+                Entry::read_write(cycle_time_ns).writable_in(AlStates::PRE_OP),
+            ),
             (0x03, Entry::read_only(0u32)),
             (0x04, Entry::read_only(0x0007u16)),
             (0x05, Entry::read_only(125_000u32)),
             (0x06, Entry::read_only(0u32)),
             (0x08, Entry::read_write(0u16)),
             (0x09, Entry::read_only(0u32)),
-            (0x0A, Entry::read_write(cycle_time_ns).writable_in(AlStates::PRE_OP)),
+            (
+                0x0A,
+                Entry::read_write(cycle_time_ns).writable_in(AlStates::PRE_OP),
+            ),
             (0x0B, Entry::read_only(0u16)),
             (0x0C, Entry::read_only(0u16)),
             (0x20, Entry::read_only(false)),
@@ -1193,12 +1546,34 @@ impl ObjectDictionary {
     /// details allow PDO configuration and assignment.
     pub fn from_description(description: &DeviceDescription, device_type: u32) -> Self {
         let identity = &description.identity;
-        let coe_details = description.general.as_ref().map(|g| g.coe_details).unwrap_or_default();
+        let coe_details = description
+            .general
+            .as_ref()
+            .map(|g| g.coe_details)
+            .unwrap_or_default();
         let mut dictionary = Self::new();
-        dictionary.insert(0x1000, Object::variable("Device type", Entry::read_only(device_type)));
-        dictionary.insert(0x1008, Object::variable("Device name", Entry::string(description.name().unwrap_or_default())));
-        dictionary.insert(0x1009, Object::variable("Hardware version", Entry::string(&format!("{}", identity.revision >> 16))));
-        dictionary.insert(0x100A, Object::variable("Software version", Entry::string(env!("CARGO_PKG_VERSION"))));
+        dictionary.insert(
+            0x1000,
+            Object::variable("Device type", Entry::read_only(device_type)),
+        );
+        dictionary.insert(
+            0x1008,
+            Object::variable(
+                "Device name",
+                Entry::string(description.name().unwrap_or_default()),
+            ),
+        );
+        dictionary.insert(
+            0x1009,
+            Object::variable(
+                "Hardware version",
+                Entry::string(&format!("{}", identity.revision >> 16)),
+            ),
+        );
+        dictionary.insert(
+            0x100A,
+            Object::variable("Software version", Entry::string(env!("CARGO_PKG_VERSION"))),
+        );
         dictionary.insert(
             0x1018,
             Object::record(
@@ -1214,28 +1589,57 @@ impl ObjectDictionary {
         let sm_types: Vec<Entry> = description
             .sync_managers
             .iter()
-            .map(|sm| Entry::read_only(match sm.sm_type {
-                crate::sii::SyncManagerType::Unused => 0u8,
-                crate::sii::SyncManagerType::MailboxOut => 1,
-                crate::sii::SyncManagerType::MailboxIn => 2,
-                crate::sii::SyncManagerType::ProcessDataOut => 3,
-                crate::sii::SyncManagerType::ProcessDataIn => 4,
-                crate::sii::SyncManagerType::Other(other) => other,
-            }))
+            .map(|sm| {
+                Entry::read_only(match sm.sm_type {
+                    crate::sii::SyncManagerType::Unused => 0u8,
+                    crate::sii::SyncManagerType::MailboxOut => 1,
+                    crate::sii::SyncManagerType::MailboxIn => 2,
+                    crate::sii::SyncManagerType::ProcessDataOut => 3,
+                    crate::sii::SyncManagerType::ProcessDataIn => 4,
+                    crate::sii::SyncManagerType::Other(other) => other,
+                })
+            })
             .collect();
-        dictionary.insert(0x1C00, Object::array("Sync manager type", Entry::read_only(sm_types.len() as u8), sm_types));
+        dictionary.insert(
+            0x1C00,
+            Object::array(
+                "Sync manager type",
+                Entry::read_only(sm_types.len() as u8),
+                sm_types,
+            ),
+        );
         let configurable = coe_details.contains(crate::sii::CoeDetails::PDO_CONFIG);
         for pdo in description.rx_pdos.iter().chain(&description.tx_pdos) {
             dictionary.insert(pdo.index, mapping_object(pdo, configurable));
         }
         let assignable = coe_details.contains(crate::sii::CoeDetails::PDO_ASSIGN);
-        dictionary.insert(0x1C12, assignment_object(&description.rx_pdos, 2, assignable && !description.rx_pdos.is_empty()));
-        dictionary.insert(0x1C13, assignment_object(&description.tx_pdos, 3, assignable && !description.tx_pdos.is_empty()));
+        dictionary.insert(
+            0x1C12,
+            assignment_object(
+                &description.rx_pdos,
+                2,
+                assignable && !description.rx_pdos.is_empty(),
+            ),
+        );
+        dictionary.insert(
+            0x1C13,
+            assignment_object(
+                &description.tx_pdos,
+                3,
+                assignable && !description.tx_pdos.is_empty(),
+            ),
+        );
         const DEFAULT_CYCLE_TIME_NS: u32 = 1_000_000;
         if !description.rx_pdos.is_empty() {
-            dictionary.insert(0x1C32, sync_manager_parameter("SM output parameter", DEFAULT_CYCLE_TIME_NS));
+            dictionary.insert(
+                0x1C32,
+                sync_manager_parameter("SM output parameter", DEFAULT_CYCLE_TIME_NS),
+            );
         }
-        dictionary.insert(0x1C33, sync_manager_parameter("SM input parameter", DEFAULT_CYCLE_TIME_NS));
+        dictionary.insert(
+            0x1C33,
+            sync_manager_parameter("SM input parameter", DEFAULT_CYCLE_TIME_NS),
+        );
         dictionary
     }
 
@@ -1245,23 +1649,76 @@ impl ObjectDictionary {
         use cia402::*;
         use PdoDirection::{Rx, Tx};
         // CiA 402 device type: profile 402, servo drive.
-        let mut dictionary = Self::from_description(&DeviceDescription::flexaxis_servo_drive(), 0x0002_0192);
+        let mut dictionary =
+            Self::from_description(&DeviceDescription::flexaxis_servo_drive(), 0x0002_0192);
         let objects = [
-            (ERROR_CODE, "Error code", Entry::read_only(0u16).mappable(Tx)),
-            (CONTROLWORD, "Controlword", Entry::read_write(0u16).mappable(Rx)),
-            (STATUSWORD, "Statusword", Entry::read_only(0u16).mappable(Tx)),
+            (
+                ERROR_CODE,
+                "Error code",
+                Entry::read_only(0u16).mappable(Tx),
+            ),
+            (
+                CONTROLWORD,
+                "Controlword",
+                Entry::read_write(0u16).mappable(Rx),
+            ),
+            (
+                STATUSWORD,
+                "Statusword",
+                Entry::read_only(0u16).mappable(Tx),
+            ),
             // 2: slow down on the quick stop ramp, then switch on disabled.
-            (QUICK_STOP_OPTION_CODE, "Quick stop option code", Entry::read_write(2i16)),
-            (MODES_OF_OPERATION, "Modes of operation", Entry::read_write(0i8).mappable(Rx)),
-            (MODES_OF_OPERATION_DISPLAY, "Modes of operation display", Entry::read_only(0i8).mappable(Tx)),
-            (POSITION_ACTUAL_VALUE, "Position actual value", Entry::read_only(0i32).mappable(Tx)),
-            (VELOCITY_ACTUAL_VALUE, "Velocity actual value", Entry::read_only(0i32).mappable(Tx)),
-            (TARGET_TORQUE, "Target torque", Entry::read_write(0i16).mappable(Rx)),
-            (RATED_TORQUE, "Rated torque", Entry::read_write(1_000u32).writable_in(AlStates::PRE_OP)),
-            (TORQUE_ACTUAL_VALUE, "Torque actual value", Entry::read_only(0i16).mappable(Tx)),
-            (TARGET_POSITION, "Target position", Entry::read_write(0i32).mappable(Rx)),
+            (
+                QUICK_STOP_OPTION_CODE,
+                "Quick stop option code",
+                Entry::read_write(2i16),
+            ),
+            (
+                MODES_OF_OPERATION,
+                "Modes of operation",
+                Entry::read_write(0i8).mappable(Rx),
+            ),
+            (
+                MODES_OF_OPERATION_DISPLAY,
+                "Modes of operation display",
+                Entry::read_only(0i8).mappable(Tx),
+            ),
+            (
+                POSITION_ACTUAL_VALUE,
+                "Position actual value",
+                Entry::read_only(0i32).mappable(Tx),
+            ),
+            (
+                VELOCITY_ACTUAL_VALUE,
+                "Velocity actual value",
+                Entry::read_only(0i32).mappable(Tx),
+            ),
+            (
+                TARGET_TORQUE,
+                "Target torque",
+                Entry::read_write(0i16).mappable(Rx),
+            ),
+            (
+                RATED_TORQUE,
+                "Rated torque",
+                Entry::read_write(1_000u32).writable_in(AlStates::PRE_OP),
+            ),
+            (
+                TORQUE_ACTUAL_VALUE,
+                "Torque actual value",
+                Entry::read_only(0i16).mappable(Tx),
+            ),
+            (
+                TARGET_POSITION,
+                "Target position",
+                Entry::read_write(0i32).mappable(Rx),
+            ),
             // Bits 7 (CSP) and 9 (CST).
-            (SUPPORTED_DRIVE_MODES, "Supported drive modes", Entry::read_only(0x0000_0280u32)),
+            (
+                SUPPORTED_DRIVE_MODES,
+                "Supported drive modes",
+                Entry::read_only(0x0000_0280u32),
+            ),
         ];
         for (index, name, entry) in objects {
             dictionary.insert(index, Object::variable(name, entry));
@@ -1274,8 +1731,12 @@ impl ObjectDictionary {
     pub fn flexaxis_analog_terminal() -> Self {
         use analog::*;
         // CiA 401 device type with analog inputs (bit 18).
-        let mut dictionary = Self::from_description(&DeviceDescription::flexaxis_analog_terminal(), 0x0004_0191);
-        for (index, name) in [(ACCELEROMETER, "AI inputs accelerometer"), (LASER, "AI inputs laser")] {
+        let mut dictionary =
+            Self::from_description(&DeviceDescription::flexaxis_analog_terminal(), 0x0004_0191);
+        for (index, name) in [
+            (ACCELEROMETER, "AI inputs accelerometer"),
+            (LASER, "AI inputs laser"),
+        ] {
             let channel = Object::record(
                 name,
                 vec![

@@ -557,7 +557,7 @@ impl SiiImage {
         }
         if !description.fmmus.is_empty() {
             let mut bytes: Vec<u8> = description.fmmus.iter().map(|u| u.to_byte()).collect();
-            if bytes.len() % 2 != 0 {
+            if bytes.len() & 1 == 1 {
                 bytes.push(0xFF);
             }
             push(40, bytes);
