@@ -8,6 +8,7 @@ use flexaxis_esc::coe::*;
 use flexaxis_esc::mailbox::MailboxHandler;
 use flexaxis_esc::sii::{DeviceDescription, MAILBOX_SIZE};
 use proptest::prelude::*;
+use std::collections::BTreeMap;
 
 const SDO_REQUEST: u8 = 0x20;
 
@@ -1356,4 +1357,204 @@ proptest! {
         let layout = master.server.dictionary().process_data_layout(PdoDirection::Tx).expect("layout");
         prop_assert_eq!(layout.byte_length(), 4 * usize::from(count));
     }
+}
+
+/// The mailbox traffic of one SubDevice in a capture: what the master wrote into SM0 and what
+/// the device answered from SM1, in order, each from its mailbox header on.
+#[derive(Debug)]
+enum Captured {
+    Request(Vec<u8>),
+    Reply(Vec<u8>),
+}
+
+const FPRD: u8 = 0x04;
+const FPWR: u8 = 0x05;
+
+/// Mailbox datagrams of the frames the devices returned (those with a working counter):
+/// FPWR to SM0 at 0x1000 and FPRD from SM1, per configured station address.
+fn captured_mailboxes(file: &str) -> BTreeMap<u16, (usize, usize, Vec<Captured>)> {
+    let path = format!("/work/shared/ethercat/captures/{file}");
+    let mut reader =
+        pcap_file::pcapng::PcapNgReader::new(std::fs::File::open(&path).expect("capture"))
+            .expect("pcapng");
+    let mut stations: BTreeMap<u16, (usize, usize, Vec<Captured>)> = BTreeMap::new();
+    while let Some(block) = reader.next_block() {
+        let pcap_file::pcapng::Block::EnhancedPacket(packet) = block.expect("block") else {
+            continue;
+        };
+        let frame = &packet.data;
+        if frame.len() < 16 || frame[12..14] != [0x88, 0xA4] {
+            continue;
+        }
+        let mut position = 16;
+        loop {
+            let header = &frame[position..position + 10];
+            let (command, station, register) = (
+                header[0],
+                u16::from_le_bytes([header[2], header[3]]),
+                u16::from_le_bytes([header[4], header[5]]),
+            );
+            let flags = u16::from_le_bytes([header[6], header[7]]);
+            let len = usize::from(flags & 0x07FF);
+            let data = &frame[position + 10..position + 10 + len];
+            let working_counter =
+                u16::from_le_bytes([frame[position + 10 + len], frame[position + 11 + len]]);
+            let mailbox_len = data
+                .get(..2)
+                .map(|l| 6 + usize::from(u16::from_le_bytes([l[0], l[1]])));
+            if working_counter == 1 && register >= 0x1000 && mailbox_len.is_some_and(|l| l <= len) {
+                let mailbox = data[..mailbox_len.expect("checked")].to_vec();
+                let (out_size, in_size, events) =
+                    stations.entry(station).or_insert((0, 0, Vec::new()));
+                match command {
+                    FPWR if register == 0x1000 => {
+                        *out_size = len;
+                        events.push(Captured::Request(mailbox));
+                    }
+                    FPRD => {
+                        *in_size = len;
+                        events.push(Captured::Reply(mailbox));
+                    }
+                    _ => {}
+                }
+            }
+            position += 12 + len;
+            if flags & 0x8000 == 0 {
+                break;
+            }
+        }
+    }
+    stations
+}
+
+/// The objects a captured device showed: each (index, subindex) it was read or written at,
+/// with the first value seen, and an (empty) mapping object for each PDO an assignment names.
+fn dictionary_seen_in(events: &[Captured]) -> ObjectDictionary {
+    let mut values: BTreeMap<(u16, u8), Vec<u8>> = BTreeMap::new();
+    let mut last_request: Option<(u16, u8)> = None;
+    for event in events {
+        match event {
+            Captured::Request(request) => {
+                let (command, index, subindex) = (
+                    request[8],
+                    u16::from_le_bytes([request[9], request[10]]),
+                    request[11],
+                );
+                last_request = Some((index, subindex));
+                if command >> 5 == 1 && command & 0x02 != 0 {
+                    let n = 4 - usize::from(command >> 2 & 0x03);
+                    values
+                        .entry((index, subindex))
+                        .or_insert_with(|| request[12..12 + n].to_vec());
+                }
+            }
+            Captured::Reply(reply) => {
+                let key = last_request.expect("a reply follows a request");
+                match decode(reply) {
+                    Reply::Expedited { data, .. } | Reply::Normal { data, .. } => {
+                        values.entry(key).or_insert(data);
+                    }
+                    other => assert!(matches!(other, Reply::Downloaded { .. }), "{other:?}"),
+                }
+            }
+        }
+    }
+    let entry = |value: &[u8]| match value.len() {
+        1 => Entry::read_write(value[0]).writable_in(AlStates::PRE_OP),
+        2 => Entry::read_write(u16::from_le_bytes([value[0], value[1]]))
+            .writable_in(AlStates::PRE_OP),
+        4 => Entry::read_write(u32::from_le_bytes([value[0], value[1], value[2], value[3]]))
+            .writable_in(AlStates::PRE_OP),
+        _ => Entry::writable_string(&String::from_utf8_lossy(value), value.len()),
+    };
+    let mut dictionary = ObjectDictionary::new();
+    let indices: std::collections::BTreeSet<u16> = values.keys().map(|(index, _)| *index).collect();
+    for index in indices {
+        let subs: BTreeMap<u8, &Vec<u8>> = values
+            .iter()
+            .filter(|((i, _), _)| *i == index)
+            .map(|((_, s), v)| (*s, v))
+            .collect();
+        let highest = subs.keys().copied().max().expect("seen");
+        if highest == 0 {
+            dictionary.insert(index, Object::variable("seen", entry(subs[&0])));
+            continue;
+        }
+        let count = subs.get(&0).map_or(highest, |v| v[0]);
+        let elements: Vec<Entry> = (1..=highest)
+            .map(|s| subs.get(&s).map_or(Entry::read_write(0u32), |v| entry(v)))
+            .collect();
+        if matches!(index, 0x1C12 | 0x1C13) {
+            for element in &elements {
+                let pdo = u16::from_le_bytes([element.value()[0], element.value()[1]]);
+                if dictionary.object(pdo).is_none() {
+                    dictionary.insert(
+                        pdo,
+                        Object::array("seen mapping", Entry::read_only(0u8), Vec::new()),
+                    );
+                }
+            }
+        }
+        dictionary.insert(
+            index,
+            Object::array(
+                "seen",
+                Entry::read_write(count).writable_in(AlStates::PRE_OP),
+                elements,
+            ),
+        );
+    }
+    dictionary
+}
+
+/// Replays a capture's mailbox exchanges: each request into a server holding what the device
+/// showed, each of its replies against the device's, byte for byte (header, counter, command,
+/// echoed data, length).
+fn replay(file: &str) -> usize {
+    let mut compared = 0;
+    for (station, (out_size, in_size, events)) in captured_mailboxes(file) {
+        let dictionary = dictionary_seen_in(&events);
+        let mut server = CoeServer::new(dictionary, out_size as u16, in_size as u16);
+        let mut pending = std::collections::VecDeque::new();
+        for event in &events {
+            match event {
+                Captured::Request(request) => pending.extend(server.on_mailbox(request)),
+                Captured::Reply(reply) => {
+                    let ours = pending.pop_front().unwrap_or_else(|| {
+                        panic!("{file} station {station:#06x}: no reply for {reply:02x?}")
+                    });
+                    assert_eq!(
+                        &ours, reply,
+                        "{file} station {station:#06x}, exchange {compared}"
+                    );
+                    compared += 1;
+                }
+            }
+        }
+        assert!(
+            pending.is_empty(),
+            "{file} station {station:#06x}: replies the device did not send: {pending:02x?}"
+        );
+    }
+    compared
+}
+
+#[test]
+fn the_ek1914_segmented_upload_capture_replays_byte_for_byte() {
+    assert_eq!(replay("replay-ek1914-segmented-upload.pcapng"), 1);
+}
+
+#[test]
+fn the_ek1914_el3004_mailbox_capture_replays_byte_for_byte() {
+    assert_eq!(replay("replay-ek1914-el3004-mailbox.pcapng"), 3);
+}
+
+#[test]
+fn the_el3004_configure_capture_replays_byte_for_byte() {
+    assert_eq!(replay("replay-ek1914-el3004-configure.pcapng"), 12);
+}
+
+#[test]
+fn the_no_complete_access_capture_replays_byte_for_byte() {
+    assert_eq!(replay("replay-ek1914-no-complete-access.pcapng"), 84);
 }
