@@ -4,17 +4,11 @@
 //! Owns the decision rules only. What must be configured for a state (mailbox, process data)
 //! is checked by the SubDevice, which knows its sync managers.
 
-/// The AL states, as coded in the AL control and status registers' low nibble.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub enum AlState {
-    Init,
-    PreOp,
-    Bootstrap,
-    SafeOp,
-    Op,
-}
+/// The AL states; the one type the ESC core and the CoE server share.
+pub use crate::coe::AlState;
 
 impl AlState {
+    /// The code in the AL control and status registers' low nibble.
     pub fn code(self) -> u8 {
         match self {
             AlState::Init => 0x01,
@@ -22,17 +16,6 @@ impl AlState {
             AlState::Bootstrap => 0x03,
             AlState::SafeOp => 0x04,
             AlState::Op => 0x08,
-        }
-    }
-
-    pub fn from_code(code: u8) -> Option<Self> {
-        match code {
-            0x01 => Some(AlState::Init),
-            0x02 => Some(AlState::PreOp),
-            0x03 => Some(AlState::Bootstrap),
-            0x04 => Some(AlState::SafeOp),
-            0x08 => Some(AlState::Op),
-            _ => None,
         }
     }
 

@@ -155,9 +155,11 @@ pub struct ProcessDataSm {
     pub length: u16,
 }
 
-/// Everything a SubDevice is built from besides its SII image.
+/// Everything a SubDevice is built from besides its SII image: the ESC and the behaviour of
+/// the firmware behind it (not to be confused with [`crate::sii::DeviceDescription`], the
+/// parsed contents of an SII image).
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
-pub struct DeviceDescription {
+pub struct EscDescription {
     pub identity: EscIdentity,
     pub sii_timing: SiiTiming,
     /// `None`: decided by the SII image (word 0 bit 8, ESC configuration "device emulation").
@@ -169,7 +171,7 @@ pub struct DeviceDescription {
     pub local_clock_origin_ns: u64,
 }
 
-impl DeviceDescription {
+impl EscDescription {
     pub(crate) fn check(&self) -> Result<(), DescriptionError> {
         let identity = &self.identity;
         if identity.fmmu_count > 16 {
@@ -213,7 +215,7 @@ mod tests {
 
     #[test]
     fn limits_are_refused_naming_the_field() {
-        let mut description = DeviceDescription::default();
+        let mut description = EscDescription::default();
         assert_eq!(description.check(), Ok(()));
         description.identity.fmmu_count = 17;
         assert_eq!(

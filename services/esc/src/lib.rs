@@ -24,7 +24,7 @@ pub mod sync_manager;
 pub use al::{AlState, AlStatusCode};
 pub use chain::{Chain, ChainStats};
 pub use description::{
-    AlBehaviour, DcUnit, DescriptionError, DeviceDescription, EscIdentity, ProcessDataDirection,
+    AlBehaviour, DcUnit, DescriptionError, EscDescription, EscIdentity, ProcessDataDirection,
     ProcessDataSm, SiiReadSize, SiiTiming,
 };
 pub use frame::FrameError;

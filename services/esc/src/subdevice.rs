@@ -19,7 +19,7 @@ use access::ReadInto;
 use crate::al::{AlState, AlStatusCode, AL_ERROR_FLAG};
 use crate::dc::{self, DcClock, Sync0};
 use crate::description::{
-    check_process_data, AlBehaviour, DcUnit, DescriptionError, DeviceDescription, ProcessDataSm,
+    check_process_data, AlBehaviour, DcUnit, DescriptionError, EscDescription, ProcessDataSm,
 };
 use crate::eeprom::{Completion, EepromInterface};
 use crate::fmmu::Fmmu;
@@ -90,7 +90,7 @@ struct Watchdog {
 
 /// An emulated SubDevice (ESC plus the behaviour of its firmware at the AL and mailbox).
 pub struct SubDevice {
-    description: DeviceDescription,
+    description: EscDescription,
     al_behaviour: AlBehaviour,
     attributes: RegisterAttributes,
     memory: Vec<u8>,
@@ -121,7 +121,7 @@ impl core::fmt::Debug for SubDevice {
 impl SubDevice {
     /// A SubDevice in INIT as after power-on: the ESC loaded its configuration area (words 0-7,
     /// alias from word 4) from `sii` if its checksum is right.
-    pub fn new(sii: &SiiImage, description: DeviceDescription) -> Result<Self, DescriptionError> {
+    pub fn new(sii: &SiiImage, description: EscDescription) -> Result<Self, DescriptionError> {
         description.check()?;
         let identity = &description.identity;
         let ram_len = usize::from(identity.ram_size_kib) * 1024;
@@ -184,11 +184,12 @@ impl SubDevice {
 
     /// The handler that answers the mailbox (e.g. the CoE SDO server).
     pub fn with_mailbox_handler(mut self, handler: Box<dyn MailboxHandler + Send>) -> Self {
-        self.mailbox_handler = Some(handler);
+        self.set_mailbox_handler(handler);
         self
     }
 
-    pub fn set_mailbox_handler(&mut self, handler: Box<dyn MailboxHandler + Send>) {
+    pub fn set_mailbox_handler(&mut self, mut handler: Box<dyn MailboxHandler + Send>) {
+        handler.on_al_state(self.al.state);
         self.mailbox_handler = Some(handler);
     }
 
@@ -203,7 +204,7 @@ impl SubDevice {
         Ok(())
     }
 
-    pub fn description(&self) -> &DeviceDescription {
+    pub fn description(&self) -> &EscDescription {
         &self.description
     }
 

@@ -13,7 +13,7 @@ use flexaxis_esc::frame::{decode_frame, Command, Datagram};
 use flexaxis_esc::sii::SiiImage;
 use flexaxis_esc::AlState;
 use flexaxis_esc::{
-    AlBehaviour, Chain, DcUnit, DeviceDescription, EscIdentity, MailboxHandler, SubDevice,
+    AlBehaviour, Chain, DcUnit, EscDescription, EscIdentity, MailboxHandler, SubDevice,
 };
 use pcap_file::pcapng::{Block, PcapNgReader};
 
@@ -88,7 +88,7 @@ fn sii(name: &str) -> SiiImage {
 /// times only. The ESC types are not read one by one in the captures: BRD 0x0000 ORs them to
 /// 0x13, which ET1100 (0x11) for the EK1100 and ET1200 (0x12) for the terminals give.
 fn ek1100_el2828_el2889() -> Chain {
-    let ek1100 = DeviceDescription {
+    let ek1100 = EscDescription {
         identity: EscIdentity {
             esc_type: 0x11,
             fmmu_count: 8,
@@ -98,9 +98,9 @@ fn ek1100_el2828_el2889() -> Chain {
             ..EscIdentity::default()
         },
         local_clock_origin_ns: 3_000_000_000_000,
-        ..DeviceDescription::default()
+        ..EscDescription::default()
     };
-    let el2828 = DeviceDescription {
+    let el2828 = EscDescription {
         identity: EscIdentity {
             esc_type: 0x12,
             fmmu_count: 3,
@@ -112,9 +112,9 @@ fn ek1100_el2828_el2889() -> Chain {
             ..EscIdentity::default()
         },
         local_clock_origin_ns: 5_000_000_000_000,
-        ..DeviceDescription::default()
+        ..EscDescription::default()
     };
-    let el2889 = DeviceDescription {
+    let el2889 = EscDescription {
         identity: EscIdentity {
             esc_type: 0x12,
             fmmu_count: 3,
@@ -124,7 +124,7 @@ fn ek1100_el2828_el2889() -> Chain {
             ..EscIdentity::default()
         },
         local_clock_origin_ns: 7_000_000_000_000,
-        ..DeviceDescription::default()
+        ..EscDescription::default()
     };
     Chain::new(vec![
         SubDevice::new(&sii("ek1100.hex"), ek1100).unwrap(),
@@ -182,7 +182,7 @@ fn ek1914_el3004(name: &str) -> Chain {
     let firmware = Some(AlBehaviour::Application {
         response_delay_ns: 0,
     });
-    let ek1914 = DeviceDescription {
+    let ek1914 = EscDescription {
         identity: EscIdentity {
             esc_type: 0x11,
             features: 0x00FC,
@@ -192,9 +192,9 @@ fn ek1914_el3004(name: &str) -> Chain {
         },
         al_behaviour: firmware,
         local_clock_origin_ns: 11_000_000_000_000,
-        ..DeviceDescription::default()
+        ..EscDescription::default()
     };
-    let el3004 = DeviceDescription {
+    let el3004 = EscDescription {
         identity: EscIdentity {
             esc_type: 0x12,
             fmmu_count: 3,
@@ -207,7 +207,7 @@ fn ek1914_el3004(name: &str) -> Chain {
         },
         al_behaviour: firmware,
         local_clock_origin_ns: 13_000_000_000_000,
-        ..DeviceDescription::default()
+        ..EscDescription::default()
     };
     Chain::new(vec![
         SubDevice::new(&sii_from_capture(name, 0x1000), ek1914).unwrap(),

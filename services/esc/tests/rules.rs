@@ -9,7 +9,7 @@ use flexaxis_esc::eeprom::configuration_checksum;
 use flexaxis_esc::frame::{decode_frame, encode_frame, Command, Datagram};
 use flexaxis_esc::sii::SiiImage;
 use flexaxis_esc::{
-    AlBehaviour, AlState, AlStatusCode, Chain, DeviceDescription, FrameError, MailboxHandler,
+    AlBehaviour, AlState, AlStatusCode, Chain, EscDescription, FrameError, MailboxHandler,
     ProcessDataDirection, ProcessDataSm, SubDevice,
 };
 use proptest::prelude::*;
@@ -38,8 +38,8 @@ fn drive_sii() -> SiiImage {
     SiiImage::from_words(words)
 }
 
-fn drive_description() -> DeviceDescription {
-    DeviceDescription {
+fn drive_description() -> EscDescription {
+    EscDescription {
         process_data: vec![
             ProcessDataSm {
                 sm: 2,
@@ -52,7 +52,7 @@ fn drive_description() -> DeviceDescription {
                 length: 6,
             },
         ],
-        ..DeviceDescription::default()
+        ..EscDescription::default()
     }
 }
 
@@ -361,7 +361,7 @@ fn al_refusals_carry_their_status_codes() {
 
 #[test]
 fn a_firmware_with_a_response_delay_answers_later() {
-    let description = DeviceDescription {
+    let description = EscDescription {
         al_behaviour: Some(AlBehaviour::Application {
             response_delay_ns: 1_000_000,
         }),
@@ -380,8 +380,7 @@ fn device_emulation_mirrors_al_control() {
     let mut words = drive_sii().words().to_vec();
     words[0] = 0x0100;
     words[7] = u16::from(configuration_checksum(&words));
-    let device =
-        SubDevice::new(&SiiImage::from_words(words), DeviceDescription::default()).unwrap();
+    let device = SubDevice::new(&SiiImage::from_words(words), EscDescription::default()).unwrap();
     assert_eq!(device.al_behaviour(), AlBehaviour::DeviceEmulation);
     let mut chain = Chain::new(vec![device]);
     address_all(&mut chain, T0);
@@ -406,7 +405,7 @@ fn sii_read_sequence_through_the_registers() {
         one(&mut chain, T0, fpwr(0x1000, 0x0502, &read_word_8)).wkc,
         1
     );
-    let busy_for = DeviceDescription::default().sii_timing.read_busy_ns;
+    let busy_for = EscDescription::default().sii_timing.read_busy_ns;
     assert_eq!(
         one(&mut chain, T0 + busy_for - 1, fprd(0x1000, 0x0502, 2)).data,
         vec![0x40, 0x81]
@@ -762,7 +761,7 @@ proptest! {
 fn eeprom_write_and_reload_load_a_new_alias() {
     let mut chain = drives(1);
     address_all(&mut chain, T0);
-    let timing = DeviceDescription::default().sii_timing;
+    let timing = EscDescription::default().sii_timing;
     let mut now = T0;
     let write_word = |chain: &mut Chain, now: &mut u64, address: u8, word: u16| {
         one(chain, *now, fpwr(0x1000, 0x0508, &word.to_le_bytes()));

@@ -108,6 +108,9 @@ impl SubDevice {
         }
         if self.al.state != target {
             self.al_event = true;
+            if let Some(handler) = self.mailbox_handler.as_mut() {
+                handler.on_al_state(target);
+            }
         }
         self.al.state = target;
         if !self.al.error {
