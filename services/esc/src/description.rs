@@ -164,7 +164,9 @@ pub struct EscDescription {
     pub sii_timing: SiiTiming,
     /// `None`: decided by the SII image (word 0 bit 8, ESC configuration "device emulation").
     pub al_behaviour: Option<AlBehaviour>,
-    /// Checked on PRE-OP -> SAFE-OP in [`AlBehaviour::Application`]; empty: none expected.
+    /// Checked on PRE-OP -> SAFE-OP in [`AlBehaviour::Application`] unless the mailbox
+    /// handler gives its own ([`crate::mailbox::MailboxHandler::process_data`]); empty: none
+    /// expected.
     pub process_data: Vec<ProcessDataSm>,
     /// The local clock's reading at emulator time 0, in ns: real devices power up at
     /// different times, so their local clocks differ.

@@ -26,6 +26,26 @@ impl MailboxHandler for SharedCoe {
     fn on_al_state(&mut self, state: AlState) {
         self.0.lock().unwrap().set_al_state(state);
     }
+
+    fn process_data(&self) -> Option<Vec<ProcessDataSm>> {
+        let server = self.0.lock().unwrap();
+        let length = |direction| {
+            let layout = server.dictionary().process_data_layout(direction).ok()?;
+            u16::try_from(layout.byte_length()).ok()
+        };
+        Some(vec![
+            ProcessDataSm {
+                sm: 2,
+                direction: ProcessDataDirection::Outputs,
+                length: length(PdoDirection::Rx)?,
+            },
+            ProcessDataSm {
+                sm: 3,
+                direction: ProcessDataDirection::Inputs,
+                length: length(PdoDirection::Tx)?,
+            },
+        ])
+    }
 }
 
 fn one(chain: &mut Chain, now_ns: u64, datagram: Datagram) -> Datagram {
@@ -73,21 +93,8 @@ fn the_servo_drive_answers_sdo_and_runs_process_data() {
         sii::MAILBOX_SIZE,
         sii::MAILBOX_SIZE,
     )));
-    let esc = EscDescription {
-        process_data: vec![
-            ProcessDataSm {
-                sm: 2,
-                direction: ProcessDataDirection::Outputs,
-                length: outputs_len as u16,
-            },
-            ProcessDataSm {
-                sm: 3,
-                direction: ProcessDataDirection::Inputs,
-                length: inputs_len as u16,
-            },
-        ],
-        ..EscDescription::default()
-    };
+    // No process data in the description: the dictionary's PDO assignment decides.
+    let esc = EscDescription::default();
     let drive = SubDevice::new(&image, esc)
         .unwrap()
         .with_mailbox_handler(Box::new(SharedCoe(server.clone())));
@@ -159,7 +166,16 @@ fn the_servo_drive_answers_sdo_and_runs_process_data() {
     ]
     .concat();
     assert_eq!(one(&mut chain, T0, fpwr(0x0600, fmmus)).wkc, 1);
-    assert_eq!(request_state(&mut chain, 0x04), vec![0x04, 0, 0, 0, 0, 0]);
+    let short_outputs = sm_registers(sms[2].start_address, outputs_len as u16 - 1, sms[2].control);
+    assert_eq!(one(&mut chain, T0, fpwr(0x0810, short_outputs)).wkc, 1);
+    assert_eq!(
+        request_state(&mut chain, 0x04),
+        vec![0x12, 0, 0, 0, 0x1D, 0],
+        "0x001D"
+    );
+    let outputs_sm = sm_registers(sms[2].start_address, outputs_len as u16, sms[2].control);
+    assert_eq!(one(&mut chain, T0, fpwr(0x0810, outputs_sm)).wkc, 1);
+    assert_eq!(request_state(&mut chain, 0x14), vec![0x04, 0, 0, 0, 0, 0]);
     assert_eq!(request_state(&mut chain, 0x08), vec![0x08, 0, 0, 0, 0, 0]);
     assert_eq!(
         server.lock().unwrap().al_state(),

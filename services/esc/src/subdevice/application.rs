@@ -11,7 +11,7 @@ use super::{
 use crate::al::{self, AlState, AlStatusCode, AL_ERROR_FLAG, AL_STATE_MASK};
 use crate::description::{AlBehaviour, ProcessDataDirection};
 use crate::registers as reg;
-use crate::sync_manager::{SmDirection, SmMode};
+use crate::sync_manager::{SmDirection, SmMode, SyncManagerConfig};
 
 impl SubDevice {
     pub(super) fn check_watchdog(&mut self, now_ns: u64) {
@@ -164,15 +164,22 @@ impl SubDevice {
         }
     }
 
+    /// The process-data channels must be the ones the application expects: the mailbox
+    /// protocol's (e.g. CoE's current PDO assignment) if it gives them, else the description's.
     pub(super) fn check_process_data(&self) -> Result<(), AlStatusCode> {
+        let expected_channels = self
+            .mailbox_handler
+            .as_ref()
+            .and_then(|handler| handler.process_data())
+            .unwrap_or_else(|| self.description.process_data.clone());
         for wanted in [ProcessDataDirection::Outputs, ProcessDataDirection::Inputs] {
-            for expected in self
-                .description
-                .process_data
-                .iter()
-                .filter(|pd| pd.direction == wanted)
-            {
-                let config = self.sm_config(usize::from(expected.sm));
+            for expected in expected_channels.iter().filter(|pd| pd.direction == wanted) {
+                let exists = usize::from(expected.sm) < self.sync_managers.len();
+                let config = if exists {
+                    self.sm_config(usize::from(expected.sm))
+                } else {
+                    SyncManagerConfig::default()
+                };
                 let direction = match wanted {
                     ProcessDataDirection::Outputs => SmDirection::MasterWrites,
                     ProcessDataDirection::Inputs => SmDirection::MasterReads,
