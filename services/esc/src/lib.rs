@@ -7,17 +7,19 @@
 //! It must not open sockets or read clocks: frames come in as bytes, time as an argument, so
 //! the same code answers a raw socket in the virtual drive and a byte buffer in the tests.
 
+pub mod coe;
+pub mod mailbox;
+pub mod sii;
+
+// The ESC core: the wire, one SubDevice's registers and rules, the ring.
 pub mod al;
 pub mod chain;
-pub mod coe;
 pub mod dc;
 pub mod description;
 pub mod eeprom;
 pub mod fmmu;
 pub mod frame;
-pub mod mailbox;
 pub mod registers;
-pub mod sii;
 pub mod subdevice;
 pub mod sync_manager;
 
