@@ -4,6 +4,7 @@
 //! Every key is optional; a missing key takes its default, an unknown key is an error. Values are
 //! SI. [`Config::validate`] names the key, the value and the limit of the first bad value.
 
+use crate::ethercat::{AxisIo, DriveSection, EthercatSensorsSection, IoSection};
 use crate::params::*;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -191,6 +192,10 @@ pub struct SensorsSection {
     pub laser_window: f64,
     /// Noise seed. Default 1.
     pub seed: u64,
+    /// `[sensors.ethercat]`: the analog channels of the accelerometer and laser with the
+    /// ethercat backend. Default none.
+    #[serde(skip_serializing_if = "EthercatSensorsSection::is_empty")]
+    pub ethercat: EthercatSensorsSection,
 }
 
 impl Default for SensorsSection {
@@ -205,6 +210,7 @@ impl Default for SensorsSection {
             accel_bias: s.accel_bias,
             laser_window: s.laser_window,
             seed: s.seed,
+            ethercat: EthercatSensorsSection::default(),
         }
     }
 }
@@ -626,6 +632,10 @@ pub struct Config {
     pub motion: MoveSection,
     pub runtime: RuntimeSection,
     pub budget: BudgetSection,
+    /// `[io]`: the I/O backend (default sim).
+    pub io: IoSection,
+    /// `[drive]`: the axis's CiA 402 drive with the ethercat backend.
+    pub drive: DriveSection,
 }
 
 impl Config {
@@ -664,7 +674,18 @@ impl Config {
                 format!(">= move.a_max = {} m/s^2", self.motion.a_max),
             ));
         }
-        self.budget.validate()
+        self.budget.validate()?;
+        self.io.validate()?;
+        self.axis_io()
+            .validate(&self.io, self.plant.force_limit, true)
+    }
+
+    /// The axis's EtherCAT devices: `[drive]` and `[sensors.ethercat]`.
+    pub fn axis_io(&self) -> AxisIo {
+        AxisIo {
+            drive: self.drive,
+            sensors: self.sensors.ethercat,
+        }
     }
 
     pub fn to_toml_string(&self) -> String {

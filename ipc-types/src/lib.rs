@@ -2,7 +2,8 @@
 //!
 //! Owns the physical parameter types (SI units throughout), the machine of several axes
 //! ([`machine`]), the TOML configuration with its validation (one axis: [`config`]; a machine:
-//! [`machine_config`]), the run description the launcher resolves once for its children
+//! [`machine_config`]; the I/O backend and each axis's EtherCAT drive and sensor channels:
+//! [`ethercat`]), the run description the launcher resolves once for its children
 //! ([`run`], with the jitter budget's limits of [`budget`]), and the shared-memory message
 //! types of the runtime. It must not contain
 //! behaviour beyond construction, validation and unit conversion: the plant, the laws and the
@@ -10,6 +11,7 @@
 
 pub mod budget;
 pub mod config;
+pub mod ethercat;
 pub mod faults;
 pub mod machine;
 pub mod machine_config;

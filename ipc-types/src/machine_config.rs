@@ -11,6 +11,9 @@
 //! [axis.controller]           # rigid: mass, viscous, force_limit, stroke_min, stroke_max
 //! [axis.sensors]
 //! [axis.limits]               # v_max, a_max, j_max of this axis alone (default: none)
+//! [axis.drive]                # the axis's CiA 402 drive and [axis.sensors.ethercat] its
+//!                             #   analog channels, with [io] backend = "ethercat": see
+//!                             #   crate::ethercat
 //!
 //! [move]                      # the path's time law: profile, v_max, a_max, j_max, smooth_ms
 //! mode = "load"               # every flexible axis, or a table by axis name
@@ -26,6 +29,7 @@ use crate::config::{
     check_stroke, finite, non_negative, out_of_range, positive, BudgetSection, ControllerSection,
     PlantSection, RuntimeSection, SensorsSection,
 };
+use crate::ethercat::{check_distinct_devices, AxisIo, DriveSection, IoParams, IoSection};
 use crate::machine::{
     AxisLimits, AxisParams, AxisPlant, MachineParams, PathParams, RigidParams, StiffnessLaw,
     MAX_AXES,
@@ -158,6 +162,9 @@ pub struct AxisSection {
     pub controller: Option<toml::Table>,
     #[serde(default)]
     pub limits: LimitsSection,
+    /// `[axis.drive]`: its CiA 402 drive with the ethercat backend.
+    #[serde(default)]
+    pub drive: DriveSection,
 }
 
 /// The default controller of a rigid axis: the paper's "classical PI loop" as the industrial
@@ -238,6 +245,9 @@ pub struct MachineFile {
     pub runtime: RuntimeSection,
     #[serde(default)]
     pub budget: BudgetSection,
+    /// `[io]`: the I/O backend (default sim).
+    #[serde(default)]
+    pub io: IoSection,
 }
 
 /// A launch file resolved: the machine, and the run's sections.
@@ -246,6 +256,8 @@ pub struct MachineConfig {
     pub machine: MachineParams,
     pub runtime: RuntimeSection,
     pub budget: BudgetSection,
+    /// The I/O backend and each axis's EtherCAT devices (in the order of `machine.axes`).
+    pub io: IoParams,
     /// The file in the single-axis form, if it was one (every single-axis command runs it as
     /// before).
     pub single: Option<Config>,
@@ -274,6 +286,9 @@ fn parse_error(e: impl ToString) -> ConfigError {
 
 /// A launch file as written, in either form (parsed, not validated: command-line overrides
 /// apply to it before [`LaunchFile::resolve`]).
+// One value per process start, read once: the inline names that keep `Config` Copy make the
+// single form larger than a machine file's Vec, which does not matter here.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum LaunchFile {
     Single(Config),
@@ -307,6 +322,14 @@ impl LaunchFile {
                 Ok(MachineConfig::from_single(cfg))
             }
             LaunchFile::Machine(file) => file.resolve(),
+        }
+    }
+
+    /// `[io]`, for a command-line override (`--backend`) before [`LaunchFile::resolve`].
+    pub fn io_mut(&mut self) -> &mut IoSection {
+        match self {
+            LaunchFile::Single(cfg) => &mut cfg.io,
+            LaunchFile::Machine(file) => &mut file.io,
         }
     }
 }
@@ -356,6 +379,7 @@ impl MachineConfig {
             },
             runtime: cfg.runtime,
             budget: cfg.budget,
+            io: IoParams::new(cfg.io, vec![cfg.axis_io()]),
             single: Some(*cfg),
         }
     }
@@ -430,10 +454,28 @@ impl MachineFile {
             ));
         }
         self.budget.validate()?;
+        self.io.validate()?;
+        let mut axis_io = Vec::with_capacity(n);
+        for (a, resolved) in self.axis.iter().zip(&machine.axes) {
+            let io = AxisIo {
+                drive: a.drive,
+                sensors: a.sensors.ethercat,
+            };
+            io.validate(
+                &self.io,
+                resolved.plant.force_limit(),
+                resolved.plant.is_flexible(),
+            )
+            .map_err(|e| in_axis(&a.name, e))?;
+            axis_io.push(io);
+        }
+        check_distinct_devices(&names, &axis_io)
+            .map_err(|(i, key, value, limit)| in_axis(names[i], out_of_range(key, value, limit)))?;
         Ok(MachineConfig {
             machine,
             runtime: self.runtime,
             budget: self.budget,
+            io: IoParams::new(self.io, axis_io),
             single: None,
         })
     }

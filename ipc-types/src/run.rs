@@ -9,6 +9,7 @@
 
 use crate::budget::BudgetLimits;
 use crate::config::{Config, RuntimeSection};
+use crate::ethercat::{IoBackend, IoParams};
 use crate::machine::{MachineParams, MAX_AXES};
 use crate::machine_config::MachineConfig;
 use crate::messages::Limits;
@@ -29,6 +30,9 @@ pub struct RunDescription {
     pub machine: MachineParams,
     /// What the launcher resolved for each axis, in the order of `machine.axes`.
     pub axes: Vec<AxisRun>,
+    /// The I/O backend (`[io]`) and each axis's EtherCAT drive and sensor channels, in the
+    /// order of `machine.axes`.
+    pub io: IoParams,
     /// The single-axis configuration of the run, when its launch file had that form.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub single: Option<Config>,
@@ -76,6 +80,7 @@ impl RunDescription {
                 })
                 .collect(),
             machine: cfg.machine.clone(),
+            io: cfg.io.clone(),
             single: cfg.single,
         };
         if budgets.len() != cfg.machine.axes.len() {
@@ -115,7 +120,8 @@ impl RunDescription {
     }
 
     /// The consistency a child relies on: 1 ..= [`MAX_AXES`] axes, one entry per axis in
-    /// `axes` and in the path, one sample rate.
+    /// `axes`, in the path and in `io.axes`, one sample rate; with the ethercat backend an
+    /// interface and every axis's drive SubDevice.
     pub fn check(&self) -> Result<(), RunDescriptionError> {
         let n = self.machine.axes.len();
         let invalid = |field, value: String, limit: String| RunDescriptionError::Invalid {
@@ -147,6 +153,34 @@ impl RunDescription {
                 ),
                 format!("one per axis ({n})"),
             ));
+        }
+        if self.io.axes.len() != n {
+            return Err(invalid(
+                "io.axes",
+                self.io.axes.len().to_string(),
+                format!("one per axis ({n})"),
+            ));
+        }
+        if self.io.backend == IoBackend::Ethercat {
+            if self.io.interface().is_none() {
+                return Err(invalid(
+                    "io.ethercat.interface",
+                    "missing".into(),
+                    "given with the ethercat backend".into(),
+                ));
+            }
+            if let Some(i) = self
+                .io
+                .axes
+                .iter()
+                .position(|a| a.drive.address().is_none())
+            {
+                return Err(invalid(
+                    "io.axes.drive",
+                    format!("no SubDevice ({})", self.machine.axes[i].name),
+                    "a subdevice or position for every axis with the ethercat backend".into(),
+                ));
+            }
         }
         let rate = self.rate_hz();
         if let Some(a) = self

@@ -13,6 +13,54 @@ fn budgets(n: usize) -> Vec<BudgetLimits> {
         .collect()
 }
 
+/// The robot on EtherCAT: X's drive and terminal channels by position, Y and Z by name.
+const ROBOT_ON_ETHERCAT: &str = r#"
+[io]
+backend = "ethercat"
+[io.ethercat]
+interface = "veth-fx0"
+
+[[axis]]
+name = "x"
+[axis.plant]
+stiffness_from = "y"
+[axis.drive]
+position = 1
+counts_per_metre = 5e5
+[axis.sensors.ethercat.accelerometer]
+position = 4
+channel = 0
+scale = 1.5e-3
+offset = -0.02
+[axis.sensors.ethercat.laser]
+position = 4
+channel = 1
+scale = 1e-6
+
+[[axis]]
+name = "y"
+model = "rigid"
+[axis.plant]
+force_limit = 5000.0
+[axis.drive]
+subdevice = "AKD-Y"
+rated_torque = 20.0
+
+[[axis]]
+name = "z"
+model = "rigid"
+[axis.drive]
+subdevice = "AKD-Z"
+
+[move.start]
+x = 0.0
+y = 0.0
+z = 0.3
+[move.target]
+x = 0.9
+y = 0.4
+"#;
+
 fn robot() -> MachineConfig {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../launch/robot.toml");
     MachineConfig::load(std::path::Path::new(path)).unwrap()
@@ -61,4 +109,70 @@ fn inconsistent_descriptions_are_refused_naming_the_field() {
     assert!(err.to_string().contains("machine.path"), "{err}");
     let err = RunDescription::from_toml_str("runtime = 3", "run.toml").unwrap_err();
     assert!(matches!(err, RunDescriptionError::Parse { .. }), "{err}");
+}
+
+#[test]
+fn the_io_backend_and_each_axis_devices_round_trip() {
+    use ipc_types::ethercat::{IoBackend, SubDeviceAddress};
+    let cfg = MachineConfig::from_toml_str(ROBOT_ON_ETHERCAT).unwrap();
+    let d = RunDescription::new(&cfg, &budgets(3)).unwrap();
+    let text = d.to_toml_string();
+    let back = RunDescription::from_toml_str(&text, "run.toml").unwrap();
+    assert_eq!(back, d);
+    assert_eq!(back.io.backend, IoBackend::Ethercat);
+    assert_eq!(back.io.interface(), Some("veth-fx0"));
+    let x = &back.io.axes[0];
+    assert_eq!(x.drive.address(), Some(SubDeviceAddress::Position(1)));
+    assert_eq!(x.drive.counts_per_metre, 5e5);
+    assert_eq!(x.sensors.accelerometer.unwrap().offset, -0.02);
+    assert_eq!(x.sensors.laser.unwrap().channel, 1);
+    let y = &back.io.axes[1].drive;
+    assert_eq!(
+        y.address().map(|a| a.to_string()).as_deref(),
+        Some("SubDevice \"AKD-Y\"")
+    );
+    assert_eq!(y.rated_torque, 20.0);
+    assert!(back.io.axes[2].sensors.is_empty());
+
+    // A description whose io section lost an axis, or the ethercat backend its interface, is
+    // refused naming the field.
+    let mut broken = d.clone();
+    broken.io.axes.pop();
+    let err = RunDescription::from_toml_str(&broken.to_toml_string(), "run.toml").unwrap_err();
+    assert!(
+        matches!(
+            err,
+            RunDescriptionError::Invalid {
+                field: "io.axes",
+                ..
+            }
+        ),
+        "{err}"
+    );
+    let mut broken = d.clone();
+    broken.io.ethercat.interface = None;
+    let err = RunDescription::from_toml_str(&broken.to_toml_string(), "run.toml").unwrap_err();
+    assert!(
+        matches!(
+            err,
+            RunDescriptionError::Invalid {
+                field: "io.ethercat.interface",
+                ..
+            }
+        ),
+        "{err}"
+    );
+    let mut broken = d;
+    broken.io.axes[2].drive.subdevice = None;
+    let err = RunDescription::from_toml_str(&broken.to_toml_string(), "run.toml").unwrap_err();
+    assert!(err.to_string().contains("z"), "{err}");
+}
+
+#[test]
+fn a_sim_run_description_carries_the_default_io() {
+    let cfg = robot();
+    let d = RunDescription::new(&cfg, &budgets(3)).unwrap();
+    assert_eq!(d.io.backend, ipc_types::ethercat::IoBackend::Sim);
+    assert_eq!(d.io.axes.len(), 3);
+    assert!(!d.to_toml_string().contains("interface"));
 }
