@@ -21,9 +21,17 @@
 //! Bounds: the drive may stay in one state (the goal aside) for at most
 //! [`SequencerLimits::max_cycles_in_state`] cycles, and a fault may be reset at most
 //! [`SequencerLimits::max_fault_resets`] times in one walk; beyond either, [`Sequencer::step`]
-//! returns a [`SequencerError`] with the state it got stuck in, and keeps sending the safe
-//! controlword of that state until the goal is set again ([`Sequencer::set_goal`] restarts the
-//! bounds).
+//! returns a [`SequencerError`] with the state it got stuck in.
+//!
+//! Once Operation enabled was reached, the sequencer never walks the drive back by itself: a
+//! drive that leaves it (a fault, its own quick stop) is [`SequencerError::LeftGoal`], and a
+//! fault is reset only when the goal is set again. A master whose controller froze must not
+//! find its axis re-enabled after a transient fault before the controller has seen it.
+//!
+//! After an error, every cycle returns it until [`Sequencer::set_goal`] (which restarts the
+//! bounds); the caller sends [`Sequencer::safe_controlword`] meanwhile: quick stop (an axis
+//! still in Operation enabled brakes, the other states go to Switch on disabled), or disable
+//! voltage under [`Goal::SwitchOff`].
 //!
 //! # Quick stop and switch off
 //! [`Goal::QuickStop`] sends 0x0002 (from Operation enabled: Quick stop active, the drive
@@ -86,6 +94,15 @@ pub enum SequencerError {
     },
     #[error("drive still in Fault after {resets} fault resets (limit {limit}): its cause stays")]
     FaultPersists { resets: u32, limit: u32 },
+    #[error(
+        "drive left Operation enabled for {} (statusword {statusword:#06x}); set the goal \
+         again to walk it back",
+        state.map_or("no CiA 402 state", State::name)
+    )]
+    LeftGoal {
+        state: Option<State>,
+        statusword: u16,
+    },
 }
 
 /// What one cycle of the sequencer decided.
@@ -109,6 +126,7 @@ pub struct Sequencer {
     fault_resets: u32,
     cycles_since_reset: u32,
     last_controlword: u16,
+    reached_once: bool,
     failed: Option<SequencerError>,
 }
 
@@ -123,6 +141,7 @@ impl Sequencer {
             fault_resets: 0,
             cycles_since_reset: 0,
             last_controlword: cw::DISABLE_VOLTAGE,
+            reached_once: false,
             failed: None,
         }
     }
@@ -137,12 +156,13 @@ impl Sequencer {
         self.cycles_in_state = 0;
         self.fault_resets = 0;
         self.last_state = None;
+        self.reached_once = false;
         self.failed = None;
     }
 
     /// One cycle: the controlword for the statusword received. After an error, every cycle
-    /// returns the same error (its controlword: [`Sequencer::safe_controlword`]) until
-    /// [`Sequencer::set_goal`].
+    /// returns the same error until [`Sequencer::set_goal`]; send
+    /// [`Sequencer::safe_controlword`] then.
     pub fn step(&mut self, statusword: u16) -> Result<SequencerOutput, SequencerError> {
         let state = State::from_statusword(statusword);
         self.cycles_since_reset = self.cycles_since_reset.saturating_add(1);
@@ -157,6 +177,10 @@ impl Sequencer {
             return Err(e);
         }
         let (controlword, reached) = self.decide(state);
+        if self.reached_once && !reached && self.goal == Goal::OperationEnabled {
+            return Err(self.fail(SequencerError::LeftGoal { state, statusword }));
+        }
+        self.reached_once |= reached;
         if !reached && self.cycles_in_state > self.limits.max_cycles_in_state {
             return Err(self.fail(SequencerError::Stuck {
                 state,
@@ -186,12 +210,12 @@ impl Sequencer {
         })
     }
 
-    /// The controlword sent once the sequencer gave up: no torque (disable voltage), except
-    /// under [`Goal::QuickStop`], which keeps commanding the quick stop.
+    /// The controlword to send once the sequencer gave up: quick stop, or disable voltage
+    /// under [`Goal::SwitchOff`].
     pub fn safe_controlword(&self) -> u16 {
         match self.goal {
-            Goal::QuickStop => cw::QUICK_STOP_COMMAND,
-            _ => cw::DISABLE_VOLTAGE,
+            Goal::SwitchOff => cw::DISABLE_VOLTAGE,
+            Goal::OperationEnabled | Goal::QuickStop => cw::QUICK_STOP_COMMAND,
         }
     }
 
@@ -268,8 +292,9 @@ mod tests {
         }
 
         fn cycle(&mut self, seq: &mut Sequencer) -> Result<SequencerOutput, SequencerError> {
-            let out = seq.step(self.drive.statusword())?;
-            if self.drive.on_controlword(out.controlword).is_some() {
+            let out = seq.step(self.drive.statusword());
+            let word = out.map_or_else(|_| seq.safe_controlword(), |o| o.controlword);
+            if self.drive.on_controlword(word).is_some() {
                 self.in_state = 0;
             }
             let before = self.drive.state();
@@ -292,7 +317,7 @@ mod tests {
             if self.drive.state() != before {
                 self.in_state = 0;
             }
-            Ok(out)
+            out
         }
 
         fn fault(&mut self, error_code: u16) {
@@ -361,6 +386,37 @@ mod tests {
         assert_eq!(words.last(), Some(&cw::FAULT_RESET_COMMAND));
         let before = words[words.len() - 2];
         assert_eq!(before & cw::FAULT_RESET, 0, "{words:x?}");
+        assert_eq!(bench.drive.error_code(), 0);
+    }
+
+    #[test]
+    fn a_fault_after_operation_enabled_is_reported_not_reset() {
+        let mut d = DriveStateMachine::new(QuickStopOption::DEFAULT);
+        d.set_mode_of_operation(MODE_CYCLIC_SYNC_TORQUE).unwrap();
+        let mut bench = Bench::new(d, 1, Some(0));
+        let mut seq = Sequencer::new(Goal::OperationEnabled, SequencerLimits::default());
+        run_to_goal(&mut bench, &mut seq, 20).unwrap();
+        bench.fault(0x8611);
+        let e = bench.cycle(&mut seq).unwrap_err();
+        assert_eq!(
+            e,
+            SequencerError::LeftGoal {
+                state: Some(State::FaultReactionActive),
+                statusword: 0x000F | crate::words::statusword::REMOTE,
+            }
+        );
+        assert!(e.to_string().contains("Fault reaction active"), "{e}");
+        for _ in 0..50 {
+            assert_eq!(bench.cycle(&mut seq), Err(e));
+        }
+        assert_eq!(
+            bench.drive.state(),
+            State::Fault,
+            "no reset without a new goal"
+        );
+        assert_eq!(bench.drive.error_code(), 0x8611);
+        seq.set_goal(Goal::OperationEnabled);
+        run_to_goal(&mut bench, &mut seq, 20).unwrap();
         assert_eq!(bench.drive.error_code(), 0);
     }
 
@@ -532,11 +588,19 @@ mod tests {
                         bench.fault(code);
                     }
                 }
-                let out = bench.cycle(&mut seq);
-                prop_assert!(out.is_ok(), "from {start}: {out:?} at cycle {n}");
-                if n > last_fault && out.unwrap().reached {
-                    reached_at = Some(n);
-                    break;
+                match bench.cycle(&mut seq) {
+                    Ok(out) => {
+                        if n > last_fault && out.reached {
+                            reached_at = Some(n);
+                            break;
+                        }
+                    }
+                    // A fault after Operation enabled: the I/O process sets the goal again.
+                    Err(SequencerError::LeftGoal {
+                        state: Some(State::FaultReactionActive | State::Fault),
+                        ..
+                    }) => seq.set_goal(Goal::OperationEnabled),
+                    Err(e) => prop_assert!(false, "from {start}: {e} at cycle {n}"),
                 }
             }
             prop_assert!(reached_at.is_some(), "from {start}: ended in {}", bench.drive.state());
