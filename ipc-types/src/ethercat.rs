@@ -510,6 +510,43 @@ impl IoParams {
     }
 }
 
+/// The virtual drive's accelerometer channels: +-50 g on the i16 range, m/s^2 per count.
+pub const VIRTUAL_ACCEL_SCALE: f64 = 490.0 / 32767.0;
+/// The virtual drive's laser channels: 10 um per count (+-0.33 m around the channel's
+/// offset), m per count.
+pub const VIRTUAL_LASER_SCALE: f64 = 1e-5;
+
+impl IoParams {
+    /// The bus the virtual drive emulates, for every axis whose drive has no address: axis
+    /// `i`'s drive at position `2i`, and at `2i + 1` an analog terminal with its accelerometer
+    /// on channel 0 ([`VIRTUAL_ACCEL_SCALE`]) and its laser on channel 1
+    /// ([`VIRTUAL_LASER_SCALE`], offset `laser_centres[i]`, m: where its window is centred).
+    /// Axes that name their devices keep them.
+    pub fn fill_virtual_bus(&mut self, laser_centres: &[f64]) {
+        for (i, a) in self.axes.iter_mut().enumerate() {
+            if a.drive.address().is_some() {
+                continue;
+            }
+            let (drive, terminal) = (2 * i as u16, 2 * i as u16 + 1);
+            a.drive.position = Some(drive);
+            a.sensors.accelerometer = Some(AnalogChannelSection {
+                subdevice: None,
+                position: Some(terminal),
+                channel: 0,
+                scale: VIRTUAL_ACCEL_SCALE,
+                offset: 0.0,
+            });
+            a.sensors.laser = Some(AnalogChannelSection {
+                subdevice: None,
+                position: Some(terminal),
+                channel: 1,
+                scale: VIRTUAL_LASER_SCALE,
+                offset: laser_centres.get(i).copied().unwrap_or(0.0),
+            });
+        }
+    }
+}
+
 /// No two axes on one drive, no two sensors on one channel: the first repeat, as (index of
 /// the axis, the key, the value, the limit).
 pub(crate) fn check_distinct_devices(
@@ -950,5 +987,29 @@ y = 0.0
         c.validate().unwrap();
         let back = Config::from_toml_str(&c.to_toml_string()).unwrap();
         assert_eq!(back, c);
+    }
+
+    #[test]
+    fn the_virtual_bus_gives_every_axis_of_the_robot_a_drive_and_a_terminal() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../launch/robot.toml");
+        let mut m = MachineConfig::load(&path).unwrap();
+        m.io.backend = IoBackend::Ethercat;
+        m.io.ethercat.interface = Some(Name::new("fx1m").unwrap());
+        let centres: Vec<f64> = m.machine.path.target.clone();
+        m.io.fill_virtual_bus(&centres);
+        let n = m.machine.axes.len();
+        let budgets =
+            vec![crate::budget::BudgetLimits::from_margins(Some(2.7e-3), Some(13e-3), 2.0); n];
+        let run = crate::run::RunDescription::new(&m, &budgets).unwrap();
+        for (i, a) in run.io.axes.iter().enumerate() {
+            assert_eq!(a.drive.position, Some(2 * i as u16));
+            let accel = a.sensors.accelerometer.unwrap();
+            let laser = a.sensors.laser.unwrap();
+            assert_eq!((accel.position, accel.channel), (Some(2 * i as u16 + 1), 0));
+            assert_eq!((laser.position, laser.channel), (Some(2 * i as u16 + 1), 1));
+            assert_eq!(laser.offset, centres[i]);
+            // Full scale of the i16 is +-50 g.
+            assert!((accel.value(i16::MAX) - 490.0).abs() < 1e-9);
+        }
     }
 }

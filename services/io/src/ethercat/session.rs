@@ -10,6 +10,7 @@ use ethercrab::subdevice_group::Op;
 use ethercrab::{
     std::ethercat_now, MainDevice, MainDeviceConfig, PduStorage, SubDeviceGroup, Timeouts,
 };
+use flexaxis_cia402::objects::{SdoValue, SdoWrite};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -48,23 +49,16 @@ pub enum SessionError {
     Exchange(ethercrab::error::Error),
 }
 
-/// A PDO assignment written by SDO in PRE-OP: `assign` (0x1C12 for outputs, 0x1C13 for inputs)
-/// lists `pdo` (e.g. 0x1600), whose `entries` are `index << 16 | sub << 8 | bits`.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct PdoAssignment {
-    pub assign: u16,
-    pub pdo: u16,
-    pub entries: Vec<u32>,
-}
-
-/// What to configure on one SubDevice before OP, by its position on the bus (0 = first).
+/// What to configure on one SubDevice in PRE-OP, by its position on the bus (0 = first).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SubDeviceSetup {
     pub position: usize,
-    /// Expedited SDO writes of one byte, two or four, in order, before the PDO assignment
-    /// (e.g. modes of operation 0x6060 = 10).
-    pub writes: Vec<(u16, u8, u32, u8)>,
-    pub pdos: Vec<PdoAssignment>,
+    /// SDO downloads, in order (e.g. modes of operation 0x6060 = 10, then
+    /// `flexaxis_cia402::objects::PDO_CONFIGURATION`).
+    pub writes: Vec<SdoWrite>,
+    /// Objects read back by SDO after the writes (u32, e.g. rated torque 0x6076), reported in
+    /// [`FoundSubDevice::read_back`].
+    pub reads: Vec<(u16, u8)>,
 }
 
 /// The session's settings.
@@ -86,6 +80,8 @@ pub struct FoundSubDevice {
     pub configured_address: u16,
     pub inputs: usize,
     pub outputs: usize,
+    /// (index, subindex, value) of the setup's SDO reads.
+    pub read_back: Vec<(u16, u8, u32)>,
 }
 
 /// The outcome of one exchange.
@@ -148,6 +144,7 @@ impl Session {
             main.init_single_group::<MAX_SUBDEVICES, MAX_PDI>(ethercat_now),
         )
         .map_err(|e| init("init", e))?;
+        let mut read_back = Vec::new();
         for setup in &cfg.setups {
             let sub = group
                 .subdevice(&main, setup.position)
@@ -158,41 +155,28 @@ impl Session {
                 step,
                 source,
             };
-            futures_lite::future::block_on(async {
-                for &(index, subindex, value, size) in &setup.writes {
-                    let r = match size {
-                        1 => sub.sdo_write(index, subindex, value as u8).await,
-                        2 => sub.sdo_write(index, subindex, value as u16).await,
-                        _ => sub.sdo_write(index, subindex, value).await,
+            let values = futures_lite::future::block_on(async {
+                for w in &setup.writes {
+                    let r = match w.value {
+                        SdoValue::U8(v) => sub.sdo_write(w.index, w.subindex, v).await,
+                        SdoValue::U16(v) => sub.sdo_write(w.index, w.subindex, v).await,
+                        SdoValue::U32(v) => sub.sdo_write(w.index, w.subindex, v).await,
                     };
-                    r.map_err(|e| fail(format!("SDO write {index:#06x}:{subindex}"), e))?;
+                    r.map_err(|e| {
+                        fail(format!("SDO download {:#06x}:{}", w.index, w.subindex), e)
+                    })?;
                 }
-                for p in &setup.pdos {
-                    let step =
-                        |what: &str| format!("PDO {:#06x} in {:#06x}: {what}", p.pdo, p.assign);
-                    sub.sdo_write(p.assign, 0, 0u8)
+                let mut values = Vec::new();
+                for &(index, subindex) in &setup.reads {
+                    let v: u32 = sub
+                        .sdo_read(index, subindex)
                         .await
-                        .map_err(|e| fail(step("clear the assignment"), e))?;
-                    sub.sdo_write(p.pdo, 0, 0u8)
-                        .await
-                        .map_err(|e| fail(step("clear the mapping"), e))?;
-                    for (i, &entry) in p.entries.iter().enumerate() {
-                        sub.sdo_write(p.pdo, (i + 1) as u8, entry)
-                            .await
-                            .map_err(|e| fail(step(&format!("entry {}", i + 1)), e))?;
-                    }
-                    sub.sdo_write(p.pdo, 0, p.entries.len() as u8)
-                        .await
-                        .map_err(|e| fail(step("entry count"), e))?;
-                    sub.sdo_write(p.assign, 1, p.pdo)
-                        .await
-                        .map_err(|e| fail(step("assign"), e))?;
-                    sub.sdo_write(p.assign, 0, 1u8)
-                        .await
-                        .map_err(|e| fail(step("assignment count"), e))?;
+                        .map_err(|e| fail(format!("SDO upload {index:#06x}:{subindex}"), e))?;
+                    values.push((index, subindex, v));
                 }
-                Ok::<(), SessionError>(())
+                Ok::<_, SessionError>(values)
             })?;
+            read_back.push((setup.position, values));
         }
         let group = futures_lite::future::block_on(group.into_op(&main))
             .map_err(|e| init("PRE-OP -> SAFE-OP -> OP", e))?;
@@ -209,6 +193,11 @@ impl Session {
                     configured_address: s.configured_address(),
                     inputs: io.inputs().len(),
                     outputs: io.outputs().len(),
+                    read_back: read_back
+                        .iter()
+                        .find(|(p, _)| *p == position)
+                        .map(|(_, v)| v.clone())
+                        .unwrap_or_default(),
                 }
             })
             .collect();
