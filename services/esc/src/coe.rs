@@ -1372,6 +1372,10 @@ impl CoeServer {
 }
 
 impl MailboxHandler for CoeServer {
+    fn on_al_state(&mut self, state: AlState) {
+        self.set_al_state(state);
+    }
+
     fn on_mailbox(&mut self, request: &[u8]) -> Vec<Vec<u8>> {
         let Some(header) = request.get(..MAILBOX_HEADER_LEN) else {
             return vec![self.mailbox_error(MailboxErrorCode::SizeTooShort)];
