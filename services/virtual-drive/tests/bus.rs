@@ -22,7 +22,13 @@ const Y: usize = 1;
 const Z: usize = 2;
 
 /// Outputs of axis `axis`'s drive through its dictionary's current RxPDO layout.
-fn drive_outputs(bus: &VirtualBus, axis: usize, controlword: u16, mode: i8, torque: i16) -> Vec<u8> {
+fn drive_outputs(
+    bus: &VirtualBus,
+    axis: usize,
+    controlword: u16,
+    mode: i8,
+    torque: i16,
+) -> Vec<u8> {
     let server = bus.servo(axis).unwrap().coe().lock();
     let mut dictionary = server.dictionary().clone();
     let layout = dictionary.process_data_layout(PdoDirection::Rx).unwrap();
@@ -104,7 +110,10 @@ fn the_robot_run_puts_a_drive_and_a_terminal_per_axis_on_the_ring() {
         assert_eq!(accel.unwrap().axis, axis);
         assert_eq!(accel.unwrap().scaling.scale(), VIRTUAL_ACCEL_SCALE);
         assert_eq!(laser.unwrap().scaling.scale(), VIRTUAL_LASER_SCALE);
-        assert_eq!(laser.unwrap().scaling.offset(), run.machine.path.target[axis]);
+        assert_eq!(
+            laser.unwrap().scaling.offset(),
+            run.machine.path.target[axis]
+        );
     }
     for position in 0..6 {
         assert_eq!(bus.device(position).unwrap().al_state(), AlState::Init);
@@ -133,13 +142,22 @@ fn a_bus_with_a_gap_a_conflict_a_name_or_a_missing_channel_is_refused() {
     named.io.axes[X].drive.subdevice = Some(Name::new("AKD").unwrap());
     let e = VirtualBus::from_run(&named, T0).unwrap_err();
     assert!(
-        matches!(&e, BusError::NamedSubDevice { key: "drive.subdevice", .. }),
+        matches!(
+            &e,
+            BusError::NamedSubDevice {
+                key: "drive.subdevice",
+                ..
+            }
+        ),
         "{e:?}"
     );
     let mut channel = run.clone();
     channel.io.axes[Y].sensors.laser.as_mut().unwrap().channel = 2;
     let e = VirtualBus::from_run(&channel, T0).unwrap_err();
-    assert!(matches!(&e, BusError::ChannelOutOfRange { channel: 2, .. }), "{e:?}");
+    assert!(
+        matches!(&e, BusError::ChannelOutOfRange { channel: 2, .. }),
+        "{e:?}"
+    );
     assert!(e.to_string().contains("channels 0..2"), "{e}");
 }
 
@@ -175,7 +193,11 @@ fn a_drive_walked_to_operation_enabled_moves_its_axis_as_the_plant_says() {
         assert_eq!(disposition, Disposition::Answer);
         assert_eq!(wkc, master.expected_wkc());
         let (statusword, counts, error_code) = drive_inputs(&bus, Y, &inputs[position]);
-        assert_eq!(statusword & 0x6F, 0x27, "Operation enabled: {statusword:#06x}");
+        assert_eq!(
+            statusword & 0x6F,
+            0x27,
+            "Operation enabled: {statusword:#06x}"
+        );
         assert_eq!(error_code, 0);
         reported = counts;
     }
@@ -189,7 +211,10 @@ fn a_drive_walked_to_operation_enabled_moves_its_axis_as_the_plant_says() {
     // The position actual of the last frame: x1 there, 1 um per count (the encoder's
     // resolution, so the count is exact).
     let at_last_frame = bus.readings()[Y].x1;
-    assert_eq!(reported, (at_last_frame * io.counts_per_metre).round() as i32);
+    assert_eq!(
+        reported,
+        (at_last_frame * io.counts_per_metre).round() as i32
+    );
     assert!(x1 > 0.05, "moved {x1} m");
     assert_eq!(bus.truth(X).unwrap().x1, 0.0, "X stays where it was");
 }
@@ -220,7 +245,10 @@ fn the_watchdog_faults_the_drive_and_the_axis_stops_at_the_quick_stop_decelerati
             let s = bus.truth(Y).unwrap();
             break (now, s.x1, s.v1);
         }
-        assert!(now - last_frame < 100 * MS, "no fault 100 ms after the last frame");
+        assert!(
+            now - last_frame < 100 * MS,
+            "no fault 100 ms after the last frame"
+        );
     };
     let waited = fault_at - last_frame;
     assert!(
@@ -282,7 +310,9 @@ fn the_terminals_carry_each_axis_accelerometer_and_laser() {
         let server = bus.terminal(position).unwrap().coe().lock();
         let mut dictionary = server.dictionary().clone();
         let layout = dictionary.process_data_layout(PdoDirection::Tx).unwrap();
-        dictionary.read_process_data(&layout, &inputs[position]).unwrap();
+        dictionary
+            .read_process_data(&layout, &inputs[position])
+            .unwrap();
         let status = |object| dictionary.get::<u16>(object, analog::STATUS).unwrap();
         let value = |object| dictionary.get::<i16>(object, analog::VALUE).unwrap();
         let accel = AnalogScaling::new(VIRTUAL_ACCEL_SCALE, 0.0).unwrap();
@@ -322,8 +352,14 @@ fn the_fault_switches_drop_pull_corrupt_and_fault_and_count_it() {
     };
 
     bus.drop_next_frames(2);
-    assert_eq!(cycle(&mut bus, &mut master).0, Disposition::Dropped(DropReason::Lost));
-    assert_eq!(cycle(&mut bus, &mut master).0, Disposition::Dropped(DropReason::Lost));
+    assert_eq!(
+        cycle(&mut bus, &mut master).0,
+        Disposition::Dropped(DropReason::Lost)
+    );
+    assert_eq!(
+        cycle(&mut bus, &mut master).0,
+        Disposition::Dropped(DropReason::Lost)
+    );
     assert_eq!(cycle(&mut bus, &mut master).0, Disposition::Answer);
 
     bus.pull_cable(master.now_ns, 5 * MS);

@@ -80,7 +80,10 @@ impl HandMaster {
     pub fn one(&self, bus: &mut VirtualBus, datagram: Datagram) -> (Disposition, Datagram) {
         let mut frame = encode_frame([0xFF; 6], [0x10; 6], &[datagram]).unwrap();
         let disposition = bus.process(&mut frame, self.now_ns);
-        (disposition, decode_frame(&frame).unwrap().datagrams.remove(0))
+        (
+            disposition,
+            decode_frame(&frame).unwrap().datagrams.remove(0),
+        )
     }
 
     fn write(&self, bus: &mut VirtualBus, position: usize, register: u16, data: Vec<u8>) {
@@ -89,17 +92,29 @@ impl HandMaster {
         assert_eq!(answer.wkc, 1, "FPWR {register:#06x} to position {position}");
     }
 
-    pub fn read(&self, bus: &mut VirtualBus, position: usize, register: u16, len: usize) -> Vec<u8> {
+    pub fn read(
+        &self,
+        bus: &mut VirtualBus,
+        position: usize,
+        register: u16,
+        len: usize,
+    ) -> Vec<u8> {
         let d = Datagram::physical(Command::Fprd, 0, station(position), register, vec![0; len]);
         let (_, answer) = self.one(bus, d);
-        assert_eq!(answer.wkc, 1, "FPRD {register:#06x} from position {position}");
+        assert_eq!(
+            answer.wkc, 1,
+            "FPRD {register:#06x} from position {position}"
+        );
         answer.data
     }
 
     fn request_state(&self, bus: &mut VirtualBus, position: usize, state: u8) {
         self.write(bus, position, 0x0120, vec![state, 0]);
         let status = self.read(bus, position, 0x0130, 6);
-        assert_eq!(status[0], state, "AL status of position {position}: {status:?}");
+        assert_eq!(
+            status[0], state,
+            "AL status of position {position}: {status:?}"
+        );
     }
 
     /// Station addresses, mailboxes, PRE-OP; process data from the dictionaries' current
@@ -162,7 +177,12 @@ impl HandMaster {
                     0x0810,
                     sm_registers(sms[2].start_address, outputs_len as u16, sms[2].control),
                 );
-                fmmus.extend(fmmu(image.outputs_at, outputs_len, sms[2].start_address, 0x02));
+                fmmus.extend(fmmu(
+                    image.outputs_at,
+                    outputs_len,
+                    sms[2].start_address,
+                    0x02,
+                ));
             }
             self.write(
                 bus,
@@ -170,7 +190,12 @@ impl HandMaster {
                 0x0818,
                 sm_registers(sms[3].start_address, inputs_len as u16, sms[3].control),
             );
-            fmmus.extend(fmmu(image.inputs_at, inputs_len, sms[3].start_address, 0x01));
+            fmmus.extend(fmmu(
+                image.inputs_at,
+                inputs_len,
+                sms[3].start_address,
+                0x01,
+            ));
             self.write(bus, position, 0x0600, fmmus);
             self.images.push(image);
             self.request_state(bus, position, 0x04);
@@ -182,7 +207,11 @@ impl HandMaster {
 
     /// One cycle: an LRW of the whole image with `outputs[i]` for device `i` (empty: zeros);
     /// the inputs each device answered, and the working counter.
-    pub fn cycle(&self, bus: &mut VirtualBus, outputs: &[Vec<u8>]) -> (Disposition, Vec<Vec<u8>>, u16) {
+    pub fn cycle(
+        &self,
+        bus: &mut VirtualBus,
+        outputs: &[Vec<u8>],
+    ) -> (Disposition, Vec<Vec<u8>>, u16) {
         let mut image = vec![0u8; self.image_len];
         for (i, data) in outputs.iter().enumerate() {
             let at = self.images[i].outputs_at;

@@ -1,0 +1,297 @@
+//! As root: ethercrab (through `flexaxis_io`'s `Session`) on one end of a veth pair, the
+//! virtual drive's server on the other. The robot's bus reaches OP with the PDOs assigned by
+//! SDO, the drives report the rated torque, the master's sequencer enables every drive, a
+//! target torque moves X; the master freezes and X's drive watchdog stops the axis while the
+//! virtual drive runs on. A wrong SDO fails with its abort code. The AKD's real SII image
+//! reaches OP. Not root: skipped with the reason printed.
+
+mod common;
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use common::robot_run;
+use flexaxis_cia402::master::{Goal, Sequencer, SequencerLimits};
+use flexaxis_cia402::objects::{index, SdoValue, SdoWrite, PDO_CONFIGURATION};
+use flexaxis_cia402::{RxPdo, State, TxPdo};
+use flexaxis_esc::coe::ObjectDictionary;
+use flexaxis_esc::sii::SiiImage;
+use flexaxis_esc::{AlState, Chain};
+use flexaxis_io::ethercat::session::{Session, SessionConfig, SessionError, SubDeviceSetup};
+use flexaxis_virtual_drive::link::{require_root, VethPair};
+use flexaxis_virtual_drive::raw_socket::RawSocket;
+use flexaxis_virtual_drive::server::{monotonic_ns, serve, FrameEndpoint, ServeOptions};
+use flexaxis_virtual_drive::shared_coe::subdevice_with_coe;
+use flexaxis_virtual_drive::{VirtualBus, SM_WATCHDOG_ERROR_CODE};
+
+const X: usize = 0;
+const CYCLE: Duration = Duration::from_millis(1);
+
+/// Sets the server's stop flag when dropped, also while a failing test unwinds, so the scope
+/// that joins the server thread ends.
+struct StopOnDrop<'a>(&'a AtomicBool);
+
+impl Drop for StopOnDrop<'_> {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
+}
+
+fn percentile(sorted: &[u64], p: f64) -> u64 {
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+/// The drives' setup: CST mode, the flexaxis PDO mapping, a 20 ms SM watchdog; rated torque
+/// read back.
+fn drive_setup(position: usize) -> SubDeviceSetup {
+    let mut writes = vec![SdoWrite {
+        index: index::MODES_OF_OPERATION,
+        subindex: 0,
+        value: SdoValue::U8(10),
+    }];
+    writes.extend_from_slice(&PDO_CONFIGURATION);
+    SubDeviceSetup {
+        position,
+        writes,
+        reads: vec![(index::RATED_TORQUE, 0)],
+        sm_watchdog: Some(Duration::from_millis(20)),
+    }
+}
+
+/// Runs `master` against `endpoint` served on a fresh veth pair.
+fn on_the_wire<E: FrameEndpoint + Send>(endpoint: &Mutex<E>, master: impl FnOnce(&str) + Send) {
+    let pair = VethPair::create().expect("veth pair");
+    let socket = RawSocket::open(pair.drive()).expect("raw socket on the drive end");
+    let stop = AtomicBool::new(false);
+    std::thread::scope(|s| {
+        let _stop = StopOnDrop(&stop);
+        let server = s.spawn(|| serve(endpoint, &socket, &stop, &ServeOptions::default()));
+        master(pair.master());
+        stop.store(true, Ordering::Relaxed);
+        let summary = server.join().expect("server thread").expect("server");
+        eprintln!("server: {:?}", summary.counters);
+        assert_eq!(summary.counters.malformed, 0);
+        assert!(summary.counters.answered > 0);
+    });
+}
+
+#[test]
+fn ethercrab_runs_the_robot_bus_and_the_drive_watchdog_stops_x_when_the_master_freezes() {
+    if let Err(e) = require_root() {
+        eprintln!("SKIPPED (not root): ethercrab against the virtual bus over veth: {e}");
+        return;
+    }
+    let run = robot_run("placeholder");
+    let bus = Mutex::new(VirtualBus::from_run(&run, monotonic_ns()).unwrap());
+    let lock = || bus.lock().unwrap();
+    on_the_wire(&bus, |interface| {
+        let drives = [0usize, 2, 4];
+        let session = Session::open(&SessionConfig {
+            interface: interface.to_string(),
+            pdu_timeout: Duration::from_millis(50),
+            setups: drives.iter().map(|&p| drive_setup(p)).collect(),
+        })
+        .expect("the bus reaches OP");
+        let found = session.subdevices();
+        assert_eq!(found.len(), 6);
+        for (axis, &position) in drives.iter().enumerate() {
+            let sub = &found[position];
+            assert_eq!(
+                (sub.outputs, sub.inputs),
+                (RxPdo::SIZE, TxPdo::SIZE),
+                "{sub:?}"
+            );
+            let rated = (run.io.axes[axis].drive.rated_torque * 1000.0).round() as u32;
+            assert_eq!(sub.read_back, [(index::RATED_TORQUE, 0, rated)]);
+            assert_eq!(
+                found[position + 1].inputs,
+                8,
+                "terminal: two channels of status + value"
+            );
+        }
+        for position in 0..6 {
+            assert_eq!(lock().device(position).unwrap().al_state(), AlState::Op);
+        }
+
+        let mut sequencers: Vec<Sequencer> = drives
+            .iter()
+            .map(|_| Sequencer::new(Goal::OperationEnabled, SequencerLimits::default()))
+            .collect();
+        let mut round_trips = Vec::new();
+        let mut buf = [0u8; TxPdo::SIZE];
+        let mut deadline = Instant::now();
+        let mut cycle = |torque_x: i16, round_trips: &mut Vec<u64>| -> [TxPdo; 3] {
+            let mut inputs = [TxPdo::default(); 3];
+            for (axis, &position) in drives.iter().enumerate() {
+                session.read_inputs(position, &mut buf);
+                inputs[axis] = TxPdo::decode(&buf).unwrap();
+                let step = sequencers[axis].step(inputs[axis].statusword);
+                let controlword = step.map_or(0x0002, |s| s.controlword);
+                let rx = RxPdo {
+                    controlword,
+                    modes_of_operation: 10,
+                    target_torque: if axis == X { torque_x } else { 0 },
+                };
+                let mut out = [0u8; RxPdo::SIZE];
+                rx.encode(&mut out).unwrap();
+                session.write_outputs(position, &out);
+            }
+            let exchange = session.exchange().expect("exchange");
+            round_trips.push(exchange.round_trip_ns);
+            deadline += CYCLE;
+            if let Some(wait) = deadline.checked_duration_since(Instant::now()) {
+                std::thread::sleep(wait);
+            }
+            inputs
+        };
+        let mut enabled = false;
+        for _ in 0..200 {
+            let inputs = cycle(0, &mut round_trips);
+            if inputs
+                .iter()
+                .all(|i| State::from_statusword(i.statusword) == Some(State::OperationEnabled))
+            {
+                enabled = true;
+                break;
+            }
+        }
+        assert!(
+            enabled,
+            "every drive in Operation enabled within 200 cycles"
+        );
+
+        let x0 = lock().truth(X).unwrap().x1;
+        let mut last = TxPdo::default();
+        for _ in 0..300 {
+            last = cycle(300, &mut round_trips)[X];
+        }
+        let moved = lock().truth(X).unwrap().x1 - x0;
+        assert!(moved > 0.01, "X moved {moved} m under 300 per mille");
+        assert_eq!(
+            State::from_statusword(last.statusword),
+            Some(State::OperationEnabled)
+        );
+        let reported = last.position_actual as f64 / run.io.axes[X].drive.counts_per_metre;
+        let x1 = lock().truth(X).unwrap().x1;
+        assert!(
+            (reported - x1).abs() < 0.01,
+            "position actual {reported} m, x1 {x1} m (one cycle apart)"
+        );
+        round_trips.sort_unstable();
+        eprintln!(
+            "exchange round trip over veth: p50 {} us, p99 {} us, max {} us over {} cycles",
+            percentile(&round_trips, 0.5) / 1000,
+            percentile(&round_trips, 0.99) / 1000,
+            round_trips.last().unwrap() / 1000,
+            round_trips.len()
+        );
+
+        // The master freezes mid-move.
+        let frozen = Instant::now();
+        let t_frozen = lock().machine_time();
+        let v_frozen = lock().truth(X).unwrap().v1;
+        assert!(
+            v_frozen > 0.05,
+            "X moving at {v_frozen} m/s when the master froze"
+        );
+        while lock().servo(X).unwrap().state() != State::Fault {
+            assert!(
+                frozen.elapsed() < Duration::from_secs(5),
+                "X's drive did not fault"
+            );
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let faulted_after = frozen.elapsed();
+        std::thread::sleep(Duration::from_millis(300));
+        let guard = lock();
+        let drive = guard.servo(X).unwrap();
+        assert_eq!(drive.error_code(), SM_WATCHDOG_ERROR_CODE);
+        assert!(drive.output().holding_brake && drive.output().force == 0.0);
+        // The holding brake is viscous (flexaxis_io's HOLDING_BRAKE, 5e4 N s/m): the load
+        // swinging on X's spring drags the braked motor at a few mm/s at most.
+        let v = guard.truth(X).unwrap().v1;
+        assert!(v.abs() < 1e-2, "X's motor at {v} m/s after the stop");
+        assert!(
+            guard.machine_time() - t_frozen > 0.3,
+            "the machine runs on its own clock"
+        );
+        eprintln!(
+            "master frozen at {v_frozen:.3} m/s: X's drive in Fault after {} ms, 0x603F = {:#06x}",
+            faulted_after.as_millis(),
+            drive.error_code()
+        );
+        drop(guard);
+        if let Err(e) = session.close() {
+            eprintln!("closing after the watchdog: {e}");
+        }
+    });
+}
+
+#[test]
+fn a_wrong_sdo_download_is_refused_with_its_abort_code() {
+    if let Err(e) = require_root() {
+        eprintln!("SKIPPED (not root): wrong SDO over veth: {e}");
+        return;
+    }
+    let run = robot_run("placeholder");
+    let bus = Mutex::new(VirtualBus::from_run(&run, monotonic_ns()).unwrap());
+    on_the_wire(&bus, |interface| {
+        let mut setup = drive_setup(0);
+        // 0x6076 is a u32: a one-byte download has the wrong size.
+        setup.writes = vec![SdoWrite {
+            index: index::RATED_TORQUE,
+            subindex: 0,
+            value: SdoValue::U8(1),
+        }];
+        let e = Session::open(&SessionConfig {
+            interface: interface.to_string(),
+            pdu_timeout: Duration::from_millis(50),
+            setups: vec![setup],
+        })
+        .err()
+        .expect("the download is refused");
+        let text = e.to_string();
+        eprintln!("refused: {text}");
+        assert!(
+            matches!(e, SessionError::Configure { position: 0, .. }),
+            "{e:?}"
+        );
+        assert!(text.contains("0x6076"), "{text}");
+    });
+}
+
+#[test]
+fn the_akd_image_reaches_op_through_ethercrab() {
+    if let Err(e) = require_root() {
+        eprintln!("SKIPPED (not root): AKD over veth: {e}");
+        return;
+    }
+    let dump = std::fs::read("/work/shared/ethercat/eeprom/akd.hex").expect("the AKD image");
+    let image = SiiImage::from_dump(&dump).unwrap();
+    let description = image.parse().unwrap();
+    let mailbox = description.identity.standard_mailbox.receive_size;
+    let dictionary = ObjectDictionary::from_description(&description, 0x0002_0192);
+    let (device, _coe) = subdevice_with_coe("AKD", &image, dictionary, mailbox).unwrap();
+    let chain = Mutex::new(Chain::new(vec![device]));
+    on_the_wire(&chain, |interface| {
+        let session = Session::open(&SessionConfig {
+            interface: interface.to_string(),
+            pdu_timeout: Duration::from_millis(50),
+            setups: Vec::new(),
+        })
+        .expect("the AKD reaches OP");
+        let found = &session.subdevices()[0];
+        eprintln!("AKD as ethercrab found it: {found:?}");
+        assert_eq!(found.name, "AKD");
+        assert_eq!(
+            (found.outputs, found.inputs),
+            (6, 6),
+            "0x1701 and 0x1B01, 48 bits each"
+        );
+        assert_eq!(chain.lock().unwrap().devices()[0].al_state(), AlState::Op);
+        session.exchange().expect("a cycle in OP");
+        session.close().expect("back to INIT");
+        assert_eq!(chain.lock().unwrap().devices()[0].al_state(), AlState::Init);
+    });
+}
