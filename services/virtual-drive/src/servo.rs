@@ -432,3 +432,70 @@ fn get<T: CoeValue>(dictionary: &ObjectDictionary, index: u16, default: T, error
         default
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn drive() -> ServoDrive {
+        let params = ServoParams {
+            scaling: DriveScaling::new(250.0, 1e6, 40.0).unwrap(),
+            force_limit: 1e4,
+            total_mass: 396.0,
+            quick_stop_decel: 10.0,
+        };
+        ServoDrive::new(params).unwrap().0
+    }
+
+    #[test]
+    fn the_rated_torque_is_the_scaling_s_and_the_drive_starts_braked() {
+        let d = drive();
+        let rated: u32 = d
+            .coe()
+            .lock()
+            .dictionary()
+            .get(index::RATED_TORQUE, 0)
+            .unwrap();
+        assert_eq!(rated, 40_000);
+        assert_eq!(d.state(), State::NotReadyToSwitchOn);
+        assert!(d.output().holding_brake);
+    }
+
+    #[test]
+    fn braking_pushes_against_the_speed_and_ends_at_its_sign_change() {
+        let mut d = drive();
+        assert_eq!(d.braking_force(0.5, 10.0), Some(-3960.0));
+        assert_eq!(d.braking_force(0.1, 10.0), Some(-3960.0));
+        assert_eq!(d.braking_force(-0.002, 10.0), None, "through zero");
+        assert_eq!(d.braking_force(-0.5, 10.0), Some(3960.0), "a new stop");
+        assert_eq!(
+            d.braking_force(-0.0005, 10.0),
+            None,
+            "below standstill speed"
+        );
+        assert_eq!(
+            d.braking_force(f64::NAN, 10.0),
+            None,
+            "unknown speed: standstill"
+        );
+        assert_eq!(
+            d.braking_force(1.0, 100.0),
+            Some(-1e4),
+            "within the force limit"
+        );
+    }
+
+    proptest! {
+        #[test]
+        fn the_brake_force_never_exceeds_the_limit_nor_pushes_along_the_speed(
+            v in -5.0f64..5.0, decel in 0.1f64..100.0,
+        ) {
+            let mut d = drive();
+            if let Some(f) = d.braking_force(v, decel) {
+                prop_assert!(f.abs() <= 1e4);
+                prop_assert!(f * v < 0.0);
+            }
+        }
+    }
+}

@@ -157,3 +157,69 @@ impl AnalogTerminal {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn reading(a2: f64, laser: Option<f64>) -> SensorReading {
+        SensorReading {
+            x1: 0.0,
+            v1: 0.0,
+            v1_valid: false,
+            a2,
+            laser,
+        }
+    }
+
+    fn source(signal: Signal, scale: f64, offset: f64) -> ChannelSource {
+        ChannelSource {
+            axis: 0,
+            signal,
+            scaling: AnalogScaling::new(scale, offset).unwrap(),
+        }
+    }
+
+    #[test]
+    fn a_missing_or_saturated_value_is_flagged_at_the_range_limit() {
+        let laser = source(Signal::Laser, 1e-5, 0.9);
+        assert_eq!(
+            AnalogTerminal::channel_value(&laser, &[reading(0.0, None)]),
+            (STATUS_OVERRANGE | STATUS_ERROR, i16::MAX)
+        );
+        assert_eq!(
+            AnalogTerminal::channel_value(&laser, &[reading(0.0, Some(2.0))]),
+            (STATUS_OVERRANGE | STATUS_ERROR, i16::MAX)
+        );
+        assert_eq!(
+            AnalogTerminal::channel_value(&laser, &[reading(0.0, Some(-2.0))]),
+            (STATUS_UNDERRANGE | STATUS_ERROR, i16::MIN)
+        );
+        let accel = source(Signal::Acceleration, 0.01, 0.0);
+        assert_eq!(
+            AnalogTerminal::channel_value(&accel, &[reading(f64::NAN, None)]),
+            (STATUS_ERROR, 0)
+        );
+        assert_eq!(
+            AnalogTerminal::channel_value(&accel, &[]),
+            (STATUS_ERROR, 0),
+            "no such axis"
+        );
+        assert!(AnalogScaling::at_range_limit(i16::MAX));
+    }
+
+    proptest! {
+        #[test]
+        fn a_value_in_range_reads_back_within_half_a_count(
+            value in -300.0f64..300.0,
+            scale in 0.01f64..1.0,
+            offset in -10.0f64..10.0,
+        ) {
+            let accel = source(Signal::Acceleration, scale, offset);
+            let (status, raw) = AnalogTerminal::channel_value(&accel, &[reading(value, None)]);
+            prop_assert_eq!(status, 0);
+            prop_assert!((accel.scaling.value(raw) - value).abs() <= scale / 2.0 + 1e-9);
+        }
+    }
+}
