@@ -76,6 +76,85 @@ fn on_the_wire<E: FrameEndpoint + Send>(endpoint: &Mutex<E>, master: impl FnOnce
     });
 }
 
+const DRIVES: [usize; 3] = [0, 2, 4];
+
+/// The master's cyclic side: each drive's sequencer, CST outputs, one exchange per 1 ms
+/// deadline; X gets the target torque.
+struct CyclicMaster<'s> {
+    session: &'s Session,
+    sequencers: Vec<Sequencer>,
+    deadline: Instant,
+    round_trips: Vec<u64>,
+    exchange_errors: u64,
+}
+
+impl<'s> CyclicMaster<'s> {
+    fn new(session: &'s Session) -> Self {
+        Self {
+            session,
+            sequencers: DRIVES
+                .iter()
+                .map(|_| Sequencer::new(Goal::OperationEnabled, SequencerLimits::default()))
+                .collect(),
+            deadline: Instant::now(),
+            round_trips: Vec::new(),
+            exchange_errors: 0,
+        }
+    }
+
+    /// One cycle: the inputs of the last exchange, the outputs for them, an exchange.
+    fn cycle(&mut self, torque_x: i16) -> [TxPdo; 3] {
+        let mut inputs = [TxPdo::default(); 3];
+        let mut buf = [0u8; TxPdo::SIZE];
+        for (axis, &position) in DRIVES.iter().enumerate() {
+            self.session.read_inputs(position, &mut buf);
+            inputs[axis] = TxPdo::decode(&buf).unwrap();
+            let step = self.sequencers[axis].step(inputs[axis].statusword);
+            let rx = RxPdo {
+                controlword: step.map_or(0x0002, |s| s.controlword),
+                modes_of_operation: 10,
+                target_torque: if axis == X { torque_x } else { 0 },
+            };
+            let mut out = [0u8; RxPdo::SIZE];
+            rx.encode(&mut out).unwrap();
+            self.session.write_outputs(position, &out);
+        }
+        match self.session.exchange() {
+            Ok(exchange) => self.round_trips.push(exchange.round_trip_ns),
+            Err(_) => self.exchange_errors += 1,
+        }
+        self.deadline += CYCLE;
+        match self.deadline.checked_duration_since(Instant::now()) {
+            Some(wait) => std::thread::sleep(wait),
+            None => self.deadline = Instant::now(),
+        }
+        inputs
+    }
+
+    /// Cycles until every drive shows Operation enabled (at most 200).
+    fn enable_all(&mut self) {
+        for _ in 0..200 {
+            let inputs = self.cycle(0);
+            let enabled =
+                |i: &TxPdo| State::from_statusword(i.statusword) == Some(State::OperationEnabled);
+            if inputs.iter().all(enabled) {
+                return;
+            }
+        }
+        panic!("not every drive in Operation enabled within 200 cycles");
+    }
+}
+
+/// The robot's bus open in OP with the drives set up, or the test's failure.
+fn open_robot_bus(interface: &str) -> Session {
+    Session::open(&SessionConfig {
+        interface: interface.to_string(),
+        pdu_timeout: Duration::from_millis(50),
+        setups: DRIVES.iter().map(|&p| drive_setup(p)).collect(),
+    })
+    .expect("the bus reaches OP")
+}
+
 #[test]
 fn ethercrab_runs_the_robot_bus_and_the_drive_watchdog_stops_x_when_the_master_freezes() {
     if let Err(e) = require_root() {
@@ -86,16 +165,10 @@ fn ethercrab_runs_the_robot_bus_and_the_drive_watchdog_stops_x_when_the_master_f
     let bus = Mutex::new(VirtualBus::from_run(&run, monotonic_ns()).unwrap());
     let lock = || bus.lock().unwrap();
     on_the_wire(&bus, |interface| {
-        let drives = [0usize, 2, 4];
-        let session = Session::open(&SessionConfig {
-            interface: interface.to_string(),
-            pdu_timeout: Duration::from_millis(50),
-            setups: drives.iter().map(|&p| drive_setup(p)).collect(),
-        })
-        .expect("the bus reaches OP");
+        let session = open_robot_bus(interface);
         let found = session.subdevices();
         assert_eq!(found.len(), 6);
-        for (axis, &position) in drives.iter().enumerate() {
+        for (axis, &position) in DRIVES.iter().enumerate() {
             let sub = &found[position];
             assert_eq!(
                 (sub.outputs, sub.inputs),
@@ -114,58 +187,18 @@ fn ethercrab_runs_the_robot_bus_and_the_drive_watchdog_stops_x_when_the_master_f
             assert_eq!(lock().device(position).unwrap().al_state(), AlState::Op);
         }
 
-        let mut sequencers: Vec<Sequencer> = drives
-            .iter()
-            .map(|_| Sequencer::new(Goal::OperationEnabled, SequencerLimits::default()))
-            .collect();
-        let mut round_trips = Vec::new();
-        let mut buf = [0u8; TxPdo::SIZE];
-        let mut deadline = Instant::now();
-        let mut cycle = |torque_x: i16, round_trips: &mut Vec<u64>| -> [TxPdo; 3] {
-            let mut inputs = [TxPdo::default(); 3];
-            for (axis, &position) in drives.iter().enumerate() {
-                session.read_inputs(position, &mut buf);
-                inputs[axis] = TxPdo::decode(&buf).unwrap();
-                let step = sequencers[axis].step(inputs[axis].statusword);
-                let controlword = step.map_or(0x0002, |s| s.controlword);
-                let rx = RxPdo {
-                    controlword,
-                    modes_of_operation: 10,
-                    target_torque: if axis == X { torque_x } else { 0 },
-                };
-                let mut out = [0u8; RxPdo::SIZE];
-                rx.encode(&mut out).unwrap();
-                session.write_outputs(position, &out);
-            }
-            let exchange = session.exchange().expect("exchange");
-            round_trips.push(exchange.round_trip_ns);
-            deadline += CYCLE;
-            if let Some(wait) = deadline.checked_duration_since(Instant::now()) {
-                std::thread::sleep(wait);
-            }
-            inputs
-        };
-        let mut enabled = false;
-        for _ in 0..200 {
-            let inputs = cycle(0, &mut round_trips);
-            if inputs
-                .iter()
-                .all(|i| State::from_statusword(i.statusword) == Some(State::OperationEnabled))
-            {
-                enabled = true;
-                break;
-            }
-        }
-        assert!(
-            enabled,
-            "every drive in Operation enabled within 200 cycles"
-        );
+        let mut master = CyclicMaster::new(&session);
+        master.enable_all();
+        let round_trips = &mut master.round_trips;
+        round_trips.clear();
 
         let x0 = lock().truth(X).unwrap().x1;
         let mut last = TxPdo::default();
         for _ in 0..300 {
-            last = cycle(300, &mut round_trips)[X];
+            last = master.cycle(300)[X];
         }
+        assert_eq!(master.exchange_errors, 0);
+        let round_trips = &mut master.round_trips;
         let moved = lock().truth(X).unwrap().x1 - x0;
         assert!(moved > 0.01, "X moved {moved} m under 300 per mille");
         assert_eq!(
@@ -293,5 +326,60 @@ fn the_akd_image_reaches_op_through_ethercrab() {
         session.exchange().expect("a cycle in OP");
         session.close().expect("back to INIT");
         assert_eq!(chain.lock().unwrap().devices()[0].al_state(), AlState::Init);
+    });
+}
+
+#[test]
+fn a_pulled_cable_times_the_master_out_and_the_drive_watchdog_stops_x() {
+    if let Err(e) = require_root() {
+        eprintln!("SKIPPED (not root): cable pulled over veth: {e}");
+        return;
+    }
+    let run = robot_run("placeholder");
+    let bus = Mutex::new(VirtualBus::from_run(&run, monotonic_ns()).unwrap());
+    let lock = || bus.lock().unwrap();
+    on_the_wire(&bus, |interface| {
+        let session = open_robot_bus(interface);
+        let mut master = CyclicMaster::new(&session);
+        master.enable_all();
+        for _ in 0..100 {
+            master.cycle(200);
+        }
+        assert_eq!(master.exchange_errors, 0);
+        let v = lock().truth(X).unwrap().v1;
+        assert!(v > 0.1, "X moving at {v} m/s");
+        lock().pull_cable(monotonic_ns(), 400_000_000);
+        let pulled = Instant::now();
+        while pulled.elapsed() < Duration::from_millis(400) {
+            master.cycle(200);
+        }
+        assert!(
+            master.exchange_errors > 0,
+            "the master timed out while the cable was out"
+        );
+        let guard = lock();
+        let drive = guard.servo(X).unwrap();
+        assert_eq!(
+            drive.state(),
+            State::Fault,
+            "statusword {:#06x}",
+            drive.statusword()
+        );
+        assert_eq!(drive.error_code(), SM_WATCHDOG_ERROR_CODE);
+        let counters = guard.fault_counters();
+        assert_eq!(counters.cable_pulls, 1);
+        assert!(counters.frames_dropped_cable_pulled > 0);
+        eprintln!(
+            "cable pulled 400 ms: {} exchanges timed out, {} frames swallowed, X in Fault",
+            master.exchange_errors, counters.frames_dropped_cable_pulled
+        );
+        drop(guard);
+        // Plugged back in: the bus answers again (the drives stay in SAFE-OP + error until
+        // the master acknowledges, which this test leaves out).
+        let errors = master.exchange_errors;
+        for _ in 0..20 {
+            master.cycle(0);
+        }
+        assert_eq!(master.exchange_errors, errors, "the bus answers again");
     });
 }
