@@ -189,8 +189,7 @@ fn ethercrab_runs_the_robot_bus_and_the_drive_watchdog_stops_x_when_the_master_f
 
         let mut master = CyclicMaster::new(&session);
         master.enable_all();
-        let round_trips = &mut master.round_trips;
-        round_trips.clear();
+        master.round_trips.clear();
 
         let x0 = lock().truth(X).unwrap().x1;
         let mut last = TxPdo::default();
@@ -214,8 +213,8 @@ fn ethercrab_runs_the_robot_bus_and_the_drive_watchdog_stops_x_when_the_master_f
         round_trips.sort_unstable();
         eprintln!(
             "exchange round trip over veth: p50 {} us, p99 {} us, max {} us over {} cycles",
-            percentile(&round_trips, 0.5) / 1000,
-            percentile(&round_trips, 0.99) / 1000,
+            percentile(round_trips, 0.5) / 1000,
+            percentile(round_trips, 0.99) / 1000,
             round_trips.last().unwrap() / 1000,
             round_trips.len()
         );
@@ -228,6 +227,14 @@ fn ethercrab_runs_the_robot_bus_and_the_drive_watchdog_stops_x_when_the_master_f
             v_frozen > 0.05,
             "X moving at {v_frozen} m/s when the master froze"
         );
+        while lock().servo(X).unwrap().state() == State::OperationEnabled {
+            assert!(
+                frozen.elapsed() < Duration::from_secs(5),
+                "X's drive never left Operation enabled"
+            );
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        let reaction_after = frozen.elapsed();
         while lock().servo(X).unwrap().state() != State::Fault {
             assert!(
                 frozen.elapsed() < Duration::from_secs(5),
@@ -250,7 +257,9 @@ fn ethercrab_runs_the_robot_bus_and_the_drive_watchdog_stops_x_when_the_master_f
             "the machine runs on its own clock"
         );
         eprintln!(
-            "master frozen at {v_frozen:.3} m/s: X's drive in Fault after {} ms, 0x603F = {:#06x}",
+            "master frozen at {v_frozen:.3} m/s: X's fault reaction after {} ms (SM watchdog \
+             20 ms), in Fault after {} ms, 0x603F = {:#06x}",
+            reaction_after.as_millis(),
             faulted_after.as_millis(),
             drive.error_code()
         );
