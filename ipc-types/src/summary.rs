@@ -77,6 +77,9 @@ pub struct IoSummary {
     pub frames_published: u64,
     pub frames_missed: u64,
     pub publish_failures: u64,
+    /// Sample instants at which the hardware gave nothing new (a failed bus exchange).
+    #[serde(default)]
+    pub stale_samples: u64,
     pub commands: CommandCounts,
     /// The first axis's drive.
     pub drive: DriveSummary,

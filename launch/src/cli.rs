@@ -78,6 +78,34 @@ pub struct RunArgs {
     /// does; `tolerant` always widens. Acceleration feedback's budget is never widened.
     #[arg(long, value_enum, default_value = "strict")]
     pub timing: crate::faults::host::TimingMode,
+    /// I/O backend, over the launch file's `[io] backend`: `sim` (the simulated machine) or
+    /// `ethercat` (drives on an EtherCAT bus; needs root or CAP_NET_RAW).
+    #[arg(long, value_enum)]
+    pub backend: Option<BackendArg>,
+    /// The EtherCAT interface, over `[io.ethercat] interface`.
+    #[arg(long, value_name = "IF")]
+    pub interface: Option<String>,
+    /// Commission without the machine: as root, make a veth pair for the run, start the
+    /// virtual drive (the launch file's drives and terminals, the simulated machine behind
+    /// them) on one end and the runtime's master on the other; removed at the end.
+    #[arg(long = "virtual")]
+    pub virtual_drive: bool,
+}
+
+/// `--backend`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BackendArg {
+    Sim,
+    Ethercat,
+}
+
+impl From<BackendArg> for ipc_types::ethercat::IoBackend {
+    fn from(b: BackendArg) -> Self {
+        match b {
+            BackendArg::Sim => ipc_types::ethercat::IoBackend::Sim,
+            BackendArg::Ethercat => ipc_types::ethercat::IoBackend::Ethercat,
+        }
+    }
 }
 
 #[derive(Args, Debug)]
@@ -864,6 +892,11 @@ fn run_runtime(args: RunArgs) -> anyhow::Result<ExitCode> {
             exe: std::env::current_exe().context("locating the flexaxis executable")?,
             timing,
             resume_after_stop: false,
+            io: crate::run::IoChoice {
+                backend: args.backend.map(Into::into),
+                interface: args.interface.clone(),
+                virtual_drive: args.virtual_drive,
+            },
         },
         faults,
     )?;

@@ -22,6 +22,9 @@ pub enum Role {
     Io,
     Controller,
     Trajectory,
+    /// The other end of the EtherCAT cable (`flexaxis run --virtual`), run as
+    /// `flexaxis virtual-drive`, not as a `proc`.
+    VirtualDrive,
 }
 
 impl Role {
@@ -32,6 +35,7 @@ impl Role {
             Role::Io => "io",
             Role::Controller => "controller",
             Role::Trajectory => "trajectory",
+            Role::VirtualDrive => "virtual-drive",
         }
     }
 
@@ -45,6 +49,10 @@ impl Role {
             Role::Io => flexaxis_io::process::run(args),
             Role::Controller => flexaxis_controller::process::run(args),
             Role::Trajectory => flexaxis_trajectory::process::run(args),
+            Role::VirtualDrive => {
+                eprintln!("the virtual drive runs as `flexaxis virtual-drive`");
+                std::process::ExitCode::from(2)
+            }
         }
     }
 }
@@ -118,6 +126,41 @@ pub fn spawn(
     run_dir: &Path,
     ready_timeout: Duration,
 ) -> anyhow::Result<ChildProcess> {
+    let mut argv = vec!["proc".to_string(), role.name().to_string()];
+    argv.extend(args.to_args());
+    spawn_argv(exe, role, &argv, run_dir, ready_timeout)
+}
+
+/// `flexaxis virtual-drive --interface IF --run RUN.toml --run-dir DIR --parent PID`, ready
+/// once it serves on `interface`.
+pub fn spawn_virtual_drive(
+    exe: &Path,
+    interface: &str,
+    run_file: &Path,
+    run_dir: &Path,
+    ready_timeout: Duration,
+) -> anyhow::Result<ChildProcess> {
+    let argv = [
+        "virtual-drive".to_string(),
+        "--interface".into(),
+        interface.into(),
+        "--run".into(),
+        run_file.display().to_string(),
+        "--run-dir".into(),
+        run_dir.display().to_string(),
+        "--parent".into(),
+        std::process::id().to_string(),
+    ];
+    spawn_argv(exe, Role::VirtualDrive, &argv, run_dir, ready_timeout)
+}
+
+fn spawn_argv(
+    exe: &Path,
+    role: Role,
+    argv: &[String],
+    run_dir: &Path,
+    ready_timeout: Duration,
+) -> anyhow::Result<ChildProcess> {
     let log_path = run_dir.join(format!("{}.log", role.name()));
     let log = std::fs::File::create(&log_path)
         .with_context(|| format!("creating {}", log_path.display()))?;
@@ -125,9 +168,7 @@ pub fn spawn(
     // launcher only, which stops the axis in order before it stops the processes.
     let mut child = Command::new(exe)
         .process_group(0)
-        .arg("proc")
-        .arg(role.name())
-        .args(args.to_args())
+        .args(argv)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::from(log))

@@ -20,6 +20,7 @@ use anyhow::Context;
 use children::{ChildProcess, Role};
 use flexaxis_rt::monotonic_ns;
 use flexaxis_rt::process::ProcessArgs;
+use ipc_types::ethercat::IoBackend;
 use ipc_types::machine_config::LaunchFile;
 use ipc_types::messages::{
     AxisState, EventKind, Limits, ReplyReason, SeqGate, SupervisorCommand, SupervisorCommandKind,
@@ -97,6 +98,20 @@ pub struct RunRequest {
     /// After a safe stop (a budget stop, a fault), reset the axis and resume the work cycles
     /// until the duration is over (the soak's runtime turns), instead of ending the run.
     pub resume_after_stop: bool,
+    /// The I/O backend chosen on the command line, over the launch file's `[io]`.
+    pub io: IoChoice,
+}
+
+/// `flexaxis run --backend B --interface IF --virtual`.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct IoChoice {
+    /// `--backend`: replaces `[io] backend`.
+    pub backend: Option<IoBackend>,
+    /// `--interface`: replaces `[io.ethercat] interface`.
+    pub interface: Option<String>,
+    /// `--virtual`: a veth pair made for the run, the virtual drive on one end and the
+    /// master on the other (the interface is the pair's); needs root.
+    pub virtual_drive: bool,
 }
 
 impl RunRequest {
@@ -112,6 +127,7 @@ impl RunRequest {
             exe,
             timing: None,
             resume_after_stop: false,
+            io: IoChoice::default(),
         }
     }
 }
@@ -257,7 +273,9 @@ pub fn run_with_faults(
             }
         }
     }
-    let machine = file.resolve().context("configuration refused")?;
+    let mut machine = file.resolve().context("configuration refused")?;
+    // Before anything moves: the pair for a virtual drive, and the backend the run uses.
+    let pair = choose_io(&req.io, &mut machine)?;
     let cycles = match (req.cycles, req.duration) {
         (Some(0), _) => anyhow::bail!("invalid --cycles = 0: must be >= 1"),
         (Some(n), _) => n,
@@ -331,6 +349,24 @@ pub fn run_with_faults(
         faults: faults.as_ref().map(|_| faults_path.clone()),
     };
     let started = Instant::now();
+    // The other end of the cable first: the master's bring-up needs it answering.
+    let mut virtual_drive = match &pair {
+        Some(pair) => {
+            eprintln!(
+                "flexaxis run: starting the virtual drive on {} (the master on {}) ...",
+                pair.drive(),
+                pair.master()
+            );
+            Some(children::spawn_virtual_drive(
+                &req.exe,
+                pair.drive(),
+                &args.config,
+                &out,
+                Duration::from_secs(10),
+            )?)
+        }
+        None => None,
+    };
     let mut procs: Vec<ChildProcess> = Vec::new();
     for role in Role::START_ORDER {
         eprintln!("flexaxis run: starting {} ...", role.name());
@@ -338,6 +374,9 @@ pub fn run_with_faults(
             Ok(p) => procs.push(p),
             Err(e) => {
                 stop_all(&mut procs);
+                if let Some(v) = virtual_drive.as_mut() {
+                    v.stop(Duration::from_secs(3));
+                }
                 drop(recorder);
                 drop(node);
                 drop(guard);
@@ -396,7 +435,7 @@ pub fn run_with_faults(
         let grace = match p.role {
             Role::Trajectory => 3,
             Role::Controller => 3,
-            Role::Io => 5,
+            Role::Io | Role::VirtualDrive => 5,
         };
         let deadline = Instant::now() + Duration::from_secs(grace);
         while p.poll().is_none() && Instant::now() < deadline && p.role == Role::Trajectory {
@@ -406,6 +445,11 @@ pub fn run_with_faults(
         exits.push((p.role.name(), status.to_string()));
     }
     drop(procs);
+    if let Some(v) = virtual_drive.as_mut() {
+        let status = v.stop(Duration::from_secs(3));
+        exits.push(("virtual-drive", status.to_string()));
+    }
+    drop(pair);
     let recorded = recorder.finish()?;
     let drive = read_final_drives(&out);
     if outcome == Outcome::Interrupted && drive.torque_off != Some(true) {
@@ -481,6 +525,52 @@ fn read_final_drives(dir: &Path) -> FinalDrives {
         state: Some(state),
         torque_off: Some(drives.iter().all(|(_, d)| d.torque_off)),
     }
+}
+
+/// Applies `--backend`, `--interface` and `--virtual` to the resolved configuration; with
+/// `--virtual`, makes the veth pair (root only) and lays out the virtual bus where the launch
+/// file names no devices. Refuses an EtherCAT run that cannot open a raw socket.
+fn choose_io(
+    choice: &IoChoice,
+    machine: &mut ipc_types::machine_config::MachineConfig,
+) -> anyhow::Result<Option<flexaxis_virtual_drive::link::VethPair>> {
+    if let Some(b) = choice.backend {
+        machine.io.backend = b;
+    }
+    if choice.virtual_drive && !machine.io.section().is_ethercat() {
+        anyhow::bail!("--virtual is the other end of an EtherCAT cable: give --backend ethercat (or [io] backend = \"ethercat\")");
+    }
+    if let Some(name) = &choice.interface {
+        machine.io.ethercat.interface = Some(
+            ipc_types::ethercat::Name::new(name)
+                .map_err(|e| anyhow::anyhow!("invalid --interface {name:?}: {e}"))?,
+        );
+    }
+    if !machine.io.section().is_ethercat() {
+        return Ok(None);
+    }
+    flexaxis_virtual_drive::link::require_root().map_err(|e| {
+        anyhow::anyhow!(
+            "the EtherCAT backend opens a raw socket: {e} (or grant the binary CAP_NET_RAW)"
+        )
+    })?;
+    let pair = if choice.virtual_drive {
+        let pair = flexaxis_virtual_drive::link::VethPair::create()
+            .context("creating the veth pair for the virtual drive")?;
+        machine.io.ethercat.interface =
+            Some(ipc_types::ethercat::Name::new(pair.master()).expect("a veth name is short"));
+        let centres = machine.machine.path.target.clone();
+        machine.io.fill_virtual_bus(&centres);
+        Some(pair)
+    } else {
+        None
+    };
+    machine
+        .io
+        .section()
+        .validate()
+        .context("configuration refused")?;
+    Ok(pair)
 }
 
 /// What the work of a run is.

@@ -218,7 +218,7 @@ impl Recorded {
             events_file: events::EVENTS_JSONL.to_string(),
             events_in_memory: self.events.first().len() as u64,
             series_rows: series.len() as u64,
-            series_stride: series.stride() as u64,
+            series_stride: series.stride(),
             series_capacity: series.capacity() as u64,
             max_sensor_age_ns: self.max_sensor_age_ns(),
             max_e2e_ns: self.max_e2e_ns(),

@@ -138,6 +138,32 @@ impl RecordLosses {
     }
 }
 
+/// Which I/O backend ran, and on EtherCAT the bus's round trip at the sample instants
+/// (`bus_rtt` of `io_latency.json`).
+fn backend_line(run: &RunDescription, io_lat: &Value) -> String {
+    if !run.io.section().is_ethercat() {
+        return "- I/O backend: **sim** (the simulated machine inside the I/O process)".into();
+    }
+    let rtt = io_lat
+        .as_array()
+        .and_then(|l| l.iter().find(|m| m["name"] == "bus_rtt"));
+    let figures = match rtt {
+        Some(m) if m["count"].as_u64().unwrap_or(0) > 0 => format!(
+            "bus round trip over {} exchanges: p50 {} us, p99 {} us, p99.9 {} us, max {} us",
+            m["count"],
+            us(&m["p50"]),
+            us(&m["p99"]),
+            us(&m["p999"]),
+            us(&m["max"])
+        ),
+        _ => "bus round trip: **no exchange recorded**".into(),
+    };
+    format!(
+        "- I/O backend: **ethercat** on `{}`; {figures}",
+        run.io.interface().unwrap_or("?")
+    )
+}
+
 fn read_json(path: &Path) -> Option<Value> {
     serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()
 }
@@ -355,6 +381,7 @@ pub fn write(
             "NO — see the preflight warnings below; latency figures are those of a non-real-time host"
         }
     )?;
+    writeln!(s, "{}", backend_line(run, &io_lat))?;
     let first = &run.machine.axes[0];
     if run.axis_count() > 1 {
         writeln!(

@@ -193,6 +193,7 @@ fn run(req: SoakRequest) -> anyhow::Result<SoakOutcome> {
                     // A safe stop is reset and resumed within the turn, so the turn measures
                     // the whole of its time.
                     resume_after_stop: true,
+                    io: crate::run::IoChoice::default(),
                 });
                 crate::interrupt::install();
                 // A first turn that cannot start is a set-up problem: stop there. A later one

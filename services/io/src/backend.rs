@@ -7,6 +7,7 @@
 //! [`crate::machine`]): it is advanced jointly, under every axis's force at once. It must not
 //! know IPC, clocks or the control law: the caller passes monotonic times in.
 
+use crate::drive_logic::DriveState;
 use crate::machine::{Machine, MachineError};
 use crate::plant::{Drive, PlantState, HOLDING_BRAKE};
 use crate::sensors::{SensorReading, Sensors};
@@ -65,6 +66,29 @@ pub trait DriveBackend {
     /// whenever it removes torque, so a stopped axis stays where it stopped. Real hardware
     /// drives its brake output here; the default does nothing.
     fn set_holding_brake(&mut self, _axis: usize, _engaged: bool) {}
+
+    /// Tells the hardware what the I/O loop's drive logic made of axis `axis` (enabled,
+    /// quick stopping, torque off, disabled): a real drive is walked to the matching state
+    /// of its own. Called at every drive cycle; the default does nothing.
+    fn drive_state(&mut self, _axis: usize, _state: DriveState) {}
+
+    /// [`FaultFlags`](ipc_types::messages::FaultFlags) bits the hardware itself reports for
+    /// axis `axis` at the last sample (e.g. DRIVE: the drive is in fault). Default none.
+    fn hardware_faults(&self, _axis: usize) -> u32 {
+        0
+    }
+
+    /// False when the last sample read nothing new from the hardware (a bus exchange failed
+    /// or came back incomplete): no frame is published from it. Default true.
+    fn fresh(&self) -> bool {
+        true
+    }
+
+    /// The round trip of the last sample's exchange with the hardware, ns, once (then
+    /// `None` until the next sample). Default none: nothing crosses a wire.
+    fn take_round_trip_ns(&mut self) -> Option<u64> {
+        None
+    }
 }
 
 /// The simulated machine behind the [`DriveBackend`] interface: the coupled [`Machine`], one

@@ -67,7 +67,9 @@ use std::sync::Arc;
 pub(crate) const MAX_COMMANDS_PER_TICK: usize = 8;
 
 /// Latency metrics the process records, in [`LatencySample::values`] order.
-pub(crate) const LATENCY_METRICS: &[&str] = &["wake", "e2e"];
+/// `bus_rtt`: the hardware's exchange round trip at the sample instant (EtherCAT; no value on
+/// the simulated backend).
+pub(crate) const LATENCY_METRICS: &[&str] = &["wake", "e2e", "bus_rtt"];
 
 /// A port failed (iceoryx2 error); counted, never fatal inside the loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -181,6 +183,8 @@ pub enum IoEventKind {
     /// A command numbered from the start again after a watchdog time of silence: a new
     /// command stream (value: its seq).
     CommandStreamRestarted,
+    /// The hardware gave nothing new at a sample instant: no frame.
+    StaleSample,
 }
 
 /// One event, stamped with CLOCK_MONOTONIC ns.
@@ -208,6 +212,9 @@ pub struct IoCounters {
     pub receive_failures: u64,
     /// New command streams accepted after the old one was silent for a watchdog time.
     pub command_stream_restarts: u64,
+    /// Sample instants at which the hardware gave nothing new (e.g. a failed bus exchange):
+    /// no frame was published.
+    pub stale_samples: u64,
 }
 
 /// One axis as the loop needs it: its name (as the machine's), its drive's state machine and
@@ -233,7 +240,7 @@ pub enum IoLoopError {
 }
 
 /// A reading before the sensors are sampled (never published).
-const NO_READING: SensorReading = SensorReading {
+pub(crate) const NO_READING: SensorReading = SensorReading {
     x1: 0.0,
     v1: 0.0,
     v1_valid: false,
@@ -497,6 +504,9 @@ impl<B: DriveBackend> IoLoop<B> {
             }
             *f = force;
         }
+        for i in 0..self.n {
+            self.backend.drive_state(i, self.drives[i].state());
+        }
         self.backend.apply_forces_at(t, &forces[..self.n]);
         for i in 0..self.n {
             self.backend
@@ -667,6 +677,9 @@ impl<B: DriveBackend> IoLoop<B> {
             {
                 values[1] = e2e;
             }
+            if let Some(rtt) = self.backend.take_round_trip_ns() {
+                values[2] = rtt;
+            }
             q.push(LatencySample {
                 t_ns: scheduled,
                 values,
@@ -681,13 +694,20 @@ impl<B: DriveBackend> IoLoop<B> {
         let mut readings = [NO_READING; MAX_AXES];
         self.backend
             .sample_all(self.timing.secs(t_k), &mut readings[..n]);
+        if !self.backend.fresh() {
+            // Nothing new came from the hardware: no frame (the controller sees it stale).
+            self.counters.stale_samples += 1;
+            self.event(t_k, None, IoEventKind::StaleSample, 0);
+            return;
+        }
         self.frame_seq += 1;
         let mut frame = MachineFrame::empty(self.frame_seq, t_k);
         frame.axis_count = n as u32;
         for (i, reading) in readings.iter_mut().enumerate().take(n) {
             // Injected sensor faults, then the drive's own sensor checks (NaN, rail, encoder
             // step), each axis its own.
-            let sensor_faults = self.faults.sense(i, t_k, reading);
+            let sensor_faults =
+                self.faults.sense(i, t_k, reading) | self.backend.hardware_faults(i);
             let truth = self.backend.truth(i);
             let drive = &self.drives[i];
             let cmd = *drive.last_cmd();
@@ -808,6 +828,7 @@ impl<B: DriveBackend> IoLoop<B> {
             frames_published: c.frames_published,
             frames_missed: c.frames_missed,
             publish_failures: c.publish_failures,
+            stale_samples: c.stale_samples,
             commands: CommandCounts {
                 received: c.commands_received,
                 accepted: self.gate.accepted,

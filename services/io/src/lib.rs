@@ -13,6 +13,7 @@ pub mod backend;
 pub mod drive_logic;
 pub mod ethercat;
 pub mod faults;
+pub mod hardware;
 pub mod io_loop;
 pub mod machine;
 pub mod plant;

@@ -12,7 +12,9 @@
 //! It must not contain the loop's logic (the drive-cycle grid, the gap, sampling, counters:
 //! [`crate::io_loop`]), nor physics or drive logic of its own.
 
+use crate::ethercat::EthercatBackend;
 use crate::faults::IoFaults;
+use crate::hardware::Hardware;
 use crate::io_loop::{
     simulated_machine_backend, CommandSource, FrameSink, IoEvent, IoEventKind, IoLoop, PortError,
     Tick, Timing, LATENCY_METRICS,
@@ -110,7 +112,8 @@ fn log_events(
     file: &mut impl std::io::Write,
 ) {
     let mut rejected = [0u64; RejectKind::COUNT];
-    let (mut ignored, mut missed, mut publish, mut receive) = (0u64, 0u64, 0u64, 0u64);
+    let (mut ignored, mut missed, mut publish, mut receive, mut stale) =
+        (0u64, 0u64, 0u64, 0u64, 0u64);
     queue.drain(|e| match e.kind {
         IoEventKind::Drive(tr) => {
             let t_s = e.t_ns.saturating_sub(epoch_ns) as f64 * 1e-9;
@@ -129,6 +132,7 @@ fn log_events(
         IoEventKind::SubTicksMissed => missed += e.value,
         IoEventKind::PublishFailed => publish += 1,
         IoEventKind::ReceiveFailed => receive += 1,
+        IoEventKind::StaleSample => stale += 1,
         IoEventKind::CommandStreamRestarted => eprintln!(
             "flexaxis-io: t = {:.3} ms: a new command stream starts at seq {} (the old one was silent for a watchdog time)",
             e.t_ns.saturating_sub(epoch_ns) as f64 * 1e-6,
@@ -149,6 +153,10 @@ fn log_events(
         (missed, "sub-ticks missed"),
         (publish, "frames not published"),
         (receive, "command receive failures"),
+        (
+            stale,
+            "sample instants without fresh hardware inputs (no frame)",
+        ),
     ] {
         if n > 0 {
             eprintln!("flexaxis-io: {n} {what}");
@@ -247,8 +255,27 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     )?;
 
     let first = timing.first_index_after(monotonic_ns());
-    let backend = simulated_machine_backend(&run.machine, timing.secs(timing.at(first)))
-        .context("building the simulated machine")?;
+    let backend = if run.io.section().is_ethercat() {
+        eprintln!(
+            "flexaxis-io: EtherCAT on {}: bringing the bus to OP ...",
+            run.io.interface().unwrap_or("?")
+        );
+        let bus = EthercatBackend::open(&run).context("the EtherCAT backend")?;
+        for s in bus.session().subdevices() {
+            eprintln!(
+                "flexaxis-io: SubDevice {} {} (vendor {:#x}, product {:#x}): {} bytes in, {} out",
+                s.position, s.name, s.vendor_id, s.product_id, s.inputs, s.outputs
+            );
+        }
+        Hardware::Ethercat(bus)
+    } else {
+        Hardware::Simulated(
+            simulated_machine_backend(&run.machine, timing.secs(timing.at(first)))
+                .context("building the simulated machine")?,
+        )
+    };
+    // The bus may have taken seconds to come up: the grid starts after it.
+    let first = timing.first_index_after(monotonic_ns());
     let mut io = IoLoop::for_machine(
         backend,
         &run.machine,

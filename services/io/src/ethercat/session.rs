@@ -67,6 +67,10 @@ pub struct SessionConfig {
     pub interface: String,
     /// How long one exchange may take before it is a timeout.
     pub pdu_timeout: Duration,
+    /// The sync-manager watchdog every SubDevice is given before OP (0x0400 divider for
+    /// 100 us units, 0x0420 time): the drive's command watchdog. `None` leaves the
+    /// SubDevices' defaults.
+    pub watchdog: Option<Duration>,
     pub setups: Vec<SubDeviceSetup>,
 }
 
@@ -144,6 +148,17 @@ impl Session {
             main.init_single_group::<MAX_SUBDEVICES, MAX_PDI>(ethercat_now),
         )
         .map_err(|e| init("init", e))?;
+        if let Some(w) = cfg.watchdog {
+            // (divider + 2) * 40 ns = 100 us per watchdog count.
+            let counts = (w.as_micros() / 100).clamp(1, u16::MAX as u128) as u16;
+            for s in group.iter(&main) {
+                futures_lite::future::block_on(async {
+                    s.register_write(0x0400u16, 2498u16).await?;
+                    s.register_write(0x0420u16, counts).await
+                })
+                .map_err(|e| init("setting the sync-manager watchdog", e))?;
+            }
+        }
         let mut read_back = Vec::new();
         for setup in &cfg.setups {
             let sub = group
