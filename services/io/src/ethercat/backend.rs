@@ -12,7 +12,7 @@
 //! It must not allocate after [`EthercatBackend::open`] (fixed arrays per axis) and it must
 //! not decide anything the drive logic decides: it maps and reports.
 
-use super::session::{Session, SessionConfig, SessionError, SubDeviceSetup};
+use super::session::{Session, SessionConfig, SessionError, SubDeviceSetup, Transport};
 use crate::backend::DriveBackend;
 use crate::drive_logic::DriveState;
 use crate::plant::PlantState;
@@ -115,6 +115,14 @@ impl EthercatBackend {
     /// 10, the CST PDOs by SDO, the sync-manager watchdog of `runtime.watchdog_ms`), checks
     /// each drive's rated torque 0x6076 against the configuration, and goes to OP.
     pub fn open(run: &RunDescription) -> Result<Self, EthercatBackendError> {
+        Self::open_on(run, Transport::RawSocket)
+    }
+
+    /// [`EthercatBackend::open`] over `transport` (e.g. the virtual bus in this process).
+    pub fn open_on(
+        run: &RunDescription,
+        transport: Transport,
+    ) -> Result<Self, EthercatBackendError> {
         let io: &IoParams = &run.io;
         let interface = io.interface().ok_or(EthercatBackendError::NotEthercat)?;
         if !io.section().is_ethercat() {
@@ -140,8 +148,9 @@ impl EthercatBackend {
                 });
             }
         }
-        let session = Session::open(&SessionConfig {
+        let session = Session::open(SessionConfig {
             interface: interface.to_string(),
+            transport,
             pdu_timeout: Duration::from_millis(2),
             watchdog: Some(watchdog),
             setups,

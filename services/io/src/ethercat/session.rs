@@ -61,10 +61,35 @@ pub struct SubDeviceSetup {
     pub reads: Vec<(u16, u8)>,
 }
 
+/// The wire in memory: what the frames go through instead of a socket. It gets each frame
+/// the master sends (a whole Ethernet frame) and returns the answer in place (`true`), or
+/// `false` for no answer (a pulled cable, a lost frame). Tests and the in-process commissioning
+/// put the virtual bus here.
+pub type Wire = Box<dyn FnMut(&mut Vec<u8>) -> bool + Send>;
+
+/// Where the frames go.
+pub enum Transport {
+    /// A raw socket on the session's interface (CAP_NET_RAW).
+    RawSocket,
+    /// A [`Wire`] in this process.
+    InProcess(Wire),
+}
+
+impl std::fmt::Debug for Transport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Transport::RawSocket => "RawSocket",
+            Transport::InProcess(_) => "InProcess",
+        })
+    }
+}
+
 /// The session's settings.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct SessionConfig {
+    /// The interface (with [`Transport::InProcess`] only a name for messages).
     pub interface: String,
+    pub transport: Transport,
     /// How long one exchange may take before it is a timeout.
     pub pdu_timeout: Duration,
     /// The sync-manager watchdog every SubDevice is given before OP (0x0400 divider for
@@ -108,24 +133,24 @@ pub struct Session {
 impl Session {
     /// Brings the bus on `cfg.interface` to OP: init (addresses, EEPROM, mailboxes), the
     /// setups' SDO writes and PDO assignments in PRE-OP, then SAFE-OP and OP. Blocks.
-    pub fn open(cfg: &SessionConfig) -> Result<Self, SessionError> {
+    pub fn open(mut cfg: SessionConfig) -> Result<Self, SessionError> {
         let storage: &'static Storage = Box::leak(Box::new(Storage::new()));
         let (tx, rx, pdu_loop) = storage.try_split().expect("a new storage splits");
-        let task = ethercrab::std::tx_rx_task(&cfg.interface, tx, rx).map_err(|source| {
-            SessionError::Open {
-                interface: cfg.interface.clone(),
-                source,
+        let open_err = |source| SessionError::Open {
+            interface: cfg.interface.clone(),
+            source,
+        };
+        let thread = std::thread::Builder::new().name("ethercat-txrx".into());
+        let txrx = match std::mem::replace(&mut cfg.transport, Transport::RawSocket) {
+            Transport::RawSocket => {
+                let task = ethercrab::std::tx_rx_task(&cfg.interface, tx, rx).map_err(open_err)?;
+                thread.spawn(move || {
+                    let _ = futures_lite::future::block_on(task);
+                })
             }
-        })?;
-        let txrx = std::thread::Builder::new()
-            .name("ethercat-txrx".into())
-            .spawn(move || {
-                let _ = futures_lite::future::block_on(task);
-            })
-            .map_err(|source| SessionError::Open {
-                interface: cfg.interface.clone(),
-                source,
-            })?;
+            Transport::InProcess(wire) => thread.spawn(move || in_process(tx, rx, wire)),
+        }
+        .map_err(open_err)?;
         let main = Arc::new(MainDevice::new(
             pdu_loop,
             Timeouts {
@@ -297,5 +322,40 @@ impl Session {
             let n = outputs.len().min(data.len());
             outputs[..n].copy_from_slice(&data[..n]);
         }
+    }
+}
+
+/// The TX/RX thread of [`Transport::InProcess`]: every frame the master queues goes through
+/// the wire, its answer back to the master; sleeps until the master queues more.
+fn in_process(
+    mut tx: ethercrab::PduTx<'static>,
+    mut rx: ethercrab::PduRx<'static>,
+    mut wire: Wire,
+) {
+    struct Unpark(std::thread::Thread);
+    impl std::task::Wake for Unpark {
+        fn wake(self: Arc<Self>) {
+            self.0.unpark();
+        }
+    }
+    let waker = std::task::Waker::from(Arc::new(Unpark(std::thread::current())));
+    let mut frame = Vec::with_capacity(1514);
+    loop {
+        tx.replace_waker(&waker);
+        if tx.should_exit() {
+            let _ = (tx.release(), rx.release());
+            return;
+        }
+        while let Some(f) = tx.next_sendable_frame() {
+            frame.clear();
+            let sent = f.send_blocking(|data| {
+                frame.extend_from_slice(data);
+                Ok(data.len())
+            });
+            if sent.is_ok() && wire(&mut frame) {
+                let _ = rx.receive_frame(&frame);
+            }
+        }
+        std::thread::park_timeout(Duration::from_millis(10));
     }
 }
