@@ -8,7 +8,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::robot_run;
-use flexaxis_io::ethercat::session::{Session, SessionConfig};
+use flexaxis_io::ethercat::session::{Session, SessionConfig, Transport};
 use flexaxis_virtual_drive::link::{require_root, VethPair};
 use flexaxis_virtual_drive::process::SUMMARY_FILE;
 
@@ -62,8 +62,10 @@ fn the_process_serves_until_sigterm_and_writes_its_summary() {
     // The process is up once a master finds its devices.
     let start = Instant::now();
     let session = loop {
-        match Session::open(&SessionConfig {
+        match Session::open(SessionConfig {
             interface: pair.master().to_string(),
+            transport: Transport::RawSocket,
+            watchdog: None,
             pdu_timeout: Duration::from_millis(50),
             setups: Vec::new(),
         }) {

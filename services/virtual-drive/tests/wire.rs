@@ -3,12 +3,13 @@
 //! SDO, the drives report the rated torque, the master's sequencer enables every drive, a
 //! target torque moves X; the master freezes and X's drive watchdog stops the axis while the
 //! virtual drive runs on. A wrong SDO fails with its abort code. The AKD's real SII image
-//! reaches OP. Not root: skipped with the reason printed.
+//! reaches OP. Not root: skipped with the reason printed; the robot bus's scenario also runs
+//! without root, ethercrab meeting the bus through an in-process wire.
 
 mod common;
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use common::robot_run;
@@ -16,17 +17,23 @@ use flexaxis_cia402::master::{Goal, Sequencer, SequencerLimits};
 use flexaxis_cia402::objects::{index, SdoValue, SdoWrite, PDO_CONFIGURATION};
 use flexaxis_cia402::{RxPdo, State, TxPdo};
 use flexaxis_esc::coe::ObjectDictionary;
+use flexaxis_esc::frame::pad_to_minimum;
 use flexaxis_esc::sii::SiiImage;
 use flexaxis_esc::{AlState, Chain};
-use flexaxis_io::ethercat::session::{Session, SessionConfig, SessionError, SubDeviceSetup};
+use flexaxis_io::ethercat::session::{
+    Session, SessionConfig, SessionError, SubDeviceSetup, Transport, Wire,
+};
 use flexaxis_virtual_drive::link::{require_root, VethPair};
 use flexaxis_virtual_drive::raw_socket::RawSocket;
 use flexaxis_virtual_drive::server::{monotonic_ns, serve, FrameEndpoint, ServeOptions};
 use flexaxis_virtual_drive::shared_coe::subdevice_with_coe;
-use flexaxis_virtual_drive::{VirtualBus, SM_WATCHDOG_ERROR_CODE};
+use flexaxis_virtual_drive::{Disposition, VirtualBus, SM_WATCHDOG_ERROR_CODE};
+use ipc_types::run::RunDescription;
 
 const X: usize = 0;
 const CYCLE: Duration = Duration::from_millis(1);
+/// The drives' sync-manager watchdog, the command watchdog the master sets.
+const SM_WATCHDOG: Duration = Duration::from_millis(20);
 
 /// Sets the server's stop flag when dropped, also while a failing test unwinds, so the scope
 /// that joins the server thread ends.
@@ -42,8 +49,7 @@ fn percentile(sorted: &[u64], p: f64) -> u64 {
     sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
 
-/// The drives' setup: CST mode, the flexaxis PDO mapping, a 20 ms SM watchdog; rated torque
-/// read back.
+/// The drives' setup: CST mode, the flexaxis PDO mapping; rated torque read back.
 fn drive_setup(position: usize) -> SubDeviceSetup {
     let mut writes = vec![SdoWrite {
         index: index::MODES_OF_OPERATION,
@@ -55,7 +61,6 @@ fn drive_setup(position: usize) -> SubDeviceSetup {
         position,
         writes,
         reads: vec![(index::RATED_TORQUE, 0)],
-        sm_watchdog: Some(Duration::from_millis(20)),
     }
 }
 
@@ -146,13 +151,129 @@ impl<'s> CyclicMaster<'s> {
 }
 
 /// The robot's bus open in OP with the drives set up, or the test's failure.
-fn open_robot_bus(interface: &str) -> Session {
-    Session::open(&SessionConfig {
+fn open_robot_bus(interface: &str, transport: Transport) -> Session {
+    Session::open(SessionConfig {
         interface: interface.to_string(),
+        transport,
+        watchdog: Some(SM_WATCHDOG),
         pdu_timeout: Duration::from_millis(50),
         setups: DRIVES.iter().map(|&p| drive_setup(p)).collect(),
     })
     .expect("the bus reaches OP")
+}
+
+/// The robot bus through `transport`: OP with the PDOs by SDO, the rated torque read back,
+/// every drive enabled, X moved by its target torque; then the master freezes and X's drive
+/// watchdog stops it while the bus's machine runs on.
+fn robot_bus_scenario(
+    run: &RunDescription,
+    bus: &Mutex<VirtualBus>,
+    interface: &str,
+    transport: Transport,
+) {
+    let lock = || bus.lock().unwrap();
+    let session = open_robot_bus(interface, transport);
+    let found = session.subdevices();
+    assert_eq!(found.len(), 6);
+    for (axis, &position) in DRIVES.iter().enumerate() {
+        let sub = &found[position];
+        assert_eq!(
+            (sub.outputs, sub.inputs),
+            (RxPdo::SIZE, TxPdo::SIZE),
+            "{sub:?}"
+        );
+        let rated = (run.io.axes[axis].drive.rated_torque * 1000.0).round() as u32;
+        assert_eq!(sub.read_back, [(index::RATED_TORQUE, 0, rated)]);
+        assert_eq!(
+            found[position + 1].inputs,
+            8,
+            "terminal: two channels of status + value"
+        );
+    }
+    for position in 0..6 {
+        assert_eq!(lock().device(position).unwrap().al_state(), AlState::Op);
+    }
+
+    let mut master = CyclicMaster::new(&session);
+    master.enable_all();
+    master.round_trips.clear();
+
+    let x0 = lock().truth(X).unwrap().x1;
+    let mut last = TxPdo::default();
+    for _ in 0..300 {
+        last = master.cycle(300)[X];
+    }
+    assert_eq!(master.exchange_errors, 0);
+    let round_trips = &mut master.round_trips;
+    let moved = lock().truth(X).unwrap().x1 - x0;
+    assert!(moved > 0.01, "X moved {moved} m under 300 per mille");
+    assert_eq!(
+        State::from_statusword(last.statusword),
+        Some(State::OperationEnabled)
+    );
+    let reported = last.position_actual as f64 / run.io.axes[X].drive.counts_per_metre;
+    let x1 = lock().truth(X).unwrap().x1;
+    assert!(
+        (reported - x1).abs() < 0.01,
+        "position actual {reported} m, x1 {x1} m (one cycle apart)"
+    );
+    round_trips.sort_unstable();
+    eprintln!(
+        "exchange round trip ({interface}): p50 {} us, p99 {} us, max {} us over {} cycles",
+        percentile(round_trips, 0.5) / 1000,
+        percentile(round_trips, 0.99) / 1000,
+        round_trips.last().unwrap() / 1000,
+        round_trips.len()
+    );
+
+    // The master freezes mid-move.
+    let frozen = Instant::now();
+    let t_frozen = lock().machine_time();
+    let v_frozen = lock().truth(X).unwrap().v1;
+    assert!(
+        v_frozen > 0.05,
+        "X moving at {v_frozen} m/s when the master froze"
+    );
+    while lock().servo(X).unwrap().state() == State::OperationEnabled {
+        assert!(
+            frozen.elapsed() < Duration::from_secs(5),
+            "X's drive never left Operation enabled"
+        );
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    let reaction_after = frozen.elapsed();
+    while lock().servo(X).unwrap().state() != State::Fault {
+        assert!(
+            frozen.elapsed() < Duration::from_secs(5),
+            "X's drive did not fault"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let faulted_after = frozen.elapsed();
+    std::thread::sleep(Duration::from_millis(300));
+    let guard = lock();
+    let drive = guard.servo(X).unwrap();
+    assert_eq!(drive.error_code(), SM_WATCHDOG_ERROR_CODE);
+    assert!(drive.output().holding_brake && drive.output().force == 0.0);
+    // The holding brake is viscous (flexaxis_io's HOLDING_BRAKE, 5e4 N s/m): the load
+    // swinging on X's spring drags the braked motor at a few mm/s at most.
+    let v = guard.truth(X).unwrap().v1;
+    assert!(v.abs() < 1e-2, "X's motor at {v} m/s after the stop");
+    assert!(
+        guard.machine_time() - t_frozen > 0.3,
+        "the machine runs on its own clock"
+    );
+    eprintln!(
+        "master frozen at {v_frozen:.3} m/s: X's fault reaction after {} ms (SM watchdog \
+         20 ms), in Fault after {} ms, 0x603F = {:#06x}",
+        reaction_after.as_millis(),
+        faulted_after.as_millis(),
+        drive.error_code()
+    );
+    drop(guard);
+    if let Err(e) = session.close() {
+        eprintln!("closing after the watchdog: {e}");
+    }
 }
 
 #[test]
@@ -163,110 +284,35 @@ fn ethercrab_runs_the_robot_bus_and_the_drive_watchdog_stops_x_when_the_master_f
     }
     let run = robot_run("placeholder");
     let bus = Mutex::new(VirtualBus::from_run(&run, monotonic_ns()).unwrap());
-    let lock = || bus.lock().unwrap();
     on_the_wire(&bus, |interface| {
-        let session = open_robot_bus(interface);
-        let found = session.subdevices();
-        assert_eq!(found.len(), 6);
-        for (axis, &position) in DRIVES.iter().enumerate() {
-            let sub = &found[position];
-            assert_eq!(
-                (sub.outputs, sub.inputs),
-                (RxPdo::SIZE, TxPdo::SIZE),
-                "{sub:?}"
-            );
-            let rated = (run.io.axes[axis].drive.rated_torque * 1000.0).round() as u32;
-            assert_eq!(sub.read_back, [(index::RATED_TORQUE, 0, rated)]);
-            assert_eq!(
-                found[position + 1].inputs,
-                8,
-                "terminal: two channels of status + value"
-            );
-        }
-        for position in 0..6 {
-            assert_eq!(lock().device(position).unwrap().al_state(), AlState::Op);
-        }
+        robot_bus_scenario(&run, &bus, interface, Transport::RawSocket)
+    });
+}
 
-        let mut master = CyclicMaster::new(&session);
-        master.enable_all();
-        master.round_trips.clear();
-
-        let x0 = lock().truth(X).unwrap().x1;
-        let mut last = TxPdo::default();
-        for _ in 0..300 {
-            last = master.cycle(300)[X];
-        }
-        assert_eq!(master.exchange_errors, 0);
-        let round_trips = &mut master.round_trips;
-        let moved = lock().truth(X).unwrap().x1 - x0;
-        assert!(moved > 0.01, "X moved {moved} m under 300 per mille");
-        assert_eq!(
-            State::from_statusword(last.statusword),
-            Some(State::OperationEnabled)
-        );
-        let reported = last.position_actual as f64 / run.io.axes[X].drive.counts_per_metre;
-        let x1 = lock().truth(X).unwrap().x1;
-        assert!(
-            (reported - x1).abs() < 0.01,
-            "position actual {reported} m, x1 {x1} m (one cycle apart)"
-        );
-        round_trips.sort_unstable();
-        eprintln!(
-            "exchange round trip over veth: p50 {} us, p99 {} us, max {} us over {} cycles",
-            percentile(round_trips, 0.5) / 1000,
-            percentile(round_trips, 0.99) / 1000,
-            round_trips.last().unwrap() / 1000,
-            round_trips.len()
-        );
-
-        // The master freezes mid-move.
-        let frozen = Instant::now();
-        let t_frozen = lock().machine_time();
-        let v_frozen = lock().truth(X).unwrap().v1;
-        assert!(
-            v_frozen > 0.05,
-            "X moving at {v_frozen} m/s when the master froze"
-        );
-        while lock().servo(X).unwrap().state() == State::OperationEnabled {
-            assert!(
-                frozen.elapsed() < Duration::from_secs(5),
-                "X's drive never left Operation enabled"
-            );
-            std::thread::sleep(Duration::from_micros(200));
-        }
-        let reaction_after = frozen.elapsed();
-        while lock().servo(X).unwrap().state() != State::Fault {
-            assert!(
-                frozen.elapsed() < Duration::from_secs(5),
-                "X's drive did not fault"
-            );
-            std::thread::sleep(Duration::from_millis(1));
-        }
-        let faulted_after = frozen.elapsed();
-        std::thread::sleep(Duration::from_millis(300));
-        let guard = lock();
-        let drive = guard.servo(X).unwrap();
-        assert_eq!(drive.error_code(), SM_WATCHDOG_ERROR_CODE);
-        assert!(drive.output().holding_brake && drive.output().force == 0.0);
-        // The holding brake is viscous (flexaxis_io's HOLDING_BRAKE, 5e4 N s/m): the load
-        // swinging on X's spring drags the braked motor at a few mm/s at most.
-        let v = guard.truth(X).unwrap().v1;
-        assert!(v.abs() < 1e-2, "X's motor at {v} m/s after the stop");
-        assert!(
-            guard.machine_time() - t_frozen > 0.3,
-            "the machine runs on its own clock"
-        );
-        eprintln!(
-            "master frozen at {v_frozen:.3} m/s: X's fault reaction after {} ms (SM watchdog \
-             20 ms), in Fault after {} ms, 0x603F = {:#06x}",
-            reaction_after.as_millis(),
-            faulted_after.as_millis(),
-            drive.error_code()
-        );
-        drop(guard);
-        if let Err(e) = session.close() {
-            eprintln!("closing after the watchdog: {e}");
-        }
+/// No root needed: the frames go from ethercrab to the bus through a closure in this
+/// process (`Transport::InProcess`), a thread polls the bus as the server would.
+#[test]
+fn ethercrab_in_process_runs_the_robot_bus_and_the_drive_watchdog_stops_x() {
+    let run = robot_run("placeholder");
+    let bus = Arc::new(Mutex::new(
+        VirtualBus::from_run(&run, monotonic_ns()).unwrap(),
+    ));
+    let stop = AtomicBool::new(false);
+    std::thread::scope(|s| {
+        let _stop = StopOnDrop(&stop);
+        s.spawn(|| {
+            while !stop.load(Ordering::Relaxed) {
+                bus.lock().unwrap().poll(monotonic_ns());
+                std::thread::sleep(Duration::from_micros(250));
+            }
+        });
+        let wire_bus = Arc::clone(&bus);
+        let wire: Wire = Box::new(move |frame: &mut Vec<u8>| {
+            let disposition = wire_bus.lock().unwrap().process(frame, monotonic_ns());
+            pad_to_minimum(frame);
+            disposition == Disposition::Answer
+        });
+        robot_bus_scenario(&run, &bus, "in-process", Transport::InProcess(wire));
     });
 }
 
@@ -286,8 +332,10 @@ fn a_wrong_sdo_download_is_refused_with_its_abort_code() {
             subindex: 0,
             value: SdoValue::U8(1),
         }];
-        let e = Session::open(&SessionConfig {
+        let e = Session::open(SessionConfig {
             interface: interface.to_string(),
+            transport: Transport::RawSocket,
+            watchdog: Some(SM_WATCHDOG),
             pdu_timeout: Duration::from_millis(50),
             setups: vec![setup],
         })
@@ -317,8 +365,10 @@ fn the_akd_image_reaches_op_through_ethercrab() {
     let (device, _coe) = subdevice_with_coe("AKD", &image, dictionary, mailbox).unwrap();
     let chain = Mutex::new(Chain::new(vec![device]));
     on_the_wire(&chain, |interface| {
-        let session = Session::open(&SessionConfig {
+        let session = Session::open(SessionConfig {
             interface: interface.to_string(),
+            transport: Transport::RawSocket,
+            watchdog: Some(SM_WATCHDOG),
             pdu_timeout: Duration::from_millis(50),
             setups: Vec::new(),
         })
@@ -348,7 +398,7 @@ fn a_pulled_cable_times_the_master_out_and_the_drive_watchdog_stops_x() {
     let bus = Mutex::new(VirtualBus::from_run(&run, monotonic_ns()).unwrap());
     let lock = || bus.lock().unwrap();
     on_the_wire(&bus, |interface| {
-        let session = open_robot_bus(interface);
+        let session = open_robot_bus(interface, Transport::RawSocket);
         let mut master = CyclicMaster::new(&session);
         master.enable_all();
         for _ in 0..100 {

@@ -59,21 +59,6 @@ pub struct SubDeviceSetup {
     /// Objects read back by SDO after the writes (u32, e.g. rated torque 0x6076), reported in
     /// [`FoundSubDevice::read_back`].
     pub reads: Vec<(u16, u8)>,
-    /// The sync-manager watchdog time (0x0420, in ticks of the divider 0x0400), the drive's
-    /// command watchdog (`runtime.watchdog_ms`); `None` keeps the ESC's (100 ms after reset).
-    pub sm_watchdog: Option<Duration>,
-}
-
-/// Register 0x0400: the watchdog divider, ticks of (divider + 2) * 40 ns.
-const WATCHDOG_DIVIDER: u16 = 0x0400;
-/// Register 0x0420: the sync-manager watchdog time, in ticks.
-const SM_WATCHDOG_TIME: u16 = 0x0420;
-
-/// The ticks of 0x0420 closest to `time` (at least 1, at most 65535) for `divider`.
-pub fn watchdog_ticks(time: Duration, divider: u16) -> u16 {
-    let tick_ns = (u64::from(divider) + 2) * 40;
-    let ticks = (time.as_nanos() as u64 + tick_ns / 2) / tick_ns;
-    ticks.clamp(1, u64::from(u16::MAX)) as u16
 }
 
 /// The wire in memory: what the frames go through instead of a socket. It gets each frame
@@ -220,15 +205,6 @@ impl Session {
                     r.map_err(|e| {
                         fail(format!("SDO download {:#06x}:{}", w.index, w.subindex), e)
                     })?;
-                }
-                if let Some(time) = setup.sm_watchdog {
-                    let divider: u16 = sub
-                        .register_read(WATCHDOG_DIVIDER)
-                        .await
-                        .map_err(|e| fail("reading the watchdog divider 0x0400".into(), e))?;
-                    sub.register_write(SM_WATCHDOG_TIME, watchdog_ticks(time, divider))
-                        .await
-                        .map_err(|e| fail("writing the SM watchdog time 0x0420".into(), e))?;
                 }
                 let mut values = Vec::new();
                 for &(index, subindex) in &setup.reads {
