@@ -80,6 +80,9 @@ pub struct IoSummary {
     /// Sample instants at which the hardware gave nothing new (a failed bus exchange).
     #[serde(default)]
     pub stale_samples: u64,
+    /// Sample instants the I/O loop woke too late for on hardware that samples when asked.
+    #[serde(default)]
+    pub late_samples: u64,
     pub commands: CommandCounts,
     /// The first axis's drive.
     pub drive: DriveSummary,

@@ -36,6 +36,10 @@ pub enum Command {
     /// Fault campaign: inject each fault of the catalogue (or a scenario file) into a short run
     /// and judge the reaction against the expected one.
     Faults(FaultsArgs),
+    /// The other end of the EtherCAT cable: emulate the launch file's drives (one CiA 402
+    /// servo drive per axis) and analog terminals on INTERFACE, with the simulated machine
+    /// behind them, until Ctrl-C. Needs root (a raw socket).
+    VirtualDrive(VirtualDriveArgs),
     /// Internal: run one of the runtime's processes (started by `flexaxis run`).
     #[command(hide = true)]
     Proc {
@@ -90,6 +94,27 @@ pub struct RunArgs {
     /// them) on one end and the runtime's master on the other; removed at the end.
     #[arg(long = "virtual")]
     pub virtual_drive: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct VirtualDriveArgs {
+    /// The network interface to answer on (e.g. one end of a veth pair).
+    #[arg(long, value_name = "IF")]
+    pub interface: String,
+    /// Launch file whose machine the bus carries (default: the embedded robot). Where it names
+    /// no devices, the virtual bus is laid out as `flexaxis run --virtual` does: axis i's drive
+    /// at position 2i, its analog terminal (accelerometer channel 0, laser channel 1) at 2i+1.
+    #[arg(value_name = "LAUNCH.toml", conflicts_with = "run")]
+    pub launch: Option<PathBuf>,
+    /// Internal (`flexaxis run --virtual`): the run's resolved description instead.
+    #[arg(long, value_name = "RUN.toml", hide = true)]
+    pub run: Option<PathBuf>,
+    /// Folder for `virtual_drive_summary.json` (default: none written).
+    #[arg(long, value_name = "DIR")]
+    pub run_dir: Option<PathBuf>,
+    /// Internal: the launcher's pid; the virtual drive ends when it dies.
+    #[arg(long, value_name = "PID", hide = true)]
+    pub parent: Option<i32>,
 }
 
 /// `--backend`.
@@ -436,6 +461,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Run(args) => run_runtime(args),
         Command::Soak(args) => crate::soak::command(args),
         Command::Faults(args) => crate::faults::campaign::command(args),
+        Command::VirtualDrive(args) => crate::virtual_drive::command(args),
         Command::Proc { name, args } => {
             let role = crate::run::children::Role::from_name(&name).ok_or_else(|| {
                 anyhow::anyhow!("unknown process `{name}` (io, controller, trajectory)")

@@ -16,3 +16,4 @@ pub mod sim;
 pub mod sim_output;
 pub mod soak;
 pub mod table;
+pub mod virtual_drive;

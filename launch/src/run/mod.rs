@@ -283,18 +283,8 @@ pub fn run_with_faults(
         (None, None) => machine.runtime.cycles,
     };
     eprintln!("flexaxis run: deriving each axis's jitter budget from its stability margin ...");
-    let budgets = (0..machine.machine.axes.len())
-        .map(|i| {
-            flexaxis_controller::budget::resolve_axis(&machine.machine, i, &machine.budget, 10)
-                .with_context(|| {
-                    format!(
-                        "configuration refused: the jitter budget of axis `{}`",
-                        machine.machine.axes[i].name
-                    )
-                })
-        })
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    let run = RunDescription::new(&machine, &budgets).context("configuration refused")?;
+    let run = describe(&machine)?;
+    let budgets: Vec<_> = run.axes.iter().map(|a| a.budget).collect();
     let out = claim_run_dir(&req.out)?;
     crate::interrupt::install();
 
@@ -525,6 +515,25 @@ fn read_final_drives(dir: &Path) -> FinalDrives {
         state: Some(state),
         torque_off: Some(drives.iter().all(|(_, d)| d.torque_off)),
     }
+}
+
+/// The run description of a resolved configuration: every axis's jitter budget derived from
+/// its stability margin, the limits, the I/O.
+pub fn describe(
+    machine: &ipc_types::machine_config::MachineConfig,
+) -> anyhow::Result<RunDescription> {
+    let budgets = (0..machine.machine.axes.len())
+        .map(|i| {
+            flexaxis_controller::budget::resolve_axis(&machine.machine, i, &machine.budget, 10)
+                .with_context(|| {
+                    format!(
+                        "configuration refused: the jitter budget of axis `{}`",
+                        machine.machine.axes[i].name
+                    )
+                })
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    RunDescription::new(machine, &budgets).context("configuration refused")
 }
 
 /// Applies `--backend`, `--interface` and `--virtual` to the resolved configuration; with

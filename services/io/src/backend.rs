@@ -89,6 +89,13 @@ pub trait DriveBackend {
     fn take_round_trip_ns(&mut self) -> Option<u64> {
         None
     }
+
+    /// True when a sample is taken at the call, not at the instant `t` passed in (a bus
+    /// exchange without latching at a sync pulse): then a late call samples late. A
+    /// simulation integrates to `t` and samples there: false.
+    fn samples_when_called(&self) -> bool {
+        false
+    }
 }
 
 /// The simulated machine behind the [`DriveBackend`] interface: the coupled [`Machine`], one

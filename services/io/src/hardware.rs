@@ -80,4 +80,7 @@ impl DriveBackend for Hardware {
     fn take_round_trip_ns(&mut self) -> Option<u64> {
         each!(self, b => b.take_round_trip_ns())
     }
+    fn samples_when_called(&self) -> bool {
+        each!(self, b => b.samples_when_called())
+    }
 }

@@ -185,6 +185,9 @@ pub enum IoEventKind {
     CommandStreamRestarted,
     /// The hardware gave nothing new at a sample instant: no frame.
     StaleSample,
+    /// The loop woke a quarter period or more after a sample instant, on hardware that
+    /// samples when asked: no frame (value: how late, ns).
+    LateSample,
 }
 
 /// One event, stamped with CLOCK_MONOTONIC ns.
@@ -215,6 +218,9 @@ pub struct IoCounters {
     /// Sample instants at which the hardware gave nothing new (e.g. a failed bus exchange):
     /// no frame was published.
     pub stale_samples: u64,
+    /// Sample instants the loop woke too late for, on hardware that samples when asked: no
+    /// frame was published.
+    pub late_samples: u64,
 }
 
 /// One axis as the loop needs it: its name (as the machine's), its drive's state machine and
@@ -581,7 +587,7 @@ impl<B: DriveBackend> IoLoop<B> {
             for j in first..last {
                 self.note_held_age(timing.at(j));
                 if sampled && j == sample_index {
-                    self.sample_and_publish(j, frames);
+                    self.sample_and_publish(j, tick.woke_ns, frames);
                 }
                 // Drives without torque stay so without commands: while no axis has torque the
                 // machine runs on lazily, to the next instant it is needed at.
@@ -591,7 +597,7 @@ impl<B: DriveBackend> IoLoop<B> {
             }
             self.note_held_age(tick.woke_ns.max(timing.at(last)));
             if sampled && sample_index == last {
-                self.sample_and_publish(last, frames);
+                self.sample_and_publish(last, tick.woke_ns, frames);
             }
             self.next_index = last + 1;
         } else {
@@ -688,9 +694,20 @@ impl<B: DriveBackend> IoLoop<B> {
     }
 
     /// Samples every axis at sub-tick `j` (a sample instant) and publishes the frame.
-    fn sample_and_publish<F: FrameSink + ?Sized>(&mut self, j: u64, frames: &mut F) {
+    fn sample_and_publish<F: FrameSink + ?Sized>(&mut self, j: u64, woke_ns: u64, frames: &mut F) {
         let t_k = self.timing.at(j);
         let n = self.n;
+        // Hardware that samples when asked (a bus exchange without distributed clocks)
+        // sampled at the wake-up, not at t_k: a sample a quarter period late would be stamped
+        // with an instant it was not taken at. It is not published (counted); the next one is
+        // on time again.
+        if self.backend.samples_when_called()
+            && woke_ns.saturating_sub(t_k) > self.timing.sample_period_ns() / 4
+        {
+            self.counters.late_samples += 1;
+            self.event(t_k, None, IoEventKind::LateSample, woke_ns - t_k);
+            return;
+        }
         let mut readings = [NO_READING; MAX_AXES];
         self.backend
             .sample_all(self.timing.secs(t_k), &mut readings[..n]);
@@ -829,6 +846,7 @@ impl<B: DriveBackend> IoLoop<B> {
             frames_missed: c.frames_missed,
             publish_failures: c.publish_failures,
             stale_samples: c.stale_samples,
+            late_samples: c.late_samples,
             commands: CommandCounts {
                 received: c.commands_received,
                 accepted: self.gate.accepted,

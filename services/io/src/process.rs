@@ -112,8 +112,8 @@ fn log_events(
     file: &mut impl std::io::Write,
 ) {
     let mut rejected = [0u64; RejectKind::COUNT];
-    let (mut ignored, mut missed, mut publish, mut receive, mut stale) =
-        (0u64, 0u64, 0u64, 0u64, 0u64);
+    let (mut ignored, mut missed, mut publish, mut receive, mut stale, mut late) =
+        (0u64, 0u64, 0u64, 0u64, 0u64, 0u64);
     queue.drain(|e| match e.kind {
         IoEventKind::Drive(tr) => {
             let t_s = e.t_ns.saturating_sub(epoch_ns) as f64 * 1e-9;
@@ -133,6 +133,7 @@ fn log_events(
         IoEventKind::PublishFailed => publish += 1,
         IoEventKind::ReceiveFailed => receive += 1,
         IoEventKind::StaleSample => stale += 1,
+        IoEventKind::LateSample => late += 1,
         IoEventKind::CommandStreamRestarted => eprintln!(
             "flexaxis-io: t = {:.3} ms: a new command stream starts at seq {} (the old one was silent for a watchdog time)",
             e.t_ns.saturating_sub(epoch_ns) as f64 * 1e-6,

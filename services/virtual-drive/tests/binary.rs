@@ -67,6 +67,7 @@ fn the_process_serves_until_sigterm_and_writes_its_summary() {
             transport: Transport::RawSocket,
             watchdog: None,
             pdu_timeout: Duration::from_millis(50),
+            pdu_retries: 2,
             setups: Vec::new(),
         }) {
             Ok(session) => break session,

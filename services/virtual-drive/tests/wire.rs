@@ -157,6 +157,7 @@ fn open_robot_bus(interface: &str, transport: Transport) -> Session {
         transport,
         watchdog: Some(SM_WATCHDOG),
         pdu_timeout: Duration::from_millis(50),
+        pdu_retries: 0,
         setups: DRIVES.iter().map(|&p| drive_setup(p)).collect(),
     })
     .expect("the bus reaches OP")
@@ -337,6 +338,7 @@ fn a_wrong_sdo_download_is_refused_with_its_abort_code() {
             transport: Transport::RawSocket,
             watchdog: Some(SM_WATCHDOG),
             pdu_timeout: Duration::from_millis(50),
+            pdu_retries: 2,
             setups: vec![setup],
         })
         .err()
@@ -370,6 +372,7 @@ fn the_akd_image_reaches_op_through_ethercrab() {
             transport: Transport::RawSocket,
             watchdog: Some(SM_WATCHDOG),
             pdu_timeout: Duration::from_millis(50),
+            pdu_retries: 2,
             setups: Vec::new(),
         })
         .expect("the AKD reaches OP");

@@ -25,10 +25,14 @@ use ipc_types::ethercat::{AnalogChannelSection, IoParams, SubDeviceAddress};
 use ipc_types::machine::MAX_AXES;
 use ipc_types::messages::FaultFlags;
 use ipc_types::run::RunDescription;
+use ipc_types::SensorModel;
 use std::time::Duration;
 
 /// Bytes of one analog channel in a terminal's inputs: status u16, value i16 (EL31xx-like).
 const TERMINAL_CHANNEL_BYTES: usize = 4;
+/// A terminal channel's status bits that make its value no reading: underrange, overrange,
+/// error.
+const TERMINAL_STATUS_INVALID: u16 = 1 << 0 | 1 << 1 | 1 << 6;
 /// Largest input image of one SubDevice the backend reads, bytes.
 const MAX_INPUTS: usize = 64;
 
@@ -72,6 +76,10 @@ struct Axis {
     drive: usize,
     scaling: DriveScaling,
     unwrapper: PositionUnwrapper,
+    /// Whether the drive's velocity actual is handed on as a measurement: as the axis's
+    /// sensor model says (ideal: yes; realistic: the encoder gives position only and the
+    /// controller estimates the velocity, as on the simulated backend).
+    velocity_measured: bool,
     sequencer: Sequencer,
     accelerometer: Option<Channel>,
     laser: Option<Channel>,
@@ -151,7 +159,11 @@ impl EthercatBackend {
         let session = Session::open(SessionConfig {
             interface: interface.to_string(),
             transport,
-            pdu_timeout: Duration::from_millis(2),
+            // A lost frame must not hold the loop longer than a fraction of the watchdog, nor
+            // must a host stall (2-9 ms on a shared VM) fail the bring-up: a quarter of the
+            // watchdog, between 1 and 20 ms, and two resends.
+            pdu_timeout: (watchdog / 4).clamp(Duration::from_millis(1), Duration::from_millis(20)),
+            pdu_retries: 2,
             watchdog: Some(watchdog),
             setups,
         })?;
@@ -179,7 +191,7 @@ impl EthercatBackend {
                 })
         };
         let mut axes = Vec::new();
-        for (a, &name) in io.axes.iter().zip(&names) {
+        for ((a, &name), params) in io.axes.iter().zip(&names).zip(&run.machine.axes) {
             let scaling_err = |source| EthercatBackendError::Scaling {
                 axis: name.to_string(),
                 source,
@@ -233,6 +245,7 @@ impl EthercatBackend {
                 drive,
                 scaling,
                 unwrapper: PositionUnwrapper::new(),
+                velocity_measured: params.sensors.model == SensorModel::Ideal,
                 sequencer: Sequencer::new(Goal::SwitchOff, SequencerLimits::default()),
                 accelerometer: channel(&a.sensors.accelerometer, "accelerometer terminal")?,
                 laser: channel(&a.sensors.laser, "laser terminal")?,
@@ -321,14 +334,21 @@ impl EthercatBackend {
         }
     }
 
+    /// Channel `c`'s reading: `None` when the terminal flags it (status bit 0 underrange,
+    /// 1 overrange, 6 error: EL31xx-like), or the channel is absent.
     fn analog(&self, c: Option<Channel>) -> Option<f64> {
         let c = c?;
         let mut buf = [0u8; MAX_INPUTS];
         let n = self.session.read_inputs(c.position, &mut buf);
-        let raw = buf
-            .get(c.offset..c.offset + 2)
-            .filter(|_| c.offset + 2 <= n)?;
-        Some(c.scaling.value(i16::from_le_bytes([raw[0], raw[1]])))
+        let start = c.offset - 2;
+        let bytes = buf
+            .get(start..start + TERMINAL_CHANNEL_BYTES)
+            .filter(|_| start + TERMINAL_CHANNEL_BYTES <= n)?;
+        let status = u16::from_le_bytes([bytes[0], bytes[1]]);
+        if status & TERMINAL_STATUS_INVALID != 0 {
+            return None;
+        }
+        Some(c.scaling.value(i16::from_le_bytes([bytes[2], bytes[3]])))
     }
 }
 
@@ -379,11 +399,16 @@ impl DriveBackend for EthercatBackend {
                 ),
                 _ => (0.0, None),
             };
+            let v1 = v1.filter(|_| a.velocity_measured);
             *r = SensorReading {
                 x1,
                 v1: v1.unwrap_or(0.0),
                 v1_valid: v1.is_some(),
-                a2: self.analog(a.accelerometer).unwrap_or(0.0),
+                // A flagged accelerometer reads NaN: the drive's own sensor checks flag it.
+                a2: match a.accelerometer {
+                    Some(_) => self.analog(a.accelerometer).unwrap_or(f64::NAN),
+                    None => 0.0,
+                },
                 laser: self.analog(a.laser),
             };
         }
@@ -435,5 +460,11 @@ impl DriveBackend for EthercatBackend {
 
     fn take_round_trip_ns(&mut self) -> Option<u64> {
         self.sample_round_trip_ns.take()
+    }
+
+    /// The drives are not synchronised to a sync pulse: the inputs are what the bus saw
+    /// when the exchange went out.
+    fn samples_when_called(&self) -> bool {
+        true
     }
 }

@@ -92,6 +92,8 @@ pub struct SessionConfig {
     pub transport: Transport,
     /// How long one exchange may take before it is a timeout.
     pub pdu_timeout: Duration,
+    /// Resends of a PDU that timed out before the exchange fails.
+    pub pdu_retries: usize,
     /// The sync-manager watchdog every SubDevice is given before OP (0x0400 divider for
     /// 100 us units, 0x0420 time): the drive's command watchdog. `None` leaves the
     /// SubDevices' defaults.
@@ -161,7 +163,11 @@ impl Session {
             },
             MainDeviceConfig {
                 dc_static_sync_iterations: 0,
-                ..MainDeviceConfig::default()
+                retry_behaviour: if cfg.pdu_retries == 0 {
+                    ethercrab::RetryBehaviour::None
+                } else {
+                    ethercrab::RetryBehaviour::Count(cfg.pdu_retries)
+                },
             },
         ));
         let init = |step, source| SessionError::Init {
