@@ -9,6 +9,7 @@
 
 pub mod coe;
 pub mod mailbox;
+pub mod reference;
 pub mod sii;
 
 // The ESC core: the wire, one SubDevice's registers and rules, the ring.

@@ -1373,7 +1373,7 @@ const FPWR: u8 = 0x05;
 /// Mailbox datagrams of the frames the devices returned (those with a working counter):
 /// FPWR to SM0 at 0x1000 and FPRD from SM1, per configured station address.
 fn captured_mailboxes(file: &str) -> BTreeMap<u16, (usize, usize, Vec<Captured>)> {
-    let path = format!("/work/shared/ethercat/captures/{file}");
+    let path = flexaxis_esc::reference::captures().join(file);
     let mut reader =
         pcap_file::pcapng::PcapNgReader::new(std::fs::File::open(&path).expect("capture"))
             .expect("pcapng");

@@ -1,4 +1,4 @@
-//! Replays of real buses: every frame ethercrab sent in `/work/shared/ethercat/captures` goes
+//! Replays of real buses: every frame ethercrab sent in `../shared/ethercat/captures` goes
 //! through an emulated chain built like the captured bus, and the answer must equal the frame
 //! the real devices returned, datagram by datagram (command, index, address, data, WKC).
 //!
@@ -16,9 +16,6 @@ use flexaxis_esc::{
     AlBehaviour, Chain, DcUnit, EscDescription, EscIdentity, MailboxHandler, SubDevice,
 };
 use pcap_file::pcapng::{Block, PcapNgReader};
-
-const CAPTURES: &str = "/work/shared/ethercat/captures";
-const EEPROMS: &str = "/work/shared/ethercat/eeprom";
 
 /// A register range whose read data the real device's clock decides.
 struct Exclusion {
@@ -52,8 +49,8 @@ const EXCLUSIONS: [Exclusion; 4] = [
 
 /// The capture's frames: (time of the master's frame in ns, master frame, returned frame).
 fn read_capture(name: &str) -> Vec<(u64, Vec<u8>, Vec<u8>)> {
-    let path = format!("{CAPTURES}/{name}");
-    let file = File::open(&path).unwrap_or_else(|error| panic!("{path}: {error}"));
+    let path = flexaxis_esc::reference::captures().join(name);
+    let file = File::open(&path).unwrap_or_else(|error| panic!("{}: {error}", path.display()));
     let mut reader = PcapNgReader::new(file).expect("a pcapng file");
     let mut packets = Vec::new();
     while let Some(block) = reader.next_block() {
@@ -76,8 +73,10 @@ fn read_capture(name: &str) -> Vec<(u64, Vec<u8>, Vec<u8>)> {
 }
 
 fn sii(name: &str) -> SiiImage {
-    let path = format!("{EEPROMS}/{name}");
-    SiiImage::from_bytes(&std::fs::read(&path).unwrap_or_else(|error| panic!("{path}: {error}")))
+    let path = flexaxis_esc::reference::eeproms().join(name);
+    SiiImage::from_bytes(
+        &std::fs::read(&path).unwrap_or_else(|error| panic!("{}: {error}", path.display())),
+    )
 }
 
 /// The bus of the EK1100/EL2828/EL2889 captures. The SII images are the devices' own; the

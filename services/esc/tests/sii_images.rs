@@ -3,10 +3,9 @@
 use flexaxis_esc::sii::*;
 use proptest::prelude::*;
 
-const EEPROM_DIR: &str = "/work/shared/ethercat/eeprom";
-
 fn real_image(file: &str) -> SiiImage {
-    let contents = std::fs::read(format!("{EEPROM_DIR}/{file}")).expect("reference EEPROM dump");
+    let contents = std::fs::read(flexaxis_esc::reference::eeproms().join(file))
+        .expect("reference EEPROM dump");
     SiiImage::from_dump(&contents).expect("a dump")
 }
 
@@ -107,7 +106,7 @@ fn every_well_formed_reference_image_parses_with_its_known_identity_and_name() {
 
 #[test]
 fn the_checksum_of_every_reference_image_verifies() {
-    let mut files: Vec<_> = std::fs::read_dir(EEPROM_DIR)
+    let mut files: Vec<_> = std::fs::read_dir(flexaxis_esc::reference::eeproms())
         .expect("reference EEPROM directory")
         .map(|e| {
             e.expect("directory entry")
@@ -340,7 +339,8 @@ fn the_el2262_carries_a_dc_category_and_pdos_on_two_sync_managers() {
 
 #[test]
 fn hex_text_dumps_read_as_the_bytes_they_spell() {
-    let raw = std::fs::read(format!("{EEPROM_DIR}/el2004-eeprom-dump.bin")).expect("dump");
+    let raw = std::fs::read(flexaxis_esc::reference::eeproms().join("el2004-eeprom-dump.bin"))
+        .expect("dump");
     let text: String = raw
         .chunks(16)
         .map(|line| line.iter().map(|b| format!("{b:02x} ")).collect::<String>() + "\n")

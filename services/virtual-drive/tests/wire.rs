@@ -359,7 +359,8 @@ fn the_akd_image_reaches_op_through_ethercrab() {
         eprintln!("SKIPPED (not root): AKD over veth: {e}");
         return;
     }
-    let dump = std::fs::read("/work/shared/ethercat/eeprom/akd.hex").expect("the AKD image");
+    let dump =
+        std::fs::read(flexaxis_esc::reference::eeproms().join("akd.hex")).expect("the AKD image");
     let image = SiiImage::from_dump(&dump).unwrap();
     let description = image.parse().unwrap();
     let mailbox = description.identity.standard_mailbox.receive_size;
