@@ -1,7 +1,7 @@
 //! As root: the runtime on the wire. `flexaxis run --backend ethercat --virtual` makes a veth
 //! pair, starts the virtual drive on one end and the runtime's EtherCAT master on the other,
 //! runs the work cycle, and removes the pair. And when the I/O process (the master) freezes
-//! mid-move, the virtual drive's own watchdog stops the axis, as a real drive's would.
+//! or dies mid-move, the virtual drive's own watchdog stops the axis, as a real drive's would.
 //!
 //! Not root: skipped with the reason printed. A run stopped by this host's stalls (the shared
 //! VM's 2-9 ms stalls break the budgets) is reported as skipped, counted, never as a pass; what
@@ -110,6 +110,42 @@ fn the_work_cycle_runs_over_ethercat_on_the_virtual_drive() {
     );
 }
 
+/// The virtual drive's account of the axis's drive after a master that stopped talking:
+/// its sync manager expired, it faulted with the lost-master code (0x8130), braked, and the
+/// motor is at rest.
+fn check_the_drive_stopped_on_its_own(dir: &Path, what: &str) {
+    let vd = read_json(&dir.join("virtual_drive_summary.json"));
+    let drive = vd["bus"]["devices"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|d| d["kind"] == "servo_drive")
+        .expect("the axis's drive")
+        .clone();
+    assert!(
+        drive["watchdog_expiries"].as_u64().unwrap() >= 1,
+        "{what}: {drive}"
+    );
+    assert_eq!(
+        drive["error_code"].as_u64(),
+        Some(0x8130),
+        "{what}: the drive's fault names its watchdog: {drive}"
+    );
+    let v1 = vd["bus"]["axes"][0]["v1"].as_f64().unwrap();
+    assert!(
+        v1.abs() < 0.01,
+        "{what}: the motor at rest at the end: v1 = {v1} m/s"
+    );
+    eprintln!("{what}: drive {drive}");
+}
+
+fn one_fault(kind: &str, duration_s: f64, expect: &str) -> Scenario {
+    Scenario::from_toml_str(&format!(
+        "[[fault]]\nname = \"{kind}\"\nkind = \"{kind}\"\nat_s = 0.5\nduration_s = {duration_s}\nexpect = \"{expect}\"\n"
+    ))
+    .unwrap()
+}
+
 #[test]
 fn a_frozen_master_leaves_the_axis_to_the_drives_watchdog() {
     if let Err(e) = require_root() {
@@ -118,34 +154,34 @@ fn a_frozen_master_leaves_the_axis_to_the_drives_watchdog() {
     }
     let dir = TempDir::new("ethercat-freeze");
     // The I/O process, the master, stops mid-move for 1 s: no frame reaches the drive.
-    let scenario = Scenario::from_toml_str(
-        "[[fault]]\nname = \"freeze\"\nkind = \"freeze_io\"\nat_s = 0.5\nduration_s = 1.0\nexpect = \"drive_quick_stop\"\n",
+    let outcome = run::run_with_faults(
+        request(&dir.0),
+        Some(one_fault("freeze_io", 1.0, "drive_quick_stop")),
     )
-    .unwrap();
-    let outcome =
-        run::run_with_faults(request(&dir.0), Some(scenario)).expect("the run starts and ends");
+    .expect("the run starts and ends");
     check_the_wire(&dir.0);
     assert_ne!(outcome, Outcome::Completed, "a frozen master ends the work");
-    let vd = read_json(&dir.0.join("virtual_drive_summary.json"));
-    let drive = vd["bus"]["devices"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|d| d["kind"] == "servo_drive")
-        .expect("the axis's drive")
-        .clone();
-    // The drive's own watchdog: its sync manager expired, it faulted with the lost-master
-    // code (0x8130), braked, and the axis is at rest.
-    assert!(drive["watchdog_expiries"].as_u64().unwrap() >= 1, "{drive}");
-    assert_eq!(
-        drive["error_code"].as_u64(),
-        Some(0x8130),
-        "the drive's fault names its watchdog: {drive}"
-    );
-    let v1 = vd["bus"]["axes"][0]["v1"].as_f64().unwrap();
+    check_the_drive_stopped_on_its_own(&dir.0, "frozen master");
+}
+
+#[test]
+fn a_killed_master_leaves_the_axis_to_the_drives_watchdog() {
+    if let Err(e) = require_root() {
+        eprintln!("SKIPPED (not root): killed master over EtherCAT: {e}");
+        return;
+    }
+    let dir = TempDir::new("ethercat-kill");
+    // SIGKILL of the I/O process mid-move: the bus falls silent for good.
+    let outcome =
+        run::run_with_faults(request(&dir.0), Some(one_fault("kill_io", 0.0, "shutdown")))
+            .expect("the run starts and ends");
+    assert_ne!(outcome, Outcome::Completed, "a killed master ends the work");
+    let report = std::fs::read_to_string(dir.0.join("report.md")).unwrap();
     assert!(
-        v1.abs() < 0.01,
-        "the motor at rest at the end: v1 = {v1} m/s"
+        report.contains("virtual-drive exit status: 0"),
+        "the virtual drive ended cleanly: {report}"
     );
-    eprintln!("frozen master: drive {drive}");
+    let end = drive_end(&dir.0).expect("the virtual drive names its interface");
+    assert!(!link_exists(&end), "the veth pair {end} is left behind");
+    check_the_drive_stopped_on_its_own(&dir.0, "killed master");
 }
