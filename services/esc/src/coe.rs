@@ -1417,27 +1417,17 @@ impl MailboxHandler for CoeServer {
     }
 }
 
-/// The CiA 402 objects of flexaxis's servo drive.
+/// The CiA 402 objects of flexaxis's servo drive: the profile's own indices
+/// (`flexaxis_cia402::objects::index`) and the few the dictionary adds.
 pub mod cia402 {
-    pub const ERROR_CODE: u16 = 0x603F;
-    pub const CONTROLWORD: u16 = 0x6040;
-    pub const STATUSWORD: u16 = 0x6041;
-    pub const QUICK_STOP_OPTION_CODE: u16 = 0x605A;
-    pub const MODES_OF_OPERATION: u16 = 0x6060;
-    pub const MODES_OF_OPERATION_DISPLAY: u16 = 0x6061;
-    pub const POSITION_ACTUAL_VALUE: u16 = 0x6064;
-    pub const VELOCITY_ACTUAL_VALUE: u16 = 0x606C;
-    pub const TARGET_TORQUE: u16 = 0x6071;
-    /// UNSIGNED32 in mNm; torques (0x6071, 0x6077) are in thousandths of it.
-    pub const RATED_TORQUE: u16 = 0x6076;
-    pub const TORQUE_ACTUAL_VALUE: u16 = 0x6077;
+    pub use flexaxis_cia402::objects::index::*;
     pub const TARGET_POSITION: u16 = 0x607A;
     pub const SUPPORTED_DRIVE_MODES: u16 = 0x6502;
 
     /// Modes of operation (0x6060/0x6061).
     pub const MODE_CSP: i8 = 8;
     pub const MODE_CSV: i8 = 9;
-    pub const MODE_CST: i8 = 10;
+    pub const MODE_CST: i8 = flexaxis_cia402::MODE_CYCLIC_SYNC_TORQUE;
 }
 
 /// The analog terminal's channels: a record each, status at subindex 1, value at 2.

@@ -107,16 +107,8 @@ pub enum ServeError {
     },
 }
 
-/// CLOCK_MONOTONIC, ns: the bus's time base.
-pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: a valid timespec; CLOCK_MONOTONIC always exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
+/// CLOCK_MONOTONIC, ns: the bus's time base (the runtime's clock).
+pub use flexaxis_rt::monotonic_ns;
 
 /// Serves `endpoint` on `socket` until `stop` is set: each frame is processed at its arrival
 /// time, padded to the Ethernet minimum and sent back unless the endpoint swallowed it; the
