@@ -29,7 +29,10 @@
 //! faults this file cannot emulate: `cpu_hog`, `kill_launcher`, `second_publisher`,
 //! `malformed_request`, `out_of_order_request` and the configuration faults
 //! (`move_outside_stroke`, `limit_non_positive`, `limit_nan`, `infeasible_plan`, also checked by
-//! the configuration and planner unit tests).
+//! the configuration and planner unit tests). The EtherCAT rows (`cable_pulled`,
+//! `frames_lost`, `drive_fault`, `working_counter_error`, `drive_watchdog`) need the wire: the
+//! campaign runs them over a veth pair on the virtual drive (root), and the virtual drive's
+//! own tests (`services/virtual-drive/tests/bus.rs`) check each switch and its timing.
 //!
 //! The observed reaction is classified as `flexaxis::faults::verdict` does (the most severe of
 //! degraded, controlled_stop, fault and a drive watchdog trip over
@@ -449,7 +452,12 @@ fn baseline_without_faults_shows_only_the_move() {
 /// Every catalogue entry is either checked here or named in the module doc as covered elsewhere.
 #[test]
 fn every_catalogue_entry_is_accounted_for() {
-    const ELSEWHERE: [&str; 9] = [
+    const ELSEWHERE: [&str; 14] = [
+        "cable_pulled",
+        "frames_lost",
+        "drive_fault",
+        "working_counter_error",
+        "drive_watchdog",
         "cpu_hog",
         "kill_launcher",
         "second_publisher",

@@ -486,6 +486,8 @@ mod tests {
             };
             let m = if m == 0.0 && k == FaultKind::EncoderJump {
                 0.01
+            } else if k.spec().magnitude.integer {
+                m.round()
             } else {
                 m
             };
@@ -493,6 +495,19 @@ mod tests {
             let s = Scenario::from_toml_str(&text).unwrap_or_else(|e| panic!("{}: {e}", k.name()));
             assert_eq!(s.faults[0].kind, k);
         }
+    }
+
+    #[test]
+    fn a_count_or_a_code_must_be_a_whole_number() {
+        let e = Scenario::from_toml_str(&one("frames_lost", "magnitude = 1.5")).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("`magnitude` = 1.5: must be a whole number in [1, 1000]"),
+            "{e}"
+        );
+        let e = Scenario::from_toml_str(&one("drive_fault", "magnitude = 0")).unwrap_err();
+        assert!(e.to_string().contains("`magnitude` = 0"), "{e}");
+        assert!(Scenario::from_toml_str(&one("drive_fault", "magnitude = 8976")).is_ok());
     }
 
     #[test]

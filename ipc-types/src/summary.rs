@@ -93,6 +93,22 @@ pub struct IoSummary {
     pub events_dropped: u64,
     pub ignored_stop_signals: u64,
     pub latency_dropped: u64,
+    /// The fieldbus's counters, on a backend with one (EtherCAT).
+    #[serde(default)]
+    pub bus: Option<BusCounts>,
+}
+
+/// What the master counted on its fieldbus.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BusCounts {
+    /// Process-data exchanges (one at every sample, one more when a target changes).
+    pub exchanges: u64,
+    /// Exchanges that got no answer after every resend (frames lost, the cable pulled).
+    pub failed_exchanges: u64,
+    /// Exchanges answered with a working counter the ring does not give (a device that did
+    /// not process its data): their inputs are not used.
+    pub wkc_errors: u64,
 }
 
 /// The drive commands the I/O process received (one container for every axis).

@@ -115,6 +115,15 @@ pub struct VirtualDriveArgs {
     /// Internal: the launcher's pid; the virtual drive ends when it dies.
     #[arg(long, value_name = "PID", hide = true)]
     pub parent: Option<i32>,
+    /// A fault scenario: its wire faults (cable_pulled, frames_lost, drive_fault,
+    /// working_counter_error) are thrown at their onsets after the first move's start (the
+    /// run folder's `faults_t0`, which needs --run-dir).
+    #[arg(long, value_name = "FAULTS.toml", requires = "run_dir")]
+    pub faults: Option<PathBuf>,
+    /// Internal: the run's epoch, CLOCK_MONOTONIC ns; the summary's times count from it
+    /// (default: the virtual drive's start).
+    #[arg(long, value_name = "NS", hide = true)]
+    pub epoch_ns: Option<u64>,
 }
 
 /// `--backend`.

@@ -8,6 +8,7 @@
 
 use crate::cli::VirtualDriveArgs;
 use anyhow::Context;
+use flexaxis_virtual_drive::faults::{FaultedBus, WireFaults};
 use flexaxis_virtual_drive::process::{VirtualDriveSummary, SUMMARY_FILE};
 use flexaxis_virtual_drive::server::monotonic_ns;
 use flexaxis_virtual_drive::{serve, ServeOptions, VirtualBus};
@@ -49,7 +50,23 @@ pub fn command(args: VirtualDriveArgs) -> anyhow::Result<ExitCode> {
     };
     let socket = flexaxis_virtual_drive::raw_socket::RawSocket::open(&args.interface)
         .with_context(|| format!("opening {}", args.interface))?;
-    let bus = VirtualBus::from_run(&run, monotonic_ns()).context("building the virtual bus")?;
+    let started_ns = monotonic_ns();
+    let bus = VirtualBus::from_run(&run, started_ns).context("building the virtual bus")?;
+    // The scenario's start clock polls the run folder from its own thread, started before the
+    // real-time setup so it inherits neither the pinning nor SCHED_FIFO.
+    let faults = match (&args.faults, &args.run_dir) {
+        (Some(path), Some(dir)) => {
+            let scenario = ipc_types::faults::Scenario::load(path)
+                .with_context(|| format!("fault scenario {}", path.display()))?;
+            let clock = ipc_types::faults::StartClock::watch(dir)
+                .context("starting the fault scenario's clock")?;
+            let names: Vec<&str> = run.names().collect();
+            let faults = WireFaults::new(&scenario, clock, &names)
+                .with_context(|| format!("fault scenario {}", path.display()))?;
+            (!faults.is_empty()).then_some(faults)
+        }
+        _ => None,
+    };
     eprintln!(
         "flexaxis virtual-drive: {} SubDevice(s) on {} for the axes {}",
         bus.roles().len(),
@@ -80,14 +97,16 @@ pub fn command(args: VirtualDriveArgs) -> anyhow::Result<ExitCode> {
     }
     println!("READY");
     let _ = std::io::stdout().flush();
-    let bus = Mutex::new(bus);
-    let served = serve(&bus, &socket, &STOP, &ServeOptions::default());
+    let endpoint = Mutex::new(FaultedBus { bus, faults });
+    let served = serve(&endpoint, &socket, &STOP, &ServeOptions::default());
     STOP.store(true, Ordering::SeqCst);
     let _ = watcher.join();
-    let bus = bus.into_inner().unwrap_or_else(|p| p.into_inner());
+    let FaultedBus { bus, faults } = endpoint.into_inner().unwrap_or_else(|p| p.into_inner());
     let summary = VirtualDriveSummary {
+        epoch_ns: args.epoch_ns.unwrap_or(started_ns),
         serve: served.context("serving")?,
         bus: bus.summary(),
+        faults_thrown: faults.map(|f| f.thrown().to_vec()).unwrap_or_default(),
     };
     eprintln!(
         "flexaxis virtual-drive: {} frames answered of {} received",

@@ -63,17 +63,33 @@ fn campaign(out: &Path, scenarios: &[String]) -> Vec<serde_json::Value> {
     .unwrap();
     let rows = json["rows"].as_array().unwrap().clone();
     let count = |v: &str| rows.iter().filter(|r| r["verdict"] == v).count() as u64;
-    let (pass, fail, inconclusive) = (count("pass"), count("fail"), count("inconclusive"));
-    assert_eq!(pass + fail + inconclusive, rows.len() as u64);
+    let (pass, fail, inconclusive, skipped) = (
+        count("pass"),
+        count("fail"),
+        count("inconclusive"),
+        count("skipped"),
+    );
+    assert_eq!(pass + fail + inconclusive + skipped, rows.len() as u64);
     assert_eq!(json["counts"]["pass"], pass);
     assert_eq!(json["counts"]["fail"], fail);
     assert_eq!(json["counts"]["inconclusive"], inconclusive);
+    assert_eq!(json["counts"]["skipped"], skipped);
+    // Only the rows over the wire may be skipped, and only without root.
+    let root = unsafe { libc::geteuid() } == 0;
+    for r in rows.iter().filter(|r| r["verdict"] == "skipped") {
+        assert!(!root, "{} skipped as root: {}", r["fault"], r["note"]);
+        assert!(
+            r["note"].as_str().unwrap().contains("virtual drive"),
+            "{}",
+            r["note"]
+        );
+    }
     assert!(rows
         .iter()
         .all(|r| (r["pass"] == true) == (r["verdict"] == "pass")));
     let expected_code = if fail > 0 {
         1
-    } else if inconclusive > 0 {
+    } else if inconclusive + skipped > 0 {
         3
     } else {
         0
@@ -100,11 +116,17 @@ fn with_verdict(rows: &[serde_json::Value], verdict: &str) -> Vec<String> {
 fn report_inconclusive(rows: &[serde_json::Value], names: &[String]) {
     let file = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("flexaxis-skipped-checks.txt");
     for r in rows.iter().filter(|r| {
-        r["verdict"] == "inconclusive" && names.iter().any(|n| r["fault"] == n.as_str())
+        (r["verdict"] == "inconclusive" && names.iter().any(|n| r["fault"] == n.as_str()))
+            || r["verdict"] == "skipped"
     }) {
+        let why = if r["verdict"] == "skipped" {
+            "not root"
+        } else {
+            "host stalled"
+        };
         let line = format!(
-            "SKIPPED (host stalled): launch/tests/faults.rs: campaign row {}: inconclusive: {}",
-            r["fault"], r["note"]
+            "SKIPPED ({why}): launch/tests/faults.rs: campaign row {}: {}: {}",
+            r["fault"], r["verdict"], r["note"]
         );
         let _ = writeln!(std::io::stderr().lock(), "{line}");
         if let Ok(mut f) = std::fs::OpenOptions::new()

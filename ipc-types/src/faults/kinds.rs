@@ -72,6 +72,14 @@ pub enum FaultKind {
     MalformedRequest,
     /// A supervisor command whose sequence number is older than the last accepted one.
     OutOfOrderRequest,
+    /// The virtual drive stops answering for `duration_s`: the EtherCAT cable pulled.
+    CablePulled,
+    /// The virtual drive swallows the next `magnitude` EtherCAT frames.
+    FramesLost,
+    /// The drive faults inside (statusword fault bit, error code 0x603F = `magnitude`).
+    DriveFault,
+    /// The next `magnitude` answers carry a wrong working counter.
+    WorkingCounterError,
 }
 
 /// Who injects a fault.
@@ -85,6 +93,9 @@ pub enum FaultSite {
     Launcher,
     /// The launcher before the run: the configuration handed to the runtime.
     Configuration,
+    /// The virtual drive, the other end of the EtherCAT cable (`run --backend ethercat
+    /// --virtual`): its fault switches.
+    VirtualDrive,
 }
 
 /// The runtime process a process-level fault (kill, freeze, restart) acts on.
@@ -113,6 +124,8 @@ pub enum DriveHold {
     /// The controller's stale-frame limit, after which it disables the drive (frames that stop
     /// coming).
     StaleLimit,
+    /// Not at all: the drive's own fault reaction brakes at once.
+    FaultReaction,
 }
 
 /// The evidence the verdict reads beyond the controller's events, the drive's transitions and
@@ -145,6 +158,8 @@ pub struct Magnitude {
     pub max: f64,
     /// Whether 0 is refused inside the range.
     pub non_zero: bool,
+    /// Whether only whole numbers are accepted (counts, codes).
+    pub integer: bool,
     /// The range's wording for errors.
     pub expected: &'static str,
 }
@@ -156,6 +171,7 @@ impl Magnitude {
         min: f64::NEG_INFINITY,
         max: f64::INFINITY,
         non_zero: false,
+        integer: false,
         expected: "finite (unused)",
     };
 
@@ -165,6 +181,7 @@ impl Magnitude {
         min: 0.0,
         max: 0.1,
         non_zero: true,
+        integer: false,
         expected: "in (0, 0.1] s",
     };
 
@@ -174,7 +191,15 @@ impl Magnitude {
             min,
             max,
             non_zero: false,
+            integer: false,
             expected,
+        }
+    }
+
+    const fn integer(self) -> Self {
+        Magnitude {
+            integer: true,
+            ..self
         }
     }
 
@@ -187,7 +212,11 @@ impl Magnitude {
 
     /// Whether `m` is accepted.
     pub fn accepts(&self, m: f64) -> bool {
-        m.is_finite() && m >= self.min && m <= self.max && !(self.non_zero && m == 0.0)
+        m.is_finite()
+            && m >= self.min
+            && m <= self.max
+            && !(self.non_zero && m == 0.0)
+            && !(self.integer && m.fract() != 0.0)
     }
 }
 
@@ -297,6 +326,11 @@ const fn config(kind: FaultKind, name: &'static str, key: &'static str) -> KindS
         evidence: Evidence::RefusedKey(key),
         ..KindSpec::of(kind, name, S::Configuration)
     }
+}
+
+/// A fault switch of the virtual drive.
+const fn wire(kind: FaultKind, name: &'static str) -> KindSpec {
+    KindSpec::of(kind, name, S::VirtualDrive)
 }
 
 /// Every kind's row, in the order of [`FaultKind`]'s variants ([`FaultKind::spec`] indexes it).
@@ -443,6 +477,39 @@ pub const KINDS: &[KindSpec] = &[
         evidence: Evidence::CommandsRefused,
         ..KindSpec::of(K::OutOfOrderRequest, "out_of_order_request", S::Launcher)
     },
+    // The other end of the EtherCAT cable.
+    KindSpec {
+        needs_duration: true,
+        holds_frames_back: true,
+        timing: true,
+        drive_hold: Some(DriveHold::Watchdog),
+        ..wire(K::CablePulled, "cable_pulled")
+    },
+    KindSpec {
+        magnitude: Magnitude::new("frames", 1.0, 1000.0, "a whole number in [1, 1000] frames")
+            .integer(),
+        holds_frames_back: true,
+        timing: true,
+        ..wire(K::FramesLost, "frames_lost")
+    },
+    KindSpec {
+        magnitude: Magnitude::new(
+            "0x603F code",
+            1.0,
+            65535.0,
+            "a CiA 402 error code, a whole number in [1, 65535]",
+        )
+        .integer(),
+        drive_hold: Some(DriveHold::FaultReaction),
+        ..wire(K::DriveFault, "drive_fault")
+    },
+    KindSpec {
+        magnitude: Magnitude::new("frames", 1.0, 1000.0, "a whole number in [1, 1000] frames")
+            .integer(),
+        holds_frames_back: true,
+        timing: true,
+        ..wire(K::WorkingCounterError, "working_counter_error")
+    },
 ];
 
 // Row i is variant i: `spec` may index the table (checked when compiling).
@@ -534,6 +601,10 @@ mod tests {
             SecondPublisher => 31,
             MalformedRequest => 32,
             OutOfOrderRequest => 33,
+            CablePulled => 34,
+            FramesLost => 35,
+            DriveFault => 36,
+            WorkingCounterError => 37,
         }
     }
 
@@ -541,7 +612,7 @@ mod tests {
     fn one_row_per_kind_in_enum_order() {
         assert_eq!(
             KINDS.len(),
-            declared_index(FaultKind::OutOfOrderRequest) + 1
+            declared_index(FaultKind::WorkingCounterError) + 1
         );
         for (i, k) in FaultKind::ALL.into_iter().enumerate() {
             assert_eq!(declared_index(k), i, "{k:?}");

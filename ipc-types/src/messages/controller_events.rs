@@ -53,10 +53,13 @@ pub enum EventKind {
     /// Another axis of the machine stopped or faulted, so this one stops with it along the
     /// path; value = index of that axis.
     MachineStop = 19,
+    /// The drive reports a fault of its own (its power stage; on EtherCAT the statusword's
+    /// fault bit with 0x603F); value = fault flags.
+    DriveFault = 20,
 }
 
 impl EventKind {
-    pub const ALL: [EventKind; 19] = [
+    pub const ALL: [EventKind; 20] = [
         EventKind::BudgetMaxExceeded,
         EventKind::BudgetPercentileExceeded,
         EventKind::DeadlineMisses,
@@ -76,6 +79,7 @@ impl EventKind {
         EventKind::RequestRefused,
         EventKind::EventsDropped,
         EventKind::MachineStop,
+        EventKind::DriveFault,
     ];
 
     pub fn from_code(field: &'static str, v: u32) -> Result<Self, Reject> {
@@ -111,6 +115,7 @@ impl EventKind {
             EventKind::RequestRefused => "request_refused",
             EventKind::EventsDropped => "events_dropped",
             EventKind::MachineStop => "machine_stop",
+            EventKind::DriveFault => "drive_fault",
         }
     }
 }

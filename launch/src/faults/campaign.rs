@@ -14,28 +14,52 @@ use super::inject::{process_alive, PIDS_FILE};
 use super::verdict::{self, Judging, Row, RunResult, Verdict};
 use crate::run::{self, stale, RunRequest};
 use anyhow::Context;
-use ipc_types::faults::{Evidence, Reaction, Scenario};
+use ipc_types::faults::{Evidence, FaultSite, Reaction, Scenario};
 use ipc_types::{services, Config};
+use serde::Serialize;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-/// Exit code of a campaign without a failed row but with inconclusive ones.
+/// Exit code of a campaign without a failed row but with inconclusive or skipped ones.
 pub const EXIT_INCONCLUSIVE: u8 = 3;
 
 /// Bound on the children's exit after the launcher was killed.
 pub const ORPHAN_TIMEOUT: Duration = Duration::from_secs(10);
 
-/// Runs one scenario (all its faults in one run) and judges each fault.
+/// Runs one scenario (all its faults in one run) and judges each fault. `on_wire`: over the
+/// EtherCAT backend on the virtual drive (a scenario with a fault of the wire always is).
 pub fn run_scenario(
     name: &str,
     scenario: &Scenario,
-    cfg: &Config,
-    profile: &TimingProfile,
-    out: &Path,
-    exe: &Path,
+    on_wire: bool,
+    c: &Campaign,
 ) -> anyhow::Result<Vec<Row>> {
+    let (cfg, profile, out, exe) = (c.cfg, c.profile, c.out, c.exe);
     let dir = out.join(name);
+    let on_wire = on_wire || scenario.at_site(FaultSite::VirtualDrive).next().is_some();
+    if on_wire {
+        if let Err(why) = flexaxis_virtual_drive::link::require_root() {
+            return Ok(scenario
+                .faults
+                .iter()
+                .map(|f| {
+                    let mut row = Row::new(f);
+                    row.fault = if scenario.faults.len() == 1 {
+                        name.to_string()
+                    } else {
+                        f.name.clone()
+                    };
+                    row.reaction = "not run";
+                    row.note = format!(
+                        "runs over the wire on the virtual drive, which needs a veth pair: {why}"
+                    );
+                    row.set(Verdict::Skipped);
+                    row
+                })
+                .collect());
+        }
+    }
     if scenario
         .faults
         .iter()
@@ -52,6 +76,13 @@ pub fn run_scenario(
     let mut req = RunRequest::new(*cfg, dir.clone(), exe.to_path_buf());
     req.cycles = Some(1);
     req.timing = Some(profile.clone());
+    if on_wire {
+        req.io = crate::run::IoChoice {
+            backend: Some(ipc_types::ethercat::IoBackend::Ethercat),
+            interface: None,
+            virtual_drive: true,
+        };
+    }
     // The run claims its (new) folder; the scenario's copy goes beside its files after it.
     let result = match run::run_with_faults(req, Some(scenario.clone())) {
         Ok(o) => RunResult::Ended {
@@ -202,7 +233,7 @@ pub struct Campaign<'a> {
 
 /// Runs every entry, returns the rows.
 pub fn run_entries(entries: &[Entry], c: &Campaign) -> anyhow::Result<Vec<Row>> {
-    let (cfg, profile, out, exe) = (c.cfg, c.profile, c.out, c.exe);
+    let out = c.out;
     let mut rows = Vec::new();
     for (i, e) in entries.iter().enumerate() {
         eprintln!(
@@ -212,7 +243,7 @@ pub fn run_entries(entries: &[Entry], c: &Campaign) -> anyhow::Result<Vec<Row>> 
             e.name()
         );
         let mut attempt = 1;
-        let mut these = run_scenario(e.name(), &e.scenario, cfg, profile, out, exe)?;
+        let mut these = run_scenario(e.name(), &e.scenario, e.on_wire, c)?;
         while attempt < c.attempts && these.iter().any(|r| r.verdict == Verdict::Inconclusive) {
             attempt += 1;
             eprintln!(
@@ -225,7 +256,7 @@ pub fn run_entries(entries: &[Entry], c: &Campaign) -> anyhow::Result<Vec<Row>> 
                     .join("; ")
             );
             let _ = std::fs::remove_dir_all(out.join(e.name()));
-            these = run_scenario(e.name(), &e.scenario, cfg, profile, out, exe)?;
+            these = run_scenario(e.name(), &e.scenario, e.on_wire, c)?;
         }
         if attempt > 1 {
             for r in these.iter_mut() {
@@ -278,6 +309,7 @@ pub fn markdown(rows: &[Row]) -> String {
                 Verdict::Pass => "PASS",
                 Verdict::Fail => "**FAIL**",
                 Verdict::Inconclusive => "*inconclusive*",
+                Verdict::Skipped => "*skipped*",
             },
             r.note.replace('|', "/")
         );
@@ -285,18 +317,36 @@ pub fn markdown(rows: &[Row]) -> String {
     s
 }
 
-/// (pass, fail, inconclusive) counts.
-pub fn counts(rows: &[Row]) -> (usize, usize, usize) {
+/// How many rows got each verdict.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct Counts {
+    pub pass: usize,
+    pub fail: usize,
+    pub inconclusive: usize,
+    pub skipped: usize,
+}
+
+/// The rows' verdict counts.
+pub fn counts(rows: &[Row]) -> Counts {
     let n = |v: Verdict| rows.iter().filter(|r| r.verdict == v).count();
-    (n(Verdict::Pass), n(Verdict::Fail), n(Verdict::Inconclusive))
+    Counts {
+        pass: n(Verdict::Pass),
+        fail: n(Verdict::Fail),
+        inconclusive: n(Verdict::Inconclusive),
+        skipped: n(Verdict::Skipped),
+    }
 }
 
 /// The counts line of the table.
 pub fn summary_line(rows: &[Row]) -> String {
-    let (p, f, i) = counts(rows);
+    let c = counts(rows);
     format!(
-        "{} faults: {p} pass, {f} fail, {i} inconclusive (an inconclusive row is one the host spoiled in every attempt: never a pass).",
-        rows.len()
+        "{} faults: {} pass, {} fail, {} inconclusive, {} skipped (an inconclusive row is one the host spoiled in every attempt, a skipped one could not run here: never a pass).",
+        rows.len(),
+        c.pass,
+        c.fail,
+        c.inconclusive,
+        c.skipped
     )
 }
 
@@ -314,7 +364,6 @@ fn header(profile: &TimingProfile) -> String {
 
 /// Writes `faults.md`, `faults.json` (the rows) and `timing.json` (the profile) in `out`.
 pub fn write(out: &Path, rows: &[Row], profile: &TimingProfile) -> anyhow::Result<()> {
-    let (pass, fail, inconclusive) = counts(rows);
     let text = format!(
         "# Fault campaign\n\n{}\n\n{}\n\n{}",
         summary_line(rows),
@@ -323,7 +372,7 @@ pub fn write(out: &Path, rows: &[Row], profile: &TimingProfile) -> anyhow::Resul
     );
     std::fs::write(out.join("faults.md"), text)?;
     let json = serde_json::json!({
-        "counts": { "pass": pass, "fail": fail, "inconclusive": inconclusive },
+        "counts": counts(rows),
         "rows": rows,
     });
     std::fs::write(
@@ -413,10 +462,10 @@ pub fn command(args: crate::cli::FaultsArgs) -> anyhow::Result<std::process::Exi
     };
     let mut rows = run_entries(&entries, &campaign)?;
     if let Some(s) = &file {
-        rows.extend(run_scenario("file", s, &cfg, &profile, &out, &exe)?);
+        rows.extend(run_scenario("file", s, false, &campaign)?);
     }
     write(&out, &rows, &profile)?;
-    let (_, fail, inconclusive) = counts(&rows);
+    let c = counts(&rows);
     println!("{}", markdown(&rows));
     println!(
         "{} ({:.0} s); wrote {}/faults.md and faults.json",
@@ -424,9 +473,9 @@ pub fn command(args: crate::cli::FaultsArgs) -> anyhow::Result<std::process::Exi
         started.elapsed().as_secs_f64(),
         out.display()
     );
-    Ok(if fail > 0 {
+    Ok(if c.fail > 0 {
         std::process::ExitCode::from(1)
-    } else if inconclusive > 0 {
+    } else if c.inconclusive + c.skipped > 0 {
         std::process::ExitCode::from(EXIT_INCONCLUSIVE)
     } else {
         std::process::ExitCode::SUCCESS

@@ -1,6 +1,7 @@
 //! The built-in fault catalogue: one scenario per fault kind, timed inside the first move
 //! (the paper's 0 -> 0.9 m move lasts about 0.95 s: accelerating until ~0.47 s), with the
-//! documented expected reaction. `flexaxis faults --scenario NAME` runs one, `--all` all.
+//! documented expected reaction. The EtherCAT rows run over the wire, on the virtual drive
+//! (`Entry::on_wire`). `flexaxis faults --scenario NAME` runs one, `--all` all.
 //! An entry holds what is the campaign's (onset, window, magnitude, expected reaction, the
 //! README's text); what is the kind's (its name, magnitude unit and range, who injects it, how
 //! the verdict classes it) is its row of `ipc_types::faults::KINDS`.
@@ -15,9 +16,20 @@ pub struct Entry {
     pub detected_by: &'static str,
     /// Detection time bound the design promises, as text.
     pub within: &'static str,
+    /// It runs over the wire: `--backend ethercat --virtual` (root: a veth pair), the drive
+    /// at the other end of the cable.
+    pub on_wire: bool,
 }
 
 impl Entry {
+    /// The same entry, run over the wire.
+    fn on_wire(self) -> Self {
+        Self {
+            on_wire: true,
+            ..self
+        }
+    }
+
     pub fn fault(&self) -> &Fault {
         &self.scenario.faults[0]
     }
@@ -92,6 +104,7 @@ fn named(
         },
         detected_by,
         within,
+        on_wire: kind.site() == ipc_types::faults::FaultSite::VirtualDrive,
     }
 }
 
@@ -200,6 +213,22 @@ pub fn all_for_watchdog(watchdog_s: f64) -> Vec<Entry> {
             "at once"),
         entry(OutOfOrderRequest, 0.1, 0.0, 0.0, Refuse,
             "trajectory: sequence gate (stale seq) -> ignored, counted", "at once"),
+        // Over the wire: the EtherCAT backend on the virtual drive.
+        entry(CablePulled, 0.1, beyond_watchdog(0.05), 0.0, DriveQuickStop,
+            "master: the exchanges time out, no frame is published (stale_samples); the controller faults on stale frames at 0.8 x watchdog_ms, but its disable cannot reach the drive: the drive's sync-manager watchdog (0x8130) quick-stops the axis",
+            "0.8 x watchdog_ms (controller), watchdog_ms (drive)"),
+        entry(FramesLost, 0.1, 0.0, 1.0, Degrade,
+            "master: the lost frame is resent after the PDU timeout (one controller period), so that sample comes a cycle late; the controller's jitter budget catches the late frame",
+            "1 cycle"),
+        entry(DriveFault, 0.1, 0.0, f64::from(0x2310u16), Fault,
+            "drive: statusword fault bit and 0x603F = 0x2310 (over current), its fault reaction brakes at quick_stop_decel; master: DRIVE flag -> controller Fault, disables the drive",
+            "1 cycle"),
+        entry(WorkingCounterError, 0.1, 0.0, 3.0, Degrade,
+            "master: the working counter is not the ring's, so the inputs of that exchange are not used; of 3 such answers one is a sample's (two exchanges a cycle: the sample, the new command), which is not published (stale_samples): the controller sends no command that cycle and the drive then holds a 2 ms old command: jitter budget",
+            "1 cycle"),
+        named("drive_watchdog".into(), FreezeIo, (0.1, beyond_watchdog(0.05), 0.0), DriveQuickStop,
+            "the drive on the wire (a device of its own) gets no frame from its frozen master: its sync-manager watchdog trips after watchdog_ms (0x8130) and it quick-stops; the controller faults on stale frames at 0.8 x watchdog_ms",
+            "watchdog_ms").on_wire(),
     ]
 }
 
@@ -227,6 +256,15 @@ mod tests {
                 .validate()
                 .unwrap_or_else(|err| panic!("{}: {err}", e.name()));
         }
+        // What runs on the wire: every fault of the virtual drive's site, and the freeze
+        // of the master whose reaction is the drive's own watchdog.
+        for e in &all {
+            let wire_site = e.fault().kind.site() == ipc_types::faults::FaultSite::VirtualDrive;
+            assert!(!wire_site || e.on_wire, "{} needs the wire", e.name());
+        }
+        assert!(all
+            .iter()
+            .any(|e| e.on_wire && e.fault().kind == FaultKind::FreezeIo));
         let mut names: Vec<_> = all.iter().map(|e| e.name().to_string()).collect();
         names.sort();
         names.dedup();

@@ -31,6 +31,8 @@ pub const SETTLE_S: f64 = 1.2;
 /// A fault expected to degrade acceleration feedback gets it asked for this long before its
 /// onset, ns.
 pub const ACCFB_LEAD_NS: u64 = 50_000_000;
+/// Least time between two such requests, ns (the law switches within a cycle or two).
+pub const ACCFB_REASK_NS: u64 = 5_000_000;
 /// Longest wait for the first move to start, s.
 pub const START_TIMEOUT_S: f64 = 20.0;
 /// Name of the injector's log in the run folder.
@@ -106,6 +108,7 @@ pub struct Injector {
     /// it at its onset; a host stall may have degraded the axis before), and whether it was.
     accfb_at_ns: Option<u64>,
     accfb_asked: bool,
+    accfb_asked_at_ns: u64,
 }
 
 impl Injector {
@@ -150,6 +153,7 @@ impl Injector {
                 .map(|f| f.start_ns().saturating_sub(ACCFB_LEAD_NS))
                 .min(),
             accfb_asked: false,
+            accfb_asked_at_ns: 0,
         }
     }
 
@@ -213,11 +217,22 @@ impl Injector {
             }
         };
         let since = now.saturating_sub(t0);
-        if self
-            .accfb_at_ns
-            .is_some_and(|at| !self.accfb_asked && since >= at)
-        {
+        // Asked once at the lead, and again before the onset whenever the host's stalls have
+        // degraded the axis meanwhile (the degrade to be seen is the fault's).
+        let on_accfb = recorder
+            .status()
+            .last
+            .is_some_and(|t| t.law == LawCode::Accfb as u8);
+        let due = self.accfb_at_ns.is_some_and(|at| {
+            since >= at
+                && (!self.accfb_asked
+                    || (since < at + ACCFB_LEAD_NS
+                        && !on_accfb
+                        && now.saturating_sub(self.accfb_asked_at_ns) >= ACCFB_REASK_NS))
+        });
+        if due {
             self.accfb_asked = true;
+            self.accfb_asked_at_ns = now;
             let seq = supervisor.next_seq();
             let cmd = SupervisorCommand::new(
                 seq,
@@ -232,8 +247,10 @@ impl Injector {
                 "-",
                 "SetLaw accfb before the onset (the degrade must be seen)",
                 format!(
-                    "{} ms before the onset: {result:?}",
-                    ACCFB_LEAD_NS / 1_000_000
+                    "{:.0} ms before the onset: {result:?}",
+                    self.accfb_at_ns
+                        .map_or(0.0, |at| (at + ACCFB_LEAD_NS).saturating_sub(since) as f64
+                            * 1e-6)
                 ),
             );
         }

@@ -17,6 +17,8 @@
 //! held force then the quick stop ([`expected_travel`]). It must not run anything.
 
 use crate::run::recorder::events::{EventLines, RecordedEvent, EVENTS_JSONL};
+use flexaxis_virtual_drive::process::{VirtualDriveSummary, SUMMARY_FILE as VIRTUAL_DRIVE_SUMMARY};
+use flexaxis_virtual_drive::SM_WATCHDOG_ERROR_CODE;
 use ipc_types::faults::{DriveHold, Evidence, Fault, FaultKind, Reaction};
 use ipc_types::messages::EventKind;
 use ipc_types::summary::{ControllerSummary, IoSummary, CONTROLLER_SUMMARY_FILE, IO_SUMMARY_FILE};
@@ -41,6 +43,8 @@ pub enum Verdict {
     Fail,
     /// The run cannot tell (see the note): never counted as a pass.
     Inconclusive,
+    /// The row could not run on this machine (the wire needs root): never counted as a pass.
+    Skipped,
 }
 
 impl Verdict {
@@ -49,6 +53,7 @@ impl Verdict {
             Verdict::Pass => "pass",
             Verdict::Fail => "fail",
             Verdict::Inconclusive => "inconclusive",
+            Verdict::Skipped => "skipped",
         }
     }
 }
@@ -282,12 +287,13 @@ impl Trace {
             .and_then(|r| r.get(ic).cloned())
     }
 
-    /// The last row at or before `t` s that acted on a fresh frame: (x2, v2, u).
-    fn state_before(&self, t: f64) -> Option<(f64, f64, f64)> {
+    /// The last row at or before `t` s that acted on a fresh frame: (position, velocity, u)
+    /// from the columns named.
+    fn state_before(&self, t: f64, position: &str, velocity: &str) -> Option<(f64, f64, f64)> {
         let (it, ix, iv, iu) = (
             self.col("t")?,
-            self.col("x2")?,
-            self.col("v2")?,
+            self.col(position)?,
+            self.col(velocity)?,
             self.col("u")?,
         );
         let fresh = self.col("fresh");
@@ -320,12 +326,13 @@ fn budget_cause(code: f64) -> bool {
         && EventKind::from_code("value", code as u32).is_ok_and(is_budget_kind)
 }
 
-const DETECTING: [EventKind; 11] = [
+const DETECTING: [EventKind; 12] = [
     EventKind::SensorStale,
     EventKind::SensorRejected,
     EventKind::AccelFault,
     EventKind::EncoderFault,
     EventKind::DriveWatchdog,
+    EventKind::DriveFault,
     EventKind::Fault,
     EventKind::Degraded,
     EventKind::ControlledStop,
@@ -346,7 +353,60 @@ fn drive_hold_s(kind: FaultKind, j: &Judging) -> Option<f64> {
                 .max(2.0)
                 * j.period_s
         }
+        DriveHold::FaultReaction => 0.0,
     })
+}
+
+/// What the virtual drive saw, in a run over the wire (`virtual_drive_summary.json`): the
+/// drive's own state changes and where its motor came to rest. The trace has no load truth
+/// there (a real bus has none), so the travel to rest is the motor's.
+struct Wire {
+    summary: VirtualDriveSummary,
+}
+
+impl Wire {
+    fn load(dir: &Path) -> Option<Self> {
+        VirtualDriveSummary::load(&dir.join(VIRTUAL_DRIVE_SUMMARY))
+            .ok()
+            .map(|summary| Self { summary })
+    }
+
+    /// The first time in `[from, to]` s since the epoch that axis `axis`'s drive faulted with
+    /// 0x603F = `code`.
+    fn fault_with(&self, axis: usize, code: u16, from: f64, to: f64) -> Option<f64> {
+        self.summary
+            .bus
+            .transitions
+            .iter()
+            .filter(|t| t.axis == axis && t.is_fault_with(code))
+            .map(|t| self.summary.since_epoch_s(t.at_ns))
+            .find(|t| (from..=to).contains(t))
+    }
+
+    /// The first fault of axis `axis`'s drive in `[from, to]` s, with its code.
+    fn first_fault(&self, axis: usize, from: f64, to: f64) -> Option<(f64, u16)> {
+        self.summary
+            .bus
+            .transitions
+            .iter()
+            .filter(|t| t.axis == axis && t.is_fault())
+            .map(|t| (self.summary.since_epoch_s(t.at_ns), t.error_code))
+            .find(|(t, _)| (from..=to).contains(t))
+    }
+
+    /// When the virtual drive threw the fault named `name`, s since the epoch.
+    fn thrown_at(&self, name: &str) -> Option<f64> {
+        self.summary
+            .faults_thrown
+            .iter()
+            .find(|f| f.name == name)
+            .map(|f| self.summary.since_epoch_s(f.at_ns))
+    }
+
+    /// Where axis `axis`'s motor came to rest, m.
+    fn final_x1(&self, axis: usize) -> Option<f64> {
+        self.summary.bus.axes.get(axis).map(|a| a.x1)
+    }
 }
 
 /// Judges `fault` of the run in `dir` (see the module doc).
@@ -380,7 +440,7 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
         RunResult::Ended { outcome } => outcome,
     };
     let log = read_json(&dir.join(super::inject::LOG_FILE));
-    let actions: Vec<(f64, String, String)> = log["actions"]
+    let logged: Vec<(f64, String, String, String)> = log["actions"]
         .as_array()
         .map(|a| {
             a.iter()
@@ -389,11 +449,16 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
                         x["t_s"].as_f64().unwrap_or(f64::NAN),
                         x["action"].as_str().unwrap_or("").to_string(),
                         x["result"].as_str().unwrap_or("").to_string(),
+                        x["fault"].as_str().unwrap_or("").to_string(),
                     )
                 })
                 .collect()
         })
         .unwrap_or_default();
+    let actions: Vec<(f64, String, String)> = logged
+        .iter()
+        .map(|(t, a, r, _)| (*t, a.clone(), r.clone()))
+        .collect();
     let trajectory = read_json(&dir.join("trajectory_summary.json"));
     let refused_cmds = trajectory["counters"]["commands_refused"]
         .as_u64()
@@ -435,7 +500,24 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
         return row;
     }
     let t0 = log["t0_s"].as_f64().unwrap_or(f64::NAN);
-    let tf = t0 + fault.at_s;
+    let wire = Wire::load(dir);
+    // The onset is when the fault was done (the launcher's signal, the virtual drive's
+    // switch), which trails the nominal onset by the injector's polling: what follows is
+    // measured from it.
+    let nominal = t0 + fault.at_s;
+    let done_at = logged
+        .iter()
+        .find(|(_, _, _, name)| *name == fault.name)
+        .map(|(t, _, _, _)| *t)
+        .or_else(|| wire.as_ref().and_then(|w| w.thrown_at(&fault.name)))
+        .filter(|t| t.is_finite() && *t >= nominal - 1e-3);
+    let tf = done_at.unwrap_or(nominal);
+    if tf - nominal > 1e-3 {
+        row.note(&format!(
+            "done {:.1} ms after the nominal onset",
+            (tf - nominal) * 1e3
+        ));
+    }
     let trace = Trace::load(dir);
     let mut t_end = tf + fault.duration_s + super::inject::SETTLE_S;
     let evs = events(dir);
@@ -460,10 +542,23 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
         .collect();
     let budget_events = window.iter().filter(|e| is_budget_kind(e.kind)).count();
     let drive = drive_transitions(dir);
+    // The drive's watchdog: the simulated drive's record, or on the wire the drive's own.
     let trip = drive
         .iter()
         .find(|(t, what)| *t >= tf && *t <= t_end && what == "watchdog_tripped")
-        .map(|(t, _)| *t);
+        .map(|(t, _)| *t)
+        .into_iter()
+        .chain(
+            wire.as_ref()
+                .and_then(|w| w.fault_with(0, SM_WATCHDOG_ERROR_CODE, tf, t_end)),
+        )
+        .min_by(f64::total_cmp);
+    if let Some((t, code)) = wire.as_ref().and_then(|w| w.first_fault(0, tf, t_end)) {
+        row.note(&format!(
+            "the drive faulted {:.1} ms after the onset (0x603F = {code:#06x})",
+            (t - tf) * 1e3
+        ));
+    }
 
     // The reaction and the event that decided it (a degrade or a stop carries its cause's
     // code; a fault follows its cause in the same cycle).
@@ -591,16 +686,27 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
         row.note("the force reached the drive limit, which this fault does not explain");
     }
     // The drive's own stop: the load's travel from the onset to rest, against the closed form.
-    if let (Some(hold), Some((x0, v0, u))) = (drive_hold_s(fault.kind, j), trace.state_before(tf)) {
+    let (position, velocity) = if wire.is_some() {
+        ("x1", "v1")
+    } else {
+        ("x2", "v2")
+    };
+    if let (Some(hold), Some((x0, v0, u))) = (
+        drive_hold_s(fault.kind, j),
+        trace.state_before(tf, position, velocity),
+    ) {
         if matches!(
             reaction,
             Reaction::DriveQuickStop | Reaction::Fault | Reaction::ControlledStop
         ) {
             let expected = expected_travel(v0, u, j.total_mass, hold, j.quick_stop_decel);
-            let at_rest = IoSummary::load(&dir.join(IO_SUMMARY_FILE))
-                .ok()
-                .and_then(|s| s.final_plant)
-                .map(|p| p.x2);
+            let at_rest = match &wire {
+                Some(w) => w.final_x1(0),
+                None => IoSummary::load(&dir.join(IO_SUMMARY_FILE))
+                    .ok()
+                    .and_then(|s| s.final_plant)
+                    .map(|p| p.x2),
+            };
             row.expected_travel_m = Some(expected.abs());
             if let Some(x_end) = at_rest {
                 let travel = (x_end - x0).abs();
@@ -619,7 +725,11 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
                 }
             } else {
                 verdict = Verdict::Inconclusive;
-                row.note("no final plant state in io_summary.json: the travel to rest is unknown");
+                row.note(if wire.is_some() {
+                    "no final motor position in virtual_drive_summary.json: the travel to rest is unknown"
+                } else {
+                    "no final plant state in io_summary.json: the travel to rest is unknown"
+                });
             }
         }
     }

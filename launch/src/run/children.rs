@@ -135,23 +135,40 @@ pub fn spawn(
 /// once it serves on `interface`.
 pub fn spawn_virtual_drive(
     exe: &Path,
-    interface: &str,
-    run_file: &Path,
-    run_dir: &Path,
+    drive: &VirtualDriveSpawn,
     ready_timeout: Duration,
 ) -> anyhow::Result<ChildProcess> {
-    let argv = [
+    let mut argv = vec![
         "virtual-drive".to_string(),
         "--interface".into(),
-        interface.into(),
+        drive.interface.into(),
         "--run".into(),
-        run_file.display().to_string(),
+        drive.run_file.display().to_string(),
         "--run-dir".into(),
-        run_dir.display().to_string(),
+        drive.run_dir.display().to_string(),
         "--parent".into(),
         std::process::id().to_string(),
+        "--epoch-ns".into(),
+        drive.epoch_ns.to_string(),
     ];
-    spawn_argv(exe, Role::VirtualDrive, &argv, run_dir, ready_timeout)
+    if let Some(f) = drive.faults {
+        argv.extend(["--faults".to_string(), f.display().to_string()]);
+    }
+    spawn_argv(exe, Role::VirtualDrive, &argv, drive.run_dir, ready_timeout)
+}
+
+/// What the launcher hands the virtual drive of a run.
+#[derive(Debug, Clone, Copy)]
+pub struct VirtualDriveSpawn<'a> {
+    /// The veth end it answers on.
+    pub interface: &'a str,
+    /// The run description (`run.toml`).
+    pub run_file: &'a Path,
+    pub run_dir: &'a Path,
+    /// The fault scenario, whose wire faults it throws.
+    pub faults: Option<&'a Path>,
+    /// The run's epoch, CLOCK_MONOTONIC ns (its summary's times are since then).
+    pub epoch_ns: u64,
 }
 
 fn spawn_argv(

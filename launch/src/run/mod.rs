@@ -276,6 +276,18 @@ pub fn run_with_faults(
     let mut machine = file.resolve().context("configuration refused")?;
     // Before anything moves: the pair for a virtual drive, and the backend the run uses.
     let pair = choose_io(&req.io, &mut machine)?;
+    if let Some(f) = faults
+        .as_ref()
+        .and_then(|s| s.at_site(ipc_types::faults::FaultSite::VirtualDrive).next())
+    {
+        if pair.is_none() {
+            anyhow::bail!(
+                "fault `{}` ({}) is thrown by the virtual drive at the other end of the cable: run with --backend ethercat --virtual",
+                f.name,
+                f.kind.name()
+            );
+        }
+    }
     let cycles = match (req.cycles, req.duration) {
         (Some(0), _) => anyhow::bail!("invalid --cycles = 0: must be >= 1"),
         (Some(n), _) => n,
@@ -349,9 +361,13 @@ pub fn run_with_faults(
             );
             Some(children::spawn_virtual_drive(
                 &req.exe,
-                pair.drive(),
-                &args.config,
-                &out,
+                &children::VirtualDriveSpawn {
+                    interface: pair.drive(),
+                    run_file: &args.config,
+                    run_dir: &out,
+                    faults: args.faults.as_deref(),
+                    epoch_ns,
+                },
                 Duration::from_secs(10),
             )?)
         }
@@ -751,7 +767,12 @@ impl Watch<'_> {
                 last_status = Instant::now();
                 self.status_line(plan, started, cycles_done);
             }
-            std::thread::sleep(Duration::from_millis(20));
+            // A fault is injected on this loop's tick: a fine one puts it near its onset.
+            std::thread::sleep(if self.injector.is_some() {
+                Duration::from_millis(2)
+            } else {
+                Duration::from_millis(20)
+            });
         }
     }
 

@@ -5,6 +5,7 @@ use super::recorder::{events, Recorded, RecorderSummary, SUMMARY_FILE};
 use crate::plots::{self, Panel, Series};
 use flexaxis_trajectory::supervisor::{moves_file_name, read_moves, MoveEntry};
 use flexaxis_trajectory::work_cycle::Direction;
+use flexaxis_virtual_drive::process::{VirtualDriveSummary, SUMMARY_FILE as VIRTUAL_DRIVE_SUMMARY};
 use ipc_types::messages::AxisState;
 use ipc_types::run::RunDescription;
 use ipc_types::summary::{ControllerSummary, IoSummary, CONTROLLER_SUMMARY_FILE, IO_SUMMARY_FILE};
@@ -139,8 +140,9 @@ impl RecordLosses {
 }
 
 /// Which I/O backend ran, and on EtherCAT the bus's round trip at the sample instants
-/// (`bus_rtt` of `io_latency.json`).
-fn backend_line(run: &RunDescription, io_lat: &Value) -> String {
+/// (`bus_rtt` of `io_latency.json`), the master's lost exchanges and working-counter errors
+/// (`io_summary.json`) and, on a virtual drive, what its fault switches swallowed.
+fn backend_line(run: &RunDescription, io_lat: &Value, dir: &Path) -> String {
     if !run.io.section().is_ethercat() {
         return "- I/O backend: **sim** (the simulated machine inside the I/O process)".into();
     }
@@ -158,8 +160,28 @@ fn backend_line(run: &RunDescription, io_lat: &Value) -> String {
         ),
         _ => "bus round trip: **no exchange recorded**".into(),
     };
+    let counts = match IoSummary::load(&dir.join(IO_SUMMARY_FILE)).map(|s| s.bus) {
+        Ok(Some(b)) => format!(
+            "; {} exchanges, {} lost (no answer after every resend), {} working-counter errors",
+            b.exchanges, b.failed_exchanges, b.wkc_errors
+        ),
+        Ok(None) => "; bus counters: **not in io_summary.json**".into(),
+        Err(e) => format!("; bus counters: **unknown** ({e})"),
+    };
+    let virtual_drive = match VirtualDriveSummary::load(&dir.join(VIRTUAL_DRIVE_SUMMARY)) {
+        Ok(v) => format!(
+            "; virtual drive: {} frames answered of {} received, fault switches: {} lost, {} while the cable was pulled, {} working counters corrupted, {} drive faults raised",
+            v.serve.counters.answered,
+            v.serve.counters.frames_received,
+            v.bus.faults.frames_lost,
+            v.bus.faults.frames_dropped_cable_pulled,
+            v.bus.faults.working_counters_corrupted,
+            v.bus.faults.drive_faults_raised
+        ),
+        Err(_) => String::new(),
+    };
     format!(
-        "- I/O backend: **ethercat** on `{}`; {figures}",
+        "- I/O backend: **ethercat** on `{}`; {figures}{counts}{virtual_drive}",
         run.io.interface().unwrap_or("?")
     )
 }
@@ -381,7 +403,7 @@ pub fn write(
             "NO — see the preflight warnings below; latency figures are those of a non-real-time host"
         }
     )?;
-    writeln!(s, "{}", backend_line(run, &io_lat))?;
+    writeln!(s, "{}", backend_line(run, &io_lat, dir))?;
     let first = &run.machine.axes[0];
     if run.axis_count() > 1 {
         writeln!(

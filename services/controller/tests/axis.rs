@@ -1069,6 +1069,35 @@ fn an_encoder_fault_faults_the_axis() {
     assert_eq!(o.state(), AxisState::Idle);
 }
 
+#[test]
+fn a_drive_fault_faults_the_axis_and_a_held_axis_too() {
+    // Moving: the drive's own fault (its power stage, an EtherCAT drive's fault bit) latches
+    // Fault and disables it.
+    let mut r = Rig::holding(config());
+    let plan = ramp(X0, X0 + 0.1, 400);
+    moving_until(&mut r, &plan, 100);
+    let mut f = r.frame(plan[100].x1, plan[100].v1, 0.0);
+    f.fault = FaultFlags::DRIVE;
+    let o = r.run(Feed {
+        frames: vec![f],
+        ..Feed::default()
+    });
+    assert_eq!(o.kinds(), vec![EventKind::DriveFault, EventKind::Fault]);
+    assert_eq!(o.event(EventKind::Fault).value, FaultFlags::DRIVE as f64);
+    assert_eq!(o.state(), AxisState::Fault);
+    assert!(!o.cmd().enabled());
+    // Holding still: the same.
+    let mut r = Rig::holding(config());
+    let mut f = r.frame(X0, 0.0, 0.0);
+    f.fault = FaultFlags::DRIVE;
+    let o = r.run(Feed {
+        frames: vec![f],
+        ..Feed::default()
+    });
+    assert_eq!(o.kinds(), vec![EventKind::DriveFault, EventKind::Fault]);
+    assert!(!o.cmd().enabled());
+}
+
 /// Holding at X0, then a frame with the accelerometer fault flag.
 fn degraded_by_accel_fault(cfg: AxisConfig) -> (Rig, Out) {
     let mut r = Rig::holding(cfg);

@@ -96,6 +96,11 @@ pub trait DriveBackend {
     fn samples_when_called(&self) -> bool {
         false
     }
+
+    /// The fieldbus's counters, on hardware behind one. Default none.
+    fn bus_counts(&self) -> Option<ipc_types::summary::BusCounts> {
+        None
+    }
 }
 
 /// The simulated machine behind the [`DriveBackend`] interface: the coupled [`Machine`], one

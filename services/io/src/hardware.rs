@@ -83,4 +83,7 @@ impl DriveBackend for Hardware {
     fn samples_when_called(&self) -> bool {
         each!(self, b => b.samples_when_called())
     }
+    fn bus_counts(&self) -> Option<ipc_types::summary::BusCounts> {
+        each!(self, b => b.bus_counts())
+    }
 }

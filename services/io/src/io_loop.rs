@@ -866,6 +866,7 @@ impl<B: DriveBackend> IoLoop<B> {
             events_dropped: self.events.as_ref().map_or(0, |q| q.dropped()),
             ignored_stop_signals,
             latency_dropped: self.latency.as_ref().map_or(0, |q| q.dropped()),
+            bus: self.backend.bus_counts(),
         }
     }
 }

@@ -18,7 +18,7 @@ use flexaxis_io::io_loop::simulated_machine_backend;
 use flexaxis_io::{DriveBackend, PlantState, SensorReading, SimulatedBackend};
 use ipc_types::ethercat::{AnalogChannelSection, SubDeviceAddress};
 use ipc_types::run::RunDescription;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::servo::{ServoCounters, ServoDrive, ServoParams};
 use crate::shared_coe::DeviceBuildError;
@@ -103,7 +103,7 @@ pub enum DropReason {
 }
 
 /// What the fault switches did.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct FaultCounters {
     pub cable_pulls: u64,
     pub frames_dropped_cable_pulled: u64,
@@ -147,7 +147,7 @@ enum Model {
 }
 
 /// What one ring position holds, for summaries and tests.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "kind")]
 pub enum DeviceRole {
     ServoDrive { axis: usize },
@@ -155,7 +155,7 @@ pub enum DeviceRole {
 }
 
 /// One device's state at the end of a run.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DeviceSummary {
     pub position: u16,
     #[serde(flatten)]
@@ -176,7 +176,7 @@ pub struct DeviceSummary {
 }
 
 /// The bus at the end of a run.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BusSummary {
     /// The machine's own clock, s since the bus was built.
     pub machine_time_s: f64,
@@ -185,15 +185,70 @@ pub struct BusSummary {
     pub malformed_frames: u64,
     pub faults: FaultCounters,
     pub devices: Vec<DeviceSummary>,
-    /// Each axis's motor position x1 and velocity v1 at the end, m and m/s.
+    /// Each axis's motor position x1 and velocity v1 and its load's position x2 at the end,
+    /// m and m/s.
     pub axes: Vec<AxisEnd>,
+    /// Every drive's CiA 402 state changes, in order (the first [`MAX_TRANSITIONS`]).
+    pub transitions: Vec<DriveTransition>,
+    /// State changes beyond [`MAX_TRANSITIONS`], counted only.
+    pub transitions_dropped: u64,
 }
 
 /// One axis at the end of a run.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AxisEnd {
     pub x1: f64,
     pub v1: f64,
+    pub x2: f64,
+}
+
+/// State changes kept in a run's summary at most (a work cycle makes a handful per move).
+pub const MAX_TRANSITIONS: usize = 1024;
+
+/// A drive's CiA 402 state change (the standard's state names).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DriveTransition {
+    /// When the drive's firmware made it, CLOCK_MONOTONIC ns.
+    pub at_ns: u64,
+    pub axis: usize,
+    pub from: String,
+    pub to: String,
+    /// 0x603F after the change.
+    pub error_code: u16,
+}
+
+/// A state change as the firmware loop keeps it (no allocation there).
+#[derive(Debug, Clone, Copy)]
+struct Transition {
+    at_ns: u64,
+    axis: usize,
+    from: State,
+    to: State,
+    error_code: u16,
+}
+
+impl From<Transition> for DriveTransition {
+    fn from(t: Transition) -> Self {
+        Self {
+            at_ns: t.at_ns,
+            axis: t.axis,
+            from: t.from.name().to_string(),
+            to: t.to.name().to_string(),
+            error_code: t.error_code,
+        }
+    }
+}
+
+impl DriveTransition {
+    /// The drive entered its fault reaction with `code` in 0x603F.
+    pub fn is_fault_with(&self, code: u16) -> bool {
+        self.to == State::FaultReactionActive.name() && self.error_code == code
+    }
+
+    /// The drive entered its fault reaction (any cause).
+    pub fn is_fault(&self) -> bool {
+        self.to == State::FaultReactionActive.name()
+    }
 }
 
 /// The run's devices on one ring, the machine behind them.
@@ -206,6 +261,42 @@ pub struct VirtualBus {
     forces: Vec<f64>,
     epoch_ns: u64,
     faults: FaultSwitches,
+    log: TransitionLog,
+}
+
+/// The drives' state changes as the firmware loop keeps them: preallocated, the first
+/// [`MAX_TRANSITIONS`] kept, the rest counted.
+#[derive(Debug)]
+struct TransitionLog {
+    kept: Vec<Transition>,
+    dropped: u64,
+}
+
+impl TransitionLog {
+    fn new() -> Self {
+        Self {
+            kept: Vec::with_capacity(MAX_TRANSITIONS),
+            dropped: 0,
+        }
+    }
+
+    /// Notes `drive`'s change from `before`, if it changed.
+    fn note(&mut self, at_ns: u64, axis: usize, before: State, drive: &ServoDrive) {
+        if drive.state() == before {
+            return;
+        }
+        if self.kept.len() < MAX_TRANSITIONS {
+            self.kept.push(Transition {
+                at_ns,
+                axis,
+                from: before,
+                to: drive.state(),
+                error_code: drive.error_code(),
+            });
+        } else {
+            self.dropped += 1;
+        }
+    }
 }
 
 /// The ring position a channel names.
@@ -410,6 +501,7 @@ impl VirtualBus {
             forces: vec![0.0; axes],
             epoch_ns: now_ns,
             faults: FaultSwitches::default(),
+            log: TransitionLog::new(),
         })
     }
 
@@ -526,7 +618,9 @@ impl VirtualBus {
         for (model, device) in self.models.iter_mut().zip(self.chain.devices()) {
             if let Model::Servo { axis, drive } = model {
                 let v1 = self.machine.motor_velocity(*axis, t).unwrap_or(f64::NAN);
+                let before = drive.state();
                 let output = drive.step(device, v1);
+                self.log.note(now_ns, *axis, before, drive);
                 self.forces[*axis] = output.force;
                 self.machine.set_holding_brake(*axis, output.holding_brake);
             }
@@ -555,9 +649,14 @@ impl VirtualBus {
         self.faults.frames_to_drop = self.faults.frames_to_drop.saturating_add(n);
     }
 
-    /// Raises a fault in axis `axis`'s drive: statusword fault bit, 0x603F = `error_code`,
+    /// Raises a fault in axis `axis`'s drive at `now_ns`: statusword fault bit, 0x603F = `error_code`,
     /// the fault reaction brakes the axis.
-    pub fn raise_drive_fault(&mut self, axis: usize, error_code: u16) -> Result<(), BusError> {
+    pub fn raise_drive_fault(
+        &mut self,
+        axis: usize,
+        error_code: u16,
+        now_ns: u64,
+    ) -> Result<(), BusError> {
         let axes = self.machine.axis_count();
         let drive = self
             .models
@@ -567,7 +666,9 @@ impl VirtualBus {
                 _ => None,
             })
             .ok_or(BusError::NoSuchAxis { axis, axes })?;
+        let before = drive.state();
         drive.raise_fault(error_code);
+        self.log.note(now_ns, axis, before, drive);
         self.faults.counters.drive_faults_raised += 1;
         Ok(())
     }
@@ -622,9 +723,15 @@ impl VirtualBus {
             axes: (0..self.machine.axis_count())
                 .map(|axis| {
                     let s = self.machine.machine().state(axis);
-                    AxisEnd { x1: s.x1, v1: s.v1 }
+                    AxisEnd {
+                        x1: s.x1,
+                        v1: s.v1,
+                        x2: s.x2,
+                    }
                 })
                 .collect(),
+            transitions: self.log.kept.iter().map(|&t| t.into()).collect(),
+            transitions_dropped: self.log.dropped,
         }
     }
 }

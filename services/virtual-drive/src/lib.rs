@@ -4,13 +4,14 @@
 //! behind emulated SubDevices (a CiA 402 servo drive per axis, [`servo`]; analog input
 //! terminals for the accelerometers and lasers, [`terminal`]; the CoE server they share with
 //! the ESC, [`shared_coe`]), the run's bus with the simulated machine behind it and the fault
-//! switches ([`bus`]), the wire server ([`server`]) on a raw Ethernet socket ([`raw_socket`]),
+//! switches ([`bus`]) with the fault campaign's faults on them ([`faults`]), the wire server ([`server`]) on a raw Ethernet socket ([`raw_socket`]),
 //! the veth pair a run puts between the master and the virtual drive ([`link`]), and the
 //! process's shell ([`process`]). It must not decide what a frame means (that is
 //! `flexaxis-esc`), how a drive's state machine behaves (`flexaxis-cia402`) or how the machine
 //! moves (`flexaxis-io`).
 
 pub mod bus;
+pub mod faults;
 pub mod link;
 pub mod process;
 pub mod raw_socket;

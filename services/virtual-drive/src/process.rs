@@ -10,9 +10,10 @@ use std::sync::Mutex;
 
 use anyhow::Context;
 use ipc_types::run::RunDescription;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::bus::{BusSummary, VirtualBus};
+use crate::faults::ThrownFault;
 use crate::raw_socket::RawSocket;
 use crate::server::{monotonic_ns, serve, ServeOptions, ServeSummary};
 
@@ -38,10 +39,30 @@ pub struct Args {
 }
 
 /// What the process writes at its end.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct VirtualDriveSummary {
+    /// The time the summary's CLOCK_MONOTONIC times are read against: the run's epoch when
+    /// the launcher gave it, else the process's start, ns.
+    pub epoch_ns: u64,
     pub serve: ServeSummary,
     pub bus: BusSummary,
+    /// The fault scenario's wire faults it threw, in order.
+    pub faults_thrown: Vec<ThrownFault>,
+}
+
+impl VirtualDriveSummary {
+    /// Reads `path` (a run folder's [`SUMMARY_FILE`]).
+    pub fn load(path: &Path) -> anyhow::Result<Self> {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+    }
+
+    /// `at_ns` as seconds since [`Self::epoch_ns`].
+    pub fn since_epoch_s(&self, at_ns: u64) -> f64 {
+        (at_ns as f64 - self.epoch_ns as f64) * 1e-9
+    }
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -70,7 +91,8 @@ fn install_stop_handlers() -> anyhow::Result<()> {
 /// Serves the run of `args` until a stop signal; writes the summary.
 pub fn run(args: &Args) -> anyhow::Result<()> {
     let run = RunDescription::load(&args.config)?;
-    let bus = VirtualBus::from_run(&run, monotonic_ns())
+    let epoch_ns = monotonic_ns();
+    let bus = VirtualBus::from_run(&run, epoch_ns)
         .with_context(|| format!("building the bus of {}", args.config.display()))?;
     let socket = RawSocket::open(&args.interface)?;
     install_stop_handlers()?;
@@ -80,8 +102,10 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         .into_inner()
         .unwrap_or_else(|poisoned| poisoned.into_inner());
     let summary = VirtualDriveSummary {
+        epoch_ns,
         serve,
         bus: bus.summary(),
+        faults_thrown: Vec::new(),
     };
     let dir = match &args.run_dir {
         Some(dir) => dir.clone(),

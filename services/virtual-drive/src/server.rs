@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use flexaxis_esc::frame::pad_to_minimum;
 use flexaxis_esc::Chain;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::bus::{Disposition, DropReason, VirtualBus};
 use crate::raw_socket::{RawSocket, RawSocketError, MAX_FRAME};
@@ -69,7 +69,7 @@ impl Default for ServeOptions {
 }
 
 /// What the server saw.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct ServeCounters {
     /// Frames received from the wire (EtherType 0x88A4).
     pub frames_received: u64,
@@ -90,7 +90,7 @@ pub struct ServeCounters {
 }
 
 /// The server's account at its end.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ServeSummary {
     pub interface: String,
     pub wall_time_s: f64,

@@ -76,7 +76,7 @@ pub struct PowerOutput {
 }
 
 /// What the drive did that the wire does not show.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, serde::Deserialize)]
 pub struct ServoCounters {
     /// Faults raised because the outputs stopped being valid in Operation enabled.
     pub watchdog_faults: u64,

@@ -376,13 +376,13 @@ fn the_fault_switches_drop_pull_corrupt_and_fault_and_count_it() {
     let (_, _, wkc) = cycle(&mut bus, &mut master);
     assert_eq!(wkc, master.expected_wkc());
 
-    bus.raise_drive_fault(X, 0x5530).unwrap();
+    bus.raise_drive_fault(X, 0x5530, master.now_ns).unwrap();
     let (_, inputs, _) = cycle(&mut bus, &mut master);
     let (statusword, _, error_code) = drive_inputs(&bus, X, &inputs[0]);
     assert!(statusword & sw::FAULT != 0, "{statusword:#06x}");
     assert_eq!(error_code, 0x5530);
     assert!(matches!(
-        bus.raise_drive_fault(7, 1),
+        bus.raise_drive_fault(7, 1, master.now_ns),
         Err(BusError::NoSuchAxis { axis: 7, axes: 3 })
     ));
 
@@ -397,4 +397,136 @@ fn the_fault_switches_drop_pull_corrupt_and_fault_and_count_it() {
     let json = serde_json::to_value(&summary).unwrap();
     assert_eq!(json["devices"][0]["kind"], "servo_drive");
     assert_eq!(json["devices"][0]["error_code"], 0x5530);
+}
+
+/// The fault campaign's wire faults, thrown by their scenario at their onsets after the
+/// first move's start: each switch fires once, at the first frame or poll at or after its
+/// onset; the faults of other sites are not the wire's; the drive's state changes are
+/// recorded with their time and error code, and the summary reads back.
+#[test]
+fn a_scenarios_wire_faults_fire_at_their_onsets_and_the_drives_changes_are_recorded() {
+    use flexaxis_virtual_drive::bus::BusSummary;
+    use flexaxis_virtual_drive::faults::WireFaults;
+    use ipc_types::faults::{Scenario, StartClock};
+
+    let run = robot_run("vd0");
+    let mut bus = VirtualBus::from_run(&run, T0).unwrap();
+    let mut master = HandMaster::new();
+    master.bring_to_op(&mut bus, 1000);
+    enable(&mut bus, &mut master, Y);
+    let start = master.now_ns;
+    let scenario = Scenario::from_toml_str(
+        r#"
+        [[fault]]
+        name = "pull"
+        kind = "cable_pulled"
+        at_s = 0.010
+        duration_s = 0.005
+        expect = "drive_quick_stop"
+        [[fault]]
+        name = "lose"
+        kind = "frames_lost"
+        at_s = 0.020
+        magnitude = 2
+        expect = "degrade"
+        [[fault]]
+        name = "wkc"
+        kind = "working_counter_error"
+        at_s = 0.030
+        magnitude = 1
+        expect = "degrade"
+        [[fault]]
+        name = "trip"
+        kind = "drive_fault"
+        at_s = 0.040
+        magnitude = 21808
+        expect = "fault"
+        axis = "y"
+        [[fault]]
+        name = "not_the_wires"
+        kind = "accel_stuck"
+        at_s = 0.001
+        expect = "degrade"
+        "#,
+    )
+    .unwrap();
+    let names: Vec<&str> = run.names().collect();
+    let mut faults = WireFaults::new(&scenario, StartClock::fixed(start), &names).unwrap();
+    let mut outputs = vec![Vec::new(); master.images.len()];
+    outputs[drive_position(&bus, Y)] = drive_outputs(&bus, Y, 0x000F, 10, 0);
+    let mut dispositions = Vec::new();
+    let mut wkcs = Vec::new();
+    while master.now_ns < start + 45 * MS {
+        master.now_ns += MS;
+        faults.throw_due(&mut bus, master.now_ns);
+        let (d, _, wkc) = master.cycle(&mut bus, &outputs);
+        dispositions.push((master.now_ns - start, d));
+        wkcs.push((master.now_ns - start, wkc));
+    }
+    let thrown = faults.thrown();
+    let kinds: Vec<&str> = thrown.iter().map(|t| t.kind.as_str()).collect();
+    assert_eq!(
+        kinds,
+        [
+            "cable_pulled",
+            "frames_lost",
+            "working_counter_error",
+            "drive_fault"
+        ]
+    );
+    for (t, at_ms) in thrown.iter().zip([10, 20, 30, 40]) {
+        assert_eq!(t.at_ns - start, at_ms * MS, "{}", t.name);
+        assert_eq!(t.result, "ok", "{}", t.name);
+    }
+    let dropped = |reason| {
+        dispositions
+            .iter()
+            .filter(|(_, d)| *d == Disposition::Dropped(reason))
+            .map(|(t, _)| t / MS)
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(dropped(DropReason::CablePulled), [10, 11, 12, 13, 14]);
+    assert_eq!(dropped(DropReason::Lost), [20, 21]);
+    let wrong: Vec<u64> = wkcs
+        .iter()
+        .filter(|(t, wkc)| *wkc != master.expected_wkc() && !(10..15).contains(&(t / MS)))
+        .filter(|(t, _)| !(20..22).contains(&(t / MS)))
+        .map(|(t, _)| t / MS)
+        .collect();
+    assert_eq!(wrong, [30]);
+
+    let summary = bus.summary();
+    let y_fault: Vec<_> = summary
+        .transitions
+        .iter()
+        .filter(|t| t.axis == Y && t.is_fault())
+        .collect();
+    assert_eq!(y_fault.len(), 1, "{:?}", summary.transitions);
+    assert!(y_fault[0].is_fault_with(0x5530));
+    assert_eq!(y_fault[0].at_ns - start, 40 * MS);
+    assert_eq!(y_fault[0].from, State::OperationEnabled.name());
+    // Enabling walked the drive through the standard's states, then the fault, recorded in
+    // order.
+    let y_states: Vec<&str> = summary
+        .transitions
+        .iter()
+        .filter(|t| t.axis == Y)
+        .map(|t| t.to.as_str())
+        .collect();
+    let expected = [
+        State::SwitchOnDisabled,
+        State::ReadyToSwitchOn,
+        State::SwitchedOn,
+        State::OperationEnabled,
+        State::FaultReactionActive,
+        State::Fault,
+    ]
+    .map(State::name);
+    assert_eq!(y_states, expected);
+    assert!(summary
+        .transitions
+        .windows(2)
+        .all(|w| w[0].at_ns <= w[1].at_ns));
+    let back: BusSummary = serde_json::from_str(&serde_json::to_string(&summary).unwrap()).unwrap();
+    assert_eq!(back, summary);
 }

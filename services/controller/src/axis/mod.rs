@@ -863,6 +863,9 @@ impl AxisController {
             if faults.contains(FaultFlags::ENCODER) && running {
                 self.fault(EventKind::EncoderFault, self.frame.fault as f64);
             }
+            if faults.contains(FaultFlags::DRIVE) && running {
+                self.fault(EventKind::DriveFault, self.frame.fault as f64);
+            }
 
             // Frames can be lost: difference over the real sample interval.
             let period_ns = self.period_ns;

@@ -106,6 +106,25 @@ pub struct BusCounters {
     pub last_round_trip_ns: u64,
 }
 
+/// Longest host stall (the VM stalls both CPUs 2-9 ms) the master rides through by resending,
+/// in the bring-up and in the cycle.
+pub const RIDE_THROUGH_STALL: Duration = Duration::from_millis(10);
+
+/// How long the master waits for a frame before it resends it: one controller period (within
+/// 0.5-20 ms). A lost cyclic frame then costs one period, its sample comes one cycle late, as
+/// a real master's would; the timeout cannot be longer for the cyclic frame than for the
+/// bring-up, because ethercrab has one timeout for both.
+pub fn cyclic_pdu_timeout(rate_hz: f64) -> Duration {
+    Duration::from_secs_f64(1.0 / rate_hz)
+        .clamp(Duration::from_micros(500), Duration::from_millis(20))
+}
+
+/// Resends of a frame before the exchange fails: enough to cover [`RIDE_THROUGH_STALL`].
+pub fn pdu_resends(rate_hz: f64) -> usize {
+    let timeout = cyclic_pdu_timeout(rate_hz).as_secs_f64();
+    (RIDE_THROUGH_STALL.as_secs_f64() / timeout).ceil() as usize
+}
+
 /// The EtherCAT backend. See the module doc.
 pub struct EthercatBackend {
     session: Session,
@@ -159,11 +178,8 @@ impl EthercatBackend {
         let session = Session::open(SessionConfig {
             interface: interface.to_string(),
             transport,
-            // A lost frame must not hold the loop longer than a fraction of the watchdog, nor
-            // must a host stall (2-9 ms on a shared VM) fail the bring-up: a quarter of the
-            // watchdog, between 1 and 20 ms, and two resends.
-            pdu_timeout: (watchdog / 4).clamp(Duration::from_millis(1), Duration::from_millis(20)),
-            pdu_retries: 2,
+            pdu_timeout: cyclic_pdu_timeout(run.rate_hz()),
+            pdu_retries: pdu_resends(run.rate_hz()),
             watchdog: Some(watchdog),
             setups,
         })?;
@@ -466,5 +482,14 @@ impl DriveBackend for EthercatBackend {
     /// when the exchange went out.
     fn samples_when_called(&self) -> bool {
         true
+    }
+
+    fn bus_counts(&self) -> Option<ipc_types::summary::BusCounts> {
+        let c = self.counters;
+        Some(ipc_types::summary::BusCounts {
+            exchanges: c.exchanges,
+            failed_exchanges: c.failed_exchanges,
+            wkc_errors: c.wkc_errors,
+        })
     }
 }
