@@ -8,6 +8,7 @@
 pub mod cli;
 pub mod faults;
 pub mod interrupt;
+pub mod latency_plot;
 pub mod machine_output;
 pub mod machine_sim;
 pub mod plots;

@@ -643,7 +643,7 @@ pub fn write(
     }
     std::fs::write(dir.join("report.md"), s)?;
 
-    write_figures(dir, rec, &ctrl_lat, &io_lat, accfb_max)?;
+    write_figures(dir, run, rec)?;
     for a in rec.axes.iter().skip(1) {
         write_positions(
             &dir.join(format!("{}_positions.png", a.name)),
@@ -780,78 +780,24 @@ fn write_positions(
     )
 }
 
-fn write_figures(
-    dir: &Path,
-    rec: &Recorded,
-    ctrl: &Value,
-    io: &Value,
-    budget_ns: u64,
-) -> anyhow::Result<()> {
+fn write_figures(dir: &Path, run: &RunDescription, rec: &Recorded) -> anyhow::Result<()> {
     write_positions(&dir.join("positions.png"), rec.series(), "")?;
-    // Latency distributions: latency against 1 / (1 - percentile), the usual HdrHistogram plot.
-    let colors = [
-        plots::ACCFB,
-        plots::INDUSTRIAL,
-        plots::LIMIT,
-        plots::GREY,
-        plots::REFERENCE,
-        plots::ACCFB,
-    ];
-    let mut series = Vec::new();
-    let mut n = 0;
-    for (process, summaries) in [("controller", ctrl), ("io", io)] {
-        for m in summaries.as_array().into_iter().flatten() {
-            let name = m["name"].as_str().unwrap_or("?");
-            if name == "period" || name == "compute" {
-                continue;
-            }
-            let pts: Vec<(f64, f64)> = m["distribution"]
-                .as_array()
-                .into_iter()
-                .flatten()
-                .filter_map(|p| {
-                    let pct = p[0].as_f64()?;
-                    let v = p[1].as_f64()?;
-                    (pct < 100.0).then(|| (1.0 / (1.0 - pct / 100.0), v / 1e3))
-                })
-                .collect();
-            if !pts.is_empty() {
-                series.push(Series::new(
-                    format!("{process} {name}"),
-                    pts,
-                    colors[n % colors.len()],
-                    2,
-                ));
-                n += 1;
-            }
-        }
-    }
-    if !series.is_empty() {
-        let x_max = series
-            .iter()
-            .flat_map(|s| s.points.iter().map(|p| p.0))
-            .fold(10.0f64, f64::max);
-        series.push(Series::new(
-            "accfb budget maximum",
-            vec![
-                (1.0, budget_ns as f64 / 1e3),
-                (x_max, budget_ns as f64 / 1e3),
-            ],
-            plots::REFERENCE,
-            1,
-        ));
-        plots::write_png(
+    let curves = crate::latency_plot::run_distributions(dir)?;
+    if !curves.is_empty() {
+        let budget_owner = if run.axis_count() > 1 {
+            format!("axis {} ", run.machine.axes[0].name)
+        } else {
+            String::new()
+        };
+        crate::latency_plot::write_png(
             &dir.join("latency.png"),
-            1100,
-            520,
-            &[Panel {
-                title: "Latency distributions against the jitter budget (x: 1/(1-percentile), 100 = p99)".into(),
-                x_label: "1 / (1 - percentile)".into(),
-                y_label: "latency [us]".into(),
-                series,
-                log_x: true,
-                y_range: None,
-            }],
+            (1100, 620),
+            &crate::latency_plot::DistributionFigure {
+                title: "Latency distributions (*.hlog) against the jitter budget".into(),
+                curves,
+                budget: Some(run.axes[0].budget),
+                budget_owner,
+            },
         )?;
     }
     Ok(())

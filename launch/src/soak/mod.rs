@@ -18,7 +18,7 @@
 //! [`report`] (`soak.md`, `soak.json`, the figures).
 
 mod cyclictest;
-mod hlog;
+pub mod hlog;
 pub mod load;
 mod report;
 mod schedule;

@@ -5,7 +5,9 @@
 use super::cyclictest::{CyclictestStatus, TurnSpec};
 use super::turns::{CyclictestTurn, RuntimeData, Stats};
 use super::verdict::{BudgetLimit, Verdict};
+use crate::latency_plot;
 use crate::plots::{self, Panel, Series};
+use anyhow::Context as _;
 use hdrhistogram::Histogram;
 use serde_json::json;
 use std::collections::BTreeMap;
@@ -450,22 +452,20 @@ pub fn write(
     write_figures(dir, info, runtime, &rt_wake_h, &ct_h)
 }
 
-/// (1/(1-q), latency us) along the distribution, ending at the maximum (the HdrHistogram plot).
-pub fn distribution_points(h: &Histogram<u64>) -> Vec<(f64, f64)> {
-    if h.is_empty() {
-        return Vec::new();
-    }
-    let n = h.len() as f64;
-    let mut pts = Vec::new();
-    // q = 1 - 10^-e, e in steps of 0.1 while 1/(1-q) stays below the sample count.
-    let mut e = 0.0f64;
-    while 10f64.powf(e) < n {
-        let q = 1.0 - 10f64.powf(-e);
-        pts.push((1.0 / (1.0 - q), h.value_at_quantile(q) as f64 / 1e3));
-        e += 0.1;
-    }
-    pts.push((n, h.max() as f64 / 1e3));
-    pts
+/// Both laws' budget from the first runtime turn's `budget.json` (None without a runtime turn).
+fn budget_limits(
+    dir: &Path,
+    runtime: &[RuntimeData],
+) -> anyhow::Result<Option<ipc_types::budget::BudgetLimits>> {
+    let Some(first) = runtime.first() else {
+        return Ok(None);
+    };
+    let path = dir.join(&first.turn.dir).join("budget.json");
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let limits = serde_json::from_str(&text)
+        .with_context(|| format!("parsing {} as the budget of both laws", path.display()))?;
+    Ok(Some(limits))
 }
 
 fn write_figures(
@@ -547,34 +547,32 @@ fn write_figures(
             },
         ],
     )?;
-    let mut series = vec![Series::new(
-        "runtime controller wake-up",
-        distribution_points(rt_wake),
-        plots::ACCFB,
-        2,
-    )];
+    let mut curves = vec![latency_plot::Distribution {
+        label: format!("runtime controller wake-up ({} samples)", rt_wake.len()),
+        histogram: rt_wake.clone(),
+        color: plots::ACCFB,
+        width: 2,
+    }];
     if !ct.is_empty() {
-        series.push(Series::new(
-            "cyclictest (same CPU, priority, period)",
-            distribution_points(ct),
-            plots::INDUSTRIAL,
-            2,
-        ));
+        curves.push(latency_plot::Distribution {
+            label: format!(
+                "cyclictest, same CPU, priority, period ({} samples)",
+                ct.len()
+            ),
+            histogram: ct.clone(),
+            color: plots::INDUSTRIAL,
+            width: 2,
+        });
     }
-    plots::write_png(
+    latency_plot::write_png(
         &dir.join("wake_distributions.png"),
-        1100,
-        520,
-        &[Panel {
-            title:
-                "Wake-up latency distributions (x: 1/(1-percentile), 100 = p99, last point = max)"
-                    .into(),
-            x_label: "1 / (1 - percentile)".into(),
-            y_label: "latency [us]".into(),
-            series,
-            log_x: true,
-            y_range: None,
-        }],
+        (1100, 620),
+        &latency_plot::DistributionFigure {
+            title: "Wake-up latency distributions against the jitter budget".into(),
+            curves,
+            budget: budget_limits(dir, runtime)?,
+            budget_owner: String::new(),
+        },
     )?;
     Ok(())
 }
@@ -607,21 +605,5 @@ mod tests {
         assert_eq!(m["p999"].ratio, None, "no ratio to a zero");
         assert_eq!(m["max"].ratio, Some(3.0));
         assert_eq!(m.len(), 4);
-    }
-
-    #[test]
-    fn distribution_points_rise_and_end_at_the_maximum() {
-        let mut h = flexaxis_rt::latency::new_histogram();
-        for v in 1..=10_000u64 {
-            h.record(v * 100).unwrap();
-        }
-        let pts = distribution_points(&h);
-        assert_eq!(pts.first().unwrap().0, 1.0);
-        assert_eq!(pts.last().unwrap(), &(10_000.0, h.max() as f64 / 1e3));
-        assert!(pts.windows(2).all(|w| w[0].0 < w[1].0 && w[0].1 <= w[1].1));
-        // 1/(1-q) = 100 is p99: 99th percentile of 0.1 .. 1000 us is 990 us.
-        let p99 = pts.iter().find(|p| (p.0 - 100.0).abs() < 1e-6).unwrap();
-        assert!((p99.1 - 990.0).abs() < 1.0, "{p99:?}");
-        assert!(distribution_points(&flexaxis_rt::latency::new_histogram()).is_empty());
     }
 }
