@@ -11,6 +11,7 @@ use hdrhistogram::Histogram;
 use ipc_types::budget::{BudgetLimits, LawBudget};
 use ipc_types::LawKind;
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 use std::path::{Path, PathBuf};
 
 /// Points per decade of 1/(1-percentile) on a plotted curve.
@@ -85,14 +86,20 @@ pub struct Distribution {
     pub width: u32,
 }
 
+/// The budget of one axis ("" for the only axis of a run).
+#[derive(Debug, Clone, PartialEq)]
+pub struct AxisBudget {
+    pub axis: String,
+    pub limits: BudgetLimits,
+}
+
 /// A figure of distributions against the budget of both laws.
 pub struct DistributionFigure {
     pub title: String,
     pub curves: Vec<Distribution>,
-    /// The budget whose laws are drawn; None draws no budget.
-    pub budget: Option<BudgetLimits>,
-    /// Whose budget it is, in the legend ("" for a single axis, "axis y " on a machine).
-    pub budget_owner: String,
+    /// Every axis's budget; per law the tightest is drawn (the curves of a machine are the
+    /// largest over its axes). Empty draws no budget.
+    pub budgets: Vec<AxisBudget>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -106,14 +113,15 @@ pub enum LatencyPlotError {
 /// Every log of [`RUN_METRICS`] the run folder holds, merged over its intervals, labelled with
 /// its sample count (and how many of its intervals could not be read).
 pub fn run_distributions(dir: &Path) -> Result<Vec<Distribution>, LatencyPlotError> {
+    // Apart from the laws' colours, which the budget lines use.
     const COLORS: [RGBColor; 7] = [
         RGBColor(0, 0, 0),
-        crate::plots::INDUSTRIAL,
-        crate::plots::ACCFB,
-        crate::plots::LIMIT,
         RGBColor(148, 103, 189),
         RGBColor(255, 127, 14),
-        crate::plots::GREY,
+        RGBColor(44, 160, 44),
+        RGBColor(140, 86, 75),
+        RGBColor(227, 119, 194),
+        RGBColor(23, 190, 207),
     ];
     let mut curves = Vec::new();
     for ((process, metric), color) in RUN_METRICS.into_iter().zip(COLORS) {
@@ -142,6 +150,27 @@ pub fn run_distributions(dir: &Path) -> Result<Vec<Distribution>, LatencyPlotErr
         });
     }
     Ok(curves)
+}
+
+/// Per law, the budget with the smallest maximum among `budgets` (a law an axis may not run,
+/// maximum 0, is left out), with its axis and the window percentile.
+pub fn tightest_per_law(budgets: &[AxisBudget]) -> Vec<(LawKind, &str, LawBudget, f64)> {
+    [LawKind::Accfb, LawKind::Industrial]
+        .into_iter()
+        .filter_map(|law| {
+            budgets
+                .iter()
+                .map(|b| {
+                    let lb = match law {
+                        LawKind::Accfb => b.limits.accfb,
+                        LawKind::Industrial => b.limits.industrial,
+                    };
+                    (law, b.axis.as_str(), lb, b.limits.percentile)
+                })
+                .filter(|(_, _, lb, _)| lb.max_ns > 0)
+                .min_by_key(|(_, _, lb, _)| lb.max_ns)
+        })
+        .collect()
 }
 
 /// The envelope a law's samples must stay under, as (one_in, latency us): the percentile limit
@@ -190,23 +219,23 @@ pub fn write_png(
         .iter()
         .flat_map(|(_, p)| p.last().map(|p| p.0))
         .fold(10.0, f64::max);
-    let laws: Vec<(LawKind, LawBudget, Vec<(f64, f64)>)> = figure
-        .budget
-        .iter()
-        .flat_map(|b| {
-            [
-                (LawKind::Accfb, b.accfb),
-                (LawKind::Industrial, b.industrial),
-            ]
+    let several = figure.budgets.len() > 1;
+    let laws: Vec<(LawKind, String, LawBudget, f64, Vec<(f64, f64)>)> =
+        tightest_per_law(&figure.budgets)
             .into_iter()
-            .filter_map(|(law, lb)| envelope(lb, b.percentile, x_end).map(|e| (law, lb, e)))
-        })
-        .collect();
-    let percentile = figure.budget.map_or(0.99, |b| b.percentile);
+            .filter_map(|(law, axis, lb, percentile)| {
+                let owner = if several {
+                    format!("axis {axis} (tightest) ")
+                } else {
+                    String::new()
+                };
+                envelope(lb, percentile, x_end).map(|e| (law, owner, lb, percentile, e))
+            })
+            .collect();
     let ys = curves
         .iter()
         .flat_map(|(_, p)| p.iter().map(|p| p.1))
-        .chain(laws.iter().flat_map(|l| l.2.iter().map(|p| p.1)));
+        .chain(laws.iter().flat_map(|l| l.4.iter().map(|p| p.1)));
     let (y_lo, y_hi) = ys.fold((f64::INFINITY, 0.0f64), |(lo, hi), y| {
         (lo.min(y), hi.max(y))
     });
@@ -223,20 +252,23 @@ pub fn write_png(
         .margin(12)
         .x_label_area_size(45)
         .y_label_area_size(70)
-        .build_cartesian_2d((1.0..x_end).log_scale(), (y_lo..y_hi).log_scale())
+        // Room right of the last point, whose marker would be cut at the edge.
+        .build_cartesian_2d((1.0..x_end * 1.3).log_scale(), (y_lo..y_hi).log_scale())
         .map_err(|e| draw_error(path, e))?;
     chart
         .configure_mesh()
         .x_desc("1 / (1 - percentile): one sample in x had at least this latency (100 = p99)")
         .y_desc("latency [us]")
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_label_formatter(&|y| format!("{y:.0}"))
         .label_style(("sans-serif", 14))
         .draw()
         .map_err(|e| draw_error(path, e))?;
-    for (law, lb, points) in &laws {
-        let style = ShapeStyle::from(&crate::plots::law_color(*law)).stroke_width(2);
+    for (law, owner, lb, percentile, points) in &laws {
+        let color = crate::plots::law_color(*law);
+        let style = ShapeStyle::from(&color).stroke_width(2);
         let label = format!(
-            "{}{} budget: p{} <= {:.0} us per window, max {:.0} us",
-            figure.budget_owner,
+            "{owner}{} budget: p{} <= {:.0} us per window, max {:.0} us",
             law.name(),
             percentile * 100.0,
             lb.percentile_ns as f64 / 1e3,
@@ -247,15 +279,26 @@ pub fn write_png(
             .map_err(|e| draw_error(path, e))?
             .label(label)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
-        let max_us = lb.max_ns as f64 / 1e3;
+        let knee = 1.0 / (1.0 - percentile);
+        // Anchored at its bottom left, so the text sits above its line.
+        let font = ("sans-serif", 14)
+            .into_font()
+            .color(&color)
+            .pos(Pos::new(HPos::Left, VPos::Bottom));
+        let marks = [
+            (format!("{} max", law.name()), knee * 1.1, lb.max_ns),
+            (
+                format!("{} p{}", law.name(), percentile * 100.0),
+                1.05,
+                lb.percentile_ns,
+            ),
+        ];
         chart
-            .draw_series(std::iter::once(Text::new(
-                format!("{} max {max_us:.0} us", law.name()),
-                (1.05, max_us * 1.04),
-                ("sans-serif", 14)
-                    .into_font()
-                    .color(&crate::plots::law_color(*law)),
-            )))
+            .draw_series(
+                marks.into_iter().map(|(text, x, ns)| {
+                    Text::new(text, (x, ns as f64 / 1e3 * 1.03), font.clone())
+                }),
+            )
             .map_err(|e| draw_error(path, e))?;
     }
     for (c, points) in &curves {
@@ -273,7 +316,7 @@ pub fn write_png(
     }
     chart
         .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
+        .position(SeriesLabelPosition::LowerRight)
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
         .label_font(("sans-serif", 14))
@@ -365,6 +408,46 @@ mod tests {
     #[test]
     fn empty_histogram_has_no_curve() {
         assert!(percentile_curve(&new_histogram(), POINTS_PER_DECADE).is_empty());
+    }
+
+    #[test]
+    fn tightest_budget_per_law_skips_laws_an_axis_may_not_run() {
+        let law = |max_ns: u64| LawBudget {
+            max_ns,
+            percentile_ns: max_ns / 2,
+        };
+        let limits = |accfb: u64, industrial: u64| BudgetLimits {
+            accfb: law(accfb),
+            industrial: law(industrial),
+            ..BudgetLimits::from_margins(Some(0.002), Some(0.01), 2.0)
+        };
+        let budgets = [
+            AxisBudget {
+                axis: "x".into(),
+                limits: limits(1_346_000, 6_504_000),
+            },
+            AxisBudget {
+                axis: "y".into(),
+                limits: limits(0, 4_205_000),
+            },
+            AxisBudget {
+                axis: "z".into(),
+                limits: limits(0, 4_257_000),
+            },
+        ];
+        let t = tightest_per_law(&budgets);
+        assert_eq!(t.len(), 2);
+        assert_eq!(
+            (t[0].0, t[0].1, t[0].2.max_ns),
+            (LawKind::Accfb, "x", 1_346_000)
+        );
+        assert_eq!(
+            (t[1].0, t[1].1, t[1].2.max_ns),
+            (LawKind::Industrial, "y", 4_205_000)
+        );
+        assert!(tightest_per_law(&budgets[1..2])
+            .iter()
+            .all(|l| l.0 == LawKind::Industrial));
     }
 
     #[test]

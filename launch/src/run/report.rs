@@ -784,19 +784,21 @@ fn write_figures(dir: &Path, run: &RunDescription, rec: &Recorded) -> anyhow::Re
     write_positions(&dir.join("positions.png"), rec.series(), "")?;
     let curves = crate::latency_plot::run_distributions(dir)?;
     if !curves.is_empty() {
-        let budget_owner = if run.axis_count() > 1 {
-            format!("axis {} ", run.machine.axes[0].name)
-        } else {
-            String::new()
-        };
+        let budgets = run
+            .names()
+            .zip(&run.axes)
+            .map(|(axis, a)| crate::latency_plot::AxisBudget {
+                axis: axis.to_string(),
+                limits: a.budget,
+            })
+            .collect();
         crate::latency_plot::write_png(
             &dir.join("latency.png"),
             (1100, 620),
             &crate::latency_plot::DistributionFigure {
                 title: "Latency distributions (*.hlog) against the jitter budget".into(),
                 curves,
-                budget: Some(run.axes[0].budget),
-                budget_owner,
+                budgets,
             },
         )?;
     }

@@ -550,7 +550,8 @@ fn write_figures(
     let mut curves = vec![latency_plot::Distribution {
         label: format!("runtime controller wake-up ({} samples)", rt_wake.len()),
         histogram: rt_wake.clone(),
-        color: plots::ACCFB,
+        // Apart from the laws' colours, which the budget lines use.
+        color: plots::REFERENCE,
         width: 2,
     }];
     if !ct.is_empty() {
@@ -560,7 +561,7 @@ fn write_figures(
                 ct.len()
             ),
             histogram: ct.clone(),
-            color: plots::INDUSTRIAL,
+            color: plotters::style::RGBColor(255, 127, 14),
             width: 2,
         });
     }
@@ -570,8 +571,13 @@ fn write_figures(
         &latency_plot::DistributionFigure {
             title: "Wake-up latency distributions against the jitter budget".into(),
             curves,
-            budget: budget_limits(dir, runtime)?,
-            budget_owner: String::new(),
+            budgets: budget_limits(dir, runtime)?
+                .map(|limits| latency_plot::AxisBudget {
+                    axis: String::new(),
+                    limits,
+                })
+                .into_iter()
+                .collect(),
         },
     )?;
     Ok(())
