@@ -152,23 +152,36 @@ pub fn run_distributions(dir: &Path) -> Result<Vec<Distribution>, LatencyPlotErr
     Ok(curves)
 }
 
+/// One law's budget as a figure draws it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LawLimit<'a> {
+    pub law: LawKind,
+    /// The axis whose budget it is.
+    pub axis: &'a str,
+    pub limits: LawBudget,
+    /// The window percentile `limits.percentile_ns` bounds, e.g. 0.99.
+    pub percentile: f64,
+}
+
 /// Per law, the budget with the smallest maximum among `budgets` (a law an axis may not run,
-/// maximum 0, is left out), with its axis and the window percentile.
-pub fn tightest_per_law(budgets: &[AxisBudget]) -> Vec<(LawKind, &str, LawBudget, f64)> {
+/// maximum 0, is left out).
+pub fn tightest_per_law(budgets: &[AxisBudget]) -> Vec<LawLimit<'_>> {
     [LawKind::Accfb, LawKind::Industrial]
         .into_iter()
         .filter_map(|law| {
             budgets
                 .iter()
-                .map(|b| {
-                    let lb = match law {
+                .map(|b| LawLimit {
+                    law,
+                    axis: &b.axis,
+                    limits: match law {
                         LawKind::Accfb => b.limits.accfb,
                         LawKind::Industrial => b.limits.industrial,
-                    };
-                    (law, b.axis.as_str(), lb, b.limits.percentile)
+                    },
+                    percentile: b.limits.percentile,
                 })
-                .filter(|(_, _, lb, _)| lb.max_ns > 0)
-                .min_by_key(|(_, _, lb, _)| lb.max_ns)
+                .filter(|l| l.limits.max_ns > 0)
+                .min_by_key(|l| l.limits.max_ns)
         })
         .collect()
 }
@@ -220,22 +233,14 @@ pub fn write_png(
         .flat_map(|(_, p)| p.last().map(|p| p.0))
         .fold(10.0, f64::max);
     let several = figure.budgets.len() > 1;
-    let laws: Vec<(LawKind, String, LawBudget, f64, Vec<(f64, f64)>)> =
-        tightest_per_law(&figure.budgets)
-            .into_iter()
-            .filter_map(|(law, axis, lb, percentile)| {
-                let owner = if several {
-                    format!("axis {axis} (tightest) ")
-                } else {
-                    String::new()
-                };
-                envelope(lb, percentile, x_end).map(|e| (law, owner, lb, percentile, e))
-            })
-            .collect();
+    let laws: Vec<(LawLimit, Vec<(f64, f64)>)> = tightest_per_law(&figure.budgets)
+        .into_iter()
+        .filter_map(|l| envelope(l.limits, l.percentile, x_end).map(|e| (l, e)))
+        .collect();
     let ys = curves
         .iter()
         .flat_map(|(_, p)| p.iter().map(|p| p.1))
-        .chain(laws.iter().flat_map(|l| l.4.iter().map(|p| p.1)));
+        .chain(laws.iter().flat_map(|l| l.1.iter().map(|p| p.1)));
     let (y_lo, y_hi) = ys.fold((f64::INFINITY, 0.0f64), |(lo, hi), y| {
         (lo.min(y), hi.max(y))
     });
@@ -264,7 +269,18 @@ pub fn write_png(
         .label_style(("sans-serif", 14))
         .draw()
         .map_err(|e| draw_error(path, e))?;
-    for (law, owner, lb, percentile, points) in &laws {
+    for (limit, points) in &laws {
+        let LawLimit {
+            law,
+            limits: lb,
+            percentile,
+            ..
+        } = limit;
+        let owner = if several {
+            format!("axis {} (tightest) ", limit.axis)
+        } else {
+            String::new()
+        };
         let color = crate::plots::law_color(*law);
         let style = ShapeStyle::from(&color).stroke_width(2);
         let label = format!(
@@ -405,6 +421,52 @@ mod tests {
         assert!(h.equivalent(at(&pts, 100.0), 80_000));
     }
 
+    /// A folder removed on drop, even when the test fails.
+    struct TempDir(PathBuf);
+
+    impl Drop for TempDir {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+
+    #[test]
+    fn run_folder_logs_become_curves_and_a_png() {
+        let dir = TempDir(
+            std::env::temp_dir().join(format!("flexaxis-latency-plot-{}", std::process::id())),
+        );
+        std::fs::create_dir_all(&dir.0).unwrap();
+        let mut log =
+            flexaxis_rt::latency::IntervalLog::create(&dir.0.join("controller_loop.hlog"), "test")
+                .unwrap();
+        for second in 0..3u64 {
+            let h = uniform(1000 * (second + 1));
+            let start = std::time::Duration::from_secs(second);
+            log.write(&h, start, std::time::Duration::from_secs(1), None)
+                .unwrap();
+        }
+        log.flush().unwrap();
+        drop(log);
+        // A metric the run left out (`io_bus_rtt.hlog` off EtherCAT) is simply not drawn.
+        let curves = run_distributions(&dir.0).unwrap();
+        assert_eq!(curves.len(), 1);
+        assert_eq!(curves[0].label, "controller loop (6000 samples)");
+        let merged = &curves[0].histogram;
+        assert!(merged.equivalent(merged.max(), 3000), "{}", merged.max());
+        let png = dir.0.join("latency.png");
+        let figure = DistributionFigure {
+            title: "test".into(),
+            curves,
+            budgets: vec![AxisBudget {
+                axis: "x".into(),
+                limits: BudgetLimits::from_margins(Some(0.0027), Some(0.013), 2.0),
+            }],
+        };
+        write_png(&png, (800, 500), &figure).unwrap();
+        let bytes = std::fs::read(&png).unwrap();
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+    }
+
     #[test]
     fn empty_histogram_has_no_curve() {
         assert!(percentile_curve(&new_histogram(), POINTS_PER_DECADE).is_empty());
@@ -438,16 +500,16 @@ mod tests {
         let t = tightest_per_law(&budgets);
         assert_eq!(t.len(), 2);
         assert_eq!(
-            (t[0].0, t[0].1, t[0].2.max_ns),
+            (t[0].law, t[0].axis, t[0].limits.max_ns),
             (LawKind::Accfb, "x", 1_346_000)
         );
         assert_eq!(
-            (t[1].0, t[1].1, t[1].2.max_ns),
+            (t[1].law, t[1].axis, t[1].limits.max_ns),
             (LawKind::Industrial, "y", 4_205_000)
         );
-        assert!(tightest_per_law(&budgets[1..2])
-            .iter()
-            .all(|l| l.0 == LawKind::Industrial));
+        let rigid = tightest_per_law(&budgets[1..2]);
+        assert_eq!(rigid.len(), 1);
+        assert_eq!(rigid[0].law, LawKind::Industrial);
     }
 
     #[test]
