@@ -444,7 +444,7 @@ pub fn write(
     }
     writeln!(s, "\n## Files\n")?;
     writeln!(s, "- `latency_over_time.png`: p50, p99 and max of the controller wake-up and e2e latency per 1 s interval (runtime turns end to end), budget maximum")?;
-    writeln!(s, "- `wake_distributions.png`: runtime and cyclictest wake-up latency against 1/(1-percentile)")?;
+    writeln!(s, "- `wake_distributions.png`: runtime and cyclictest wake-up latency against 1/(1-percentile), log axes, with each law's budget")?;
     writeln!(s, "- `runtime-turn-K/`: each runtime turn's full run folder (report.md, *.hlog, events.json, ...)")?;
     writeln!(s, "- `cyclictest-turn-K.hist` / `.log`: cyclictest's histogram and output; `stress-ng.log`: the load's output; `soak.json`: all of the above for machines")?;
     std::fs::write(dir.join("soak.md"), s)?;
