@@ -397,10 +397,15 @@ pub fn command(args: crate::cli::FaultsArgs) -> anyhow::Result<std::process::Exi
             // A closed pipe (`| head`) ends the listing, not the program with a panic.
             if writeln!(
                 stdout,
-                "{:<22} {:<22} expect {:<16} {}",
+                "{:<22} {:<22} expect {:<16} {}{}",
                 e.name(),
                 f.kind.name(),
                 f.expect.name(),
+                if e.on_wire {
+                    "[over the wire, root] "
+                } else {
+                    ""
+                },
                 e.detected_by
             )
             .is_err()
