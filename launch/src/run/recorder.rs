@@ -2,7 +2,8 @@
 //! telemetry and events and writes them to the run folder as they come: every record to
 //! `trace.csv` (flushed every second) and every event to `events.jsonl` (flushed after every
 //! batch, so a killed launcher leaves on disk every event it had received). [`Recorder::finish`]
-//! adds `events.json` (read back from `events.jsonl`) and `recorder_summary.json`.
+//! adds `events.json` (read back from `events.jsonl`) and `recorder_summary.json`. The same
+//! records and events go to `run.mcap` ([`mcap_writer`]), with the moves at the end.
 //!
 //! A machine of several axes: the controller publishes one record per axis per cycle (axis 0
 //! first, all with one cycle number); a row of `trace.csv` is one cycle, the first axis's
@@ -18,6 +19,7 @@
 
 pub mod decimate;
 pub mod events;
+pub mod mcap_writer;
 
 use anyhow::Context;
 use decimate::Decimator;
@@ -26,6 +28,7 @@ use events::{EventSummary, EventWriter};
 use ipc_types::messages::{AxisEvent, AxisState, EventKind, LawCode, Limits, SeqGate, Telemetry};
 use ipc_types::run::RunDescription;
 use ipc_types::services;
+use mcap_writer::{McapCounts, McapRecorder, McapSetup, TimeMapping};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::io::{BufWriter, Write};
@@ -224,6 +227,7 @@ impl Recorded {
             max_e2e_ns: self.max_e2e_ns(),
             path_error: self.path,
             events_json: EventsJson::default(),
+            mcap: McapCounts::default(),
         }
     }
 }
@@ -253,6 +257,9 @@ pub struct RecorderSummary {
     /// On a path of several axes, the distance from its line.
     pub path_error: Option<PathError>,
     pub events_json: EventsJson,
+    /// `run.mcap`: messages written and those the writer could not write (`mcap.unwritten`).
+    #[serde(default)]
+    pub mcap: McapCounts,
 }
 
 /// How `events.json` was written from `events.jsonl`.
@@ -306,6 +313,94 @@ struct Intake<W: Write> {
     batch: Vec<Telemetry>,
     new_events: Vec<RecordedEvent>,
     path: PathError,
+    mcap: McapSlot,
+}
+
+/// The file `run.mcap` is written to.
+pub type McapFile = BufWriter<std::fs::File>;
+
+/// `run.mcap` as the recorder writes it.
+enum McapSlot {
+    /// Not asked for (the intake's unit tests).
+    Off,
+    Writing(Box<McapRecorder<McapFile>>),
+    /// The file could not be started: every message it would have had is counted unwritten.
+    Failed(McapCounts),
+}
+
+impl McapSlot {
+    /// `run.mcap` in `dir`, or why not.
+    fn create(dir: &Path, setup: &McapSetup) -> Self {
+        let path = dir.join(mcap_writer::MCAP_FILE);
+        let started = std::fs::File::create(&path)
+            .map_err(|e| format!("{}: {e}", path.display()))
+            .and_then(|f| {
+                McapRecorder::create(BufWriter::with_capacity(1 << 16, f), setup)
+                    .map_err(|e| e.to_string())
+            });
+        match started {
+            Ok(w) => Self::Writing(Box::new(w)),
+            Err(e) => Self::Failed(McapCounts {
+                file: mcap_writer::MCAP_FILE.to_string(),
+                first_error: Some(e),
+                ..McapCounts::default()
+            }),
+        }
+    }
+
+    fn record(&mut self, t: &Telemetry) {
+        match self {
+            Self::Off => {}
+            Self::Writing(w) => w.record(t),
+            Self::Failed(c) => c.unwritten += 1,
+        }
+    }
+
+    fn event(&mut self, e: &RecordedEvent, t_ns: u64) {
+        match self {
+            Self::Off => {}
+            Self::Writing(w) => w.event(e, t_ns),
+            Self::Failed(c) => c.unwritten += 1,
+        }
+    }
+
+    fn flush(&mut self) {
+        if let Self::Writing(w) = self {
+            w.flush();
+        }
+    }
+
+    /// Every axis's moves file of `dir` (written by the trajectory process, which has ended),
+    /// then the file's end.
+    fn finish(self, dir: &Path, names: &[String]) -> McapCounts {
+        match self {
+            Self::Off => McapCounts::default(),
+            Self::Failed(c) => c,
+            Self::Writing(mut w) => {
+                for (i, name) in names.iter().enumerate() {
+                    let file = dir.join(flexaxis_trajectory::supervisor::moves_file_name(i, name));
+                    if let Ok(moves) = flexaxis_trajectory::supervisor::read_moves(&file) {
+                        w.moves(name, &moves);
+                    }
+                }
+                w.finish()
+            }
+        }
+    }
+}
+
+/// A law code's name in the trace.
+pub(crate) fn law_name(code: u8) -> &'static str {
+    LawCode::from_code("law", code).map_or("unknown", |l| match l {
+        LawCode::Accfb => "accfb",
+        LawCode::Industrial => "industrial",
+        LawCode::StopRamp => "stop",
+    })
+}
+
+/// An axis state code's name in the trace.
+pub(crate) fn state_name(code: u8) -> &'static str {
+    AxisState::from_code("axis_state", code).map_or("unknown", AxisState::name)
 }
 
 /// The trace's header for `names` (the first axis's columns as they are, the others'
@@ -344,6 +439,7 @@ impl<W: Write> Intake<W> {
             batch: Vec::new(),
             new_events: Vec::new(),
             path: PathError::default(),
+            mcap: McapSlot::Off,
         })
     }
 
@@ -366,8 +462,10 @@ impl<W: Write> Intake<W> {
     fn event(&mut self, e: &AxisEvent) {
         let limits = self.limits[(e.axis as usize).min(self.limits.len() - 1)];
         if self.event_gate.check(e, &limits).is_ok() {
-            self.new_events
-                .extend(to_recorded(e, self.epoch_ns, &self.names));
+            if let Some(r) = to_recorded(e, self.epoch_ns, &self.names) {
+                self.mcap.event(&r, e.t_ns);
+                self.new_events.push(r);
+            }
         }
     }
 
@@ -376,6 +474,7 @@ impl<W: Write> Intake<W> {
     fn write(&mut self) -> std::io::Result<()> {
         for i in 0..self.batch.len() {
             let t = self.batch[i];
+            self.mcap.record(&t);
             if self.row_cycle != Some(t.cycle) || self.row[t.axis as usize].is_some() {
                 self.write_row()?;
                 self.row_cycle = Some(t.cycle);
@@ -474,6 +573,7 @@ impl<W: Write> Intake<W> {
     }
 
     fn flush_trace(&mut self) -> std::io::Result<()> {
+        self.mcap.flush();
         self.trace.flush()
     }
 
@@ -487,14 +587,16 @@ impl<W: Write> Intake<W> {
 pub struct Recorder {
     shared: Arc<Mutex<Recorded>>,
     stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<anyhow::Result<()>>>,
+    thread: Option<std::thread::JoinHandle<anyhow::Result<McapSlot>>>,
     dir: PathBuf,
+    names: Vec<String>,
 }
 
 impl Recorder {
     /// Starts the thread and returns once its subscribers exist (so nothing published after
-    /// this is missed). `events.jsonl` and the files of [`Recorder::finish`] go beside
-    /// `trace_path`.
+    /// this is missed). `events.jsonl`, `run.mcap` and the files of [`Recorder::finish`] go
+    /// beside `trace_path`; `run.mcap` takes its metadata from `run` and the `budget.json`
+    /// already there, and maps CLOCK_MONOTONIC to the wall clock as read now.
     pub fn start(
         cfg: iceoryx2::config::Config,
         trace_path: PathBuf,
@@ -506,6 +608,15 @@ impl Recorder {
             .map_or_else(|| PathBuf::from("."), Path::to_path_buf);
         let events_path = dir.join(events::EVENTS_JSONL);
         let shared = Arc::new(Mutex::new(Recorded::for_run(run)));
+        let names: Vec<String> = run.names().map(String::from).collect();
+        let mcap_setup = McapSetup {
+            axes: names.clone(),
+            run_toml: run.to_toml_string(),
+            budget_json: std::fs::read_to_string(dir.join("budget.json")).ok(),
+            run_epoch_ns: epoch_ns,
+            time: TimeMapping::now(),
+        };
+        let mcap_dir = dir.clone();
         let run = run.clone();
         let stop = Arc::new(AtomicBool::new(false));
         let (tx, rx) = std::sync::mpsc::channel::<Result<(), String>>();
@@ -532,6 +643,7 @@ impl Recorder {
                     }
                 };
                 let mut intake = Intake::new(file, event_file, epoch_ns, &run)?;
+                intake.mcap = McapSlot::create(&mcap_dir, &mcap_setup);
                 let mut last_flush = Instant::now();
                 loop {
                     let finishing = st.load(Ordering::SeqCst);
@@ -555,7 +667,7 @@ impl Recorder {
                     }
                     std::thread::sleep(Duration::from_millis(10));
                 }
-                Ok(())
+                Ok(std::mem::replace(&mut intake.mcap, McapSlot::Off))
             })?;
         match rx.recv_timeout(Duration::from_secs(10)) {
             Ok(Ok(())) => {}
@@ -567,6 +679,7 @@ impl Recorder {
             stop,
             thread: Some(thread),
             dir,
+            names,
         })
     }
 
@@ -601,13 +714,17 @@ impl Recorder {
             .cloned()
     }
 
-    /// Drains what is left, flushes and closes the trace and `events.jsonl`, then writes
-    /// `events.json` from `events.jsonl` and `recorder_summary.json`.
+    /// Drains what is left, flushes and closes the trace and `events.jsonl`, writes the moves
+    /// files' moves to `run.mcap` and ends it, then writes `events.json` from `events.jsonl`
+    /// and `recorder_summary.json`.
     pub fn finish(mut self) -> anyhow::Result<Recorded> {
         self.stop.store(true, Ordering::SeqCst);
+        let mut mcap = McapCounts::default();
         if let Some(t) = self.thread.take() {
-            t.join()
+            let slot = t
+                .join()
                 .map_err(|_| anyhow::anyhow!("recorder thread panicked"))??;
+            mcap = slot.finish(&self.dir, &self.names);
         }
         let recorded = std::mem::take(&mut *self.shared.lock().expect("recorder state"));
         let (jsonl, json) = (
@@ -622,6 +739,7 @@ impl Recorder {
             written,
             unreadable_lines: unreadable,
         };
+        summary.mcap = mcap;
         std::fs::write(
             self.dir.join(SUMMARY_FILE),
             serde_json::to_string_pretty(&summary)? + "\n",
@@ -646,12 +764,7 @@ fn write_fields(out: &mut impl Write, t: &Telemetry, epoch_ns: u64) -> std::io::
     } else {
         (f64::NAN, f64::NAN)
     };
-    let law = LawCode::from_code("law", t.law).map_or("unknown", |l| match l {
-        LawCode::Accfb => "accfb",
-        LawCode::Industrial => "industrial",
-        LawCode::StopRamp => "stop",
-    });
-    let state = AxisState::from_code("axis_state", t.axis_state).map_or("unknown", AxisState::name);
+    let (law, state) = (law_name(t.law), state_name(t.axis_state));
     write!(
         out,
         ",{},{},NaN,{x2},{v2},{},{},{},{},{},{},{},{},{law},{state},{},{},{},{},{},{},{},{},{},{},{},{}",
@@ -687,6 +800,7 @@ fn write_fields(out: &mut impl Write, t: &Telemetry, epoch_ns: u64) -> std::io::
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ipc_types::messages::DriveStatus;
 
     const LIMITS: Limits = Limits {
         force_limit: 10_000.0,
@@ -821,6 +935,338 @@ mod tests {
         assert_eq!(r.axes[2].last.unwrap().x1, 0.315);
         assert_eq!(r.events.first()[0].axis, "z");
         assert_eq!(r.events.first()[0].kind, EventKind::MachineStop);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// The moves file of a run's first axis: plan 1 completed, plan 2 refused.
+    const MOVES_JSON: &str = r#"[
+      {"index": 0, "run_move": 0, "cycle": 0, "direction": "out", "start": 0.0, "target": 0.9,
+       "mode": "motor", "profile": "scurve", "jerk": 500.0, "plan_id": 1, "plan_len": 1800,
+       "plan_peak_force": 1200.0, "scheduled_t_ns": 1000000000, "started_t_ns": 1001000000,
+       "late_s": 0.0, "completed": true, "metrics": {"m_settle_0.2": 0.9}, "laser": null,
+       "timing": null, "record_samples": 1800, "refused": null},
+      {"index": 1, "run_move": 1, "cycle": 0, "direction": "back", "start": 0.9, "target": 0.0,
+       "mode": "motor", "profile": "scurve", "jerk": 500.0, "plan_id": 0, "plan_len": 0,
+       "plan_peak_force": 0.0, "scheduled_t_ns": null, "started_t_ns": null, "late_s": null,
+       "completed": false, "metrics": null, "laser": null, "timing": null,
+       "record_samples": 0, "refused": "stopped"}
+    ]"#;
+
+    /// A csv cell and the same field of a state message hold the same value.
+    fn same_value(cell: &str, v: &serde_json::Value) -> bool {
+        match v {
+            serde_json::Value::Null => cell == "NaN",
+            serde_json::Value::String(s) => s == cell,
+            serde_json::Value::Number(n) if n.is_u64() => cell.parse::<u64>().ok() == n.as_u64(),
+            serde_json::Value::Number(n) => {
+                cell.parse::<f64>().map(f64::to_bits).ok() == n.as_f64().map(f64::to_bits)
+            }
+            _ => false,
+        }
+    }
+
+    #[test]
+    fn run_mcap_holds_every_accepted_record_and_event_as_the_trace_and_events_jsonl_have_them() {
+        use mcap_writer::{channel_layout, MCAP_FILE};
+        let run = robot_run();
+        let names: Vec<String> = run.names().map(String::from).collect();
+        let dir =
+            std::env::temp_dir().join(format!("flexaxis-recorder-mcap-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("moves.json"), MOVES_JSON).unwrap();
+        let setup = McapSetup {
+            axes: names.clone(),
+            run_toml: run.to_toml_string(),
+            budget_json: Some("{\"x\": {\"accfb_max_ns\": 2700000}}".into()),
+            run_epoch_ns: EPOCH,
+            time: TimeMapping {
+                monotonic_ns: EPOCH / 2,
+                wall_ns: 1_800_000_000_000_000_000,
+            },
+        };
+        let jsonl = dir.join(events::EVENTS_JSONL);
+        let mut intake = Intake::new(
+            Vec::new(),
+            EventWriter::create(&jsonl).unwrap(),
+            EPOCH,
+            &run,
+        )
+        .unwrap();
+        intake.mcap = McapSlot::create(&dir, &setup);
+        let mut r = Recorded::for_run(&run);
+        // 2.5 s of 1 kHz cycles of three axes; Y's record of cycle 700 lost, a NaN record of Z
+        // rejected in cycle 800; the drives' torque off from cycle 1500.
+        let cycles = 2500u64;
+        let (mut seq, mut accepted) = (0u64, [0u64; 3]);
+        // Per second: the worst over the axes of each cycle's wake latency, as sent.
+        let mut wake: BTreeMap<u64, Vec<u64>> = BTreeMap::new();
+        let mut checked_loops: BTreeMap<u64, u64> = BTreeMap::new();
+        for cycle in 1..=cycles {
+            let mut worst_wake = None;
+            for axis in 0..3u8 {
+                seq += 1;
+                if cycle == 700 && axis == 1 {
+                    continue;
+                }
+                let phase = cycle as f64 * 1e-3 + axis as f64;
+                let t = Telemetry {
+                    seq,
+                    t_ns: EPOCH + cycle * 1_000_000,
+                    sample_ns: EPOCH + cycle * 1_000_000 - 250_000,
+                    cycle,
+                    axis,
+                    x1: if cycle == 800 && axis == 2 {
+                        f64::NAN
+                    } else {
+                        0.3 * phase.sin()
+                    },
+                    v1_est: phase.cos() / 3.0,
+                    a2: -phase.sin() * 1e-7,
+                    u: 1234.5678 * phase.cos(),
+                    x1_ref: 0.25 + 0.05 * phase.sin(),
+                    v1_ref: 0.1,
+                    a1_ref: -0.2,
+                    x2_ref: 0.249,
+                    truth_valid: (cycle % 3 != 0) as u8,
+                    x2_true: 0.3 * phase.sin() - 1e-5,
+                    v2_true: 0.01,
+                    laser_valid: (cycle % 5 == 0) as u8,
+                    laser: 0.31,
+                    law: if axis == 0 {
+                        LawCode::Accfb.code()
+                    } else {
+                        LawCode::Industrial.code()
+                    },
+                    axis_state: AxisState::Moving.code(),
+                    plan_id: 1,
+                    plan_index: cycle as u32,
+                    wake_latency_ns: 1_000 + (cycle * 7919 + axis as u64 * 131) % 90_000,
+                    compute_ns: 20_000 + axis as u64,
+                    period_ns: 1_000_000,
+                    sensor_age_ns: 300_000,
+                    e2e_ns: 600_000,
+                    held_cmd_age_ns: 0,
+                    loop_latency_ns: if cycle % 2 == 1 { 700_000 } else { 0 },
+                    fresh: 1,
+                    drive_status: DriveStatus::ENABLED
+                        | if cycle >= 1500 {
+                            DriveStatus::TORQUE_OFF
+                        } else {
+                            0
+                        },
+                    ..Telemetry::default()
+                };
+                intake.telemetry(&t);
+                if t.x1.is_nan() {
+                    continue;
+                }
+                accepted[axis as usize] += 1;
+                let w = worst_wake.get_or_insert(0);
+                *w = t.wake_latency_ns.max(*w);
+            }
+            let second = cycle / 1000;
+            wake.entry(second).or_default().push(worst_wake.unwrap());
+            *checked_loops.entry(second).or_default() += cycle % 2;
+            if cycle == 2000 {
+                intake.event(&event(1, EventKind::PlanStarted));
+                let mut done = event(2, EventKind::PlanCompleted);
+                done.t_ns = EPOCH + 2_000_000_000;
+                intake.event(&done);
+                intake.event(&event(2, EventKind::PlanCompleted));
+            }
+            if cycle % 100 == 0 {
+                intake.write().unwrap();
+                intake.apply(&mut r);
+                intake.flush_trace().unwrap();
+            }
+        }
+        intake.write().unwrap();
+        intake.finish_trace().unwrap();
+        intake.apply(&mut r);
+        let slot = std::mem::replace(&mut intake.mcap, McapSlot::Off);
+        let counts = slot.finish(&dir, &names);
+        // Y's record and, as a gap after it, Z's NaN record.
+        assert_eq!(r.status.lost, 2);
+        assert_eq!(
+            r.status.rejected, 2,
+            "the NaN record and the repeated event"
+        );
+
+        let bytes = std::fs::read(dir.join(MCAP_FILE)).unwrap();
+        let mut by_topic: BTreeMap<String, Vec<(u32, u64, serde_json::Value)>> = BTreeMap::new();
+        let mut schemas: BTreeMap<String, serde_json::Value> = BTreeMap::new();
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let m = m.unwrap();
+            let schema = m.channel.schema.as_ref().unwrap();
+            assert_eq!(
+                (
+                    m.channel.message_encoding.as_str(),
+                    schema.encoding.as_str()
+                ),
+                ("json", "jsonschema")
+            );
+            assert_eq!(m.log_time, m.publish_time);
+            schemas
+                .entry(m.channel.topic.clone())
+                .or_insert_with(|| serde_json::from_slice(&schema.data).unwrap());
+            let value: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+            by_topic
+                .entry(m.channel.topic.clone())
+                .or_default()
+                .push((m.sequence, m.log_time, value));
+        }
+        let layout = channel_layout(&names);
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        let mut declared: Vec<String> =
+            summary.channels.values().map(|c| c.topic.clone()).collect();
+        declared.sort();
+        let mut expected_topics: Vec<String> = layout.iter().map(|(t, _, _)| t.clone()).collect();
+        expected_topics.sort();
+        assert_eq!(declared, expected_topics);
+        assert_eq!(
+            by_topic.keys().cloned().collect::<Vec<_>>(),
+            expected_topics,
+            "every channel has messages"
+        );
+        let total: usize = by_topic.values().map(Vec::len).sum();
+        assert_eq!((counts.messages, counts.unwritten), (total as u64, 0));
+        for (topic, msgs) in &by_topic {
+            let seqs: Vec<u32> = msgs.iter().map(|m| m.0).collect();
+            assert_eq!(seqs, (1..=msgs.len() as u32).collect::<Vec<_>>(), "{topic}");
+            let (_, _, fields) = layout.iter().find(|(t, _, _)| t == topic).unwrap();
+            let required: Vec<String> =
+                serde_json::from_value(schemas[topic]["required"].clone()).unwrap();
+            assert_eq!(&required, fields, "{topic}");
+            for (_, _, v) in msgs {
+                let mut keys: Vec<&String> = v.as_object().unwrap().keys().collect();
+                let mut want: Vec<&String> = fields.iter().collect();
+                keys.sort();
+                want.sort();
+                assert_eq!(keys, want, "{topic}");
+            }
+        }
+
+        // The state messages are the trace's rows, value for value.
+        let trace = String::from_utf8(intake.trace.get_ref().clone()).unwrap();
+        let mut lines = trace.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+        assert_eq!(rows.len(), cycles as usize);
+        let columns: Vec<&str> = RUN_TRACE_HEADER.split(',').collect();
+        for (a, name) in names.iter().enumerate() {
+            let states = &by_topic[&format!("/axis/{name}/state")];
+            assert_eq!(states.len() as u64, accepted[a], "{name}");
+            let cell_of = |row: &Vec<&str>, col: &str| -> String {
+                let key = if a == 0 || col == "t" {
+                    col.to_string()
+                } else {
+                    format!("{name}.{col}")
+                };
+                row[header.iter().position(|h| *h == key).unwrap()].to_string()
+            };
+            let with_axis: Vec<&Vec<&str>> = rows
+                .iter()
+                .filter(|row| !cell_of(row, "x1").is_empty())
+                .collect();
+            assert_eq!(with_axis.len(), states.len(), "{name}");
+            for (row, (_, log_time, v)) in with_axis.iter().zip(states) {
+                for col in &columns {
+                    assert!(
+                        same_value(&cell_of(row, col), &v[*col]),
+                        "{name}.{col}: {} vs {}",
+                        cell_of(row, col),
+                        v[*col]
+                    );
+                }
+                let t_ns = EPOCH + v["cycle"].as_u64().unwrap() * 1_000_000;
+                assert_eq!(*log_time, setup.time.wall(t_ns));
+                assert_eq!(v["axis"], name.as_str());
+            }
+            // The drive: the first record's status, then its change at cycle 1500.
+            let drive = &by_topic[&format!("/axis/{name}/drive")];
+            let cycles_of: Vec<u64> = drive
+                .iter()
+                .map(|d| d.2["cycle"].as_u64().unwrap())
+                .collect();
+            assert_eq!(cycles_of, [1, 1500], "{name}");
+            assert_eq!(drive[1].2["torque_off"], true);
+            assert_eq!(drive[1].2["enabled"], true);
+            assert_eq!(drive[0].2["torque_off"], false);
+            assert_eq!(
+                drive[1].2["word"],
+                DriveStatus::ENABLED | DriveStatus::TORQUE_OFF
+            );
+        }
+
+        // Events: the lines of events.jsonl.
+        let on_disk: Vec<serde_json::Value> = std::fs::read_to_string(&jsonl)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        let in_mcap: Vec<serde_json::Value> =
+            by_topic["/events"].iter().map(|m| m.2.clone()).collect();
+        assert_eq!(in_mcap, on_disk);
+        assert_eq!(in_mcap.len(), 2);
+
+        // Latency: one window per second and metric, the cycles' worst over the axes.
+        let wake_windows = &by_topic["/latency/controller/wake_latency_ns"];
+        assert_eq!(wake_windows.len(), wake.len());
+        for ((second, values), (_, _, v)) in wake.iter().zip(wake_windows) {
+            assert_eq!(v["window_start_s"].as_f64(), Some(*second as f64));
+            assert_eq!(v["count"].as_u64(), Some(values.len() as u64));
+            let max = *values.iter().max().unwrap() as f64;
+            let got = v["max_ns"].as_f64().unwrap();
+            assert!((got - max).abs() <= max * 1e-3, "{got} vs {max}");
+            let p50 = v["p50_ns"].as_f64().unwrap();
+            assert!(p50 < got && v["p99_ns"].as_f64().unwrap() <= got);
+        }
+        let loops = &by_topic["/latency/controller/loop_latency_ns"];
+        let counted: Vec<u64> = loops
+            .iter()
+            .map(|m| m.2["count"].as_u64().unwrap())
+            .collect();
+        assert_eq!(counted, checked_loops.values().copied().collect::<Vec<_>>());
+
+        // Moves: at their plan's end, or the run's.
+        let moves = &by_topic["/moves"];
+        assert_eq!(moves.len(), 2);
+        assert_eq!(
+            (
+                moves[0].2["end_from"].as_str(),
+                moves[0].2["end_t_s"].as_f64()
+            ),
+            (Some("plan_completed"), Some(2.0))
+        );
+        assert_eq!(moves[0].1, setup.time.wall(EPOCH + 2_000_000_000));
+        assert_eq!(moves[0].2["metrics"]["m_settle_0.2"], 0.9);
+        assert_eq!(moves[1].2["end_from"], "run_end");
+        assert_eq!(moves[1].2["refused"], "stopped");
+
+        // Metadata: the run description, the budget, the clocks.
+        let mut metadata = BTreeMap::new();
+        for index in &summary.metadata_indexes {
+            let m = mcap::read::metadata(&bytes, index).unwrap();
+            metadata.insert(m.name, m.metadata);
+        }
+        let back = RunDescription::from_toml_str(&metadata["run"]["run.toml"], "run.mcap").unwrap();
+        assert_eq!(back, run);
+        assert_eq!(
+            metadata["budget"]["budget.json"],
+            setup.budget_json.clone().unwrap()
+        );
+        assert_eq!(
+            metadata["time"]["monotonic_epoch_ns"],
+            setup.time.monotonic_ns.to_string()
+        );
+        assert_eq!(
+            metadata["time"]["wall_epoch_ns"],
+            setup.time.wall_ns.to_string()
+        );
+        assert_eq!(
+            metadata["time"]["run_epoch_wall_ns"],
+            (setup.time.wall_ns + EPOCH / 2).to_string()
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
