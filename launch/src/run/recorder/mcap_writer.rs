@@ -63,8 +63,6 @@ pub enum McapWriteError {
         #[source]
         source: mcap::McapError,
     },
-    #[error("run.mcap: the run has {axes} axes, at most {limit} are recorded")]
-    TooManyAxes { axes: usize, limit: usize },
 }
 
 fn mcap_err(what: &'static str) -> impl FnOnce(mcap::McapError) -> McapWriteError {
@@ -508,9 +506,9 @@ pub struct McapRecorder<W: Write + Seek> {
     latency: [Channel; 6],
     cycle: Option<CycleLatency>,
     window: LatencyWindow,
-    /// (axis, plan id) -> CLOCK_MONOTONIC ns of its `plan_completed` event: one entry per
-    /// move, as the moves files have.
-    plan_completed: BTreeMap<(String, u32), u64>,
+    /// (axis index, plan id) -> CLOCK_MONOTONIC ns of its `plan_completed` event: one entry
+    /// per move, as the moves files have.
+    plan_completed: BTreeMap<(usize, u32), u64>,
     last_t_ns: u64,
     /// By channel id: the sequence number of its next message (from 1, contiguous).
     next_seq: Vec<u32>,
@@ -524,13 +522,6 @@ pub struct McapRecorder<W: Write + Seek> {
 impl<W: Write + Seek> McapRecorder<W> {
     /// Starts the file on `out`: header, schemas, channels and metadata.
     pub fn create(out: W, setup: &McapSetup) -> Result<Self, McapWriteError> {
-        let limit = ipc_types::machine::MAX_AXES;
-        if setup.axes.len() > limit {
-            return Err(McapWriteError::TooManyAxes {
-                axes: setup.axes.len(),
-                limit,
-            });
-        }
         let options = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             // Chunks are closed here (`flush`), so that what a failed close loses is known.
@@ -631,9 +622,12 @@ impl<W: Write + Seek> McapRecorder<W> {
 
     /// One accepted event; `t_ns` is its CLOCK_MONOTONIC instant.
     pub fn event(&mut self, e: &RecordedEvent, t_ns: u64) {
-        if e.kind == EventKind::PlanCompleted && e.value >= 0.0 && e.value <= u32::MAX as f64 {
-            self.plan_completed
-                .insert((e.axis.clone(), e.value as u32), t_ns);
+        let axis = self.axes.iter().position(|a| a.name == e.axis);
+        if let (EventKind::PlanCompleted, Some(axis)) = (e.kind, axis) {
+            // The event's value is the plan id.
+            if (0.0..=u32::MAX as f64).contains(&e.value) {
+                self.plan_completed.insert((axis, e.value as u32), t_ns);
+            }
         }
         self.buf.clear();
         let encoded = serde_json::to_writer(&mut self.buf, e);
@@ -642,10 +636,10 @@ impl<W: Write + Seek> McapRecorder<W> {
 
     /// An axis's moves (the moves file's entries), each at its end.
     pub fn moves(&mut self, axis: &str, entries: &[MoveEntry]) {
+        let index = self.axes.iter().position(|a| a.name == axis);
         for entry in entries {
-            let completed = self
-                .plan_completed
-                .get(&(axis.to_string(), entry.plan_id))
+            let completed = index
+                .and_then(|i| self.plan_completed.get(&(i, entry.plan_id)))
                 .copied()
                 .filter(|_| entry.plan_id != 0);
             let (end_ns, end_from) = match completed {
@@ -720,11 +714,11 @@ impl<W: Write + Seek> McapRecorder<W> {
             return;
         };
         let at = self.window.last_t_ns;
-        for i in 0..LATENCY_METRICS.len() {
+        for (i, metric) in LATENCY_METRICS.into_iter().enumerate() {
             let h = &self.window.histograms[i];
             let some = |v: u64| (!h.is_empty()).then_some(v);
             let message = LatencyMessage {
-                metric: LATENCY_METRICS[i],
+                metric,
                 window_start_s: second as f64,
                 window_end_s: (second + 1) as f64,
                 count: h.len(),
