@@ -52,6 +52,9 @@ pub struct RecordLosses {
     pub io_latency_dropped: u64,
     /// Drive events (io.log) the I/O loop could not hand over.
     pub io_events_dropped: u64,
+    /// Messages written to `run.mcap`, and those its writer could not write.
+    pub mcap_messages: u64,
+    pub mcap_unwritten: u64,
     /// Counts that could not be read (missing or unreadable file): unknown, not zero.
     pub unknown: Vec<String>,
 }
@@ -92,6 +95,8 @@ impl RecordLosses {
             controller_latency_dropped,
             io_latency_dropped,
             io_events_dropped: io.map_or(0, |s| s.events_dropped),
+            mcap_messages: recorder.as_ref().map_or(0, |r| r.mcap.messages),
+            mcap_unwritten: recorder.as_ref().map_or(0, |r| r.mcap.unwritten),
             unknown,
         }
     }
@@ -106,7 +111,10 @@ impl RecordLosses {
     }
 
     pub fn is_complete(&self) -> bool {
-        self.events_lost() == 0 && self.telemetry_lost == 0 && self.latency_samples_dropped() == 0
+        self.events_lost() == 0
+            && self.telemetry_lost == 0
+            && self.latency_samples_dropped() == 0
+            && self.mcap_unwritten == 0
     }
 
     /// The report's line: each count, a non-zero one in bold.
@@ -119,7 +127,7 @@ impl RecordLosses {
             }
         };
         let mut line = format!(
-            "record: {} ({}, {}, {} (controller {}, io {}), {})",
+            "record: {} ({}, {}, {} (controller {}, io {}), {}; run.mcap: {} messages, {})",
             if self.is_complete() {
                 "complete"
             } else {
@@ -130,7 +138,9 @@ impl RecordLosses {
             mark(self.latency_samples_dropped(), "latency samples dropped"),
             self.controller_latency_dropped,
             self.io_latency_dropped,
-            mark(self.io_events_dropped, "io events dropped")
+            mark(self.io_events_dropped, "io events dropped"),
+            self.mcap_messages,
+            mark(self.mcap_unwritten, "unwritten")
         );
         if !self.unknown.is_empty() {
             line.push_str(&format!("; unknown: {}", self.unknown.join(", ")));
@@ -659,6 +669,7 @@ pub fn write(
         "- `*.hlog`: HdrHistogram interval logs (one interval per second) per process and metric"
     )?;
     writeln!(s, "- `events.jsonl`: every event as it arrived, one JSON object a line (with its `seq`); `events.json`: the same as one array; `recorder_summary.json`: the recorder's counts")?;
+    writeln!(s, "- `run.mcap`: the same telemetry, events, drive status, per-second controller latencies and moves for Foxglove, Lichtblick or PlotJuggler (JSON-schema channels; the run description, budget and time mapping as metadata)")?;
     writeln!(s, "- `positions.png`, `latency.png`: figures; `run.toml`: the run description every process loaded (axes, limits, budgets); `config.toml`: the resolved single-axis configuration; `budget.json`, `moves.json`")?;
     if run.axis_count() > 1 {
         writeln!(s, "- every axis but the first: `<name>_positions.png`, `moves_<name>.json`, trace columns `<name>.<column>`; `path.png`: the motors in the plane of the first two moving axes and their distance from the straight line")?;

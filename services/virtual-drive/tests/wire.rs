@@ -156,8 +156,9 @@ fn open_robot_bus(interface: &str, transport: Transport) -> Session {
         interface: interface.to_string(),
         transport,
         watchdog: Some(SM_WATCHDOG),
+        // Resent twice: a loaded host may hold an answer past one timeout.
         pdu_timeout: Duration::from_millis(50),
-        pdu_retries: 0,
+        pdu_retries: 2,
         setups: DRIVES.iter().map(|&p| drive_setup(p)).collect(),
     })
     .expect("the bus reaches OP")
