@@ -451,15 +451,46 @@ pub struct MarginArgs {
     pub json: bool,
 }
 
-/// The program's `main`: parse, run, report errors with their context.
+/// The program's `main`: parse, start the logs, run, report errors with their context.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
+    let _log = match start_logs(&cli.command) {
+        Ok(guard) => guard,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
     match run(cli) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            tracing::error!("{e:#}");
             ExitCode::from(2)
         }
+    }
+}
+
+/// The name the launcher's own log goes under: `RUN_DIR/launcher.log.jsonl`.
+pub const LAUNCHER_LOG: &str = "launcher";
+
+/// A `proc` child and the virtual drive log into their run folder from the start; every
+/// other command (the launcher) on the console, each run's folder added once it is claimed
+/// (`flexaxis_logging::log_to_run_dir`).
+fn start_logs(command: &Command) -> Result<flexaxis_logging::LogGuard, flexaxis_logging::LogError> {
+    use crate::run::children::Role;
+    match command {
+        Command::Proc { name, args } => {
+            // A bad argument list is refused by `run`, on the console.
+            let run_dir = flexaxis_rt::process::ProcessArgs::parse(args.iter().cloned())
+                .ok()
+                .map(|a| a.run_dir);
+            let process = Role::from_name(name).map_or("proc", Role::name);
+            flexaxis_logging::init(process, run_dir.as_deref())
+        }
+        Command::VirtualDrive(a) => {
+            flexaxis_logging::init(Role::VirtualDrive.name(), a.run_dir.as_deref())
+        }
+        _ => flexaxis_logging::init(LAUNCHER_LOG, None),
     }
 }
 
@@ -906,7 +937,7 @@ fn run_runtime(args: RunArgs) -> anyhow::Result<ExitCode> {
         (file, None)
     } else {
         let (profile, widened) = crate::faults::host::choose_for_launch(args.timing, &file)?;
-        eprintln!("flexaxis run: {}", profile.describe());
+        tracing::info!(profile = %profile.describe(), "timing profile");
         (widened, Some(profile))
     };
     let faults = match &args.faults {

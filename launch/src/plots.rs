@@ -14,7 +14,7 @@ pub(crate) fn register_font() {
     FONT.call_once(|| {
         let bytes: &'static [u8] = include_bytes!("../assets/DejaVuSans.ttf");
         if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_err() {
-            eprintln!("warning: embedded plot font could not be loaded");
+            tracing::warn!("embedded plot font could not be loaded");
         }
     });
 }

@@ -67,11 +67,14 @@ pub fn command(args: VirtualDriveArgs) -> anyhow::Result<ExitCode> {
         }
         _ => None,
     };
-    eprintln!(
-        "flexaxis virtual-drive: {} SubDevice(s) on {} for the axes {}",
+    let axes = run.names().collect::<Vec<_>>().join(", ");
+    tracing::info!(
+        subdevices = bus.roles().len(),
+        interface = %args.interface,
+        axes = %axes,
+        "{} SubDevice(s) on {} for the axes {axes}",
         bus.roles().len(),
         args.interface,
-        run.names().collect::<Vec<_>>().join(", ")
     );
     crate::interrupt::install();
     let watcher = std::thread::spawn(|| {
@@ -93,7 +96,7 @@ pub fn command(args: VirtualDriveArgs) -> anyhow::Result<ExitCode> {
     }
     .apply();
     for w in &rt.preflight.warnings {
-        eprintln!("flexaxis virtual-drive: WARNING: {w}");
+        tracing::warn!(warning = %w, "real-time setup");
     }
     println!("READY");
     let _ = std::io::stdout().flush();
@@ -108,9 +111,10 @@ pub fn command(args: VirtualDriveArgs) -> anyhow::Result<ExitCode> {
         bus: bus.summary(),
         faults_thrown: faults.map(|f| f.thrown().to_vec()).unwrap_or_default(),
     };
-    eprintln!(
-        "flexaxis virtual-drive: {} frames answered of {} received",
-        summary.serve.counters.answered, summary.serve.counters.frames_received
+    tracing::info!(
+        answered = summary.serve.counters.answered,
+        received = summary.serve.counters.frames_received,
+        "frames answered"
     );
     if let Some(dir) = &args.run_dir {
         let path = dir.join(SUMMARY_FILE);

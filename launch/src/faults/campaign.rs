@@ -236,24 +236,25 @@ pub fn run_entries(entries: &[Entry], c: &Campaign) -> anyhow::Result<Vec<Row>> 
     let out = c.out;
     let mut rows = Vec::new();
     for (i, e) in entries.iter().enumerate() {
-        eprintln!(
-            "flexaxis faults: [{}/{}] {} ...",
-            i + 1,
-            entries.len(),
-            e.name()
+        tracing::info!(
+            scenario = e.name(),
+            number = i + 1,
+            of = entries.len(),
+            "fault scenario"
         );
         let mut attempt = 1;
         let mut these = run_scenario(e.name(), &e.scenario, e.on_wire, c)?;
         while attempt < c.attempts && these.iter().any(|r| r.verdict == Verdict::Inconclusive) {
             attempt += 1;
-            eprintln!(
-                "flexaxis faults: {}: inconclusive ({}), attempt {attempt}",
-                e.name(),
-                these
+            tracing::warn!(
+                scenario = e.name(),
+                attempt,
+                notes = %these
                     .iter()
                     .map(|r| r.note.as_str())
                     .collect::<Vec<_>>()
-                    .join("; ")
+                    .join("; "),
+                "inconclusive: running again"
             );
             let _ = std::fs::remove_dir_all(out.join(e.name()));
             these = run_scenario(e.name(), &e.scenario, e.on_wire, c)?;
@@ -265,12 +266,12 @@ pub fn run_entries(entries: &[Entry], c: &Campaign) -> anyhow::Result<Vec<Row>> 
         }
         rows.extend(these);
         if let Some(r) = rows.last() {
-            eprintln!(
-                "flexaxis faults: {}: {} (expected {}) {}",
-                r.fault,
-                r.reaction,
-                r.expect,
-                r.verdict.name().to_uppercase()
+            tracing::info!(
+                fault = %r.fault,
+                reaction = %r.reaction,
+                expected = %r.expect,
+                verdict = r.verdict.name(),
+                "fault verdict"
             );
         }
     }
@@ -420,13 +421,13 @@ pub fn command(args: crate::cli::FaultsArgs) -> anyhow::Result<std::process::Exi
         }
     }
     if args.timing == super::host::TimingMode::Auto {
-        eprintln!(
-            "flexaxis faults: probing the host for {:.0} s (can it hold the launch file's timing limits?) ...",
-            super::host::PROBE_S
+        tracing::info!(
+            probe_s = super::host::PROBE_S,
+            "probing the host: can it hold the launch file's timing limits?"
         );
     }
     let (profile, cfg) = super::host::choose(args.timing, &launch_cfg);
-    eprintln!("flexaxis faults: {}", header(&profile));
+    tracing::info!(profile = %header(&profile), "timing profile");
     let catalogue_now = catalogue::all_for_watchdog(cfg.runtime.watchdog_ms * 1e-3);
     let mut entries: Vec<Entry> = Vec::new();
     if args.all {

@@ -159,7 +159,7 @@ impl Injector {
 
     fn note(&mut self, fault: &str, action: &str, result: String) {
         let t_s = monotonic_ns().saturating_sub(self.epoch_ns) as f64 * 1e-9;
-        eprintln!("flexaxis run: FAULT {fault}: {action}: {result}");
+        tracing::warn!(t_s, fault, action, result = %result, "FAULT");
         self.log.push(LogEntry {
             t_s,
             fault: fault.to_string(),

@@ -2,7 +2,8 @@
 //!
 //! Each process is the `flexaxis` executable itself run as `flexaxis proc NAME ARGS`, so the
 //! launcher needs no other binary beside it. A child writes `READY` on stdout once set up; its
-//! stderr goes to `RUN_DIR/NAME.log`. Children run in their own process group (a terminal's
+//! stderr (its human-readable log) goes to `RUN_DIR/NAME.log`, and it writes its JSON-lines
+//! log `RUN_DIR/NAME.log.jsonl` itself. Children run in their own process group (a terminal's
 //! Ctrl-C goes to the launcher alone) and take SIGINT/SIGTERM only from the launcher while it
 //! lives (`flexaxis_rt::process::install_stop_handlers`); they get `PR_SET_PDEATHSIG` (they die
 //! with the launcher) and are always reaped, so no dead child looks alive to iceoryx2.
@@ -50,7 +51,7 @@ impl Role {
             Role::Controller => flexaxis_controller::process::run(args),
             Role::Trajectory => flexaxis_trajectory::process::run(args),
             Role::VirtualDrive => {
-                eprintln!("the virtual drive runs as `flexaxis virtual-drive`");
+                tracing::error!("the virtual drive runs as `flexaxis virtual-drive`");
                 std::process::ExitCode::from(2)
             }
         }

@@ -250,9 +250,9 @@ pub fn run_with_faults(
 ) -> anyhow::Result<Outcome> {
     let stale = stale::remove_stale_namespaces()?;
     if !stale.removed.is_empty() {
-        eprintln!(
-            "flexaxis run: removed {} stale namespace(s) of killed launchers",
-            stale.removed.len()
+        tracing::warn!(
+            namespaces = stale.removed.len(),
+            "removed stale namespaces of killed launchers"
         );
     }
     let mut file = req.config;
@@ -294,10 +294,17 @@ pub fn run_with_faults(
         (None, Some(_)) => u32::MAX,
         (None, None) => machine.runtime.cycles,
     };
-    eprintln!("flexaxis run: deriving each axis's jitter budget from its stability margin ...");
+    tracing::info!("deriving each axis's jitter budget from its stability margin");
     let run = describe(&machine)?;
     let budgets: Vec<_> = run.axes.iter().map(|a| a.budget).collect();
     let out = claim_run_dir(&req.out)?;
+    let _run_log = flexaxis_logging::log_to_run_dir(&out)?;
+    tracing::info!(
+        run_dir = %out.display(),
+        axes = run.axes.len(),
+        cycles,
+        "run folder claimed"
+    );
     crate::interrupt::install();
 
     let faults_path = out.join(ipc_types::faults::FAULTS_FILE);
@@ -354,10 +361,10 @@ pub fn run_with_faults(
     // The other end of the cable first: the master's bring-up needs it answering.
     let mut virtual_drive = match &pair {
         Some(pair) => {
-            eprintln!(
-                "flexaxis run: starting the virtual drive on {} (the master on {}) ...",
-                pair.drive(),
-                pair.master()
+            tracing::info!(
+                drive = pair.drive(),
+                master = pair.master(),
+                "starting the virtual drive"
             );
             Some(children::spawn_virtual_drive(
                 &req.exe,
@@ -375,7 +382,7 @@ pub fn run_with_faults(
     };
     let mut procs: Vec<ChildProcess> = Vec::new();
     for role in Role::START_ORDER {
-        eprintln!("flexaxis run: starting {} ...", role.name());
+        tracing::info!(role = role.name(), "starting");
         match children::spawn(&req.exe, role, &args, &out, Duration::from_secs(30)) {
             Ok(p) => procs.push(p),
             Err(e) => {
@@ -495,10 +502,14 @@ pub fn run_with_faults(
         resumes,
     };
     report::write(&out, &run, &info, &recorded).context("writing the run report")?;
-    eprintln!(
-        "\nflexaxis run: {} — run folder {}",
-        outcome.describe(),
-        out.display()
+    if req.status_line {
+        // Ends the live status line before the log line.
+        eprintln!();
+    }
+    tracing::info!(
+        outcome = %outcome.describe(),
+        run_dir = %out.display(),
+        "run ended"
     );
     Ok(outcome)
 }
@@ -693,9 +704,12 @@ impl Watch<'_> {
                             ReplyReason::BadState | ReplyReason::Faulted | ReplyReason::Timeout
                         );
                         if plan.resume_after_stop && resumable && time_left {
-                            eprintln!(
-                                "\nflexaxis run: the axis stopped ({}): resuming",
-                                reason_name(reason)
+                            if plan.status_line {
+                                eprintln!();
+                            }
+                            tracing::warn!(
+                                reason = reason_name(reason),
+                                "the axis stopped: resuming"
                             );
                             self.resumes.push(Resume {
                                 stopped_at_s: self.since_epoch_s(),

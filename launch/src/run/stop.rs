@@ -127,7 +127,7 @@ pub fn stop_axis(
     let mut report = StopReport::default();
     let hurry = || interrupts() > interrupts_at_start;
     if let Err(e) = supervisor.send(SupervisorCommandKind::Stop) {
-        eprintln!("flexaxis run: could not ask for the controlled stop: {e:#}");
+        tracing::error!("could not ask for the controlled stop: {e:#}");
     }
     report.standstill = wait_until(recorder, STANDSTILL_TIMEOUT, &hurry, &motor_at_standstill);
     if report.standstill && !hurry() {
@@ -137,10 +137,10 @@ pub fn stop_axis(
     }
     if hurry() {
         report.quick_stop_requested = true;
-        eprintln!("\nflexaxis run: interrupted again: the drive's quick stop now");
+        tracing::warn!("interrupted again: the drive's quick stop now");
     }
     if let Err(e) = supervisor.send(SupervisorCommandKind::Disable) {
-        eprintln!("flexaxis run: could not ask for the power stage off: {e:#}");
+        tracing::error!("could not ask for the power stage off: {e:#}");
     }
     report.torque_off = wait_until(recorder, TORQUE_OFF_TIMEOUT, &|| false, &torque_off);
     if let Some(t) = recorder.last() {

@@ -85,7 +85,7 @@ pub fn command(args: SoakArgs) -> anyhow::Result<ExitCode> {
         (config, None)
     } else {
         let (profile, widened) = crate::faults::host::choose(args.timing, &config);
-        eprintln!("flexaxis soak: {}", profile.describe());
+        tracing::info!(profile = %profile.describe(), "timing profile");
         (widened, Some(profile))
     };
     let outcome = run(SoakRequest {
@@ -125,7 +125,7 @@ fn run(req: SoakRequest) -> anyhow::Result<SoakOutcome> {
     // A soak folder belongs to one soak, as a run folder to one run.
     let dir = crate::run::claim_run_dir(&req.out)?;
     if let CyclictestStatus::Unavailable(why) = &ct {
-        eprintln!("flexaxis soak: no cyclictest comparison: {why}");
+        tracing::warn!(why = %why, "no cyclictest comparison");
     }
     let rate_hz = req.config.controller.rate_hz;
     let spec = cyclictest::TurnSpec {
@@ -140,7 +140,7 @@ fn run(req: SoakRequest) -> anyhow::Result<SoakOutcome> {
     let mut background = match req.load {
         Some(kind) => {
             let b = BackgroundLoad::start(kind, &dir.join("stress-ng.log"), &std::env::temp_dir())?;
-            eprintln!("flexaxis soak: background load: {}", b.command);
+            tracing::info!(command = %b.command, "background load");
             Some(b)
         }
         None => None,
@@ -167,17 +167,17 @@ fn run(req: SoakRequest) -> anyhow::Result<SoakOutcome> {
             continue;
         }
         let started = soak_start.elapsed();
-        eprintln!(
-            "flexaxis soak: turn {}/{} (round {}, {} {}), {} s ...",
-            n + 1,
-            slots.len(),
-            slot.round,
-            match slot.kind {
+        tracing::info!(
+            number = n + 1,
+            of = slots.len(),
+            round = slot.round,
+            kind = match slot.kind {
                 TurnKind::Runtime => "runtime",
                 TurnKind::Cyclictest => "cyclictest",
             },
-            slot.index + 1,
-            turn.as_secs()
+            index = slot.index + 1,
+            duration_s = turn.as_secs(),
+            "soak turn"
         );
         match slot.kind {
             TurnKind::Runtime => {
@@ -218,15 +218,15 @@ fn run(req: SoakRequest) -> anyhow::Result<SoakOutcome> {
                     started.as_secs_f64(),
                     (soak_start.elapsed() - started).as_secs_f64(),
                 );
-                eprintln!(
-                    "flexaxis soak: runtime turn {}: {}; wake p50 {:.1} us p99 {:.1} us max {:.1} us, e2e max {:.1} us, {} budget events",
-                    slot.index + 1,
-                    data.turn.outcome,
-                    data.turn.wake.p50 as f64 / 1e3,
-                    data.turn.wake.p99 as f64 / 1e3,
-                    data.turn.wake.max as f64 / 1e3,
-                    data.turn.e2e.max as f64 / 1e3,
-                    data.turn.budget_events
+                tracing::info!(
+                    index = slot.index + 1,
+                    outcome = %data.turn.outcome,
+                    wake_p50_ns = data.turn.wake.p50,
+                    wake_p99_ns = data.turn.wake.p99,
+                    wake_max_ns = data.turn.wake.max,
+                    e2e_max_ns = data.turn.e2e.max,
+                    budget_events = data.turn.budget_events,
+                    "runtime turn done"
                 );
                 runtime.push(data);
             }
@@ -249,24 +249,24 @@ fn run(req: SoakRequest) -> anyhow::Result<SoakOutcome> {
                             overflows: h.overflows,
                             max_us: h.max_us,
                         };
-                        eprintln!(
-                            "flexaxis soak: cyclictest turn {}: p50 {:.1} us p99 {:.1} us max {} us",
-                            slot.index + 1,
-                            t.wake.p50 as f64 / 1e3,
-                            t.wake.p99 as f64 / 1e3,
-                            h.max_us
+                        tracing::info!(
+                            index = slot.index + 1,
+                            wake_p50_ns = t.wake.p50,
+                            wake_p99_ns = t.wake.p99,
+                            max_us = h.max_us,
+                            "cyclictest turn done"
                         );
                         cyclic.push((t, hdr));
                     }
                     Err(why) if crate::interrupt::requested() => {
-                        eprintln!("flexaxis soak: cyclictest turn interrupted: {why}");
+                        tracing::warn!(why = %why, "cyclictest turn interrupted");
                     }
                     Err(why) => {
                         let why = format!(
                             "cyclictest turn {} failed, no further cyclictest turns: {why}",
                             slot.index + 1
                         );
-                        eprintln!("flexaxis soak: {why}");
+                        tracing::warn!("{why}");
                         ct = CyclictestStatus::Unavailable(why);
                     }
                 }

@@ -34,20 +34,26 @@ pub const METRICS: [&str; 6] = ["wake", "compute", "period", "sensor_age", "e2e"
 
 /// Entry point of `flexaxis-controller` (and of `flexaxis proc controller`).
 pub fn run(args: ProcessArgs) -> ExitCode {
+    tracing::info!(
+        pid = std::process::id(),
+        namespace = %args.namespace,
+        run_dir = %args.run_dir.display(),
+        "started"
+    );
     install_stop_handlers(args.parent_pid);
     let code = match run_inner(&args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("flexaxis-controller: {e:#}");
+            tracing::error!("{e:#}");
             ExitCode::from(1)
         }
     };
     if let Some(left) =
         services::clean_up_if_launcher_gone(args.parent_pid, &args.namespace, &args.root)
     {
-        eprintln!(
-            "flexaxis-controller: the launcher is gone; shared memory of the run left after clean-up: {} file(s)",
-            left.len()
+        tracing::warn!(
+            files = left.len(),
+            "the launcher is gone; shared memory of the run left after clean-up"
         );
     }
     code
@@ -93,7 +99,7 @@ fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
             run.seed() ^ 0xc0,
         );
         (!schedule.is_empty()).then(|| {
-            eprintln!("flexaxis-controller: FAULT INJECTION: controller latency/jitter");
+            tracing::warn!("FAULT INJECTION: controller latency/jitter");
             ipc_types::faults::StartClock::watch(&args.run_dir).map(|c| (c, schedule))
         })
     } else {
@@ -110,10 +116,10 @@ fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
         prefault_stack_bytes: 512 * 1024,
     }
     .apply();
-    eprintln!(
-        "flexaxis-controller preflight:\n{}",
-        applied.preflight.render()
-    );
+    tracing::info!(preflight = %applied.preflight.render(), "real-time setup");
+    for w in &applied.preflight.warnings {
+        tracing::warn!(warning = %w, "real-time setup");
+    }
     std::fs::write(
         args.run_dir.join("controller_preflight.json"),
         serde_json::to_string_pretty(&applied.preflight)? + "\n",
@@ -226,12 +232,12 @@ fn run_inner(args: &ProcessArgs) -> anyhow::Result<()> {
     counters
         .save(&args.run_dir.join(CONTROLLER_SUMMARY_FILE))
         .context("writing the controller summary")?;
-    eprintln!(
-        "flexaxis-controller: {} cycles, {} missed deadlines, {} frames rejected, wake p99 {} us",
-        counters.cycles,
-        counters.missed_deadlines,
-        counters.frames_rejected,
-        summaries.first().map_or(0, |s| s.percentiles.p99 / 1000)
+    tracing::info!(
+        cycles = counters.cycles,
+        missed_deadlines = counters.missed_deadlines,
+        frames_rejected = counters.frames_rejected,
+        wake_p99_ns = summaries.first().map_or(0, |s| s.percentiles.p99),
+        "controller counters"
     );
     Ok(())
 }

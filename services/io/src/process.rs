@@ -56,7 +56,7 @@ impl FrameSink for Pub<MachineFrame> {
     }
 }
 
-/// The non-RT thread that turns [`IoEvent`]s into log lines on stderr (drive transitions one
+/// The non-RT thread that turns [`IoEvent`]s into log events (drive transitions one
 /// by one, the frequent kinds (rejects, ignored commands, misses) as counts per interval) and
 /// the drives' transitions into typed records naming their axis, one JSON object a line, in
 /// `RUN_DIR/`[`IO_EVENTS_FILE`] (flushed every interval), which tools read instead of the log.
@@ -121,7 +121,7 @@ fn log_events(
                 .axis
                 .and_then(|i| axis_names.get(i))
                 .map_or("?", String::as_str);
-            eprintln!("flexaxis-io: t = {:.3} ms: drive {axis}: {tr:?}", t_s * 1e3);
+            tracing::info!(t_s, axis, transition = tr.name(), "drive transition");
             let record = crate::records::DriveTransitionRecord::new(t_s, axis, tr.name(), e.value);
             if let Ok(line) = serde_json::to_string(&record) {
                 let _ = writeln!(file, "{line}");
@@ -134,18 +134,18 @@ fn log_events(
         IoEventKind::ReceiveFailed => receive += 1,
         IoEventKind::StaleSample => stale += 1,
         IoEventKind::LateSample => late += 1,
-        IoEventKind::CommandStreamRestarted => eprintln!(
-            "flexaxis-io: t = {:.3} ms: a new command stream starts at seq {} (the old one was silent for a watchdog time)",
-            e.t_ns.saturating_sub(epoch_ns) as f64 * 1e-6,
-            e.value
+        IoEventKind::CommandStreamRestarted => tracing::warn!(
+            t_s = e.t_ns.saturating_sub(epoch_ns) as f64 * 1e-9,
+            seq = e.value,
+            "a new command stream starts (the old one was silent for a watchdog time)"
         ),
     });
     for k in RejectKind::ALL {
         if rejected[k as usize] > 0 {
-            eprintln!(
-                "flexaxis-io: {} commands rejected ({})",
-                rejected[k as usize],
-                k.name()
+            tracing::warn!(
+                count = rejected[k as usize],
+                reason = k.name(),
+                "commands rejected"
             );
         }
     }
@@ -160,12 +160,12 @@ fn log_events(
         ),
     ] {
         if n > 0 {
-            eprintln!("flexaxis-io: {n} {what}");
+            tracing::warn!(count = n, "{what}");
         }
     }
     let dropped = queue.take_dropped();
     if dropped > 0 {
-        eprintln!("flexaxis-io: {dropped} events dropped (queue full)");
+        tracing::warn!(count = dropped, "events dropped (queue full)");
     }
 }
 
@@ -176,20 +176,26 @@ const SHUTDOWN_STOP_NS: u64 = 3_000_000_000;
 /// `io_preflight.json`, `io_latency.json`, `io_*.hlog` and `io_summary.json` in the run
 /// folder; exit 1 with a message on a setup error. Makes no assumption about argv[0].
 pub fn run(args: ProcessArgs) -> ExitCode {
+    tracing::info!(
+        pid = std::process::id(),
+        namespace = %args.namespace,
+        run_dir = %args.run_dir.display(),
+        "started"
+    );
     install_stop_handlers(args.parent_pid);
     let code = match run_process(&args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("flexaxis-io: {e:#}");
+            tracing::error!("{e:#}");
             ExitCode::from(1)
         }
     };
     if let Some(left) =
         services::clean_up_if_launcher_gone(args.parent_pid, &args.namespace, &args.root)
     {
-        eprintln!(
-            "flexaxis-io: the launcher is gone; shared memory of the run left after clean-up: {} file(s)",
-            left.len()
+        tracing::warn!(
+            files = left.len(),
+            "the launcher is gone; shared memory of the run left after clean-up"
         );
     }
     code
@@ -219,10 +225,10 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     let faults = if let Some(faults_path) = &args.faults {
         let scenario = ipc_types::faults::Scenario::load(faults_path)?;
         let clock = ipc_types::faults::StartClock::watch(&args.run_dir)?;
-        eprintln!(
-            "flexaxis-io: FAULT INJECTION: {} fault(s) of {}",
-            scenario.faults.len(),
-            faults_path.display()
+        tracing::warn!(
+            faults = scenario.faults.len(),
+            scenario = %faults_path.display(),
+            "FAULT INJECTION"
         );
         IoFaults::new(&scenario, clock, run.seed(), &names)
             .with_context(|| format!("fault scenario {}", faults_path.display()))?
@@ -247,9 +253,12 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     // SAFETY: PR_SET_TIMERSLACK takes a plain integer and affects only this thread.
     let slack_ok = unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) } == 0;
     if !slack_ok {
-        eprintln!("WARNING: PR_SET_TIMERSLACK refused: wake-ups may be up to 50 us late");
+        tracing::warn!("PR_SET_TIMERSLACK refused: wake-ups may be up to 50 us late");
     }
-    eprint!("{}", rt.preflight.render());
+    tracing::info!(preflight = %rt.preflight.render(), "real-time setup");
+    for w in &rt.preflight.warnings {
+        tracing::warn!(warning = %w, "real-time setup");
+    }
     write_json(
         &args.run_dir.join("io_preflight.json"),
         &serde_json::to_value(&rt.preflight)?,
@@ -257,15 +266,20 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
 
     let first = timing.first_index_after(monotonic_ns());
     let backend = if run.io.section().is_ethercat() {
-        eprintln!(
-            "flexaxis-io: EtherCAT on {}: bringing the bus to OP ...",
-            run.io.interface().unwrap_or("?")
+        tracing::info!(
+            interface = run.io.interface().unwrap_or("?"),
+            "EtherCAT: bringing the bus to OP"
         );
         let bus = EthercatBackend::open(&run).context("the EtherCAT backend")?;
         for s in bus.session().subdevices() {
-            eprintln!(
-                "flexaxis-io: SubDevice {} {} (vendor {:#x}, product {:#x}): {} bytes in, {} out",
-                s.position, s.name, s.vendor_id, s.product_id, s.inputs, s.outputs
+            tracing::info!(
+                position = s.position,
+                name = %s.name,
+                vendor = format_args!("{:#x}", s.vendor_id),
+                product = format_args!("{:#x}", s.product_id),
+                inputs_bytes = s.inputs,
+                outputs_bytes = s.outputs,
+                "SubDevice"
             );
         }
         Hardware::Ethercat(bus)
@@ -331,32 +345,36 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     logger.finish();
     let latency = recorder.finish().context("writing the latency summary")?;
     let c = io.counters();
-    eprintln!(
-        "flexaxis-io: {} frames published ({} missed), {} commands accepted, {} rejected, \
-         {} sub-ticks missed",
-        c.frames_published,
-        c.frames_missed,
-        io.gate().accepted,
-        io.gate().rejects.total(),
-        c.missed_sub_ticks,
+    tracing::info!(
+        frames_published = c.frames_published,
+        frames_missed = c.frames_missed,
+        commands_accepted = io.gate().accepted,
+        commands_rejected = io.gate().rejects.total(),
+        sub_ticks_missed = c.missed_sub_ticks,
+        "I/O counters"
     );
     for (name, drive) in names.iter().zip(io.drives()) {
         let d = drive.counters();
-        eprintln!(
-            "flexaxis-io: drive {name}: {} ignored, {} watchdog trips, {} quick stops, {} \
-             saturations; {}",
-            d.ignored,
-            d.watchdog_trips,
-            d.quick_stops,
-            d.saturations,
-            drive.state().name(),
+        tracing::info!(
+            axis = %name,
+            ignored = d.ignored,
+            watchdog_trips = d.watchdog_trips,
+            quick_stops = d.quick_stops,
+            saturations = d.saturations,
+            state = drive.state().name(),
+            "drive counters"
         );
     }
     for m in &latency {
         let p = &m.percentiles;
-        eprintln!(
-            "flexaxis-io: {} latency ns: n {} p50 {} p99 {} p99.9 {} max {}",
-            m.name, p.count, p.p50, p.p99, p.p999, p.max
+        tracing::info!(
+            metric = m.name,
+            count = p.count,
+            p50_ns = p.p50,
+            p99_ns = p.p99,
+            p999_ns = p.p999,
+            max_ns = p.max,
+            "latency"
         );
     }
     Ok(())

@@ -95,19 +95,25 @@ fn write_summary(run_dir: &Path, sup: &Supervisor) -> anyhow::Result<()> {
 /// The trajectory process (see the module doc); exit 0 on SIGTERM/SIGINT or Shutdown, after
 /// writing the moves files and `trajectory_summary.json`; 1 with a message on a setup error.
 pub fn run(args: ProcessArgs) -> ExitCode {
+    tracing::info!(
+        pid = std::process::id(),
+        namespace = %args.namespace,
+        run_dir = %args.run_dir.display(),
+        "started"
+    );
     let code = match run_process(&args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("flexaxis-trajectory: {e:#}");
+            tracing::error!("{e:#}");
             ExitCode::from(1)
         }
     };
     if let Some(left) =
         services::clean_up_if_launcher_gone(args.parent_pid, &args.namespace, &args.root)
     {
-        eprintln!(
-            "flexaxis-trajectory: the launcher is gone; shared memory of the run left after clean-up: {} file(s)",
-            left.len()
+        tracing::warn!(
+            files = left.len(),
+            "the launcher is gone; shared memory of the run left after clean-up"
         );
     }
     code
@@ -127,16 +133,14 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
         prefault_stack_bytes: 0,
     }
     .apply();
-    eprint!(
-        "trajectory (not real-time by design: priority {}){}\n{}",
-        section.priority,
-        if section.priority > 0 {
-            ", SCHED_FIFO asked"
-        } else {
-            ""
-        },
-        applied.preflight.render()
+    tracing::info!(
+        priority = section.priority,
+        preflight = %applied.preflight.render(),
+        "real-time setup (not real-time by design)"
     );
+    for w in &applied.preflight.warnings {
+        tracing::warn!(warning = %w, "real-time setup");
+    }
     let preflight_path = args.run_dir.join("trajectory_preflight.json");
     write_atomic(
         &preflight_path,

@@ -412,10 +412,6 @@ fn reason_name(r: ReplyReason) -> &'static str {
     }
 }
 
-fn fmt_opt(v: Option<f64>, scale: f64, digits: usize) -> String {
-    v.map_or("-".into(), |v| format!("{:.*}", digits, v * scale))
-}
-
 impl Supervisor {
     pub fn new(settings: Settings) -> Self {
         Self {
@@ -528,12 +524,12 @@ impl Supervisor {
             Ok(k) => k,
             Err(e @ (Reject::StaleSequence { .. } | Reject::RepeatedSequence { .. })) => {
                 self.counters.commands_refused += 1;
-                eprintln!("trajectory: supervisor command ignored (duplicate): {e}");
+                tracing::info!(error = %e, "supervisor command ignored (duplicate)");
                 return;
             }
             Err(e) => {
                 self.counters.commands_refused += 1;
-                eprintln!("trajectory: supervisor command refused: {e}");
+                tracing::warn!(error = %e, "supervisor command refused");
                 if cmd.request_id != 0 {
                     self.reply(cmd.request_id, ReplyReason::BadRequest, now_ns);
                 }
@@ -545,7 +541,7 @@ impl Supervisor {
             SupervisorCommandKind::StartCycles { cycles } => {
                 if self.run.is_some() || self.shutting_down {
                     self.counters.commands_refused += 1;
-                    eprintln!("trajectory: StartCycles refused: a run is already in progress");
+                    tracing::warn!("StartCycles refused: a run is already in progress");
                     self.reply(id, ReplyReason::BadState, now_ns);
                     return;
                 }
@@ -558,7 +554,7 @@ impl Supervisor {
                     }
                     Err((index, e)) => {
                         self.counters.commands_refused += 1;
-                        eprintln!("trajectory: StartCycles refused: move {index}: {e}");
+                        tracing::warn!(index, error = %e, "StartCycles refused: a move is refused");
                         let out = self.settings.machine.path.clone();
                         let cycle = WorkCycle::new(out.clone(), cycles, 1.0);
                         let params = cycle.map_or(out, |c| c.params(index));
@@ -572,7 +568,7 @@ impl Supervisor {
             SupervisorCommandKind::Stop => {
                 self.counters.commands_accepted += 1;
                 if self.run.is_some() {
-                    eprintln!("trajectory: Stop: controlled stop, cycling ends");
+                    tracing::info!("Stop: controlled stop, cycling ends");
                     self.abort(ReplyReason::Ok, "stopped by the supervisor");
                 }
                 self.request(
@@ -586,7 +582,7 @@ impl Supervisor {
                 if let Some(run) = self.run.as_mut() {
                     run.hold = true;
                     let done = run.moves_done;
-                    eprintln!("trajectory: Hold: cycling ends after the current move");
+                    tracing::info!("Hold: cycling ends after the current move");
                     self.reply_cycles(id, ReplyReason::Ok, done, now_ns);
                 } else {
                     self.request(
@@ -607,7 +603,7 @@ impl Supervisor {
             SupervisorCommandKind::Reset => {
                 if self.run.is_some() {
                     self.counters.commands_refused += 1;
-                    eprintln!("trajectory: Reset refused: the cycles are running");
+                    tracing::warn!("Reset refused: the cycles are running");
                     self.reply(id, ReplyReason::Busy, now_ns);
                     return;
                 }
@@ -621,7 +617,7 @@ impl Supervisor {
             SupervisorCommandKind::Disable => {
                 self.counters.commands_accepted += 1;
                 if self.run.is_some() {
-                    eprintln!("trajectory: Disable: power stage off, cycling ends");
+                    tracing::info!("Disable: power stage off, cycling ends");
                     self.abort(ReplyReason::Ok, "disabled by the supervisor");
                 }
                 self.request(
@@ -652,7 +648,7 @@ impl Supervisor {
     pub fn on_control_reply(&mut self, reply: &ControlReply, now_ns: u64) {
         if let Err(e) = self.reply_gate.check(reply, &self.settings.limits[0]) {
             self.counters.inputs_rejected += 1;
-            eprintln!("trajectory: control reply rejected: {e}");
+            tracing::warn!(error = %e, "control reply rejected");
             return;
         }
         let Some(pos) = self
@@ -822,7 +818,7 @@ impl Supervisor {
                 self.request(ControlRequestKind::Enable, Purpose::Enable, now_ns);
             }
             Phase::Locating { deadline_ns, .. } if now_ns >= deadline_ns => {
-                eprintln!("trajectory: no telemetry after Enable: where the axis is is unknown");
+                tracing::error!("no telemetry after Enable: where the axis is is unknown");
                 self.abort(ReplyReason::Timeout, "no telemetry after Enable");
             }
             Phase::Streaming => {
@@ -846,7 +842,7 @@ impl Supervisor {
                             break;
                         }
                         Delivery::Failed => {
-                            eprintln!("trajectory: plan port broken, cycling ends");
+                            tracing::error!("plan port broken, cycling ends");
                             self.abort(ReplyReason::Timeout, "the plan could not be sent");
                             return;
                         }
@@ -891,16 +887,16 @@ impl Supervisor {
                     .as_ref()
                     .is_some_and(|a| now_ns >= a.play_deadline_ns) =>
             {
-                eprintln!("trajectory: the controller never reported the end of the move");
+                tracing::error!("the controller never reported the end of the move");
                 self.abort(ReplyReason::Timeout, "the move never ended");
             }
             Phase::Draining { reason } if self.records.is_empty() => {
                 let (id, done) = (run.command_id, run.moves_done);
                 self.run = None;
-                eprintln!(
-                    "trajectory: run ended ({}), {} cycles done",
-                    reason_name(reason),
-                    done / 2
+                tracing::info!(
+                    reason = reason_name(reason),
+                    cycles_done = done / 2,
+                    "run ended"
                 );
                 self.reply_cycles(id, reason, done, now_ns);
             }
@@ -1030,7 +1026,7 @@ impl Supervisor {
         let plan = match plan_path(&machine, self.settings.dt) {
             Ok(p) => p,
             Err(e) => {
-                eprintln!("trajectory: the approach move ({from}) -> ({to}) m is refused: {e}");
+                tracing::warn!(from_m = %from, to_m = %to, error = %e, "the approach move is refused");
                 let done = run.moves_done;
                 let entry = self.new_entry(done, &path, None, 0, Direction::Approach);
                 let why = format!("approach: {e}");
@@ -1038,8 +1034,10 @@ impl Supervisor {
                 return self.abort(ReplyReason::BadRequest, "approach move refused");
             }
         };
-        eprintln!(
-            "trajectory: the axes hold at ({from}) m: approach move to the start ({to}) m first"
+        tracing::info!(
+            from_m = %from,
+            to_m = %to,
+            "the axes hold away from the start: approach move first"
         );
         let len = plan.len();
         let done = run.moves_done;
@@ -1176,11 +1174,11 @@ impl Supervisor {
     fn resolve(&mut self, o: Outstanding, reason: ReplyReason, reply_t_ns: u64, now_ns: u64) {
         if reason != ReplyReason::Ok {
             self.counters.controller_refusals += 1;
-            eprintln!(
-                "trajectory: controller refused {:?} (request {}): {}",
-                o.purpose,
-                o.request_id,
-                reason_name(reason)
+            tracing::warn!(
+                purpose = ?o.purpose,
+                request = o.request_id,
+                reason = reason_name(reason),
+                "controller refused a request"
             );
         }
         match o.purpose {
@@ -1272,26 +1270,21 @@ impl Supervisor {
     fn finalize(&mut self, r: OpenRecord) {
         let report = r.recorder.report();
         let name = &self.settings.machine.axes[r.axis].name;
-        // The first axis's line as it always was (scripts read it); another axis names itself.
-        let prefix = if r.axis == 0 {
-            String::new()
-        } else {
-            format!("axis {name} ")
-        };
         let e = &mut self.moves[r.axis][r.entry];
         if let Some(t) = r.recorder.start_t_ns() {
             e.started_t_ns = Some(t);
         }
         let m = &report.metrics;
-        eprintln!(
-            "trajectory: {prefix}move {} {}: m_settle_0.2 {} s, l_settle_0.5 {} s, res_amp {} mm, u_max {} N ({} samples)",
-            e.index,
-            e.direction.name(),
-            fmt_opt(m.m_settle_0_2, 1.0, 3),
-            fmt_opt(m.l_settle_0_5, 1.0, 3),
-            fmt_opt(m.res_amp, 1e3, 3),
-            fmt_opt(m.u_max, 1.0, 0),
-            report.samples
+        tracing::info!(
+            axis = %name,
+            index = e.index,
+            direction = e.direction.name(),
+            m_settle_0_2_s = m.m_settle_0_2,
+            l_settle_0_5_s = m.l_settle_0_5,
+            res_amp_m = m.res_amp,
+            u_max_n = m.u_max,
+            samples = report.samples,
+            "move done"
         );
         e.metrics = Some(metrics_json(m));
         e.laser = Some(report.laser);
