@@ -373,7 +373,19 @@ fn run_binary(tag: &str, mc: &MachineConfig) -> Vec<(String, Vec<serde_json::Val
         println!("child stderr:\n{err}");
         assert!(status.success(), "exit {status:?}; stderr:\n{err}");
         assert!(err.contains("preflight"), "{err}");
-        assert!(err.contains("move 1 back: m_settle_0.2"), "{err}");
+        // Each move's metrics are logged as fields (its JSON-lines log, flushed at exit).
+        let log = std::fs::read_to_string(run_dir.join("trajectory.log.jsonl")).unwrap();
+        let move_back_logged = log
+            .lines()
+            .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+            .any(|v| {
+                let f = &v["fields"];
+                f["message"] == "move done"
+                    && f["index"] == 1
+                    && f["direction"] == "back"
+                    && f["m_settle_0_2_s"].is_number()
+            });
+        assert!(move_back_logged, "{log}");
         for f in [
             "moves.json",
             "trajectory_preflight.json",
