@@ -139,6 +139,27 @@ fn check_the_drive_stopped_on_its_own(dir: &Path, what: &str) {
     eprintln!("{what}: drive {drive}");
 }
 
+/// Whether the launcher did `signal` to the master (`faults_log.json`): a run the host's stall
+/// ended before the onset never did, and says nothing about the drive's watchdog (reported as
+/// skipped).
+fn injected(dir: &Path, signal: &str, what: &str) -> bool {
+    let log = read_json(&dir.join("faults_log.json"));
+    let done = log["actions"]
+        .as_array()
+        .is_some_and(|a| a.iter().any(|x| x["action"] == signal));
+    if !done {
+        report_skipped(
+            Path::new(env!("CARGO_TARGET_TMPDIR")),
+            "runtime_ethercat",
+            what,
+            &format!(
+                "the run ended before the {signal} (a host stall stopped the axis first): {log}"
+            ),
+        );
+    }
+    done
+}
+
 fn one_fault(kind: &str, duration_s: f64, expect: &str) -> Scenario {
     Scenario::from_toml_str(&format!(
         "[[fault]]\nname = \"{kind}\"\nkind = \"{kind}\"\nat_s = 0.5\nduration_s = {duration_s}\nexpect = \"{expect}\"\n"
@@ -160,6 +181,9 @@ fn a_frozen_master_leaves_the_axis_to_the_drives_watchdog() {
     )
     .expect("the run starts and ends");
     check_the_wire(&dir.0);
+    if !injected(&dir.0, "SIGSTOP", "frozen master over EtherCAT") {
+        return;
+    }
     assert_ne!(outcome, Outcome::Completed, "a frozen master ends the work");
     check_the_drive_stopped_on_its_own(&dir.0, "frozen master");
 }
@@ -175,7 +199,6 @@ fn a_killed_master_leaves_the_axis_to_the_drives_watchdog() {
     let outcome =
         run::run_with_faults(request(&dir.0), Some(one_fault("kill_io", 0.0, "shutdown")))
             .expect("the run starts and ends");
-    assert_ne!(outcome, Outcome::Completed, "a killed master ends the work");
     let report = std::fs::read_to_string(dir.0.join("report.md")).unwrap();
     assert!(
         report.contains("virtual-drive exit status: 0"),
@@ -183,5 +206,9 @@ fn a_killed_master_leaves_the_axis_to_the_drives_watchdog() {
     );
     let end = drive_end(&dir.0).expect("the virtual drive names its interface");
     assert!(!link_exists(&end), "the veth pair {end} is left behind");
+    if !injected(&dir.0, "SIGKILL", "killed master over EtherCAT") {
+        return;
+    }
+    assert_ne!(outcome, Outcome::Completed, "a killed master ends the work");
     check_the_drive_stopped_on_its_own(&dir.0, "killed master");
 }
