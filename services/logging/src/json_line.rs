@@ -59,7 +59,7 @@ where
         SystemTime.format_time(&mut Writer::new(&mut timestamp))?;
         let mut line = Map::new();
         line.insert("timestamp".into(), timestamp.into());
-        line.insert("monotonic_ns".into(), monotonic_ns().into());
+        line.insert("monotonic_ns".into(), flexaxis_rt::monotonic_ns().into());
         line.insert("level".into(), meta.level().as_str().into());
         line.insert(
             "target".into(),
@@ -72,16 +72,6 @@ where
         let text = serde_json::to_string(&Value::Object(line)).map_err(|_| fmt::Error)?;
         writeln!(writer, "{text}")
     }
-}
-
-fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes the timespec it is given; CLOCK_MONOTONIC always exists.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
 /// Collects an event's fields with their JSON types.
