@@ -455,10 +455,6 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
                 .collect()
         })
         .unwrap_or_default();
-    let actions: Vec<(f64, String, String)> = logged
-        .iter()
-        .map(|(t, a, r, _)| (*t, a.clone(), r.clone()))
-        .collect();
     let trajectory = read_json(&dir.join("trajectory_summary.json"));
     let refused_cmds = trajectory["counters"]["commands_refused"]
         .as_u64()
@@ -599,13 +595,13 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
     // Refusals are seen in what the launcher's action returned and in the counters.
     match spec.evidence {
         Evidence::PublisherRefused => {
-            let refused = actions.iter().any(|(_, _, r)| r.starts_with("refused"));
+            let refused = logged.iter().any(|(_, _, r, _)| r.starts_with("refused"));
             if refused && reaction == Reaction::Continue {
                 reaction = Reaction::Refuse;
                 row.detected_after_ms = Some(0.0);
                 row.detected_by = "iceoryx2 (max_publishers = 1)".into();
             }
-            if let Some((_, _, r)) = actions.first() {
+            if let Some((_, _, r, _)) = logged.first() {
                 row.note(r);
             }
         }
