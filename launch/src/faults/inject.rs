@@ -172,6 +172,10 @@ impl Injector {
     fn write_log(&self) {
         let v = serde_json::json!({
             "t0_s": self.t0_ns.map(|t| t.saturating_sub(self.epoch_ns) as f64 * 1e-9),
+            // Where the observation ends and the launcher's own end-of-run stop may begin.
+            "observed_until_s": self
+                .t0_ns
+                .map(|t| (t + self.end_ns).saturating_sub(self.epoch_ns) as f64 * 1e-9),
             "actions": self.log,
         });
         let _ = std::fs::write(

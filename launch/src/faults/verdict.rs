@@ -515,7 +515,10 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
         ));
     }
     let trace = Trace::load(dir);
-    let mut t_end = tf + fault.duration_s + super::inject::SETTLE_S;
+    // The window ends where the injector ended the observation: after it, the launcher's own
+    // end-of-run stop is no reaction of the fault's.
+    let observed_until = log["observed_until_s"].as_f64().unwrap_or(f64::INFINITY);
+    let mut t_end = (tf + fault.duration_s + super::inject::SETTLE_S).min(observed_until);
     let evs = events(dir);
     // A sensor fault leaves the frames flowing: a frame older than the stale limit during it
     // is the host stalling the I/O process. The window ends there (noted).
