@@ -25,7 +25,7 @@ use anyhow::Context;
 use decimate::Decimator;
 pub use events::RecordedEvent;
 use events::{EventSummary, EventWriter};
-use ipc_types::messages::{AxisEvent, AxisState, EventKind, LawCode, Limits, SeqGate, Telemetry};
+use ipc_types::messages::{AxisEvent, AxisState, EventKind, Limits, SeqGate, Telemetry};
 use ipc_types::run::RunDescription;
 use ipc_types::services;
 use mcap_writer::{McapCounts, McapRecorder, McapSetup, TimeMapping};
@@ -389,19 +389,7 @@ impl McapSlot {
     }
 }
 
-/// A law code's name in the trace.
-pub(crate) fn law_name(code: u8) -> &'static str {
-    LawCode::from_code("law", code).map_or("unknown", |l| match l {
-        LawCode::Accfb => "accfb",
-        LawCode::Industrial => "industrial",
-        LawCode::StopRamp => "stop",
-    })
-}
-
-/// An axis state code's name in the trace.
-pub(crate) fn state_name(code: u8) -> &'static str {
-    AxisState::from_code("axis_state", code).map_or("unknown", AxisState::name)
-}
+pub(crate) use ipc_types::json_forms::{law_name, state_name};
 
 /// The trace's header for `names` (the first axis's columns as they are, the others'
 /// prefixed).
@@ -800,7 +788,7 @@ fn write_fields(out: &mut impl Write, t: &Telemetry, epoch_ns: u64) -> std::io::
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ipc_types::messages::DriveStatus;
+    use ipc_types::messages::{DriveStatus, LawCode};
 
     const LIMITS: Limits = Limits {
         force_limit: 10_000.0,

@@ -5,7 +5,7 @@
 //! run (the files hold them all).
 
 use ipc_types::messages::EventKind;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufRead, BufReader, BufWriter, Write};
@@ -21,26 +21,7 @@ pub const EVENTS_KEPT: usize = 1000;
 /// most `MAX_EVENTS_PER_CYCLE` + 1 of them).
 const CYCLE_KEPT: usize = 64;
 
-/// A recorded event: one line of `events.jsonl`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RecordedEvent {
-    /// The controller's sequence number (gaps are events lost).
-    pub seq: u64,
-    /// The axis it happened on, by name (`x` for a single axis and for older files).
-    #[serde(default = "first_axis")]
-    pub axis: String,
-    /// From the run's epoch, s.
-    pub t_s: f64,
-    pub cycle: u64,
-    /// What happened (its name in the file).
-    pub kind: EventKind,
-    pub value: f64,
-    pub limit: f64,
-}
-
-fn first_axis() -> String {
-    "x".to_string()
-}
+pub use ipc_types::json_forms::RecordedEvent;
 
 /// One element of `events.json`: the fields it has always had.
 #[derive(Serialize)]

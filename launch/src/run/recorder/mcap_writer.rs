@@ -24,7 +24,7 @@
 //! chunk.
 
 use super::events::RecordedEvent;
-use super::{law_name, state_name};
+use ipc_types::json_forms::{object_schema, Json, StateMessage, EVENT_FIELDS, STATE_FIELDS};
 use flexaxis_trajectory::supervisor::MoveEntry;
 use ipc_types::messages::{DriveStatus, EventKind, Telemetry};
 use mcap::records::{MessageHeader, Metadata};
@@ -128,165 +128,6 @@ pub struct McapCounts {
     pub first_error: Option<String>,
 }
 
-/// JSON types a schema names.
-#[derive(Debug, Clone, Copy)]
-enum Json {
-    /// A float: `null` stands for NaN or infinity (JSON has neither).
-    Number,
-    Integer,
-    NullableInteger,
-    Boolean,
-    String,
-    NullableString,
-    Object,
-}
-
-impl Json {
-    fn schema(self) -> serde_json::Value {
-        use serde_json::json;
-        match self {
-            Json::Number => json!({"type": ["number", "null"]}),
-            Json::Integer => json!({"type": "integer", "minimum": 0}),
-            Json::NullableInteger => json!({"type": ["integer", "null"], "minimum": 0}),
-            Json::Boolean => json!({"type": "boolean"}),
-            Json::String => json!({"type": "string"}),
-            Json::NullableString => json!({"type": ["string", "null"]}),
-            Json::Object => json!({"type": ["object", "null"]}),
-        }
-    }
-}
-
-/// A JSON schema (draft 2020-12) of an object with `fields`, all required.
-fn object_schema(title: &str, fields: &[(&str, Json)]) -> Vec<u8> {
-    let properties: serde_json::Map<String, serde_json::Value> = fields
-        .iter()
-        .map(|(name, ty)| (name.to_string(), ty.schema()))
-        .collect();
-    let required: Vec<&str> = fields.iter().map(|(n, _)| *n).collect();
-    serde_json::to_vec(&serde_json::json!({
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": title,
-        "type": "object",
-        "properties": properties,
-        "required": required,
-    }))
-    .expect("a schema serializes")
-}
-
-/// `/axis/<name>/state`: the trace's columns of one axis, under their names.
-#[derive(Debug, Serialize)]
-struct StateMessage<'a> {
-    axis: &'a str,
-    seq: u64,
-    cycle: u64,
-    t: f64,
-    x1: f64,
-    v1: f64,
-    a1: f64,
-    x2: f64,
-    v2: f64,
-    a2: f64,
-    u: f64,
-    x1_ref: f64,
-    v1_ref: f64,
-    a1_ref: f64,
-    x2_ref: f64,
-    laser: f64,
-    laser_valid: u8,
-    law: &'static str,
-    axis_state: &'static str,
-    plan_id: u32,
-    plan_index: u32,
-    wake_latency_ns: u64,
-    compute_ns: u64,
-    period_ns: u64,
-    sensor_age_ns: u64,
-    e2e_ns: u64,
-    held_cmd_age_ns: u64,
-    loop_latency_ns: u64,
-    fresh: u8,
-    drive_status: u32,
-    sample_t: f64,
-}
-
-const STATE_FIELDS: &[(&str, Json)] = &[
-    ("axis", Json::String),
-    ("seq", Json::Integer),
-    ("cycle", Json::Integer),
-    ("t", Json::Number),
-    ("x1", Json::Number),
-    ("v1", Json::Number),
-    ("a1", Json::Number),
-    ("x2", Json::Number),
-    ("v2", Json::Number),
-    ("a2", Json::Number),
-    ("u", Json::Number),
-    ("x1_ref", Json::Number),
-    ("v1_ref", Json::Number),
-    ("a1_ref", Json::Number),
-    ("x2_ref", Json::Number),
-    ("laser", Json::Number),
-    ("laser_valid", Json::Integer),
-    ("law", Json::String),
-    ("axis_state", Json::String),
-    ("plan_id", Json::Integer),
-    ("plan_index", Json::Integer),
-    ("wake_latency_ns", Json::Integer),
-    ("compute_ns", Json::Integer),
-    ("period_ns", Json::Integer),
-    ("sensor_age_ns", Json::Integer),
-    ("e2e_ns", Json::Integer),
-    ("held_cmd_age_ns", Json::Integer),
-    ("loop_latency_ns", Json::Integer),
-    ("fresh", Json::Integer),
-    ("drive_status", Json::Integer),
-    ("sample_t", Json::Number),
-];
-
-impl<'a> StateMessage<'a> {
-    fn of(axis: &'a str, t: &Telemetry, epoch_ns: u64) -> Self {
-        let since = |ns: u64| ns.saturating_sub(epoch_ns) as f64 * 1e-9;
-        let truth = |v: f64| if t.truth_valid == 1 { v } else { f64::NAN };
-        Self {
-            axis,
-            seq: t.seq,
-            cycle: t.cycle,
-            t: since(t.t_ns),
-            x1: t.x1,
-            v1: t.v1_est,
-            a1: f64::NAN,
-            x2: truth(t.x2_true),
-            v2: truth(t.v2_true),
-            a2: t.a2,
-            u: t.u,
-            x1_ref: t.x1_ref,
-            v1_ref: t.v1_ref,
-            a1_ref: t.a1_ref,
-            x2_ref: t.x2_ref,
-            laser: if t.laser_valid == 1 {
-                t.laser
-            } else {
-                f64::NAN
-            },
-            laser_valid: t.laser_valid,
-            law: law_name(t.law),
-            axis_state: state_name(t.axis_state),
-            plan_id: t.plan_id,
-            plan_index: t.plan_index,
-            wake_latency_ns: t.wake_latency_ns,
-            compute_ns: t.compute_ns,
-            period_ns: t.period_ns,
-            sensor_age_ns: t.sensor_age_ns,
-            e2e_ns: t.e2e_ns,
-            held_cmd_age_ns: t.held_cmd_age_ns,
-            loop_latency_ns: t.loop_latency_ns,
-            fresh: t.fresh,
-            drive_status: t.drive_status,
-            sample_t: since(t.sample_ns),
-        }
-    }
-}
-
 /// `/axis/<name>/drive`: the status word and its bits by name.
 #[derive(Debug, Serialize)]
 struct DriveMessage<'a> {
@@ -332,17 +173,6 @@ impl<'a> DriveMessage<'a> {
         }
     }
 }
-
-/// `/events`: the fields of an `events.jsonl` line.
-const EVENT_FIELDS: &[(&str, Json)] = &[
-    ("seq", Json::Integer),
-    ("axis", Json::String),
-    ("t_s", Json::Number),
-    ("cycle", Json::Integer),
-    ("kind", Json::String),
-    ("value", Json::Number),
-    ("limit", Json::Number),
-];
 
 /// `/latency/controller/<metric>`: one second of one metric.
 #[derive(Debug, Serialize)]
