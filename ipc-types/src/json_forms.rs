@@ -5,7 +5,7 @@
 //! It owns the field names and types (an interface: users' layouts and scripts depend on them);
 //! it must not write files nor talk to a network.
 
-use crate::messages::{AxisState, EventKind, LawCode, Telemetry};
+use crate::messages::{AxisEvent, AxisState, EventKind, LawCode, Telemetry};
 use serde::{Deserialize, Serialize};
 
 /// A law code's name in the trace and the JSON forms.
@@ -37,6 +37,24 @@ pub struct RecordedEvent {
     pub kind: EventKind,
     pub value: f64,
     pub limit: f64,
+}
+
+impl RecordedEvent {
+    /// `e` as recorded (None for an unknown kind: validate first); `names` are the axes'.
+    pub fn of(e: &AxisEvent, epoch_ns: u64, names: &[String]) -> Option<Self> {
+        Some(Self {
+            axis: names
+                .get(e.axis as usize)
+                .cloned()
+                .unwrap_or_else(|| format!("axis{}", e.axis)),
+            seq: e.seq,
+            t_s: (e.t_ns.saturating_sub(epoch_ns)) as f64 * 1e-9,
+            cycle: e.cycle,
+            kind: e.kind().ok()?,
+            value: e.value,
+            limit: e.limit,
+        })
+    }
 }
 
 fn first_axis() -> String {

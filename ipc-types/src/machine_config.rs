@@ -303,8 +303,18 @@ impl From<Config> for LaunchFile {
 
 impl LaunchFile {
     /// A file with `[[axis]]` tables is a machine file; any other, the single-axis form.
+    ///
+    /// A `[zenoh]` table is the Zenoh bridge's (`flexaxis-bridge` reads and checks it): it is
+    /// set aside here.
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
-        let table: toml::Table = toml::from_str(text).map_err(parse_error)?;
+        let mut table: toml::Table = toml::from_str(text).map_err(parse_error)?;
+        let without_bridge;
+        let text = if table.remove("zenoh").is_some() {
+            without_bridge = toml::to_string(&table).map_err(parse_error)?;
+            without_bridge.as_str()
+        } else {
+            text
+        };
         if table.contains_key("axis") {
             Ok(LaunchFile::Machine(
                 toml::from_str(text).map_err(parse_error)?,

@@ -170,8 +170,31 @@ pub const SUPERVISOR_REPLY: ServiceSpec = ServiceSpec {
     safe_overflow: false,
 };
 
+/// Remote supervision commands, Zenoh bridge -> launcher, which passes them on to the
+/// trajectory supervisor as its own (never straight to the controller).
+pub const BRIDGE_COMMAND: ServiceSpec = ServiceSpec {
+    name: "flexaxis/bridge/command",
+    max_publishers: 1,
+    max_subscribers: 2,
+    max_nodes: MAX_NODES,
+    history_size: 0,
+    subscriber_max_buffer_size: 16,
+    safe_overflow: false,
+};
+
+/// The answers to them, launcher -> Zenoh bridge (`request_id` = the bridge's).
+pub const BRIDGE_REPLY: ServiceSpec = ServiceSpec {
+    name: "flexaxis/bridge/reply",
+    max_publishers: 1,
+    max_subscribers: 2,
+    max_nodes: MAX_NODES,
+    history_size: 0,
+    subscriber_max_buffer_size: 16,
+    safe_overflow: false,
+};
+
 /// Every service, for listings and tests.
-pub const ALL: [ServiceSpec; 9] = [
+pub const ALL: [ServiceSpec; 11] = [
     SENSOR,
     DRIVE_COMMAND,
     PLAN,
@@ -181,6 +204,8 @@ pub const ALL: [ServiceSpec; 9] = [
     EVENTS,
     SUPERVISOR_COMMAND,
     SUPERVISOR_REPLY,
+    BRIDGE_COMMAND,
+    BRIDGE_REPLY,
 ];
 
 /// Failures of setting up the runtime's iceoryx2 resources, naming what failed.
@@ -694,6 +719,14 @@ pub fn supervisor_command_service(
 
 pub fn supervisor_reply_service(node: &IpcNode) -> Result<Service<SupervisorReply>, ServiceError> {
     open(node, &SUPERVISOR_REPLY)
+}
+
+pub fn bridge_command_service(node: &IpcNode) -> Result<Service<SupervisorCommand>, ServiceError> {
+    open(node, &BRIDGE_COMMAND)
+}
+
+pub fn bridge_reply_service(node: &IpcNode) -> Result<Service<SupervisorReply>, ServiceError> {
+    open(node, &BRIDGE_REPLY)
 }
 
 /// A publisher that never blocks: on a safe-overflow service the oldest sample is overwritten;

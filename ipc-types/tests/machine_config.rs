@@ -201,3 +201,17 @@ fn the_stiffness_span_of_a_coupled_axis_is_its_source_stroke() {
     }
     assert!(m.axes[1].stiffness_span_plant(&m).is_none(), "rigid");
 }
+
+#[test]
+fn a_zenoh_table_is_set_aside_for_the_bridge_in_either_form() {
+    let robot = include_str!("../../launch/robot.toml");
+    let single = include_str!("../../launch/launch.toml");
+    let zenoh = "\n[zenoh]\nmachine = \"m\"\nlisten = [\"tcp/127.0.0.1:7447\"]\n";
+    for text in [robot, single] {
+        let without = MachineConfig::from_toml_str(text).unwrap();
+        let with = MachineConfig::from_toml_str(&format!("{text}{zenoh}")).unwrap();
+        assert_eq!(format!("{without:?}"), format!("{with:?}"));
+    }
+    // Anything else unknown is still refused.
+    refused(&format!("{single}\n[zenoh_typo]\nmachine = \"m\"\n"), "zenoh_typo");
+}

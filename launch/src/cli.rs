@@ -40,10 +40,14 @@ pub enum Command {
     /// servo drive per axis) and analog terminals on INTERFACE, with the simulated machine
     /// behind them, until Ctrl-C. Needs root (a raw socket).
     VirtualDrive(VirtualDriveArgs),
+    /// Watch a run from any computer through its Zenoh bridge (`flexaxis run --zenoh`): live
+    /// state, latencies against the budget, events; optionally record them (MCAP) or send one
+    /// authenticated command (--stop, --start-cycles N, --hold, --set-law).
+    Monitor(crate::monitor::MonitorArgs),
     /// Internal: run one of the runtime's processes (started by `flexaxis run`).
     #[command(hide = true)]
     Proc {
-        /// io, controller or trajectory.
+        /// io, controller, trajectory or bridge.
         name: String,
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
@@ -94,6 +98,16 @@ pub struct RunArgs {
     /// them) on one end and the runtime's master on the other; removed at the end.
     #[arg(long = "virtual")]
     pub virtual_drive: bool,
+    /// Start the Zenoh bridge: telemetry, events and status under `flexaxis/<machine>/...`,
+    /// and authenticated commands when `[zenoh] commands = true` (see the README's "Zenoh").
+    /// `[zenoh]` in the launch file configures it (default: listen on tcp/127.0.0.1:7447, no
+    /// scouting); `[zenoh] enabled = true` starts it without the flag.
+    #[arg(long)]
+    pub zenoh: bool,
+    /// After a safe stop (a budget stop, a fault), reset the axis and resume the work cycles
+    /// until --duration is over, as the soak's runtime turns do, instead of ending the run.
+    #[arg(long, requires = "duration")]
+    pub resume_after_stop: bool,
 }
 
 #[derive(Args, Debug)]
@@ -502,9 +516,10 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Soak(args) => crate::soak::command(args),
         Command::Faults(args) => crate::faults::campaign::command(args),
         Command::VirtualDrive(args) => crate::virtual_drive::command(args),
+        Command::Monitor(args) => crate::monitor::command(args),
         Command::Proc { name, args } => {
             let role = crate::run::children::Role::from_name(&name).ok_or_else(|| {
-                anyhow::anyhow!("unknown process `{name}` (io, controller, trajectory)")
+                anyhow::anyhow!("unknown process `{name}` (io, controller, trajectory, bridge)")
             })?;
             let args = flexaxis_rt::process::ProcessArgs::parse(args)?;
             Ok(role.run(args))
@@ -932,6 +947,7 @@ fn run_runtime(args: RunArgs) -> anyhow::Result<ExitCode> {
             LaunchFile::Machine(f)
         }
     };
+    let zenoh = crate::run::zenoh_section(path, args.zenoh)?;
     let out = args.out.clone().unwrap_or_else(crate::run::default_out_dir);
     let (cfg, timing) = if args.timing == crate::faults::host::TimingMode::Strict {
         (file, None)
@@ -957,12 +973,13 @@ fn run_runtime(args: RunArgs) -> anyhow::Result<ExitCode> {
             status_line: !args.quiet && unsafe { libc::isatty(2) } == 1,
             exe: std::env::current_exe().context("locating the flexaxis executable")?,
             timing,
-            resume_after_stop: false,
+            resume_after_stop: args.resume_after_stop,
             io: crate::run::IoChoice {
                 backend: args.backend.map(Into::into),
                 interface: args.interface.clone(),
                 virtual_drive: args.virtual_drive,
             },
+            zenoh,
         },
         faults,
     )?;

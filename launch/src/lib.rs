@@ -11,6 +11,7 @@ pub mod interrupt;
 pub mod latency_plot;
 pub mod machine_output;
 pub mod machine_sim;
+pub mod monitor;
 pub mod plots;
 pub mod run;
 pub mod sim;

@@ -26,6 +26,8 @@ pub enum Role {
     /// The other end of the EtherCAT cable (`flexaxis run --virtual`), run as
     /// `flexaxis virtual-drive`, not as a `proc`.
     VirtualDrive,
+    /// The Zenoh bridge (`flexaxis run --zenoh`), started after the others.
+    Bridge,
 }
 
 impl Role {
@@ -37,11 +39,15 @@ impl Role {
             Role::Controller => "controller",
             Role::Trajectory => "trajectory",
             Role::VirtualDrive => "virtual-drive",
+            Role::Bridge => "bridge",
         }
     }
 
     pub fn from_name(name: &str) -> Option<Role> {
-        Self::START_ORDER.into_iter().find(|r| r.name() == name)
+        Self::START_ORDER
+            .into_iter()
+            .chain([Role::Bridge])
+            .find(|r| r.name() == name)
     }
 
     /// Runs the process's main in this process (the hidden `flexaxis proc NAME` command).
@@ -50,6 +56,7 @@ impl Role {
             Role::Io => flexaxis_io::process::run(args),
             Role::Controller => flexaxis_controller::process::run(args),
             Role::Trajectory => flexaxis_trajectory::process::run(args),
+            Role::Bridge => flexaxis_bridge::process::run(args),
             Role::VirtualDrive => {
                 tracing::error!("the virtual drive runs as `flexaxis virtual-drive`");
                 std::process::ExitCode::from(2)

@@ -11,6 +11,7 @@
 
 pub mod children;
 pub mod recorder;
+pub mod remote;
 pub mod report;
 pub mod stale;
 pub mod stop;
@@ -54,12 +55,14 @@ pub enum Outcome {
     ProcessDied(String),
     /// The axis ended in a fault (or did not reach a safe state).
     AxisFault(String),
+    /// An authenticated remote supervisor (the Zenoh bridge) asked for the stop.
+    RemoteStop,
 }
 
 impl Outcome {
     pub fn exit_code(&self) -> ExitCode {
         match self {
-            Outcome::Completed | Outcome::Interrupted => ExitCode::SUCCESS,
+            Outcome::Completed | Outcome::Interrupted | Outcome::RemoteStop => ExitCode::SUCCESS,
             Outcome::ProcessDied(_) => ExitCode::from(4),
             Outcome::AxisFault(_) => ExitCode::from(5),
         }
@@ -70,6 +73,10 @@ impl Outcome {
             Outcome::Completed => "completed".into(),
             Outcome::Interrupted => {
                 "interrupted by the user (Ctrl-C or SIGTERM), axis stopped, drive off".into()
+            }
+            Outcome::RemoteStop => {
+                "stopped by a remote supervisor (authenticated Zenoh command), axis stopped, drive off"
+                    .into()
             }
             Outcome::ProcessDied(s) => format!("a process died: {s}"),
             Outcome::AxisFault(s) => format!("axis fault: {s}"),
@@ -100,6 +107,8 @@ pub struct RunRequest {
     pub resume_after_stop: bool,
     /// The I/O backend chosen on the command line, over the launch file's `[io]`.
     pub io: IoChoice,
+    /// Start the Zenoh bridge with this section (`flexaxis run --zenoh`, `[zenoh]`).
+    pub zenoh: Option<flexaxis_bridge::ZenohSection>,
 }
 
 /// `flexaxis run --backend B --interface IF --virtual`.
@@ -128,6 +137,7 @@ impl RunRequest {
             timing: None,
             resume_after_stop: false,
             io: IoChoice::default(),
+            zenoh: None,
         }
     }
 }
@@ -347,6 +357,16 @@ pub fn run_with_faults(
         limits,
     };
     let recorder = recorder::Recorder::start(icfg.clone(), out.join("trace.csv"), epoch_ns, &run)?;
+    let mut remote = match &req.zenoh {
+        Some(section) => {
+            std::fs::write(
+                out.join(flexaxis_bridge::process::ZENOH_FILE),
+                toml::to_string(section)?,
+            )?;
+            Some(remote::RemoteLink::open(&node, limits)?)
+        }
+        None => None,
+    };
 
     let args = ProcessArgs {
         config: run_path,
@@ -397,6 +417,22 @@ pub fn run_with_faults(
             }
         }
     }
+    if req.zenoh.is_some() {
+        tracing::info!(role = Role::Bridge.name(), "starting");
+        match children::spawn(&req.exe, Role::Bridge, &args, &out, Duration::from_secs(30)) {
+            Ok(p) => procs.push(p),
+            Err(e) => {
+                stop_all(&mut procs);
+                if let Some(v) = virtual_drive.as_mut() {
+                    v.stop(Duration::from_secs(3));
+                }
+                drop(recorder);
+                drop(node);
+                drop(guard);
+                return Err(e.context("starting the Zenoh bridge"));
+            }
+        }
+    }
     let startup = started.elapsed();
     let mut injector = faults.as_ref().map(|s| {
         crate::faults::inject::Injector::new(s, &out, &req.exe, &args, &icfg, &run.runtime)
@@ -407,6 +443,7 @@ pub fn run_with_faults(
         procs: &mut procs,
         recorder: &recorder,
         injector: injector.as_mut(),
+        remote: remote.as_mut(),
         icfg: &icfg,
         epoch_ns,
         resumes: Vec::new(),
@@ -449,6 +486,7 @@ pub fn run_with_faults(
             Role::Trajectory => 3,
             Role::Controller => 3,
             Role::Io | Role::VirtualDrive => 5,
+            Role::Bridge => 3,
         };
         let deadline = Instant::now() + Duration::from_secs(grace);
         while p.poll().is_none() && Instant::now() < deadline && p.role == Role::Trajectory {
@@ -631,6 +669,7 @@ struct Watch<'a> {
     procs: &'a mut [ChildProcess],
     recorder: &'a recorder::Recorder,
     injector: Option<&'a mut crate::faults::inject::Injector>,
+    remote: Option<&'a mut remote::RemoteLink>,
     icfg: &'a iceoryx2::config::Config,
     epoch_ns: u64,
     resumes: Vec<Resume>,
@@ -651,6 +690,7 @@ impl Watch<'_> {
         let mut last_status = Instant::now() - Duration::from_secs(10);
         let mut cycles_done = 0u32;
         let mut resuming: Option<Resuming> = None;
+        let mut target_cycles = plan.cycles;
         loop {
             if crate::interrupt::requested() {
                 return Ok(Outcome::Interrupted);
@@ -693,7 +733,31 @@ impl Watch<'_> {
                 }
             }
             let time_left = plan.duration.is_none_or(|d| started.elapsed() < d);
+            if let Some(link) = self.remote.as_deref_mut() {
+                for action in link.take()? {
+                    match action {
+                        remote::RemoteAction::Stop => return Ok(Outcome::RemoteStop),
+                        remote::RemoteAction::Forward { bridge_id, kind } => {
+                            let id = self.supervisor.send(kind)?;
+                            link.forwarded(id, bridge_id, kind);
+                        }
+                    }
+                }
+            }
             for r in self.supervisor.replies()? {
+                let relayed = match self.remote.as_deref_mut() {
+                    Some(link) => link.relay(&r)?,
+                    None => None,
+                };
+                if let Some(SupervisorCommandKind::StartCycles { cycles }) = relayed {
+                    // Accepted: these are the cycles the run now waits for.
+                    if r.accepted == 1 {
+                        start_id = r.request_id;
+                        cycles_before = cycles_done;
+                        target_cycles = cycles_done.saturating_add(cycles);
+                    }
+                    continue;
+                }
                 if r.request_id == start_id {
                     cycles_done = cycles_before + r.cycles_done;
                     if r.accepted == 0 {
@@ -731,7 +795,7 @@ impl Watch<'_> {
                             cycles_done
                         )));
                     }
-                    if cycles_done >= plan.cycles {
+                    if cycles_done >= target_cycles {
                         return Ok(Outcome::Completed);
                     }
                 } else if let Some(Resuming::WaitReset { id, .. }) = resuming {
@@ -742,7 +806,7 @@ impl Watch<'_> {
                             ));
                         }
                         start_id = self.supervisor.send(SupervisorCommandKind::StartCycles {
-                            cycles: plan.cycles.saturating_sub(cycles_before).max(1),
+                            cycles: target_cycles.saturating_sub(cycles_before).max(1),
                         })?;
                         let now = self.since_epoch_s();
                         if let Some(last) = self.resumes.last_mut() {
@@ -913,6 +977,29 @@ fn parse_launch(path: Option<&Path>, default: &str) -> anyhow::Result<LaunchFile
     let file = LaunchFile::from_toml_str(&text).with_context(|| format!("in {what}"))?;
     file.resolve().with_context(|| format!("in {what}"))?;
     Ok(file)
+}
+
+/// The bridge's `[zenoh]` section of the launch file (its defaults if it has none), when the
+/// bridge is to run: `--zenoh` or `[zenoh] enabled = true`. Checked here, before anything moves.
+pub fn zenoh_section(
+    path: Option<&Path>,
+    flag: bool,
+) -> anyhow::Result<Option<flexaxis_bridge::ZenohSection>> {
+    let text = match path {
+        Some(p) => std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+        None => DEFAULT_LAUNCH.to_string(),
+    };
+    let mut section = flexaxis_bridge::ZenohSection::from_launch_text(&text)
+        .context("configuration refused")?
+        .unwrap_or_default();
+    if !(flag || section.enabled) {
+        return Ok(None);
+    }
+    if let Some(dir) = path.and_then(Path::parent) {
+        section.resolve_paths(dir);
+    }
+    section.validate().context("configuration refused")?;
+    Ok(Some(section))
 }
 
 /// [`load_launch`] for the commands that run one axis (`soak`, the fault campaign; their

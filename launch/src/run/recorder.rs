@@ -279,22 +279,6 @@ impl RecorderSummary {
     }
 }
 
-/// `e` as recorded; it passed validation, so its kind is known.
-fn to_recorded(e: &AxisEvent, epoch_ns: u64, names: &[String]) -> Option<RecordedEvent> {
-    Some(RecordedEvent {
-        axis: names
-            .get(e.axis as usize)
-            .cloned()
-            .unwrap_or_else(|| format!("axis{}", e.axis)),
-        seq: e.seq,
-        t_s: (e.t_ns.saturating_sub(epoch_ns)) as f64 * 1e-9,
-        cycle: e.cycle,
-        kind: e.kind().ok()?,
-        value: e.value,
-        limit: e.limit,
-    })
-}
-
 /// The recorder thread's work without its subscribers: validates what arrives, writes it to
 /// the trace and `events.jsonl`, and brings the shared [`Recorded`] up to date.
 struct Intake<W: Write> {
@@ -450,7 +434,7 @@ impl<W: Write> Intake<W> {
     fn event(&mut self, e: &AxisEvent) {
         let limits = self.limits[(e.axis as usize).min(self.limits.len() - 1)];
         if self.event_gate.check(e, &limits).is_ok() {
-            if let Some(r) = to_recorded(e, self.epoch_ns, &self.names) {
+            if let Some(r) = RecordedEvent::of(e, self.epoch_ns, &self.names) {
                 self.mcap.event(&r, e.t_ns);
                 self.new_events.push(r);
             }

@@ -194,6 +194,7 @@ fn run(req: SoakRequest) -> anyhow::Result<SoakOutcome> {
                     // the whole of its time.
                     resume_after_stop: true,
                     io: crate::run::IoChoice::default(),
+                    zenoh: None,
                 });
                 crate::interrupt::install();
                 // A first turn that cannot start is a set-up problem: stop there. A later one
