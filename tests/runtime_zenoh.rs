@@ -5,7 +5,7 @@
 //! free loopback ports (no scouting, no other address):
 //! - the monitor finds the machine, receives its 1 kHz telemetry (its own count of records
 //!   and sequence gaps adds up) and events, measures the delivery delay on this host, and
-//!   records them to MCAP (one message per record and event received);
+//!   records them to MCAP (one message per record, event and finished move received);
 //! - `monitor --stop` without a user is refused by the bridge (exit 1, `not_authenticated`), and
 //!   the refusal is counted in `bridge_summary.json` and logged (WARN) in `bridge.log.jsonl`;
 //! - `monitor --stop` with a wrong password never connects to the command endpoint (exit 1);
@@ -146,7 +146,7 @@ fn a_run_is_seen_and_stopped_over_zenoh_on_loopback_only_by_an_authenticated_pee
     assert!(m["delay_p50_us"].as_f64().unwrap() > 0.0, "{m}");
     assert_eq!(
         m["recorded_messages"].as_u64().unwrap(),
-        received + m["events_received"].as_u64().unwrap(),
+        received + m["events_received"].as_u64().unwrap() + m["moves_received"].as_u64().unwrap(),
         "{m}"
     );
     assert!(std::fs::metadata(&record).unwrap().len() > 1000);

@@ -231,3 +231,71 @@ pub const EVENT_FIELDS: &[(&str, Json)] = &[
     ("limit", Json::Number),
 ];
 
+
+/// A finished move ([`crate::messages::MoveDone`]) as the Zenoh bridge publishes it on
+/// `flexaxis/<machine>/moves` (`null`: never reached). `run.mcap`'s `/moves` has the whole
+/// moves-file entry.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MoveDoneMessage {
+    pub axis: String,
+    /// When the move's record closed, from the run's t = 0, s.
+    pub t: f64,
+    pub index: u64,
+    pub cycle: u64,
+    pub direction: String,
+    pub start: f64,
+    pub target: f64,
+    pub m_settle_0_2_s: Option<f64>,
+    pub l_settle_0_5_s: Option<f64>,
+    pub res_amp_m: Option<f64>,
+    pub e1_max_m: Option<f64>,
+    pub u_max_n: Option<f64>,
+    pub plan_id: u32,
+    pub samples: u32,
+    pub completed: bool,
+}
+
+impl MoveDoneMessage {
+    pub fn of(m: &crate::messages::MoveDone, epoch_ns: u64, names: &[String]) -> Self {
+        let reached = |v: f64| (!v.is_nan()).then_some(v);
+        Self {
+            axis: names
+                .get(m.axis as usize)
+                .cloned()
+                .unwrap_or_else(|| format!("axis{}", m.axis)),
+            t: m.t_ns.saturating_sub(epoch_ns) as f64 * 1e-9,
+            index: m.index,
+            cycle: m.cycle,
+            direction: m.direction_name().to_string(),
+            start: m.start,
+            target: m.target,
+            m_settle_0_2_s: reached(m.m_settle_0_2_s),
+            l_settle_0_5_s: reached(m.l_settle_0_5_s),
+            res_amp_m: reached(m.res_amp_m),
+            e1_max_m: reached(m.e1_max_m),
+            u_max_n: reached(m.u_max_n),
+            plan_id: m.plan_id,
+            samples: m.samples,
+            completed: m.completed == 1,
+        }
+    }
+}
+
+/// The fields of a [`MoveDoneMessage`], for its schema.
+pub const MOVE_DONE_FIELDS: &[(&str, Json)] = &[
+    ("axis", Json::String),
+    ("t", Json::Number),
+    ("index", Json::Integer),
+    ("cycle", Json::Integer),
+    ("direction", Json::String),
+    ("start", Json::Number),
+    ("target", Json::Number),
+    ("m_settle_0_2_s", Json::Number),
+    ("l_settle_0_5_s", Json::Number),
+    ("res_amp_m", Json::Number),
+    ("e1_max_m", Json::Number),
+    ("u_max_n", Json::Number),
+    ("plan_id", Json::Integer),
+    ("samples", Json::Integer),
+    ("completed", Json::Boolean),
+];

@@ -20,7 +20,7 @@
 //! This module must not contain the processes' loops nor any control logic.
 
 use crate::messages::{
-    AxisEvent, ControlReply, ControlRequest, MachineCommand, MachineFrame, PlanChunk,
+    AxisEvent, ControlReply, ControlRequest, MachineCommand, MachineFrame, MoveDone, PlanChunk,
     SupervisorCommand, SupervisorReply, Telemetry,
 };
 use iceoryx2::config::Config;
@@ -170,6 +170,17 @@ pub const SUPERVISOR_REPLY: ServiceSpec = ServiceSpec {
     safe_overflow: false,
 };
 
+/// Finished moves, trajectory -> bridge (and tools): not real-time, newest kept.
+pub const MOVES: ServiceSpec = ServiceSpec {
+    name: "flexaxis/trajectory/moves",
+    max_publishers: 1,
+    max_subscribers: 4,
+    max_nodes: MAX_NODES,
+    history_size: 0,
+    subscriber_max_buffer_size: 64,
+    safe_overflow: true,
+};
+
 /// Remote supervision commands, Zenoh bridge -> launcher, which passes them on to the
 /// trajectory supervisor as its own (never straight to the controller).
 pub const BRIDGE_COMMAND: ServiceSpec = ServiceSpec {
@@ -194,7 +205,7 @@ pub const BRIDGE_REPLY: ServiceSpec = ServiceSpec {
 };
 
 /// Every service, for listings and tests.
-pub const ALL: [ServiceSpec; 11] = [
+pub const ALL: [ServiceSpec; 12] = [
     SENSOR,
     DRIVE_COMMAND,
     PLAN,
@@ -204,6 +215,7 @@ pub const ALL: [ServiceSpec; 11] = [
     EVENTS,
     SUPERVISOR_COMMAND,
     SUPERVISOR_REPLY,
+    MOVES,
     BRIDGE_COMMAND,
     BRIDGE_REPLY,
 ];
@@ -719,6 +731,10 @@ pub fn supervisor_command_service(
 
 pub fn supervisor_reply_service(node: &IpcNode) -> Result<Service<SupervisorReply>, ServiceError> {
     open(node, &SUPERVISOR_REPLY)
+}
+
+pub fn moves_service(node: &IpcNode) -> Result<Service<MoveDone>, ServiceError> {
+    open(node, &MOVES)
 }
 
 pub fn bridge_command_service(node: &IpcNode) -> Result<Service<SupervisorCommand>, ServiceError> {

@@ -19,7 +19,7 @@ use flexaxis_bridge::config::{check_endpoint, session_config, Auth, SessionSpec}
 use flexaxis_bridge::keys::Keys;
 use flexaxis_bridge::wire::{CommandReply, CommandRequest, Status};
 use hdrhistogram::Histogram;
-use ipc_types::json_forms::{object_schema, EVENT_FIELDS, STATE_FIELDS};
+use ipc_types::json_forms::{object_schema, MoveDoneMessage, EVENT_FIELDS, MOVE_DONE_FIELDS, STATE_FIELDS};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, VecDeque};
 use std::io::Write as _;
@@ -273,6 +273,7 @@ pub struct MonitorSummary {
     pub telemetry_every: u32,
     pub axes: BTreeMap<String, AxisDelivery>,
     pub events_received: u64,
+    pub moves_received: u64,
     /// From the record's instant (the controller's CLOCK_MONOTONIC) to its arrival here, us:
     /// only meaningful on the controller's own host (`same_host`).
     pub same_host: bool,
@@ -284,12 +285,22 @@ pub struct MonitorSummary {
     pub recorded_messages: u64,
 }
 
-/// A remote recording: `run.mcap`'s state and event channels, as they arrive.
+/// Which channel a message goes to.
+#[derive(Debug, Clone, Copy)]
+enum Recorded<'a> {
+    State(&'a str),
+    Event,
+    Move,
+}
+
+/// A remote recording: `run.mcap`'s state and event channels as they arrive, and `/moves` with
+/// the bridge's finished-move messages.
 struct RemoteRecording {
     writer: mcap::Writer<std::io::BufWriter<std::fs::File>>,
     state_schema: u16,
     channels: BTreeMap<String, (u16, u32)>,
     events: (u16, u32),
+    moves: (u16, u32),
     messages: u64,
 }
 
@@ -310,6 +321,12 @@ impl RemoteRecording {
         let event_schema =
             writer.add_schema("Event", "jsonschema", &object_schema("Event", EVENT_FIELDS))?;
         let events = writer.add_channel(event_schema, "/events", "json", &BTreeMap::new())?;
+        let move_schema = writer.add_schema(
+            "MoveDone",
+            "jsonschema",
+            &object_schema("MoveDone", MOVE_DONE_FIELDS),
+        )?;
+        let moves = writer.add_channel(move_schema, "/moves", "json", &BTreeMap::new())?;
         writer.write_metadata(&mcap::records::Metadata {
             name: "remote".into(),
             metadata: BTreeMap::from([
@@ -326,14 +343,16 @@ impl RemoteRecording {
             state_schema,
             channels: BTreeMap::new(),
             events: (events, 1),
+            moves: (moves, 1),
             messages: 0,
         })
     }
 
-    fn write(&mut self, axis: Option<&str>, payload: &[u8]) -> anyhow::Result<()> {
-        let (id, seq) = match axis {
-            None => &mut self.events,
-            Some(a) => {
+    fn write(&mut self, channel: Recorded, payload: &[u8]) -> anyhow::Result<()> {
+        let (id, seq) = match channel {
+            Recorded::Event => &mut self.events,
+            Recorded::Move => &mut self.moves,
+            Recorded::State(a) => {
                 if !self.channels.contains_key(a) {
                     let id = self.writer.add_channel(
                         self.state_schema,
@@ -409,6 +428,12 @@ pub fn command(args: MonitorArgs) -> anyhow::Result<ExitCode> {
         .with(zenoh::handlers::FifoChannel::new(1024))
         .wait()
         .map_err(zenoh_err("subscribing to the events"))?;
+    let moves = session
+        .declare_subscriber(keys.moves())
+        .with(zenoh::handlers::FifoChannel::new(256))
+        .wait()
+        .map_err(zenoh_err("subscribing to the moves"))?;
+    let mut last_moves: BTreeMap<String, MoveDoneMessage> = BTreeMap::new();
     let mut recording = match &args.record {
         Some(p) => Some(RemoteRecording::create(p, &status)?),
         None => None,
@@ -459,7 +484,7 @@ pub fn command(args: MonitorArgs) -> anyhow::Result<ExitCode> {
                 let _ = delay.record(now.saturating_sub(at));
             }
             if let Some(r) = recording.as_mut() {
-                r.write(Some(&s.axis), &bytes)?;
+                r.write(Recorded::State(&s.axis), &bytes)?;
             }
             latest.insert(s.axis.clone(), s);
         }
@@ -481,7 +506,18 @@ pub fn command(args: MonitorArgs) -> anyhow::Result<ExitCode> {
                 ));
             }
             if let Some(r) = recording.as_mut() {
-                r.write(None, &bytes)?;
+                r.write(Recorded::Event, &bytes)?;
+            }
+        }
+        while let Ok(Some(sample)) = moves.try_recv() {
+            idle = false;
+            let bytes = sample.payload().to_bytes();
+            summary.moves_received += 1;
+            if let Ok(m) = serde_json::from_slice::<MoveDoneMessage>(&bytes) {
+                last_moves.insert(m.axis.clone(), m);
+            }
+            if let Some(r) = recording.as_mut() {
+                r.write(Recorded::Move, &bytes)?;
             }
         }
         if last_status.elapsed() >= Duration::from_secs(1) {
@@ -492,7 +528,7 @@ pub fn command(args: MonitorArgs) -> anyhow::Result<ExitCode> {
         }
         if !args.quiet && last_draw.elapsed() >= Duration::from_millis(500) {
             last_draw = Instant::now();
-            draw(tty, &status, &latest, &recent, &summary, &delay);
+            draw(tty, &View { status: &status, latest: &latest, last_moves: &last_moves, recent: &recent, summary: &summary, delay: &delay });
         }
         if idle {
             std::thread::sleep(Duration::from_millis(1));
@@ -528,14 +564,18 @@ pub fn command(args: MonitorArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn draw(
-    tty: bool,
-    status: &Status,
-    latest: &BTreeMap<String, StateView>,
-    recent: &VecDeque<String>,
-    summary: &MonitorSummary,
-    delay: &Histogram<u64>,
-) {
+/// What the live view shows.
+struct View<'a> {
+    status: &'a Status,
+    latest: &'a BTreeMap<String, StateView>,
+    last_moves: &'a BTreeMap<String, MoveDoneMessage>,
+    recent: &'a VecDeque<String>,
+    summary: &'a MonitorSummary,
+    delay: &'a Histogram<u64>,
+}
+
+fn draw(tty: bool, v: &View) {
+    let View { status, latest, last_moves, recent, summary, delay } = *v;
     let mut out = String::new();
     if tty {
         out.push_str("\x1b[2J\x1b[H");
@@ -586,6 +626,14 @@ fn draw(
             + status.counts.commands_refused_malformed
             + status.counts.commands_refused_by_runtime
     ));
+    for m in last_moves.values() {
+        let mm = |x: Option<f64>, k: f64| x.map_or("never".to_string(), |x| format!("{:.3}", x * k));
+        out.push_str(&format!(
+            "  last move {:<3} #{} {} {:.3} -> {:.3} m: load settled (0.5 mm) {} s, motor (0.2 mm) {} s, residual {} mm, u_max {} N\n",
+            m.axis, m.index, m.direction, m.start, m.target,
+            mm(m.l_settle_0_5_s, 1.0), mm(m.m_settle_0_2_s, 1.0), mm(m.res_amp_m, 1e3), mm(m.u_max_n, 1.0)
+        ));
+    }
     out.push_str("  events:\n");
     for e in recent {
         out.push_str(&format!("    {e}\n"));

@@ -15,6 +15,7 @@ pub mod controller_to_io;
 pub mod controller_to_trajectory;
 pub mod io_to_controller;
 pub mod machine;
+pub mod moves;
 pub mod supervisor;
 pub mod trajectory_to_controller;
 
@@ -24,6 +25,7 @@ pub use controller_to_io::DriveCommand;
 pub use controller_to_trajectory::{ControlReply, ReplyReason};
 pub use io_to_controller::{DriveStatus, FaultFlags, SensorFrame};
 pub use machine::{MachineCommand, MachineFrame, MachineReject, MachineSample};
+pub use moves::MoveDone;
 pub use supervisor::{SupervisorCommand, SupervisorCommandKind, SupervisorReply};
 pub use trajectory_to_controller::{
     ControlRequest, ControlRequestKind, PlanChunk, PlanMode, RefPoint, PLAN_CHUNK_LEN, PLAN_LEN_MAX,

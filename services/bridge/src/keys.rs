@@ -2,6 +2,7 @@
 //!
 //! - `flexaxis/<machine>/axis/<name>/state`: every telemetry record (or every N-th) of the axis;
 //! - `flexaxis/<machine>/events`: every event;
+//! - `flexaxis/<machine>/moves`: every finished move with its metrics;
 //! - `flexaxis/<machine>/status`: a queryable answering [`crate::wire::Status`];
 //! - `flexaxis/<machine>/command`: a queryable taking [`crate::wire::CommandRequest`].
 
@@ -49,6 +50,10 @@ impl Keys {
         format!("{PREFIX}/{}/events", self.machine)
     }
 
+    pub fn moves(&self) -> String {
+        format!("{PREFIX}/{}/moves", self.machine)
+    }
+
     pub fn status(&self) -> String {
         format!("{PREFIX}/{}/status", self.machine)
     }
@@ -79,6 +84,7 @@ mod tests {
         let k = Keys::new("cell-1");
         assert_eq!(k.state("x"), "flexaxis/cell-1/axis/x/state");
         assert_eq!(k.events(), "flexaxis/cell-1/events");
+        assert_eq!(k.moves(), "flexaxis/cell-1/moves");
         assert_eq!(k.status(), "flexaxis/cell-1/status");
         assert_eq!(k.command(), "flexaxis/cell-1/command");
         assert_eq!(Keys::machine_of_status(&k.status()), Some("cell-1"));

@@ -17,7 +17,7 @@ use crate::wire::{AxisStatus, BridgeCounts, CommandReply, CommandRequest, Status
 use anyhow::{anyhow, Context as _};
 use flexaxis_rt::monotonic_ns;
 use flexaxis_rt::process::{announce_ready, install_stop_handlers, stop_requested, ProcessArgs};
-use ipc_types::json_forms::{law_name, state_name, RecordedEvent, StateMessage};
+use ipc_types::json_forms::{law_name, state_name, MoveDoneMessage, RecordedEvent, StateMessage};
 use ipc_types::messages::{ReplyReason, SeqGate, SupervisorCommand, SupervisorReply, Telemetry};
 use ipc_types::run::RunDescription;
 use ipc_types::services;
@@ -58,6 +58,7 @@ struct Outgoing {
 
 impl Outgoing {
     const EVENTS: usize = usize::MAX;
+    const MOVES: usize = usize::MAX - 1;
 }
 
 /// The bridge's view of the run, for the status.
@@ -70,6 +71,7 @@ struct View {
     last: Vec<Option<Telemetry>>,
     windows: [LatencyWindow; 5],
     recent: VecDeque<RecordedEvent>,
+    last_moves: Vec<Option<MoveDoneMessage>>,
     counts: BridgeCounts,
     commands_enabled: bool,
     command_endpoints: Vec<String>,
@@ -115,6 +117,7 @@ impl View {
                 .map(|(m, w)| (m.to_string(), w.figures()))
                 .collect(),
             recent_events: self.recent.iter().cloned().collect(),
+            last_moves: self.last_moves.iter().flatten().cloned().collect(),
             counts: self.counts,
             commands_enabled: self.commands_enabled,
             command_endpoints: self.command_endpoints.clone(),
@@ -145,6 +148,7 @@ struct Summary<'a> {
     counts: BridgeCounts,
     telemetry_rejected: u64,
     events_lost_ipc: u64,
+    moves_lost_ipc: u64,
 }
 
 /// Runs the bridge until the launcher asks it to stop.
@@ -185,6 +189,7 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     let node = services::create_node(&icfg, "bridge")?;
     let telemetry = services::subscriber(&services::telemetry_service(&node)?)?;
     let events = services::subscriber(&services::events_service(&node)?)?;
+    let moves = services::subscriber(&services::moves_service(&node)?)?;
     let command_out = services::publisher(&services::bridge_command_service(&node)?)?;
     let replies = services::subscriber(&services::bridge_reply_service(&node)?)?;
 
@@ -216,10 +221,10 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     let publisher = {
         let session = session.clone();
         let state_keys: Vec<String> = names.iter().map(|n| keys.state(n)).collect();
-        let events_key = keys.events();
+        let others = [(Outgoing::EVENTS, keys.events()), (Outgoing::MOVES, keys.moves())];
         std::thread::Builder::new()
             .name("zenoh-publisher".into())
-            .spawn(move || publish_loop(&session, &state_keys, &events_key, &rx))?
+            .spawn(move || publish_loop(&session, &state_keys, &others, &rx))?
     };
     tracing::info!(
         machine = %section.machine,
@@ -249,6 +254,7 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
         last: vec![None; names.len()],
         windows: Default::default(),
         recent: VecDeque::with_capacity(STATUS_EVENTS + 1),
+        last_moves: vec![None; names.len()],
         counts: BridgeCounts::default(),
         commands_enabled: section.commands,
         command_endpoints: if section.commands {
@@ -261,6 +267,7 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     let mut telemetry_gate = SeqGate::new();
     let mut event_gate = SeqGate::new();
     let mut reply_gate = SeqGate::new();
+    let mut move_gate = SeqGate::new();
     let mut since_published = vec![0u32; names.len()];
     let mut pending: Vec<Pending> = Vec::new();
     let mut command_seq = 0u64;
@@ -321,6 +328,18 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
                 view.recent.pop_front();
             }
             view.recent.push_back(r);
+        }
+        while let Some(s) = moves.receive()? {
+            let m = *s.payload();
+            if move_gate.check(&m, &limits).is_err() || m.axis as usize >= names.len() {
+                continue;
+            }
+            view.counts.moves_read += 1;
+            let message = MoveDoneMessage::of(&m, args.epoch_ns, &names);
+            if let Ok(payload) = serde_json::to_vec(&message) {
+                enqueue(&mut view, Outgoing::MOVES, payload);
+            }
+            view.last_moves[m.axis as usize] = Some(message);
         }
         while let Ok(Some(q)) = status_queries.try_recv() {
             view.counts.status_queries += 1;
@@ -451,6 +470,7 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
         counts: view.counts,
         telemetry_rejected: telemetry_gate.rejects.total(),
         events_lost_ipc: event_gate.gaps,
+        moves_lost_ipc: move_gate.gaps,
     };
     std::fs::write(
         args.run_dir.join(SUMMARY_FILE),
@@ -477,7 +497,7 @@ struct PublishCounts {
 fn publish_loop(
     session: &zenoh::Session,
     state_keys: &[String],
-    events_key: &str,
+    others: &[(usize, String)],
     rx: &crossbeam::channel::Receiver<Outgoing>,
 ) -> PublishCounts {
     let mut counts = PublishCounts::default();
@@ -487,14 +507,12 @@ fn publish_loop(
             .congestion_control(zenoh::qos::CongestionControl::Block)
             .wait()
     };
-    let states: Vec<_> = state_keys.iter().map(|k| declare(k)).collect();
-    let events = declare(events_key);
-    let mut by_key: BTreeMap<usize, &zenoh::Result<zenoh::pubsub::Publisher<'static>>> =
-        BTreeMap::new();
-    for (i, p) in states.iter().enumerate() {
-        by_key.insert(i, p);
-    }
-    by_key.insert(Outgoing::EVENTS, &events);
+    let by_key: BTreeMap<usize, zenoh::Result<zenoh::pubsub::Publisher<'static>>> = state_keys
+        .iter()
+        .enumerate()
+        .map(|(i, k)| (i, declare(k)))
+        .chain(others.iter().map(|(i, k)| (*i, declare(k))))
+        .collect();
     while let Ok(m) = rx.recv() {
         match by_key.get(&m.key) {
             Some(Ok(p)) => match p.put(m.payload).wait() {

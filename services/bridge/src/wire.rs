@@ -50,6 +50,8 @@ pub struct BridgeCounts {
     /// Messages Zenoh refused to send.
     pub put_errors: u64,
     pub events_read: u64,
+    /// Finished moves read from the trajectory process.
+    pub moves_read: u64,
     pub status_queries: u64,
     pub commands_accepted: u64,
     /// Commands sent to the telemetry session (not authenticated).
@@ -75,6 +77,8 @@ pub struct Status {
     pub latency: BTreeMap<String, LatencyFigures>,
     /// The newest events, oldest first (at most [`STATUS_EVENTS`]).
     pub recent_events: Vec<ipc_types::json_forms::RecordedEvent>,
+    /// Each axis's last finished move.
+    pub last_moves: Vec<ipc_types::json_forms::MoveDoneMessage>,
     pub counts: BridgeCounts,
     /// Whether commands are taken, and on which (authenticated) endpoints.
     pub commands_enabled: bool,
@@ -85,14 +89,42 @@ pub struct Status {
 /// Events a status carries.
 pub const STATUS_EVENTS: usize = 10;
 
-/// A supervision command as a monitor sends it.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(tag = "command", rename_all = "snake_case", deny_unknown_fields)]
+/// A supervision command as a monitor sends it:
+/// `{"command": "stop" | "hold" | "start_cycles", "cycles": N | "set_law", "law": "accfb"}`.
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub enum CommandRequest {
     StartCycles { cycles: u32 },
     Hold,
     Stop,
     SetLaw { law: String },
+}
+
+/// The JSON object, before it is checked: every field named, none other allowed.
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCommand {
+    command: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    cycles: Option<u32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    law: Option<String>,
+}
+
+impl Serialize for CommandRequest {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let (command, cycles, law) = match self {
+            CommandRequest::StartCycles { cycles } => ("start_cycles", Some(*cycles), None),
+            CommandRequest::Hold => ("hold", None, None),
+            CommandRequest::Stop => ("stop", None, None),
+            CommandRequest::SetLaw { law } => ("set_law", None, Some(law.clone())),
+        };
+        RawCommand {
+            command: command.into(),
+            cycles,
+            law,
+        }
+        .serialize(s)
+    }
 }
 
 /// Why a command payload was refused.
@@ -108,7 +140,26 @@ pub enum CommandError {
 
 impl CommandRequest {
     pub fn parse(payload: &[u8]) -> Result<Self, CommandError> {
-        serde_json::from_slice(payload).map_err(|e| CommandError::Malformed(e.to_string()))
+        let raw: RawCommand =
+            serde_json::from_slice(payload).map_err(|e| CommandError::Malformed(e.to_string()))?;
+        let extra = |what: &str| CommandError::Malformed(format!("`{what}` does not go with `{}`", raw.command));
+        Ok(match (raw.command.as_str(), raw.cycles, raw.law.clone()) {
+            ("stop", None, None) => CommandRequest::Stop,
+            ("hold", None, None) => CommandRequest::Hold,
+            ("start_cycles", Some(cycles), None) => CommandRequest::StartCycles { cycles },
+            ("start_cycles", None, _) => {
+                return Err(CommandError::Malformed("start_cycles needs `cycles`".into()))
+            }
+            ("set_law", None, Some(law)) => CommandRequest::SetLaw { law },
+            ("set_law", _, None) => {
+                return Err(CommandError::Malformed("set_law needs `law`".into()))
+            }
+            ("stop" | "hold" | "start_cycles" | "set_law", Some(_), _) => return Err(extra("cycles")),
+            ("stop" | "hold" | "start_cycles" | "set_law", _, Some(_)) => return Err(extra("law")),
+            (other, _, _) => {
+                return Err(CommandError::Malformed(format!("unknown command `{other}`")))
+            }
+        })
     }
 
     /// The supervisor command it asks for, validated.
@@ -179,10 +230,15 @@ mod tests {
         };
         assert!(matches!(bad("stop"), Err(CommandError::Malformed(_))));
         assert!(matches!(bad(r#"{"command":"reset"}"#), Err(CommandError::Malformed(_))));
-        assert!(matches!(
-            bad(r#"{"command":"stop","force":1}"#),
-            Err(CommandError::Malformed(_))
-        ));
+        for malformed in [
+            r#"{"command":"stop","force":1}"#,
+            r#"{"command":"stop","cycles":1}"#,
+            r#"{"command":"start_cycles"}"#,
+            r#"{"command":"set_law"}"#,
+            r#"{"command":"hold","law":"accfb"}"#,
+        ] {
+            assert!(matches!(bad(malformed), Err(CommandError::Malformed(_))), "{malformed}");
+        }
         assert_eq!(
             bad(r#"{"command":"start_cycles","cycles":0}"#),
             Err(CommandError::Cycles(0))

@@ -13,7 +13,7 @@ use anyhow::Context as _;
 use flexaxis_rt::process::{announce_ready, install_stop_handlers, stop_requested, ProcessArgs};
 use flexaxis_rt::RtSetup;
 use iceoryx2::port::SendError;
-use ipc_types::messages::{ControlRequest, PlanChunk, SupervisorReply};
+use ipc_types::messages::{ControlRequest, MoveDone, PlanChunk, SupervisorReply};
 use ipc_types::run::RunDescription;
 use ipc_types::services::{self, Pub};
 use std::path::Path;
@@ -23,6 +23,7 @@ struct IpcLink {
     plan: Pub<PlanChunk>,
     request: Pub<ControlRequest>,
     reply: Pub<SupervisorReply>,
+    moves: Pub<MoveDone>,
 }
 
 fn deliver<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static>(
@@ -46,6 +47,9 @@ impl Link for IpcLink {
     }
     fn send_reply(&mut self, reply: &SupervisorReply) -> Delivery {
         deliver(&self.reply, reply)
+    }
+    fn send_move(&mut self, done: &MoveDone) -> Delivery {
+        deliver(&self.moves, done)
     }
 }
 
@@ -161,6 +165,7 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
         plan: services::publisher(&plan_svc)?,
         request: services::publisher(&request_svc)?,
         reply: services::publisher(&reply_svc)?,
+        moves: services::publisher(&services::moves_service(&node)?)?,
     };
     let control_replies = services::subscriber(&control_reply_svc)?;
     let telemetry = services::subscriber(&telemetry_svc)?;

@@ -128,6 +128,11 @@ pub trait Link {
     fn send_chunk(&mut self, chunk: &PlanChunk) -> Delivery;
     fn send_request(&mut self, request: &ControlRequest) -> Delivery;
     fn send_reply(&mut self, reply: &SupervisorReply) -> Delivery;
+    /// A finished move, for whoever watches (the Zenoh bridge); a link without that channel
+    /// takes it and drops it.
+    fn send_move(&mut self, _done: &ipc_types::messages::MoveDone) -> Delivery {
+        Delivery::Delivered
+    }
 }
 
 /// Fixed inputs of the supervisor.
@@ -384,6 +389,9 @@ pub struct Supervisor {
     outstanding: Vec<Outstanding>,
     pending_requests: VecDeque<ControlRequest>,
     pending_replies: VecDeque<(SupervisorReply, u64)>,
+    /// Finished moves not yet sent, and the sequence number of the last made.
+    pending_moves: VecDeque<ipc_types::messages::MoveDone>,
+    move_seq: u64,
     command_gate: SeqGate,
     reply_gate: SeqGate,
     telemetry_gate: SeqGate,
@@ -423,6 +431,8 @@ impl Supervisor {
             outstanding: Vec::new(),
             pending_requests: VecDeque::new(),
             pending_replies: VecDeque::new(),
+            pending_moves: VecDeque::new(),
+            move_seq: 0,
             command_gate: SeqGate::new(),
             reply_gate: SeqGate::new(),
             telemetry_gate: SeqGate::new(),
@@ -509,7 +519,8 @@ impl Supervisor {
     /// Closes every open record (their metrics cover what was recorded): the process ends.
     pub fn finish(&mut self) {
         while let Some(r) = self.records.pop() {
-            self.finalize(r);
+            let closed = r.recorder.start_t_ns().unwrap_or(0);
+            self.finalize(r, closed);
         }
     }
 
@@ -676,7 +687,7 @@ impl Supervisor {
         while i < self.records.len() {
             if self.records[i].recorder.push(rec) == Pushed::Closed {
                 let r = self.records.swap_remove(i);
-                self.finalize(r);
+                self.finalize(r, rec.t_ns);
             } else {
                 i += 1;
             }
@@ -784,6 +795,14 @@ impl Supervisor {
                 }
             }
         }
+        while let Some(m) = self.pending_moves.front() {
+            match link.send_move(m) {
+                Delivery::Retry => break,
+                _ => {
+                    self.pending_moves.pop_front();
+                }
+            }
+        }
         let mut i = 0;
         while i < self.outstanding.len() {
             if now_ns >= self.outstanding[i].deadline_ns {
@@ -800,7 +819,7 @@ impl Supervisor {
         while i < self.records.len() {
             if now_ns >= self.records[i].wall_deadline_ns {
                 let r = self.records.swap_remove(i);
-                self.finalize(r);
+                self.finalize(r, now_ns);
             } else {
                 i += 1;
             }
@@ -1267,7 +1286,9 @@ impl Supervisor {
         }
     }
 
-    fn finalize(&mut self, r: OpenRecord) {
+    /// Closes a move's record at `closed_ns` (CLOCK_MONOTONIC): its moves-file entry gets the
+    /// metrics, and a [`ipc_types::messages::MoveDone`] is queued.
+    fn finalize(&mut self, r: OpenRecord, closed_ns: u64) {
         let report = r.recorder.report();
         let name = &self.settings.machine.axes[r.axis].name;
         let e = &mut self.moves[r.axis][r.entry];
@@ -1286,6 +1307,31 @@ impl Supervisor {
             samples = report.samples,
             "move done"
         );
+        self.move_seq += 1;
+        let metric = |v: Option<f64>| v.unwrap_or(f64::NAN);
+        self.pending_moves.push_back(ipc_types::messages::MoveDone {
+            seq: self.move_seq,
+            t_ns: closed_ns,
+            index: e.index as u64,
+            cycle: e.cycle,
+            start: e.start,
+            target: e.target,
+            m_settle_0_2_s: metric(m.m_settle_0_2),
+            l_settle_0_5_s: metric(m.l_settle_0_5),
+            res_amp_m: metric(m.res_amp),
+            e1_max_m: metric(m.e1_max),
+            u_max_n: metric(m.u_max),
+            plan_id: e.plan_id,
+            samples: report.samples.min(u32::MAX as usize) as u32,
+            axis: r.axis as u8,
+            direction: match e.direction {
+                Direction::Out => 0,
+                Direction::Back => 1,
+                Direction::Approach => 2,
+            },
+            completed: u8::from(e.completed),
+            _reserved: [0; 5],
+        });
         e.metrics = Some(metrics_json(m));
         e.laser = Some(report.laser);
         e.timing = Some(report.timing);
