@@ -401,7 +401,11 @@ pub fn run_with_faults(
         None => None,
     };
     let mut procs: Vec<ChildProcess> = Vec::new();
-    for role in Role::START_ORDER {
+    // The bridge last: it only reads what the others publish.
+    let roles = Role::START_ORDER
+        .into_iter()
+        .chain(req.zenoh.is_some().then_some(Role::Bridge));
+    for role in roles {
         tracing::info!(role = role.name(), "starting");
         match children::spawn(&req.exe, role, &args, &out, Duration::from_secs(30)) {
             Ok(p) => procs.push(p),
@@ -411,25 +415,10 @@ pub fn run_with_faults(
                     v.stop(Duration::from_secs(3));
                 }
                 drop(recorder);
+                drop(remote);
                 drop(node);
                 drop(guard);
-                return Err(e);
-            }
-        }
-    }
-    if req.zenoh.is_some() {
-        tracing::info!(role = Role::Bridge.name(), "starting");
-        match children::spawn(&req.exe, Role::Bridge, &args, &out, Duration::from_secs(30)) {
-            Ok(p) => procs.push(p),
-            Err(e) => {
-                stop_all(&mut procs);
-                if let Some(v) = virtual_drive.as_mut() {
-                    v.stop(Duration::from_secs(3));
-                }
-                drop(recorder);
-                drop(node);
-                drop(guard);
-                return Err(e.context("starting the Zenoh bridge"));
+                return Err(e.context(format!("starting the {} process", role.name())));
             }
         }
     }
@@ -514,6 +503,7 @@ pub fn run_with_faults(
             reason.push_str(&format!("; first cause: {cause}"));
         }
     }
+    drop(remote);
     drop(supervisor);
     drop(node);
     let cleaned = services::cleanup_dead_nodes(&icfg).unwrap_or(0);

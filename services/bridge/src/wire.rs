@@ -154,8 +154,8 @@ impl CommandRequest {
             ("set_law", _, None) => {
                 return Err(CommandError::Malformed("set_law needs `law`".into()))
             }
-            ("stop" | "hold" | "start_cycles" | "set_law", Some(_), _) => return Err(extra("cycles")),
-            ("stop" | "hold" | "start_cycles" | "set_law", _, Some(_)) => return Err(extra("law")),
+            ("stop" | "hold" | "start_cycles", _, Some(_)) => return Err(extra("law")),
+            ("stop" | "hold" | "set_law", Some(_), _) => return Err(extra("cycles")),
             (other, _, _) => {
                 return Err(CommandError::Malformed(format!("unknown command `{other}`")))
             }
