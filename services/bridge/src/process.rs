@@ -4,7 +4,8 @@
 //! subscribers (validated by sequence gates: rejected and lost records are counted), keeps the
 //! status (last record per axis, latency windows, newest events), hands the JSON of what it
 //! publishes to a publisher thread through a bounded queue (full: dropped and counted, so a slow
-//! network never backs up into shared memory), answers status queries, refuses commands on the
+//! network never backs up into shared memory; Zenoh's own queue drops too, seen by subscribers
+//! as sequence gaps), answers status queries, refuses commands on the
 //! telemetry session, and passes commands of the authenticated session to the launcher
 //! (`flexaxis/bridge/command`), answering each with the launcher's reply or a timeout. It reads
 //! its section from `RUN_DIR/zenoh.toml` (written by the launcher) and writes
@@ -493,7 +494,10 @@ struct PublishCounts {
     errors: u64,
 }
 
-/// The publisher thread: it may block on a slow network (the queue in front of it drops).
+/// The publisher thread. Zenoh's congestion control is `Drop`: a put never waits for a slow or
+/// departing peer (with `Block`, a peer that went away held the next peer's handshake for
+/// seconds); what Zenoh's own queue drops a subscriber sees as sequence gaps, and what this
+/// thread cannot keep up with is dropped and counted in front of it.
 fn publish_loop(
     session: &zenoh::Session,
     state_keys: &[String],
@@ -504,7 +508,7 @@ fn publish_loop(
     let declare = |k: &str| {
         session
             .declare_publisher(k.to_string())
-            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .congestion_control(zenoh::qos::CongestionControl::Drop)
             .wait()
     };
     let by_key: BTreeMap<usize, zenoh::Result<zenoh::pubsub::Publisher<'static>>> = state_keys
