@@ -16,8 +16,8 @@ use std::time::{Duration, Instant};
 
 const EXE: &str = env!("CARGO_BIN_EXE_flexaxis");
 const DELIVERY_S: u64 = 10;
-const WINDOW_S: f64 = 4.0;
-const WINDOWS: usize = 10;
+const WINDOW_S: f64 = 5.0;
+const WINDOWS: usize = 24;
 const SETTLE_S: f64 = 0.5;
 
 fn free_port() -> u16 {
@@ -95,8 +95,13 @@ fn main() {
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp).unwrap();
     let port = free_port();
+    // FLEXAXIS_BENCH_TELEMETRY_EVERY=N: the bridge publishes every N-th record.
+    let every: u32 = std::env::var("FLEXAXIS_BENCH_TELEMETRY_EVERY")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1);
     let launch = format!(
-        "{}\n[zenoh]\nmachine = \"bench\"\nlisten = [\"tcp/127.0.0.1:{port}\"]\n",
+        "{}\n[zenoh]\nmachine = \"bench\"\nlisten = [\"tcp/127.0.0.1:{port}\"]\ntelemetry_every = {every}\n",
         include_str!("../launch.toml")
     );
     let launch_path = tmp.join("launch.toml");
@@ -167,10 +172,10 @@ fn main() {
             }
         }
     }
-    println!("# Zenoh bridge on this host (run exit {status})");
+    println!("# Zenoh bridge on this host, telemetry_every = {every} (run exit {status})");
     println!(
-        "delivery over {DELIVERY_S} s at 1 kHz on loopback: {} records received, {} lost; delay p50 {:.0} us, p99 {:.0} us, max {:.0} us",
-        d["axes"]["x"]["received"], d["axes"]["x"]["lost"],
+        "delivery over {DELIVERY_S} s at {} Hz on loopback: {} records received, {} lost; delay p50 {:.0} us, p99 {:.0} us, max {:.0} us",
+        1000 / every, d["axes"]["x"]["received"], d["axes"]["x"]["lost"],
         d["delay_p50_us"].as_f64().unwrap_or(f64::NAN),
         d["delay_p99_us"].as_f64().unwrap_or(f64::NAN),
         d["delay_max_us"].as_f64().unwrap_or(f64::NAN)
