@@ -10,6 +10,7 @@
 //! measure anything itself.
 
 pub mod error;
+pub mod identify;
 pub mod inversion;
 pub mod load;
 pub mod metrics;

@@ -1,0 +1,225 @@
+//! The modal masses of a flexible axis from what it recorded: least squares on the
+//! centre-of-gravity balance of the paper's two-mass model.
+//!
+//! Adding the paper's Eq. 1 and 2 cancels the spring and the damper (internal forces):
+//!
+//! ```text
+//! m1 x1'' + m2 x2'' = u(t)          for every t
+//! ```
+//!
+//! Sampled at the controller's period `dt` with `u` held over each period (ZOH), the identity is
+//! taken through a triangle kernel of half-width `dt` centred on sample k, which turns each term
+//! into something the samples give exactly or to second order:
+//! - `x1''` -> `(x1[k+1] - 2 x1[k] + x1[k-1]) / dt^2` (exact: the kernel is the second difference's);
+//! - `x2''` (the accelerometer, sampled at k) -> `(a2[k-1] + 10 a2[k] + a2[k+1]) / 12`
+//!   (Numerov's weights, O(dt^4): their response (5 + cos wdt) / 6 matches the kernel's
+//!   sinc^2(wdt/2) within 0.04 % at the load mode of a stiff axis, wdt = 0.55, where the
+//!   trapezoid's cos^2(wdt/2) is 5 % off and biased the masses by 2-3 %);
+//! - `u` -> `(u[k-1] + u[k]) / 2` (exact for ZOH: half of the kernel lies in each period).
+//!
+//! A linear filter applied to every column keeps the identity, so the columns are then smoothed
+//! alike by a centred moving average of `smooth` samples (noise of the twice-differentiated
+//! encoder). The fit is the 2x2 normal equations; its 95 % intervals are 1.96 standard errors
+//! from the residual variance (white residuals assumed, which the smoothing makes optimistic by
+//! about its width: the intervals use the effective count `n / smooth`).
+//!
+//! Pure: no I/O, no clock. It must not decide what to do with a drift (the caller compares).
+
+/// Least-squares estimate of (m1, m2), kg.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MassFit {
+    pub m1: f64,
+    pub m2: f64,
+    /// Half-widths of the 95 % confidence intervals, kg.
+    pub m1_ci95: f64,
+    pub m2_ci95: f64,
+    /// RMS of the force residual, N.
+    pub residual_rms_n: f64,
+    /// Rows used.
+    pub rows: usize,
+}
+
+/// Why no estimate could be made.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum IdentifyError {
+    #[error("x1, a2 and u have {x1}, {a2} and {u} samples: they must be equal")]
+    Lengths { x1: usize, a2: usize, u: usize },
+    #[error("{rows} usable rows: at least {need} are needed")]
+    TooFew { rows: usize, need: usize },
+    #[error("sample {index} of {column} is not finite")]
+    NonFinite { column: &'static str, index: usize },
+    #[error("dt = {0} s: must be > 0 and finite")]
+    Period(f64),
+    #[error("smooth = {0}: must be odd and >= 1")]
+    Smooth(usize),
+    #[error("the move does not excite both masses apart (condition number {0:.3e} of the normal matrix)")]
+    NotExcited(f64),
+}
+
+/// Rows at least, after the kernel and the smoothing trimmed the ends.
+pub const MIN_ROWS: usize = 50;
+/// Largest condition number of the normal matrix accepted.
+pub const MAX_CONDITION: f64 = 1e10;
+
+/// The balance's columns, one row per usable sample: `a1 m1 + a2 m2 = u`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct BalanceColumns {
+    pub a1: Vec<f64>,
+    pub a2: Vec<f64>,
+    pub u: Vec<f64>,
+}
+
+/// The kernel's columns of a record (see the module doc), smoothed by `smooth` (odd) samples.
+pub fn balance_columns(
+    x1: &[f64],
+    a2: &[f64],
+    u: &[f64],
+    dt: f64,
+    smooth: usize,
+) -> Result<BalanceColumns, IdentifyError> {
+    if x1.len() != a2.len() || x1.len() != u.len() {
+        return Err(IdentifyError::Lengths {
+            x1: x1.len(),
+            a2: a2.len(),
+            u: u.len(),
+        });
+    }
+    if !(dt.is_finite() && dt > 0.0) {
+        return Err(IdentifyError::Period(dt));
+    }
+    if smooth == 0 || smooth % 2 == 0 {
+        return Err(IdentifyError::Smooth(smooth));
+    }
+    for (column, v) in [("x1", x1), ("a2", a2), ("u", u)] {
+        if let Some(index) = v.iter().position(|x| !x.is_finite()) {
+            return Err(IdentifyError::NonFinite { column, index });
+        }
+    }
+    let n = x1.len();
+    let mut raw = BalanceColumns::default();
+    for k in 1..n.saturating_sub(1) {
+        raw.a1.push((x1[k + 1] - 2.0 * x1[k] + x1[k - 1]) / (dt * dt));
+        raw.a2.push((a2[k - 1] + 10.0 * a2[k] + a2[k + 1]) / 12.0);
+        raw.u.push((u[k - 1] + u[k]) / 2.0);
+    }
+    let average = |v: &[f64]| -> Vec<f64> {
+        if smooth == 1 {
+            return v.to_vec();
+        }
+        v.windows(smooth)
+            .map(|w| w.iter().sum::<f64>() / smooth as f64)
+            .collect()
+    };
+    Ok(BalanceColumns {
+        a1: average(&raw.a1),
+        a2: average(&raw.a2),
+        u: average(&raw.u),
+    })
+}
+
+/// Least squares of `a1 m1 + a2 m2 = u`; `smooth` is the smoothing the columns had (for the
+/// intervals' effective count).
+pub fn fit_masses(c: &BalanceColumns, smooth: usize) -> Result<MassFit, IdentifyError> {
+    let rows = c.u.len();
+    if rows < MIN_ROWS {
+        return Err(IdentifyError::TooFew {
+            rows,
+            need: MIN_ROWS,
+        });
+    }
+    let (mut s11, mut s12, mut s22, mut b1, mut b2) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for i in 0..rows {
+        let (p, q, y) = (c.a1[i], c.a2[i], c.u[i]);
+        s11 += p * p;
+        s12 += p * q;
+        s22 += q * q;
+        b1 += p * y;
+        b2 += q * y;
+    }
+    let det = s11 * s22 - s12 * s12;
+    let trace = s11 + s22;
+    // Condition number of the symmetric 2x2 matrix: ratio of its eigenvalues.
+    let disc = ((s11 - s22).powi(2) + 4.0 * s12 * s12).sqrt();
+    let (l_max, l_min) = ((trace + disc) / 2.0, (trace - disc) / 2.0);
+    let condition = if l_min > 0.0 { l_max / l_min } else { f64::INFINITY };
+    if !(det > 0.0) || condition > MAX_CONDITION {
+        return Err(IdentifyError::NotExcited(condition));
+    }
+    let m1 = (s22 * b1 - s12 * b2) / det;
+    let m2 = (s11 * b2 - s12 * b1) / det;
+    let sse: f64 = (0..rows)
+        .map(|i| (c.u[i] - m1 * c.a1[i] - m2 * c.a2[i]).powi(2))
+        .sum();
+    let dof = (rows - 2) as f64;
+    let sigma2 = sse / dof;
+    // Smoothing correlates neighbouring residuals: count rows / smooth independent ones.
+    let inflation = smooth.max(1) as f64;
+    let se = |diag: f64| (sigma2 * diag / det * inflation).sqrt();
+    Ok(MassFit {
+        m1,
+        m2,
+        m1_ci95: 1.96 * se(s22),
+        m2_ci95: 1.96 * se(s11),
+        residual_rms_n: (sse / rows as f64).sqrt(),
+        rows,
+    })
+}
+
+/// [`balance_columns`] then [`fit_masses`].
+pub fn identify_masses(
+    x1: &[f64],
+    a2: &[f64],
+    u: &[f64],
+    dt: f64,
+    smooth: usize,
+) -> Result<MassFit, IdentifyError> {
+    fit_masses(&balance_columns(x1, a2, u, dt, smooth)?, smooth)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exact_columns_give_the_masses_back() {
+        // a1, a2 independent sinusoids; u from the balance itself.
+        let (m1, m2) = (60.0, 45.0);
+        let n = 500;
+        let c = BalanceColumns {
+            a1: (0..n).map(|i| (i as f64 * 0.07).sin()).collect(),
+            a2: (0..n).map(|i| (i as f64 * 0.031).cos()).collect(),
+            u: (0..n)
+                .map(|i| m1 * (i as f64 * 0.07).sin() + m2 * (i as f64 * 0.031).cos())
+                .collect(),
+        };
+        let f = fit_masses(&c, 1).unwrap();
+        assert!((f.m1 - m1).abs() < 1e-9 && (f.m2 - m2).abs() < 1e-9, "{f:?}");
+        assert!(f.residual_rms_n < 1e-9);
+    }
+
+    #[test]
+    fn bad_records_are_refused_by_name() {
+        let v = vec![0.0; 100];
+        assert!(matches!(
+            identify_masses(&v, &v[..99], &v, 1e-3, 1),
+            Err(IdentifyError::Lengths { .. })
+        ));
+        assert_eq!(identify_masses(&v, &v, &v, 0.0, 1), Err(IdentifyError::Period(0.0)));
+        assert_eq!(identify_masses(&v, &v, &v, 1e-3, 2), Err(IdentifyError::Smooth(2)));
+        let mut nan = v.clone();
+        nan[7] = f64::NAN;
+        assert_eq!(
+            identify_masses(&v, &nan, &v, 1e-3, 1),
+            Err(IdentifyError::NonFinite { column: "a2", index: 7 })
+        );
+        assert!(matches!(
+            identify_masses(&v[..20], &v[..20], &v[..20], 1e-3, 1),
+            Err(IdentifyError::TooFew { .. })
+        ));
+        // A record at rest excites nothing.
+        assert!(matches!(
+            identify_masses(&v, &v, &v, 1e-3, 1),
+            Err(IdentifyError::NotExcited(_))
+        ));
+    }
+}
