@@ -70,8 +70,14 @@ fn noisy_sensors_give_the_masses_within_3_percent_inside_their_intervals() {
         .map(|a| a + 0.05 * 3f64.sqrt() * rng.random_range(-1.0..1.0))
         .collect();
     let f = identify_masses(&x1, &a2, &u, DT, SMOOTH).unwrap();
-    for (name, est, ci, m) in [("m1", f.m1, f.m1_ci95, truth.m1), ("m2", f.m2, f.m2_ci95, truth.m2)] {
+    for (name, est, ci, m) in [
+        ("m1", f.m1, f.m1_ci95, truth.m1),
+        ("m2", f.m2, f.m2_ci95, truth.m2),
+    ] {
         assert!((est / m - 1.0).abs() < 0.03, "{name} {est} for {m}: {f:?}");
-        assert!((est - m).abs() <= ci, "{name} {est} +- {ci} misses {m}: {f:?}");
+        assert!(
+            (est - m).abs() <= ci,
+            "{name} {est} +- {ci} misses {m}: {f:?}"
+        );
     }
 }

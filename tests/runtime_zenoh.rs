@@ -100,7 +100,15 @@ fn a_run_is_seen_and_stopped_over_zenoh_on_loopback_only_by_an_authenticated_pee
         Command::new(EXE)
             .arg("run")
             .arg(&launch_path)
-            .args(["--zenoh", "--duration", "90", "--timing", "tolerant", "--quiet", "--out"])
+            .args([
+                "--zenoh",
+                "--duration",
+                "90",
+                "--timing",
+                "tolerant",
+                "--quiet",
+                "--out",
+            ])
             .arg(&run_dir)
             .stdin(Stdio::null())
             .stdout(Stdio::null())
@@ -116,8 +124,15 @@ fn a_run_is_seen_and_stopped_over_zenoh_on_loopback_only_by_an_authenticated_pee
     let until = Instant::now() + Duration::from_secs(60);
     let watched = loop {
         let o = monitor(&[
-            "--connect", &endpoint, "--duration", "3", "--quiet", "--json",
-            json.to_str().unwrap(), "--record", record.to_str().unwrap(),
+            "--connect",
+            &endpoint,
+            "--duration",
+            "3",
+            "--quiet",
+            "--json",
+            json.to_str().unwrap(),
+            "--record",
+            record.to_str().unwrap(),
         ]);
         if o.status.success() {
             break o;
@@ -127,7 +142,11 @@ fn a_run_is_seen_and_stopped_over_zenoh_on_loopback_only_by_an_authenticated_pee
             "the run ended before its bridge answered; last monitor: {}",
             text(&o)
         );
-        assert!(Instant::now() < until, "no bridge answered within 60 s: {}", text(&o));
+        assert!(
+            Instant::now() < until,
+            "no bridge answered within 60 s: {}",
+            text(&o)
+        );
         std::thread::sleep(Duration::from_millis(500));
     };
     let m = read_json(&json);
@@ -155,10 +174,18 @@ fn a_run_is_seen_and_stopped_over_zenoh_on_loopback_only_by_an_authenticated_pee
     let o = monitor(&["--connect", &endpoint, "--stop"]);
     let t = text(&o);
     assert_eq!(o.status.code(), Some(1), "{t}");
-    assert!(t.contains("refused") && t.contains("not_authenticated"), "{t}");
+    assert!(
+        t.contains("refused") && t.contains("not_authenticated"),
+        "{t}"
+    );
     // A wrong password: Zenoh's handshake refuses the peer.
     let o = monitor(&[
-        "--connect", &endpoint, "--stop", "--user", "operator", "--password-file",
+        "--connect",
+        &endpoint,
+        "--stop",
+        "--user",
+        "operator",
+        "--password-file",
         tmp.0.join("wrong").to_str().unwrap(),
     ]);
     let t = text(&o);
@@ -170,12 +197,19 @@ fn a_run_is_seen_and_stopped_over_zenoh_on_loopback_only_by_an_authenticated_pee
             &std::env::temp_dir(),
             "runtime_zenoh",
             "the authenticated stop ends the run",
-            &format!("the run ended on its own before the stop ({status}): the host stopped the axis"),
+            &format!(
+                "the run ended on its own before the stop ({status}): the host stopped the axis"
+            ),
         );
         return;
     }
     let o = monitor(&[
-        "--connect", &endpoint, "--stop", "--user", "operator", "--password-file",
+        "--connect",
+        &endpoint,
+        "--stop",
+        "--user",
+        "operator",
+        "--password-file",
         tmp.0.join("password").to_str().unwrap(),
     ]);
     let t = text(&o);
@@ -199,7 +233,10 @@ fn a_run_is_seen_and_stopped_over_zenoh_on_loopback_only_by_an_authenticated_pee
         report.contains("stopped by a remote supervisor (authenticated Zenoh command)"),
         "{report}"
     );
-    assert!(report.contains("shared memory after the run: nothing left"), "{report}");
+    assert!(
+        report.contains("shared memory after the run: nothing left"),
+        "{report}"
+    );
     let events = std::fs::read_to_string(run_dir.join("events.jsonl")).unwrap();
     assert!(events.contains("\"controlled_stop\""), "{events}");
 
@@ -207,12 +244,16 @@ fn a_run_is_seen_and_stopped_over_zenoh_on_loopback_only_by_an_authenticated_pee
     let counts = &summary["counts"];
     assert_eq!(counts["commands_refused_unauthenticated"], 1, "{summary}");
     assert_eq!(counts["commands_accepted"], 1, "{summary}");
-    assert!(counts["published"].as_u64().unwrap() >= received, "{summary}");
+    assert!(
+        counts["published"].as_u64().unwrap() >= received,
+        "{summary}"
+    );
     assert_eq!(summary["multicast_scouting"], false);
     assert_eq!(summary["gossip"], false);
     let log = std::fs::read_to_string(run_dir.join("bridge.log.jsonl")).unwrap();
     assert!(
-        log.lines().any(|l| l.contains("\"WARN\"") && l.contains("command refused")),
+        log.lines()
+            .any(|l| l.contains("\"WARN\"") && l.contains("command refused")),
         "the refusal is logged: {log}"
     );
     assert!(Path::new(&run_dir.join("zenoh.toml")).is_file());

@@ -231,7 +231,6 @@ pub const EVENT_FIELDS: &[(&str, Json)] = &[
     ("limit", Json::Number),
 ];
 
-
 /// A finished move ([`crate::messages::MoveDone`]) as the Zenoh bridge publishes it on
 /// `flexaxis/<machine>/moves` (`null`: never reached). `run.mcap`'s `/moves` has the whole
 /// moves-file entry.

@@ -213,5 +213,8 @@ fn a_zenoh_table_is_set_aside_for_the_bridge_in_either_form() {
         assert_eq!(format!("{without:?}"), format!("{with:?}"));
     }
     // Anything else unknown is still refused.
-    refused(&format!("{single}\n[zenoh_typo]\nmachine = \"m\"\n"), "zenoh_typo");
+    refused(
+        &format!("{single}\n[zenoh_typo]\nmachine = \"m\"\n"),
+        "zenoh_typo",
+    );
 }

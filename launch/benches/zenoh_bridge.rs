@@ -111,7 +111,13 @@ fn main() {
     let mut run = Command::new(EXE)
         .arg("run")
         .arg(&launch_path)
-        .args(["--zenoh", "--timing", "tolerant", "--quiet", "--resume-after-stop"])
+        .args([
+            "--zenoh",
+            "--timing",
+            "tolerant",
+            "--quiet",
+            "--resume-after-stop",
+        ])
         .arg("--duration")
         .arg(format!("{total_s:.0}"))
         .arg("--out")
@@ -130,7 +136,10 @@ fn main() {
         std::thread::sleep(Duration::from_millis(300));
     }
     let delivery = tmp.join("delivery.json");
-    assert!(monitor(&endpoint, DELIVERY_S, &delivery).wait().unwrap().success());
+    assert!(monitor(&endpoint, DELIVERY_S, &delivery)
+        .wait()
+        .unwrap()
+        .success());
     let d = read_json(&delivery);
 
     let pid = bridge_pid(&run_dir).expect("the bridge's pid");
@@ -161,7 +170,9 @@ fn main() {
     let (mut wake, mut compute) = ([Vec::new(), Vec::new()], [Vec::new(), Vec::new()]);
     for line in lines {
         let f: Vec<&str> = line.split(',').collect();
-        let Ok(t) = f[t_col].parse::<f64>() else { continue };
+        let Ok(t) = f[t_col].parse::<f64>() else {
+            continue;
+        };
         if let Some((on, _, _)) = windows.iter().find(|(_, a, b)| t >= *a && t < *b) {
             let i = usize::from(*on);
             if let Ok(v) = f[wake_col].parse::<u64>() {

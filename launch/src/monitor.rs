@@ -19,7 +19,9 @@ use flexaxis_bridge::config::{check_endpoint, session_config, Auth, SessionSpec}
 use flexaxis_bridge::keys::Keys;
 use flexaxis_bridge::wire::{CommandReply, CommandRequest, Status};
 use hdrhistogram::Histogram;
-use ipc_types::json_forms::{object_schema, MoveDoneMessage, EVENT_FIELDS, MOVE_DONE_FIELDS, STATE_FIELDS};
+use ipc_types::json_forms::{
+    object_schema, MoveDoneMessage, EVENT_FIELDS, MOVE_DONE_FIELDS, STATE_FIELDS,
+};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, VecDeque};
 use std::io::Write as _;
@@ -95,7 +97,9 @@ fn open_session(endpoints: &[String], auth: Auth) -> anyhow::Result<zenoh::Sessi
         gossip: false,
         auth,
     })?;
-    zenoh::open(cfg).wait().map_err(zenoh_err("opening the Zenoh session"))
+    zenoh::open(cfg)
+        .wait()
+        .map_err(zenoh_err("opening the Zenoh session"))
 }
 
 /// Waits until the session has a peer or router (a refused handshake never gets one).
@@ -103,8 +107,7 @@ fn wait_connected(session: &zenoh::Session, within: Duration) -> bool {
     let until = Instant::now() + within;
     while Instant::now() < until {
         let info = session.info();
-        if info.peers_zid().wait().next().is_some() || info.routers_zid().wait().next().is_some()
-        {
+        if info.peers_zid().wait().next().is_some() || info.routers_zid().wait().next().is_some() {
             return true;
         }
         std::thread::sleep(Duration::from_millis(20));
@@ -138,7 +141,11 @@ fn query_status(session: &zenoh::Session, machine: Option<&str>) -> anyhow::Resu
         1 => Ok(found.remove(0)),
         _ => bail!(
             "several machines answer there ({}): choose one with --machine",
-            found.iter().map(|s| s.machine.as_str()).collect::<Vec<_>>().join(", ")
+            found
+                .iter()
+                .map(|s| s.machine.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
         ),
     }
 }
@@ -306,8 +313,8 @@ struct RemoteRecording {
 
 impl RemoteRecording {
     fn create(path: &Path, status: &Status) -> anyhow::Result<Self> {
-        let file = std::fs::File::create(path)
-            .with_context(|| format!("creating {}", path.display()))?;
+        let file =
+            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
         let mut writer = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .profile("")
@@ -455,8 +462,7 @@ pub fn command(args: MonitorArgs) -> anyhow::Result<ExitCode> {
     let mut last_status = Instant::now();
     let tty = unsafe { libc::isatty(1) } == 1;
     loop {
-        if crate::interrupt::requested() || args.duration.is_some_and(|d| started.elapsed() >= d)
-        {
+        if crate::interrupt::requested() || args.duration.is_some_and(|d| started.elapsed() >= d) {
             break;
         }
         let mut idle = true;
@@ -528,7 +534,17 @@ pub fn command(args: MonitorArgs) -> anyhow::Result<ExitCode> {
         }
         if !args.quiet && last_draw.elapsed() >= Duration::from_millis(500) {
             last_draw = Instant::now();
-            draw(tty, &View { status: &status, latest: &latest, last_moves: &last_moves, recent: &recent, summary: &summary, delay: &delay });
+            draw(
+                tty,
+                &View {
+                    status: &status,
+                    latest: &latest,
+                    last_moves: &last_moves,
+                    recent: &recent,
+                    summary: &summary,
+                    delay: &delay,
+                },
+            );
         }
         if idle {
             std::thread::sleep(Duration::from_millis(1));
@@ -575,7 +591,14 @@ struct View<'a> {
 }
 
 fn draw(tty: bool, v: &View) {
-    let View { status, latest, last_moves, recent, summary, delay } = *v;
+    let View {
+        status,
+        latest,
+        last_moves,
+        recent,
+        summary,
+        delay,
+    } = *v;
     let mut out = String::new();
     if tty {
         out.push_str("\x1b[2J\x1b[H");
@@ -586,7 +609,9 @@ fn draw(tty: bool, v: &View) {
     ));
     for a in &status.axes {
         let live = latest.get(&a.name);
-        let num = |v: Option<f64>, scale: f64| v.map_or("-".to_string(), |v| format!("{:>9.2}", v * scale));
+        let num = |v: Option<f64>, scale: f64| {
+            v.map_or("-".to_string(), |v| format!("{:>9.2}", v * scale))
+        };
         out.push_str(&format!(
             "  axis {:<3} {:<12} law {:<10} t {:>8.2} s  x1 {} mm  x2_ref {} mm  u {} N  budget max accfb {:.0} us / industrial {:.0} us\n",
             a.name,
@@ -602,7 +627,10 @@ fn draw(tty: bool, v: &View) {
     }
     out.push_str("  controller latency (newest 1000 records): ");
     for (m, f) in &status.latency {
-        out.push_str(&format!("{m} p50 {:.0} p99 {:.0} max {:.0} us; ", f.p50_us, f.p99_us, f.max_us));
+        out.push_str(&format!(
+            "{m} p50 {:.0} p99 {:.0} max {:.0} us; ",
+            f.p50_us, f.p99_us, f.max_us
+        ));
     }
     out.push('\n');
     let received: u64 = summary.axes.values().map(|a| a.received).sum();
@@ -627,7 +655,8 @@ fn draw(tty: bool, v: &View) {
             + status.counts.commands_refused_by_runtime
     ));
     for m in last_moves.values() {
-        let mm = |x: Option<f64>, k: f64| x.map_or("never".to_string(), |x| format!("{:.3}", x * k));
+        let mm =
+            |x: Option<f64>, k: f64| x.map_or("never".to_string(), |x| format!("{:.3}", x * k));
         out.push_str(&format!(
             "  last move {:<3} #{} {} {:.3} -> {:.3} m: load settled (0.5 mm) {} s, motor (0.2 mm) {} s, residual {} mm, u_max {} N\n",
             m.axis, m.index, m.direction, m.start, m.target,

@@ -128,12 +128,48 @@ mod tests {
         let limits = Limits::default();
         assert_eq!(ok().validate(0, &limits), Ok(()));
         let bad = [
-            (MoveDone { start: f64::NAN, ..ok() }, "start"),
-            (MoveDone { u_max_n: -1.0, ..ok() }, "u_max_n"),
-            (MoveDone { res_amp_m: f64::INFINITY, ..ok() }, "res_amp_m"),
-            (MoveDone { direction: 3, ..ok() }, "direction"),
-            (MoveDone { completed: 2, ..ok() }, "completed"),
-            (MoveDone { _reserved: [1, 0, 0, 0, 0], ..ok() }, "_reserved"),
+            (
+                MoveDone {
+                    start: f64::NAN,
+                    ..ok()
+                },
+                "start",
+            ),
+            (
+                MoveDone {
+                    u_max_n: -1.0,
+                    ..ok()
+                },
+                "u_max_n",
+            ),
+            (
+                MoveDone {
+                    res_amp_m: f64::INFINITY,
+                    ..ok()
+                },
+                "res_amp_m",
+            ),
+            (
+                MoveDone {
+                    direction: 3,
+                    ..ok()
+                },
+                "direction",
+            ),
+            (
+                MoveDone {
+                    completed: 2,
+                    ..ok()
+                },
+                "completed",
+            ),
+            (
+                MoveDone {
+                    _reserved: [1, 0, 0, 0, 0],
+                    ..ok()
+                },
+                "_reserved",
+            ),
         ];
         for (m, field) in bad {
             let e = m.validate(0, &limits).unwrap_err();

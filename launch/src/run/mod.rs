@@ -976,7 +976,9 @@ pub fn zenoh_section(
     flag: bool,
 ) -> anyhow::Result<Option<flexaxis_bridge::ZenohSection>> {
     let text = match path {
-        Some(p) => std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+        Some(p) => {
+            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?
+        }
         None => DEFAULT_LAUNCH.to_string(),
     };
     let mut section = flexaxis_bridge::ZenohSection::from_launch_text(&text)

@@ -26,7 +26,10 @@ pub enum RemoteAction {
     /// End the work cycles with a controlled stop.
     Stop,
     /// Give this command to the trajectory supervisor (then [`RemoteLink::forwarded`]).
-    Forward { bridge_id: u64, kind: SupervisorCommandKind },
+    Forward {
+        bridge_id: u64,
+        kind: SupervisorCommandKind,
+    },
 }
 
 impl RemoteLink {
@@ -80,7 +83,11 @@ impl RemoteLink {
 
     /// If `r` answers a forwarded command: relays it to the bridge and returns the command.
     pub fn relay(&mut self, r: &SupervisorReply) -> anyhow::Result<Option<SupervisorCommandKind>> {
-        let Some(i) = self.forwarded.iter().position(|(id, _, _)| *id == r.request_id) else {
+        let Some(i) = self
+            .forwarded
+            .iter()
+            .position(|(id, _, _)| *id == r.request_id)
+        else {
             return Ok(None);
         };
         let (_, bridge_id, kind) = self.forwarded.swap_remove(i);

@@ -251,7 +251,11 @@ impl ZenohSection {
     /// The command session's configuration (user/password authentication on accept).
     pub fn command_session(&self) -> Result<zenoh::Config, ConfigError> {
         let Some(file) = &self.users_file else {
-            return Err(invalid("users_file", "none", "required with commands = true"));
+            return Err(invalid(
+                "users_file",
+                "none",
+                "required with commands = true",
+            ));
         };
         session_config(&SessionSpec {
             mode: &self.mode,
@@ -266,8 +270,13 @@ impl ZenohSection {
 
 /// A users file: readable, at least one `user:password` line, none empty on either side.
 fn check_users_file(path: &Path) -> Result<(), ConfigError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| invalid("users_file", path.display(), format!("a readable file ({e})")))?;
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        invalid(
+            "users_file",
+            path.display(),
+            format!("a readable file ({e})"),
+        )
+    })?;
     let mut users = 0;
     for (i, line) in text.lines().enumerate() {
         if line.trim().is_empty() {
@@ -285,7 +294,11 @@ fn check_users_file(path: &Path) -> Result<(), ConfigError> {
         }
     }
     if users == 0 {
-        return Err(invalid("users_file", path.display(), "at least one `user:password` line"));
+        return Err(invalid(
+            "users_file",
+            path.display(),
+            "at least one `user:password` line",
+        ));
     }
     Ok(())
 }
@@ -297,7 +310,10 @@ pub enum Auth<'a> {
     /// Accepting: peers must present a pair of this dictionary file.
     Dictionary(&'a str),
     /// Opening: present this user and password.
-    User { user: &'a str, password: &'a str },
+    User {
+        user: &'a str,
+        password: &'a str,
+    },
 }
 
 /// What a session is made of.
@@ -395,7 +411,10 @@ mod tests {
                 "commands = true\ncommand_listen = [\"tcp/127.0.0.1:7447\"]",
                 "command_listen",
             ),
-            ("commands = true\nusers_file = \"/nonexistent/users\"", "users_file"),
+            (
+                "commands = true\nusers_file = \"/nonexistent/users\"",
+                "users_file",
+            ),
         ];
         for (body, field) in cases {
             let err = parse(&format!("[zenoh]\n{body}\n")).unwrap_err();

@@ -165,7 +165,10 @@ pub fn run(args: ProcessArgs) -> ExitCode {
     if let Some(left) =
         services::clean_up_if_launcher_gone(args.parent_pid, &args.namespace, &args.root)
     {
-        tracing::warn!(files = left.len(), "the launcher is gone; shared memory left after clean-up");
+        tracing::warn!(
+            files = left.len(),
+            "the launcher is gone; shared memory left after clean-up"
+        );
     }
     code
 }
@@ -222,7 +225,10 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     let publisher = {
         let session = session.clone();
         let state_keys: Vec<String> = names.iter().map(|n| keys.state(n)).collect();
-        let others = [(Outgoing::EVENTS, keys.events()), (Outgoing::MOVES, keys.moves())];
+        let others = [
+            (Outgoing::EVENTS, keys.events()),
+            (Outgoing::MOVES, keys.moves()),
+        ];
         std::thread::Builder::new()
             .name("zenoh-publisher".into())
             .spawn(move || publish_loop(&session, &state_keys, &others, &rx))?
@@ -276,11 +282,11 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     let mut buf = Vec::with_capacity(1024);
 
     while !stop_requested() {
-        let enqueue = |view: &mut View, key: usize, payload: Vec<u8>| {
-            match tx.try_send(Outgoing { key, payload }) {
-                Ok(()) => {}
-                Err(_) => view.counts.dropped_queue_full += 1,
-            }
+        let enqueue = |view: &mut View, key: usize, payload: Vec<u8>| match tx
+            .try_send(Outgoing { key, payload })
+        {
+            Ok(()) => {}
+            Err(_) => view.counts.dropped_queue_full += 1,
         };
         while let Some(s) = telemetry.receive()? {
             let t = *s.payload();
@@ -378,18 +384,25 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
         }
         if let Some((_, authenticated)) = &command_session {
             while let Ok(Some(q)) = authenticated.try_recv() {
-                let payload = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+                let payload = q
+                    .payload()
+                    .map(|p| p.to_bytes().into_owned())
+                    .unwrap_or_default();
                 match CommandRequest::parse(&payload).and_then(|c| c.kind()) {
                     Err(e) => {
                         view.counts.commands_refused_malformed += 1;
                         tracing::warn!(error = %e, "authenticated command refused: malformed");
                         let _ = q
-                            .reply(keys.command(), CommandReply::refused("malformed", e.to_string()).to_json())
+                            .reply(
+                                keys.command(),
+                                CommandReply::refused("malformed", e.to_string()).to_json(),
+                            )
                             .wait();
                     }
                     Ok(kind) => {
                         command_seq += 1;
-                        let cmd = SupervisorCommand::new(command_seq, monotonic_ns(), command_seq, kind);
+                        let cmd =
+                            SupervisorCommand::new(command_seq, monotonic_ns(), command_seq, kind);
                         let what = format!("{kind:?}");
                         match command_out.send_copy(cmd) {
                             Ok(_) => {
@@ -406,7 +419,11 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
                                 let _ = q
                                     .reply(
                                         keys.command(),
-                                        CommandReply::refused("unreachable", format!("the launcher did not take it: {e:?}")).to_json(),
+                                        CommandReply::refused(
+                                            "unreachable",
+                                            format!("the launcher did not take it: {e:?}"),
+                                        )
+                                        .to_json(),
                                     )
                                     .wait();
                             }
@@ -448,7 +465,11 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
                 .query
                 .reply(
                     keys.command(),
-                    CommandReply::refused("timeout", format!("no answer within {COMMAND_TIMEOUT:?}")).to_json(),
+                    CommandReply::refused(
+                        "timeout",
+                        format!("no answer within {COMMAND_TIMEOUT:?}"),
+                    )
+                    .to_json(),
                 )
                 .wait();
         }
@@ -463,7 +484,9 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
         machine: &section.machine,
         listen: &section.listen,
         connect: &section.connect,
-        command_listen: section.commands.then_some(section.command_listen.as_slice()),
+        command_listen: section
+            .commands
+            .then_some(section.command_listen.as_slice()),
         multicast_scouting: section.multicast_scouting,
         gossip: section.gossip,
         telemetry_every: section.telemetry_every,
@@ -484,7 +507,10 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
         "bridge stopped"
     );
     drop(command_session);
-    session.close().wait().map_err(zenoh_err("closing the session"))?;
+    session
+        .close()
+        .wait()
+        .map_err(zenoh_err("closing the session"))?;
     Ok(())
 }
 

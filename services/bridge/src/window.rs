@@ -64,7 +64,10 @@ mod tests {
             w.push(i * 1000);
         }
         let f = w.figures();
-        assert_eq!((f.samples, f.p50_us, f.p99_us, f.max_us), (100, 50.0, 99.0, 100.0));
+        assert_eq!(
+            (f.samples, f.p50_us, f.p99_us, f.max_us),
+            (100, 50.0, 99.0, 100.0)
+        );
     }
 
     proptest! {

@@ -142,13 +142,17 @@ impl CommandRequest {
     pub fn parse(payload: &[u8]) -> Result<Self, CommandError> {
         let raw: RawCommand =
             serde_json::from_slice(payload).map_err(|e| CommandError::Malformed(e.to_string()))?;
-        let extra = |what: &str| CommandError::Malformed(format!("`{what}` does not go with `{}`", raw.command));
+        let extra = |what: &str| {
+            CommandError::Malformed(format!("`{what}` does not go with `{}`", raw.command))
+        };
         Ok(match (raw.command.as_str(), raw.cycles, raw.law.clone()) {
             ("stop", None, None) => CommandRequest::Stop,
             ("hold", None, None) => CommandRequest::Hold,
             ("start_cycles", Some(cycles), None) => CommandRequest::StartCycles { cycles },
             ("start_cycles", None, _) => {
-                return Err(CommandError::Malformed("start_cycles needs `cycles`".into()))
+                return Err(CommandError::Malformed(
+                    "start_cycles needs `cycles`".into(),
+                ))
             }
             ("set_law", None, Some(law)) => CommandRequest::SetLaw { law },
             ("set_law", _, None) => {
@@ -157,7 +161,9 @@ impl CommandRequest {
             ("stop" | "hold" | "start_cycles", _, Some(_)) => return Err(extra("law")),
             ("stop" | "hold" | "set_law", Some(_), _) => return Err(extra("cycles")),
             (other, _, _) => {
-                return Err(CommandError::Malformed(format!("unknown command `{other}`")))
+                return Err(CommandError::Malformed(format!(
+                    "unknown command `{other}`"
+                )))
             }
         })
     }
@@ -225,11 +231,12 @@ mod tests {
                 law: LawCode::Industrial
             }
         );
-        let bad = |s: &str| {
-            CommandRequest::parse(s.as_bytes()).and_then(|c| c.kind().map(|_| ()))
-        };
+        let bad = |s: &str| CommandRequest::parse(s.as_bytes()).and_then(|c| c.kind().map(|_| ()));
         assert!(matches!(bad("stop"), Err(CommandError::Malformed(_))));
-        assert!(matches!(bad(r#"{"command":"reset"}"#), Err(CommandError::Malformed(_))));
+        assert!(matches!(
+            bad(r#"{"command":"reset"}"#),
+            Err(CommandError::Malformed(_))
+        ));
         for malformed in [
             r#"{"command":"stop","force":1}"#,
             r#"{"command":"stop","cycles":1}"#,
@@ -237,7 +244,10 @@ mod tests {
             r#"{"command":"set_law"}"#,
             r#"{"command":"hold","law":"accfb"}"#,
         ] {
-            assert!(matches!(bad(malformed), Err(CommandError::Malformed(_))), "{malformed}");
+            assert!(
+                matches!(bad(malformed), Err(CommandError::Malformed(_))),
+                "{malformed}"
+            );
         }
         assert_eq!(
             bad(r#"{"command":"start_cycles","cycles":0}"#),

@@ -98,7 +98,8 @@ pub fn balance_columns(
     let n = x1.len();
     let mut raw = BalanceColumns::default();
     for k in 1..n.saturating_sub(1) {
-        raw.a1.push((x1[k + 1] - 2.0 * x1[k] + x1[k - 1]) / (dt * dt));
+        raw.a1
+            .push((x1[k + 1] - 2.0 * x1[k] + x1[k - 1]) / (dt * dt));
         raw.a2.push((a2[k - 1] + 10.0 * a2[k] + a2[k + 1]) / 12.0);
         raw.u.push((u[k - 1] + u[k]) / 2.0);
     }
@@ -141,7 +142,11 @@ pub fn fit_masses(c: &BalanceColumns, smooth: usize) -> Result<MassFit, Identify
     // Condition number of the symmetric 2x2 matrix: ratio of its eigenvalues.
     let disc = ((s11 - s22).powi(2) + 4.0 * s12 * s12).sqrt();
     let (l_max, l_min) = ((trace + disc) / 2.0, (trace - disc) / 2.0);
-    let condition = if l_min > 0.0 { l_max / l_min } else { f64::INFINITY };
+    let condition = if l_min > 0.0 {
+        l_max / l_min
+    } else {
+        f64::INFINITY
+    };
     if !(det > 0.0) || condition > MAX_CONDITION {
         return Err(IdentifyError::NotExcited(condition));
     }
@@ -193,7 +198,10 @@ mod tests {
                 .collect(),
         };
         let f = fit_masses(&c, 1).unwrap();
-        assert!((f.m1 - m1).abs() < 1e-9 && (f.m2 - m2).abs() < 1e-9, "{f:?}");
+        assert!(
+            (f.m1 - m1).abs() < 1e-9 && (f.m2 - m2).abs() < 1e-9,
+            "{f:?}"
+        );
         assert!(f.residual_rms_n < 1e-9);
     }
 
@@ -204,13 +212,22 @@ mod tests {
             identify_masses(&v, &v[..99], &v, 1e-3, 1),
             Err(IdentifyError::Lengths { .. })
         ));
-        assert_eq!(identify_masses(&v, &v, &v, 0.0, 1), Err(IdentifyError::Period(0.0)));
-        assert_eq!(identify_masses(&v, &v, &v, 1e-3, 2), Err(IdentifyError::Smooth(2)));
+        assert_eq!(
+            identify_masses(&v, &v, &v, 0.0, 1),
+            Err(IdentifyError::Period(0.0))
+        );
+        assert_eq!(
+            identify_masses(&v, &v, &v, 1e-3, 2),
+            Err(IdentifyError::Smooth(2))
+        );
         let mut nan = v.clone();
         nan[7] = f64::NAN;
         assert_eq!(
             identify_masses(&v, &nan, &v, 1e-3, 1),
-            Err(IdentifyError::NonFinite { column: "a2", index: 7 })
+            Err(IdentifyError::NonFinite {
+                column: "a2",
+                index: 7
+            })
         );
         assert!(matches!(
             identify_masses(&v[..20], &v[..20], &v[..20], 1e-3, 1),

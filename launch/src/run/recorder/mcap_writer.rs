@@ -24,8 +24,8 @@
 //! chunk.
 
 use super::events::RecordedEvent;
-use ipc_types::json_forms::{object_schema, Json, StateMessage, EVENT_FIELDS, STATE_FIELDS};
 use flexaxis_trajectory::supervisor::MoveEntry;
+use ipc_types::json_forms::{object_schema, Json, StateMessage, EVENT_FIELDS, STATE_FIELDS};
 use ipc_types::messages::{DriveStatus, EventKind, Telemetry};
 use mcap::records::{MessageHeader, Metadata};
 use serde::{Deserialize, Serialize};
