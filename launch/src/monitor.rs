@@ -396,7 +396,8 @@ impl RemoteRecording {
 }
 
 /// Whether this host is the controller's: its CLOCK_MONOTONIC is the one the records carry
-/// (the status's `now_ns` within a second of ours, and the same boot).
+/// (the status's `now_ns` within a second of our clock around the query; another host's
+/// CLOCK_MONOTONIC counts from its own boot and is almost never that close).
 fn same_host(status: &Status, asked_at_ns: u64, answered_at_ns: u64) -> bool {
     status.now_ns >= asked_at_ns.saturating_sub(1_000_000_000)
         && status.now_ns <= answered_at_ns + 1_000_000_000

@@ -279,7 +279,6 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
     let mut pending: Vec<Pending> = Vec::new();
     let mut command_seq = 0u64;
     let limits = run.axes[0].limits;
-    let mut buf = Vec::with_capacity(1024);
 
     while !stop_requested() {
         let enqueue = |view: &mut View, key: usize, payload: Vec<u8>| match tx
@@ -312,11 +311,12 @@ fn run_process(args: &ProcessArgs) -> anyhow::Result<()> {
                 continue;
             }
             since_published[axis] = 0;
-            buf.clear();
-            if serde_json::to_writer(&mut buf, &StateMessage::of(&names[axis], &t, args.epoch_ns))
-                .is_ok()
+            // The payload moves to the publisher thread: one allocation per record, off the
+            // real-time side.
+            if let Ok(payload) =
+                serde_json::to_vec(&StateMessage::of(&names[axis], &t, args.epoch_ns))
             {
-                enqueue(&mut view, axis, buf.clone());
+                enqueue(&mut view, axis, payload);
             }
         }
         while let Some(s) = events.receive()? {
