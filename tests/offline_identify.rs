@@ -81,3 +81,68 @@ fn noisy_sensors_give_the_masses_within_3_percent_inside_their_intervals() {
         );
     }
 }
+
+#[test]
+fn delayed_sensors_and_force_are_aligned_exactly() {
+    // The force acts 1.4 periods after its sample and the accelerometer lags one sample, as a
+    // realistic drive and sensor do: aligned by `Sampling`, the masses come back as from
+    // aligned samples.
+    let truth = PlantParams {
+        stiffness_slope: 0.0,
+        ..PlantParams::default()
+    };
+    let (delay_periods, accel_delay) = (1.4f64, 1usize);
+    let n = 3000;
+    let mut plant = Plant::new(truth, PlantState::default());
+    let freqs = [2.0, 5.9, 8.3, 15.5, 29.0];
+    let u: Vec<f64> = (0..n)
+        .map(|k| {
+            let t = k as f64 * DT;
+            freqs
+                .iter()
+                .enumerate()
+                .map(|(i, hz)| 600.0 * (2.0 * std::f64::consts::PI * hz * t + i as f64).sin())
+                .sum()
+        })
+        .collect();
+    let (d, f) = (delay_periods.floor() as usize, delay_periods.fract());
+    let acting = |j: isize| if j >= 0 { u[j as usize] } else { 0.0 };
+    let (mut x1, mut a2_true) = (Vec::new(), Vec::new());
+    for k in 0..n {
+        let s = plant.state();
+        // Over [t_k, t_k + f dt) the force of sample k - d - 1 still acts, then that of k - d.
+        let (old, new) = (
+            acting(k as isize - d as isize - 1),
+            acting(k as isize - d as isize),
+        );
+        x1.push(s.x1);
+        a2_true.push(Plant::accelerations(&truth, &s, old).1);
+        plant.advance(old, f * DT);
+        plant.advance(new, (1.0 - f) * DT);
+    }
+    let a2: Vec<f64> = (0..n)
+        .map(|k| {
+            if k >= accel_delay {
+                a2_true[k - accel_delay]
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let sampling = flexaxis_trajectory::identify::Sampling {
+        dt: DT,
+        smooth: 1,
+        accel_delay,
+        force_delay_s: delay_periods * DT,
+    };
+    let fit =
+        flexaxis_trajectory::identify::identify_masses_sampled(&x1, &a2, &u, &sampling).unwrap();
+    assert!((fit.m1 / truth.m1 - 1.0).abs() < 5e-3, "{fit:?}");
+    assert!((fit.m2 / truth.m2 - 1.0).abs() < 5e-3, "{fit:?}");
+    // Ignoring the delays biases the estimate.
+    let naive = identify_masses(&x1, &a2, &u, DT, 1).unwrap();
+    assert!(
+        (naive.m2 / truth.m2 - 1.0).abs() > 5.0 * (fit.m2 / truth.m2 - 1.0).abs(),
+        "{naive:?} vs {fit:?}"
+    );
+}

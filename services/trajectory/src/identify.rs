@@ -17,6 +17,11 @@
 //!   trapezoid's cos^2(wdt/2) is 5 % off and biased the masses by 2-3 %);
 //! - `u` -> `(u[k-1] + u[k]) / 2` (exact for ZOH: half of the kernel lies in each period).
 //!
+//! A record whose accelerometer lags by whole samples, or whose force acts `d + f` periods after
+//! its sample ([`Sampling`]), has its columns aligned first: `a2` read `accel_delay` samples
+//! later, the force weighted `(1 - f)^2 / 2, 1/2 + f - f^2, f^2 / 2` over `u[k-d]`, `u[k-d-1]`,
+//! `u[k-d-2]` (the kernel's integral over each delayed hold interval: still exact).
+//!
 //! A linear filter applied to every column keeps the identity, so the columns are then smoothed
 //! alike by a centred moving average of `smooth` samples (noise of the twice-differentiated
 //! encoder). The fit is the 2x2 normal equations; its 95 % intervals are 1.96 standard errors
@@ -50,6 +55,8 @@ pub enum IdentifyError {
     NonFinite { column: &'static str, index: usize },
     #[error("dt = {0} s: must be > 0 and finite")]
     Period(f64),
+    #[error("force delay {0} s: must be >= 0 and finite")]
+    ForceDelay(f64),
     #[error("smooth = {0}: must be odd and >= 1")]
     Smooth(usize),
     #[error("the move does not excite both masses apart (condition number {0:.3e} of the normal matrix)")]
@@ -69,6 +76,46 @@ pub struct BalanceColumns {
     pub u: Vec<f64>,
 }
 
+/// How a record was sampled: what the kernel needs besides the samples.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sampling {
+    /// Sample period, s.
+    pub dt: f64,
+    /// Columns' moving average, samples (odd).
+    pub smooth: usize,
+    /// The accelerometer's delay, whole samples: `a2[k]` is the load's acceleration at sample
+    /// `k - accel_delay`.
+    pub accel_delay: usize,
+    /// Sensor-to-actuation latency of the force, s: `u[k]` acts over
+    /// `[t_k + force_delay_s, t_(k+1) + force_delay_s)`.
+    pub force_delay_s: f64,
+}
+
+impl Sampling {
+    /// Samples taken and the force applied on the same grid, no sensor delay.
+    pub fn aligned(dt: f64, smooth: usize) -> Self {
+        Self {
+            dt,
+            smooth,
+            accel_delay: 0,
+            force_delay_s: 0.0,
+        }
+    }
+
+    /// The triangle kernel's weights on `u[k - d]`, `u[k - d - 1]`, `u[k - d - 2]` for a force
+    /// delayed by `d + f` periods: the kernel's integral over each delayed hold interval,
+    /// `(1 - f)^2 / 2`, `1/2 + f - f^2`, `f^2 / 2` (sum 1; `f = 0` gives the aligned `1/2, 1/2`).
+    fn force_weights(&self) -> (usize, [f64; 3]) {
+        let periods = (self.force_delay_s / self.dt).max(0.0);
+        let d = periods.floor();
+        let f = periods - d;
+        (
+            d as usize,
+            [(1.0 - f).powi(2) / 2.0, 0.5 + f - f * f, f * f / 2.0],
+        )
+    }
+}
+
 /// The kernel's columns of a record (see the module doc), smoothed by `smooth` (odd) samples.
 pub fn balance_columns(
     x1: &[f64],
@@ -77,6 +124,17 @@ pub fn balance_columns(
     dt: f64,
     smooth: usize,
 ) -> Result<BalanceColumns, IdentifyError> {
+    balance_columns_sampled(x1, a2, u, &Sampling::aligned(dt, smooth))
+}
+
+/// As [`balance_columns`], for a record sampled as `s` says (sensor and force delays).
+pub fn balance_columns_sampled(
+    x1: &[f64],
+    a2: &[f64],
+    u: &[f64],
+    s: &Sampling,
+) -> Result<BalanceColumns, IdentifyError> {
+    let (dt, smooth) = (s.dt, s.smooth);
     if x1.len() != a2.len() || x1.len() != u.len() {
         return Err(IdentifyError::Lengths {
             x1: x1.len(),
@@ -87,6 +145,9 @@ pub fn balance_columns(
     if !(dt.is_finite() && dt > 0.0) {
         return Err(IdentifyError::Period(dt));
     }
+    if !(s.force_delay_s.is_finite() && s.force_delay_s >= 0.0) {
+        return Err(IdentifyError::ForceDelay(s.force_delay_s));
+    }
     if smooth == 0 || smooth % 2 == 0 {
         return Err(IdentifyError::Smooth(smooth));
     }
@@ -96,12 +157,17 @@ pub fn balance_columns(
         }
     }
     let n = x1.len();
+    let (du, w) = s.force_weights();
+    let da = s.accel_delay;
     let mut raw = BalanceColumns::default();
-    for k in 1..n.saturating_sub(1) {
+    let first = (du + 2).max(1);
+    for k in first..n.saturating_sub(1 + da) {
         raw.a1
             .push((x1[k + 1] - 2.0 * x1[k] + x1[k - 1]) / (dt * dt));
-        raw.a2.push((a2[k - 1] + 10.0 * a2[k] + a2[k + 1]) / 12.0);
-        raw.u.push((u[k - 1] + u[k]) / 2.0);
+        raw.a2
+            .push((a2[k - 1 + da] + 10.0 * a2[k + da] + a2[k + 1 + da]) / 12.0);
+        raw.u
+            .push(w[0] * u[k - du] + w[1] * u[k - du - 1] + w[2] * u[k - du - 2]);
     }
     let average = |v: &[f64]| -> Vec<f64> {
         if smooth == 1 {
@@ -116,6 +182,20 @@ pub fn balance_columns(
         a2: average(&raw.a2),
         u: average(&raw.u),
     })
+}
+
+impl BalanceColumns {
+    /// Appends another record's rows (each record went through the kernel on its own: no row
+    /// spans the gap between two records).
+    pub fn append(&mut self, other: BalanceColumns) {
+        self.a1.extend(other.a1);
+        self.a2.extend(other.a2);
+        self.u.extend(other.u);
+    }
+
+    pub fn rows(&self) -> usize {
+        self.u.len()
+    }
 }
 
 /// Least squares of `a1 m1 + a2 m2 = u`; `smooth` is the smoothing the columns had (for the
@@ -168,6 +248,16 @@ pub fn fit_masses(c: &BalanceColumns, smooth: usize) -> Result<MassFit, Identify
         residual_rms_n: (sse / rows as f64).sqrt(),
         rows,
     })
+}
+
+/// [`balance_columns_sampled`] then [`fit_masses`].
+pub fn identify_masses_sampled(
+    x1: &[f64],
+    a2: &[f64],
+    u: &[f64],
+    s: &Sampling,
+) -> Result<MassFit, IdentifyError> {
+    fit_masses(&balance_columns_sampled(x1, a2, u, s)?, s.smooth)
 }
 
 /// [`balance_columns`] then [`fit_masses`].
