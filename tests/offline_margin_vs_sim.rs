@@ -33,6 +33,7 @@ fn spec(law: LawKind, sensors: SensorParams, latency_s: f64) -> SimSpec {
             ..MoveParams::default()
         },
         latency_s,
+        jitter: flexaxis::sim::Jitter::NONE,
         duration_s: 1.0,
     }
 }

@@ -15,6 +15,39 @@ pub struct LawBudget {
     pub percentile_ns: u64,
 }
 
+/// Which stability margin bounds a law's maximum: the smaller of the two.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MarginBound {
+    /// The constant-delay margin (`flexaxis margin`).
+    #[default]
+    ConstantDelay,
+    /// The jitter margin (`flexaxis margin --jitter`): the time-varying latency bound.
+    Jitter,
+}
+
+impl MarginBound {
+    pub fn name(self) -> &'static str {
+        match self {
+            MarginBound::ConstantDelay => "constant_delay",
+            MarginBound::Jitter => "jitter",
+        }
+    }
+}
+
+/// The bound used for one law: the smaller of the constant-delay margin and the jitter margin
+/// (a jitter margin of None, not analysed, leaves the constant-delay one; a None constant-delay
+/// margin, unstable at zero latency, stays None).
+pub fn bounding_margin(
+    constant_s: Option<f64>,
+    jitter_s: Option<f64>,
+) -> (Option<f64>, MarginBound) {
+    match (constant_s, jitter_s) {
+        (Some(c), Some(j)) if j < c => (Some(j), MarginBound::Jitter),
+        (c, _) => (c, MarginBound::ConstantDelay),
+    }
+}
+
 /// The configured budget (`budget.json` of a run folder, which the controller process reads).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct BudgetLimits {
@@ -30,35 +63,81 @@ pub struct BudgetLimits {
     /// bounds its maximum: at most margin / `safety_factor`.
     pub accfb_margin_s: Option<f64>,
     pub industrial_margin_s: Option<f64>,
+    /// The jitter margin of each law, s (`flexaxis margin --jitter`: the largest J such that
+    /// every latency sequence in [0, J] is proven stable; None: not analysed or unstable).
+    #[serde(default)]
+    pub accfb_jitter_margin_s: Option<f64>,
+    #[serde(default)]
+    pub industrial_jitter_margin_s: Option<f64>,
+    /// Which margin bounds each law's maximum (the smaller one).
+    #[serde(default)]
+    pub accfb_bound: MarginBound,
+    #[serde(default)]
+    pub industrial_bound: MarginBound,
     /// Safety factor applied to the margin.
     pub safety_factor: f64,
 }
 
 impl BudgetLimits {
-    /// Budget from the margins (s) of both laws: maximum = margin / safety_factor, percentile
-    /// limit = half the maximum. A law without a margin (unstable at zero latency) gets a zero
-    /// budget, so it is never allowed to run.
+    /// Budget from the constant-delay margins (s) of both laws alone (no jitter margin):
+    /// [`BudgetLimits::from_all_margins`] with the jitter margins None.
     pub fn from_margins(
         accfb_margin_s: Option<f64>,
         industrial_margin_s: Option<f64>,
         safety_factor: f64,
     ) -> Self {
-        let law = |m: Option<f64>| {
-            let max_ns = m.map_or(0, |m| (m / safety_factor * 1e9) as u64);
-            LawBudget {
-                max_ns,
-                percentile_ns: max_ns / 2,
-            }
+        Self::from_all_margins(
+            [accfb_margin_s, None],
+            [industrial_margin_s, None],
+            safety_factor,
+        )
+    }
+
+    /// Budget from each law's [constant-delay, jitter] margins (s): maximum = the smaller margin
+    /// / safety_factor ([`bounding_margin`]), percentile limit = half the maximum. A law without
+    /// a constant-delay margin (unstable at zero latency) gets a zero budget, so it is never
+    /// allowed to run.
+    pub fn from_all_margins(
+        accfb: [Option<f64>; 2],
+        industrial: [Option<f64>; 2],
+        safety_factor: f64,
+    ) -> Self {
+        let law = |m: [Option<f64>; 2]| {
+            let (bound, which) = bounding_margin(m[0], m[1]);
+            let max_ns = bound.map_or(0, |m| (m / safety_factor * 1e9) as u64);
+            (
+                LawBudget {
+                    max_ns,
+                    percentile_ns: max_ns / 2,
+                },
+                which,
+            )
         };
+        let (a, accfb_bound) = law(accfb);
+        let (i, industrial_bound) = law(industrial);
         Self {
-            accfb: law(accfb_margin_s),
-            industrial: law(industrial_margin_s),
+            accfb: a,
+            industrial: i,
             percentile: 0.99,
             window: 1000,
             max_consecutive_misses: 3,
-            accfb_margin_s,
-            industrial_margin_s,
+            accfb_margin_s: accfb[0],
+            industrial_margin_s: industrial[0],
+            accfb_jitter_margin_s: accfb[1],
+            industrial_jitter_margin_s: industrial[1],
+            accfb_bound,
+            industrial_bound,
             safety_factor,
+        }
+    }
+
+    /// The margin (s) that bounds `law`'s maximum and which one it is.
+    pub fn bound_of(&self, law: LawKind) -> (Option<f64>, MarginBound) {
+        match law {
+            LawKind::Accfb => bounding_margin(self.accfb_margin_s, self.accfb_jitter_margin_s),
+            LawKind::Industrial => {
+                bounding_margin(self.industrial_margin_s, self.industrial_jitter_margin_s)
+            }
         }
     }
 

@@ -431,6 +431,17 @@ pub struct SimArgs {
     /// Sensor-to-actuation latency, us.
     #[arg(long = "latency-us", value_name = "L", default_value_t = 0.0)]
     pub latency_us: f64,
+    /// Time-varying latency on top of --latency-us, us: command k acts delta_k later, delta_k
+    /// in [0, J], still in order (single-axis files only).
+    #[arg(long = "jitter-us", value_name = "J", default_value_t = 0.0)]
+    pub jitter_us: f64,
+    /// How delta_k varies: `random` (seeded, uniform) or `switching` (0 and J in turn at the
+    /// loop's critical frequency, the pattern chosen to destabilise).
+    #[arg(long = "jitter-pattern", value_enum, default_value = "random")]
+    pub jitter_pattern: JitterPatternArg,
+    /// Seed of the random jitter pattern.
+    #[arg(long = "jitter-seed", value_name = "N", default_value_t = 0)]
+    pub jitter_seed: u64,
     /// Length of the record from the move start, s.
     #[arg(long, value_name = "S", default_value_t = 4.5)]
     pub duration: f64,
@@ -450,6 +461,22 @@ pub struct SimArgs {
     pub stop_at: Option<f64>,
 }
 
+/// `--jitter-pattern`.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+pub enum JitterPatternArg {
+    Random,
+    Switching,
+}
+
+impl From<JitterPatternArg> for crate::sim::JitterPattern {
+    fn from(v: JitterPatternArg) -> Self {
+        match v {
+            JitterPatternArg::Random => crate::sim::JitterPattern::Random,
+            JitterPatternArg::Switching => crate::sim::JitterPattern::Switching,
+        }
+    }
+}
+
 #[derive(Args, Debug)]
 pub struct MarginArgs {
     #[command(flatten)]
@@ -463,6 +490,10 @@ pub struct MarginArgs {
     /// Print JSON instead of text.
     #[arg(long)]
     pub json: bool,
+    /// Also the jitter margin of each law: the largest J such that every time-varying latency
+    /// in [0, J] is proven stable (a small-gain bound), and which margin bounds the budget.
+    #[arg(long)]
+    pub jitter: bool,
 }
 
 /// The program's `main`: parse, start the logs, run, report errors with their context.
@@ -531,6 +562,11 @@ fn spec_from(args: &SimArgs) -> anyhow::Result<SimSpec> {
     let cfg = args.config.load()?;
     let mut spec = SimSpec::from_config(&cfg);
     spec.latency_s = args.latency_us * 1e-6;
+    spec.jitter = crate::sim::Jitter {
+        amplitude_s: args.jitter_us * 1e-6,
+        pattern: args.jitter_pattern.into(),
+        seed: args.jitter_seed,
+    };
     spec.duration_s = args.duration;
     Ok(spec)
 }
@@ -538,6 +574,12 @@ fn spec_from(args: &SimArgs) -> anyhow::Result<SimSpec> {
 fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
     let machine = args.config.load_machine()?;
     if machine.single.is_none() || args.stop_at.is_some() {
+        if args.jitter_us != 0.0 {
+            anyhow::bail!(
+                "invalid --jitter-us = {}: the machine simulator (a machine file or --stop-at) has one constant latency; --jitter-us is for single-axis files",
+                args.jitter_us
+            );
+        }
         return run_machine_sim(&args, machine);
     }
     let spec = spec_from(&args)?;
@@ -584,6 +626,19 @@ fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
             String::new()
         }
     );
+    if spec.jitter.amplitude_s > 0.0 {
+        println!(
+            "latency {} us + {} jitter in [0, {}] us{}",
+            spec.latency_s * 1e6,
+            match spec.jitter.pattern {
+                crate::sim::JitterPattern::Random => format!("random (seed {})", spec.jitter.seed),
+                crate::sim::JitterPattern::Switching => "switching".into(),
+            },
+            spec.jitter.amplitude_s * 1e6,
+            main.jitter_switching_hz
+                .map_or(String::new(), |f| format!(" at {f:.2} Hz"))
+        );
+    }
     println!(
         "wrote {0}/trace.csv, {0}/metrics.json, {0}/positions.png, {0}/zoom.png, {0}/force.png",
         args.out.display()
@@ -760,12 +815,29 @@ fn run_margin(args: MarginArgs) -> anyhow::Result<ExitCode> {
                     };
                     margin::latency_limit(&q, &scenarios, args.max_latency_us * 1e-6)
                 })
-                .collect();
+                .collect::<Vec<_>>();
+            // The bound never exceeds the constant-delay margin: searched up to it.
+            let jitter = args.jitter.then(|| {
+                results
+                    .iter()
+                    .map(|r: &margin::LawMargin| {
+                        let q = MarginQuery {
+                            plant,
+                            controller: a.controller,
+                            sensors: a.sensors,
+                            law: r.law,
+                        };
+                        let max = r.latency_limit_s.unwrap_or(0.0);
+                        flexaxis_controller::jitter::jitter_limit(&q, &scenarios, max)
+                    })
+                    .collect()
+            });
             Some(AxisMargin {
                 axis: a,
                 plant,
                 scenarios: scenarios.len(),
                 results,
+                jitter,
             })
         })
         .collect();
@@ -773,19 +845,72 @@ fn run_margin(args: MarginArgs) -> anyhow::Result<ExitCode> {
         anyhow::bail!("the machine has no flexible axis: nothing for the margin analysis");
     }
     let single = machine.single.is_some();
+    let budgets = analyses
+        .iter()
+        .map(|a| {
+            let margins_of = |law: LawKind| {
+                let constant = a
+                    .results
+                    .iter()
+                    .find(|r| r.law == law)
+                    .and_then(|r| r.latency_limit_s);
+                let jitter = a.jitter.as_ref().and_then(|js| {
+                    js.iter()
+                        .find(|j| j.law == law)
+                        .and_then(|j| j.jitter_limit_s)
+                });
+                [constant, jitter]
+            };
+            flexaxis_controller::budget::from_margins_and_section(
+                margins_of(LawKind::Accfb),
+                margins_of(LawKind::Industrial),
+                &machine.budget,
+            )
+            .with_context(|| format!("the jitter budget of axis `{}`", a.axis.name))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
     if args.json {
-        let one = |a: &AxisMargin| {
+        let one = |(a, b): (&AxisMargin, &ipc_types::budget::BudgetLimits)| {
+            let laws: Vec<serde_json::Value> = a
+                .results
+                .iter()
+                .map(|r| {
+                    let mut v = serde_json::to_value(r).expect("a margin serialises");
+                    if let (Some(js), Some(o)) = (&a.jitter, v.as_object_mut()) {
+                        if let Some(j) = js.iter().find(|j| j.law == r.law) {
+                            o.insert("jitter_limit_s".into(), serde_json::json!(j.jitter_limit_s));
+                            o.insert(
+                                "jitter_beyond_range".into(),
+                                serde_json::json!(j.beyond_range),
+                            );
+                            o.insert(
+                                "jitter_worst_scenario".into(),
+                                serde_json::json!(j.worst_scenario),
+                            );
+                            o.insert("jitter_table".into(), serde_json::json!(j.table));
+                        }
+                        let (bound, which) = b.bound_of(r.law);
+                        o.insert("budget_bound".into(), serde_json::json!(which));
+                        o.insert("budget_margin_s".into(), serde_json::json!(bound));
+                        o.insert(
+                            "budget_max_us".into(),
+                            serde_json::json!(b.for_law(r.law).max_ns as f64 * 1e-3),
+                        );
+                    }
+                    v
+                })
+                .collect();
             serde_json::json!({
                 "sensors": a.axis.sensors.model,
                 "rate_hz": a.axis.controller.rate_hz,
                 "scenarios": a.scenarios,
                 "stiffness_range": [a.plant.min_stiffness_over_stroke(),
                     a.plant.stiffness(a.plant.stroke_min).max(a.plant.stiffness(a.plant.stroke_max))],
-                "laws": a.results,
+                "laws": laws,
             })
         };
         let v = if single {
-            one(&analyses[0])
+            one((&analyses[0], &budgets[0]))
         } else {
             serde_json::Value::Object(
                 [(
@@ -793,7 +918,8 @@ fn run_margin(args: MarginArgs) -> anyhow::Result<ExitCode> {
                     serde_json::Value::Object(
                         analyses
                             .iter()
-                            .map(|a| (a.axis.name.clone(), one(a)))
+                            .zip(&budgets)
+                            .map(|(a, b)| (a.axis.name.clone(), one((a, b))))
                             .collect(),
                     ),
                 )]
@@ -804,7 +930,7 @@ fn run_margin(args: MarginArgs) -> anyhow::Result<ExitCode> {
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(ExitCode::SUCCESS);
     }
-    for a in &analyses {
+    for (a, b) in analyses.iter().zip(&budgets) {
         if !single {
             let k = |x: f64| a.plant.stiffness(x);
             println!(
@@ -824,26 +950,27 @@ fn run_margin(args: MarginArgs) -> anyhow::Result<ExitCode> {
             );
         }
         print_margin(a, args.stroke_points);
-        if !single {
-            let margin_of = |law: LawKind| {
-                a.results
-                    .iter()
-                    .find(|r| r.law == law)
-                    .and_then(|r| r.latency_limit_s)
-            };
-            let b = flexaxis_controller::budget::from_margins_and_section(
-                margin_of(LawKind::Accfb),
-                margin_of(LawKind::Industrial),
-                &machine.budget,
-            )
-            .with_context(|| format!("the jitter budget of axis `{}`", a.axis.name))?;
+        let bound = |law: LawKind| b.bound_of(law).1.name();
+        if a.jitter.is_some() {
             println!(
-                "Jitter budget of axis `{}` (margin / safety factor {}): accfb {:.1} us, industrial {:.1} us.",
+                "Jitter budget{} (the smaller margin / safety factor {}): accfb {:.1} us ({}), industrial {:.1} us ({}).",
+                if single { String::new() } else { format!(" of axis `{}`", a.axis.name) },
+                machine.budget.safety_factor,
+                b.accfb.max_ns as f64 * 1e-3,
+                bound(LawKind::Accfb),
+                b.industrial.max_ns as f64 * 1e-3,
+                bound(LawKind::Industrial),
+            );
+        } else if !single {
+            println!(
+                "Jitter budget of axis `{}` from the constant-delay margin / safety factor {} alone (the run's also takes the jitter margin: see --jitter): accfb {:.1} us, industrial {:.1} us.",
                 a.axis.name,
                 machine.budget.safety_factor,
                 b.accfb.max_ns as f64 * 1e-3,
                 b.industrial.max_ns as f64 * 1e-3
             );
+        }
+        if !single {
             println!();
         }
     }
@@ -860,7 +987,7 @@ fn run_margin(args: MarginArgs) -> anyhow::Result<ExitCode> {
             let b = flexaxis_controller::budget::resolve_axis(m, i, &machine.budget, 1)
                 .with_context(|| format!("the jitter budget of axis `{}`", a.name))?;
             println!(
-                "Axis `{}` (rigid, {} kg, industrial loop, mass x 0.75 / 1 / 1.25): stable up to a latency of {}; jitter budget {:.1} us (no acceleration feedback).",
+                "Axis `{}` (rigid, {} kg, industrial loop, mass x 0.75 / 1 / 1.25): stable up to a latency of {}{}; jitter budget {:.1} us ({} bound; no acceleration feedback).",
                 a.name,
                 r.mass,
                 lm.latency_limit_s
@@ -869,7 +996,12 @@ fn run_margin(args: MarginArgs) -> anyhow::Result<ExitCode> {
                         l * 1e6,
                         if lm.beyond_range { " (or more)" } else { "" }
                     )),
-                b.industrial.max_ns as f64 * 1e-3
+                b.industrial_jitter_margin_s.map_or(String::new(), |j| format!(
+                    ", every time-varying latency in [0, {:.1} us] (jitter margin)",
+                    j * 1e6
+                )),
+                b.industrial.max_ns as f64 * 1e-3,
+                b.industrial_bound.name(),
             );
         }
     }
@@ -883,6 +1015,8 @@ struct AxisMargin<'a> {
     plant: ipc_types::PlantParams,
     scenarios: usize,
     results: Vec<margin::LawMargin>,
+    /// `--jitter`: the jitter margin of each law, in the order of `results`.
+    jitter: Option<Vec<flexaxis_controller::jitter::JitterMargin>>,
 }
 
 fn print_margin(a: &AxisMargin, stroke_points: usize) {
@@ -907,6 +1041,23 @@ fn print_margin(a: &AxisMargin, stroke_points: usize) {
                 r.law.name(),
                 r.worst_scenario
             ),
+        }
+        let Some(j) = a
+            .jitter
+            .as_ref()
+            .and_then(|js| js.iter().find(|j| j.law == r.law))
+        else {
+            continue;
+        };
+        match (j.jitter_limit_s, r.latency_limit_s) {
+            (Some(jl), Some(l)) => println!(
+                "  {:<10} proven stable for every time-varying latency in [0, J] up to J = {:.1} us ({:.2} x the constant-delay margin; worst scenario: {})",
+                "",
+                jl * 1e6,
+                jl / l,
+                j.worst_scenario
+            ),
+            _ => println!("  {:<10} no jitter margin (unstable at zero latency)", ""),
         }
     }
     println!("\nWorst-case spectral radius against latency:");

@@ -23,8 +23,100 @@ pub struct SimSpec {
     pub motion: MoveParams,
     /// Sensor-to-actuation latency L, s.
     pub latency_s: f64,
+    /// Time-varying latency on top of `latency_s`.
+    pub jitter: Jitter,
     /// Length of the record from the move start, s.
     pub duration_s: f64,
+}
+
+/// A time-varying latency: command k acts `latency_s + delta_k` after its sample, delta_k in
+/// [0, `amplitude_s`]; commands still take effect in order (the drive's FIFO).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Jitter {
+    /// J, s (0: none).
+    pub amplitude_s: f64,
+    pub pattern: JitterPattern,
+    /// Seed of the random pattern.
+    pub seed: u64,
+}
+
+impl Jitter {
+    /// No jitter.
+    pub const NONE: Jitter = Jitter {
+        amplitude_s: 0.0,
+        pattern: JitterPattern::Random,
+        seed: 0,
+    };
+}
+
+/// How delta_k varies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum JitterPattern {
+    /// Uniform in [0, J], independent per command (splitmix64 from the seed).
+    Random,
+    /// A square wave between 0 and J at the loop's critical frequency: the angle / (2 pi Ts) of
+    /// the eigenvalue that leaves the unit circle just past the constant-delay margin of the
+    /// simulated plant at its start position (`margin::critical_angle`), chosen to destabilise.
+    Switching,
+}
+
+/// The delta_k source of a [`ClosedLoop`].
+enum JitterSource {
+    None,
+    Random { amplitude_s: f64, state: u64 },
+    Switching { amplitude_s: f64, angle: f64 },
+}
+
+impl JitterSource {
+    fn next(&mut self, k: u64) -> f64 {
+        match self {
+            JitterSource::None => 0.0,
+            JitterSource::Random { amplitude_s, state } => {
+                // splitmix64
+                *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+                let mut z = *state;
+                z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+                z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+                z ^= z >> 31;
+                *amplitude_s * ((z >> 11) as f64 / (1u64 << 53) as f64)
+            }
+            JitterSource::Switching { amplitude_s, angle } => {
+                let phase = (k as f64 * *angle / std::f64::consts::TAU).fract();
+                if phase < 0.5 {
+                    *amplitude_s
+                } else {
+                    0.0
+                }
+            }
+        }
+    }
+}
+
+/// The switching pattern's angle, rad per sample, for `spec` started at load position `x0`: the
+/// critical mode of the nominal plant's loop just past its constant-delay margin (at
+/// `spec.latency_s` when that loop has no margin in [0, 0.1 s]).
+pub fn switching_angle(spec: &SimSpec, x0: f64) -> f64 {
+    use flexaxis_controller::margin::{
+        critical_angle, latency_limit, MarginQuery, Scenario, LATENCY_TOLERANCE_S,
+    };
+    let q = MarginQuery {
+        plant: spec.plant,
+        controller: spec.controller,
+        sensors: spec.sensors,
+        law: spec.controller.law,
+    };
+    let sc = Scenario {
+        name: "simulated".into(),
+        plant: spec.plant,
+        x0,
+    };
+    let m = latency_limit(&q, std::slice::from_ref(&sc), 0.1);
+    let at = match (m.latency_limit_s, m.beyond_range) {
+        (Some(l), false) => l + LATENCY_TOLERANCE_S,
+        _ => spec.latency_s,
+    };
+    critical_angle(&q, x0, at)
 }
 
 impl SimSpec {
@@ -35,6 +127,7 @@ impl SimSpec {
             controller: cfg.controller.params(),
             motion: cfg.motion.params(),
             latency_s: 0.0,
+            jitter: Jitter::NONE,
             duration_s: 4.5,
         }
     }
@@ -190,6 +283,8 @@ pub struct SimResult {
     pub plan_peak_force: f64,
     /// Samples at which the command exceeded the drive's force limit and was saturated.
     pub saturated_samples: usize,
+    /// The switching jitter pattern's frequency, Hz.
+    pub jitter_switching_hz: Option<f64>,
 }
 
 impl SimResult {
@@ -211,6 +306,9 @@ pub struct ClosedLoop {
     drive: Drive,
     dt: f64,
     latency: f64,
+    jitter: JitterSource,
+    /// The switching pattern's frequency, Hz.
+    switching_hz: Option<f64>,
     /// Commands waiting to take effect: (time they start to act, force).
     pending: VecDeque<(f64, f64)>,
     /// Force acting on the plant now.
@@ -238,8 +336,36 @@ impl ClosedLoop {
                 limit: "finite, >= 0 and <= 100 ms",
             });
         }
+        let j = spec.jitter.amplitude_s;
+        if !(j.is_finite() && j >= 0.0 && j <= 0.1) {
+            return Err(SimError::Invalid {
+                key: "jitter",
+                value: j,
+                limit: "finite, >= 0 and <= 100 ms",
+            });
+        }
         let dt = spec.controller.period();
-        let capacity = (spec.latency_s / dt).ceil() as usize + 2;
+        let capacity = ((spec.latency_s + j) / dt).ceil() as usize + 2;
+        let (jitter, switching_hz) = match spec.jitter.pattern {
+            _ if j == 0.0 => (JitterSource::None, None),
+            JitterPattern::Random => (
+                JitterSource::Random {
+                    amplitude_s: j,
+                    state: spec.jitter.seed,
+                },
+                None,
+            ),
+            JitterPattern::Switching => {
+                let angle = switching_angle(spec, initial.x2);
+                (
+                    JitterSource::Switching {
+                        amplitude_s: j,
+                        angle,
+                    },
+                    Some(angle / (std::f64::consts::TAU * dt)),
+                )
+            }
+        };
         let mut velocity =
             VelocityEstimator::new(spec.sensors.model, spec.sensors.velocity_cutoff_hz, dt);
         velocity.reset(initial.x1);
@@ -251,11 +377,18 @@ impl ClosedLoop {
             drive: Drive::new(spec.plant.force_limit),
             dt,
             latency: spec.latency_s,
+            jitter,
+            switching_hz,
             pending: VecDeque::with_capacity(capacity),
             acting: 0.0,
             k: 0,
             saturated_samples: 0,
         })
+    }
+
+    /// The switching pattern's frequency, Hz (None for other patterns or no jitter).
+    pub fn switching_hz(&self) -> Option<f64> {
+        self.switching_hz
     }
 
     /// Samples at t_k, computes u_k from `reference`, and integrates the plant to t_(k+1).
@@ -279,7 +412,10 @@ impl ClosedLoop {
             self.saturated_samples += 1;
         }
         let t_next = t + self.dt;
-        self.pending.push_back((t + self.latency, applied.applied));
+        // In order: a command that would act before an older one waits behind it (FIFO).
+        let delta = self.jitter.next(self.k);
+        self.pending
+            .push_back((t + self.latency + delta, applied.applied));
 
         // Integrate [t, t_next) piecewise between the instants pending commands take effect.
         let mut t_now = t;
@@ -355,5 +491,6 @@ pub fn simulate(spec: &SimSpec) -> Result<SimResult, SimError> {
         plan_duration_s: plan.t_end,
         plan_peak_force: plan.peak_force,
         saturated_samples: closed_loop.saturated_samples,
+        jitter_switching_hz: closed_loop.switching_hz(),
     })
 }

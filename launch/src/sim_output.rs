@@ -25,6 +25,8 @@ fn params_value(result: &SimResult) -> Value {
         "smooth_ms": s.motion.smooth_ms,
         "sensors": s.sensors.model,
         "latency_s": s.latency_s,
+        "jitter": s.jitter,
+        "jitter_switching_hz": result.jitter_switching_hz,
         "seed": s.sensors.seed,
         "duration_s": s.duration_s,
         "plant": s.plant,
@@ -83,7 +85,7 @@ fn points_in(t: &[f64], y: &[f64], scale: f64, offset: f64, t0: f64) -> Vec<(f64
 fn describe(r: &SimResult) -> String {
     let s = &r.spec;
     format!(
-        "{} reference, {} profile, J = {} m/s^3, {} sensors, latency {} us",
+        "{} reference, {} profile, J = {} m/s^3, {} sensors, latency {} us{}",
         s.motion.mode.name(),
         s.motion.profile.name(),
         s.motion.j_max,
@@ -91,7 +93,19 @@ fn describe(r: &SimResult) -> String {
             ipc_types::SensorModel::Ideal => "ideal",
             ipc_types::SensorModel::Realistic => "realistic",
         },
-        s.latency_s * 1e6
+        s.latency_s * 1e6,
+        if s.jitter.amplitude_s > 0.0 {
+            format!(
+                " + {} jitter of {} us",
+                match s.jitter.pattern {
+                    crate::sim::JitterPattern::Random => "random",
+                    crate::sim::JitterPattern::Switching => "switching",
+                },
+                s.jitter.amplitude_s * 1e6
+            )
+        } else {
+            String::new()
+        }
     )
 }
 

@@ -2,8 +2,10 @@
 //! stability margin, and the per-cycle check that degrades or stops the axis when it is broken.
 //!
 //! The margin analysis gives, per law, the largest constant latency at which the sampled loop is
-//! still stable over the stroke and the model-error set. The budget divides it by a safety factor
-//! (jitter is not a constant latency, and the analysis is linear). Three limits are checked every
+//! still stable over the stroke and the model-error set ([`crate::margin`]), and the largest
+//! interval [0, J] of time-varying latency it provably survives ([`crate::jitter`]). The budget
+//! divides the smaller of the two by a safety factor (the analysis is linear) and records which
+//! one bound it. Three limits are checked every
 //! cycle: one sample above the maximum, a high percentile over a sliding window above its limit,
 //! and consecutive deadline misses. Pure logic: fixed storage allocated in `new`, nothing in
 //! `check` allocates, locks or reads a clock.
@@ -159,12 +161,15 @@ impl JitterBudget {
 pub enum BudgetError {
     /// An override beyond what the law's stability margin allows.
     #[error(
-        "invalid `{key}` = {value_us} us: must be at most the {law} loop's stability margin \
-         {margin_us:.1} us / budget.safety_factor {safety_factor} = {limit_us:.1} us"
+        "invalid `{key}` = {value_us} us: must be at most the {law} loop's {bound} margin \
+         {margin_us:.1} us (the smaller of its constant-delay and jitter margins, `flexaxis \
+         margin --jitter`) / budget.safety_factor {safety_factor} = {limit_us:.1} us"
     )]
     AboveMargin {
         key: &'static str,
         law: &'static str,
+        /// Which margin bounds it: "constant-delay" or "jitter".
+        bound: &'static str,
         value_us: f64,
         margin_us: f64,
         safety_factor: f64,
@@ -179,9 +184,10 @@ pub enum BudgetError {
     },
 }
 
-/// The run's budget from its configuration: for each law the stability margin of `flexaxis
-/// margin` (the configured plant, gains and sensors, over `stroke_points` points and the
-/// model-error set) divided by `budget.safety_factor`, or a `[budget]` override below it. Both
+/// The run's budget from its configuration: for each law the smaller of the constant-delay and
+/// the jitter margin of `flexaxis margin --jitter` (the configured plant, gains and sensors, over
+/// `stroke_points` points and the model-error set) divided by `budget.safety_factor`, or a
+/// `[budget]` override below it. Both
 /// laws are always analysed; an override above margin / safety factor is refused, whatever
 /// timing profile asked for it.
 pub fn resolve(cfg: &ipc_types::Config, stroke_points: usize) -> Result<BudgetLimits, BudgetError> {
@@ -211,8 +217,17 @@ pub fn resolve_loop(
     b: &ipc_types::config::BudgetSection,
     stroke_points: usize,
 ) -> Result<BudgetLimits, BudgetError> {
+    let [accfb, industrial] = loop_margins(model, stroke_points);
+    from_margins_and_section(accfb, industrial, b)
+}
+
+/// [constant-delay, jitter] margins, s, of each law of `model` ([accfb, industrial]) over
+/// `stroke_points` stroke points and the model-error set; both are searched up to 20 ms
+/// (acceleration feedback) and 50 ms (industrial).
+pub fn loop_margins(model: &LoopModel, stroke_points: usize) -> [[Option<f64>; 2]; 2] {
     use crate::margin::{latency_limit, scenarios, MarginQuery};
     let plant = model.plant;
+    let sc = scenarios(&plant, stroke_points.max(1));
     let margin_of = |law: LawKind, max_s: f64| {
         let q = MarginQuery {
             plant,
@@ -220,13 +235,16 @@ pub fn resolve_loop(
             sensors: model.sensors,
             law,
         };
-        latency_limit(&q, &scenarios(&plant, stroke_points.max(1)), max_s).latency_limit_s
+        let constant = latency_limit(&q, &sc, max_s).latency_limit_s;
+        // The jitter bound never exceeds the constant-delay margin (a constant latency is one of
+        // the sequences it covers): no need to search past it.
+        let jitter = constant.and_then(|c| crate::jitter::jitter_limit(&q, &sc, c).jitter_limit_s);
+        [constant, jitter]
     };
-    from_margins_and_section(
+    [
         margin_of(LawKind::Accfb, 0.02),
         margin_of(LawKind::Industrial, 0.05),
-        b,
-    )
+    ]
 }
 
 /// The budget of axis `i` of `machine`: a flexible axis's from its loop over the stiffness
@@ -253,12 +271,11 @@ pub fn resolve_axis(
             stroke_points,
         ),
         (ipc_types::machine::AxisPlant::Rigid(r), None) => {
-            let m = crate::margin::rigid_latency_limit(r, &axis.controller, &axis.sensors, 0.05);
             let section = ipc_types::config::BudgetSection {
                 accfb_max_us: None,
                 ..*b
             };
-            from_margins_and_section(None, m.latency_limit_s, &section)
+            from_margins_and_section([None, None], rigid_margins(r, axis), &section)
         }
         (ipc_types::machine::AxisPlant::Flexible { .. }, None) => {
             unreachable!("a flexible axis always spans a plant")
@@ -266,20 +283,36 @@ pub fn resolve_axis(
     }
 }
 
-/// The budget of a loop whose stability margins (latency limits, s; None: unstable at any
-/// latency) are known: margin / `b.safety_factor` per law, or `b`'s override below it.
+/// [constant-delay, jitter] margins, s, of a rigid axis's industrial loop (its mass x 0.75 / 1 /
+/// 1.25, searched up to 50 ms).
+pub fn rigid_margins(
+    r: &ipc_types::machine::RigidParams,
+    axis: &ipc_types::machine::AxisParams,
+) -> [Option<f64>; 2] {
+    let constant = crate::margin::rigid_latency_limit(r, &axis.controller, &axis.sensors, 0.05)
+        .latency_limit_s;
+    let jitter = constant.and_then(|c| {
+        crate::jitter::rigid_jitter_limit(r, &axis.controller, &axis.sensors, c).jitter_limit_s
+    });
+    [constant, jitter]
+}
+
+/// The budget of a loop whose [constant-delay, jitter] margins per law (s; constant-delay None:
+/// unstable at any latency; jitter None: not analysed) are known: the smaller margin /
+/// `b.safety_factor` per law, or `b`'s override below it.
 pub fn from_margins_and_section(
-    accfb: Option<f64>,
-    industrial: Option<f64>,
+    accfb: [Option<f64>; 2],
+    industrial: [Option<f64>; 2],
     b: &ipc_types::config::BudgetSection,
 ) -> Result<BudgetLimits, BudgetError> {
-    let mut limits = BudgetLimits::from_margins(accfb, industrial, b.safety_factor);
+    let mut limits = BudgetLimits::from_all_margins(accfb, industrial, b.safety_factor);
     let overridden = |key: &'static str,
                       law: LawKind,
                       us: Option<f64>,
-                      margin_s: Option<f64>|
+                      margins: [Option<f64>; 2]|
      -> Result<Option<LawBudget>, BudgetError> {
         let Some(us) = us else { return Ok(None) };
+        let (margin_s, bound) = ipc_types::budget::bounding_margin(margins[0], margins[1]);
         let Some(m) = margin_s else {
             return Err(BudgetError::Unstable {
                 key,
@@ -294,6 +327,10 @@ pub fn from_margins_and_section(
             return Err(BudgetError::AboveMargin {
                 key,
                 law: law.name(),
+                bound: match bound {
+                    ipc_types::budget::MarginBound::ConstantDelay => "constant-delay",
+                    ipc_types::budget::MarginBound::Jitter => "jitter",
+                },
                 value_us: us,
                 margin_us: m * 1e6,
                 safety_factor: b.safety_factor,

@@ -13,6 +13,7 @@ pub mod budget;
 pub mod laws;
 pub mod linalg;
 pub mod machine;
+pub mod jitter;
 pub mod margin;
 pub mod path_stop;
 pub mod process;

@@ -153,12 +153,14 @@ pub fn balance(a: &mut DMatrix<f64>) -> Vec<f64> {
 
 /// max |lambda| over the eigenvalues of a square matrix (balanced first).
 pub fn spectral_radius(a: &DMatrix<f64>) -> f64 {
+    eigenvalues(a).iter().map(|z| z.norm()).fold(0.0, f64::max)
+}
+
+/// The eigenvalues of a square matrix (balanced first), in no particular order.
+pub fn eigenvalues(a: &DMatrix<f64>) -> Vec<nalgebra::Complex<f64>> {
     let mut b = a.clone();
     balance(&mut b);
-    b.complex_eigenvalues()
-        .iter()
-        .map(|z| z.norm())
-        .fold(0.0, f64::max)
+    b.complex_eigenvalues().iter().copied().collect()
 }
 
 #[cfg(test)]

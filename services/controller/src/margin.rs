@@ -133,7 +133,7 @@ impl Layout {
 }
 
 /// Continuous plant linearised at rest at load position `x0`: (A, B).
-fn plant_matrices(plant: &PlantParams, x0: f64) -> (DMatrix<f64>, DVector<f64>) {
+pub(crate) fn plant_matrices(plant: &PlantParams, x0: f64) -> (DMatrix<f64>, DVector<f64>) {
     let k = plant.stiffness(x0);
     let (m1, m2, c) = (plant.m1, plant.m2, plant.c);
     #[rustfmt::skip]
@@ -148,7 +148,7 @@ fn plant_matrices(plant: &PlantParams, x0: f64) -> (DMatrix<f64>, DVector<f64>) 
 }
 
 /// (e^(A h), int_0^h e^(A s) ds B) by the augmented-matrix exponential.
-fn zoh(a: &DMatrix<f64>, b: &DVector<f64>, h: f64) -> (DMatrix<f64>, DVector<f64>) {
+pub(crate) fn zoh(a: &DMatrix<f64>, b: &DVector<f64>, h: f64) -> (DMatrix<f64>, DVector<f64>) {
     let n = a.nrows();
     if h == 0.0 {
         return (DMatrix::identity(n, n), DVector::zeros(n));
@@ -164,7 +164,7 @@ fn zoh(a: &DMatrix<f64>, b: &DVector<f64>, h: f64) -> (DMatrix<f64>, DVector<f64
 }
 
 /// Splits a latency into whole periods d and the fraction f in [0, 1).
-fn split_latency(latency_s: f64, ts: f64) -> (usize, f64) {
+pub(crate) fn split_latency(latency_s: f64, ts: f64) -> (usize, f64) {
     let periods = latency_s / ts;
     let d = periods.floor();
     let f = periods - d;
@@ -192,7 +192,7 @@ pub fn closed_loop_matrix(q: &MarginQuery, x0: f64, latency_s: f64) -> DMatrix<f
 ///
 /// # Panics
 /// If `latency_s` is negative or not finite, or `q.law` is acceleration feedback without `a2`.
-fn assemble(
+pub(crate) fn assemble(
     q: &MarginQuery,
     a: &DMatrix<f64>,
     b: &DVector<f64>,
@@ -299,16 +299,28 @@ pub fn rigid_closed_loop_matrix(
     sensors: &SensorParams,
     latency_s: f64,
 ) -> DMatrix<f64> {
+    let (a, b) = rigid_plant_matrices(rigid);
+    assemble(&rigid_query(controller, sensors), &a, &b, None, latency_s)
+}
+
+/// Continuous rigid axis [x1, v1]: (A, B) of m x1'' = u - c_v x1'.
+pub(crate) fn rigid_plant_matrices(
+    rigid: &ipc_types::machine::RigidParams,
+) -> (DMatrix<f64>, DVector<f64>) {
     let (m, c) = (rigid.mass, rigid.viscous);
     let a = DMatrix::from_row_slice(2, 2, &[0.0, 1.0, 0.0, -c / m]);
     let b = DVector::from_column_slice(&[0.0, 1.0 / m]);
-    let q = MarginQuery {
+    (a, b)
+}
+
+/// The query `assemble` takes for a rigid axis's industrial loop (its plant is not used).
+pub(crate) fn rigid_query(controller: &ControllerParams, sensors: &SensorParams) -> MarginQuery {
+    MarginQuery {
         plant: PlantParams::default(),
         controller: *controller,
         sensors: *sensors,
         law: LawKind::Industrial,
-    };
-    assemble(&q, &a, &b, None, latency_s)
+    }
 }
 
 /// [`latency_limit`] of a rigid axis's industrial loop over its mass x {0.75, 1, 1.25}
@@ -341,6 +353,16 @@ pub fn rigid_latency_limit(
             })
     };
     scan(LawKind::Industrial, max_latency_s, worst)
+}
+
+/// The angle, rad per sample in [0, pi], of the eigenvalue of largest modulus of the closed loop
+/// of `q` at `x0` with `latency_s`: just past [`latency_limit`], the mode that crosses the unit
+/// circle (the loop's critical frequency is angle / (2 pi Ts)).
+pub fn critical_angle(q: &MarginQuery, x0: f64, latency_s: f64) -> f64 {
+    linalg::eigenvalues(&closed_loop_matrix(q, x0, latency_s))
+        .into_iter()
+        .max_by(|a, b| a.norm().total_cmp(&b.norm()))
+        .map_or(0.0, |z| z.arg().abs())
 }
 
 /// Spectral radius of the closed loop of `q` at `x0` with `latency_s`: stable iff < 1.
@@ -444,14 +466,32 @@ pub fn latency_limit(q: &MarginQuery, scenarios: &[Scenario], max_latency_s: f64
 /// # Panics
 /// If `max_latency_s` is negative or not finite.
 fn scan(law: LawKind, max_latency_s: f64, worst: impl Fn(f64) -> (f64, String)) -> LawMargin {
+    scan_with(
+        law,
+        max_latency_s,
+        LATENCY_GRID_STEP_S,
+        LATENCY_TOLERANCE_S,
+        worst,
+    )
+}
+
+/// [`scan`] with its grid step and bisection tolerance, s: the first grid point where
+/// `worst(x).0 >= 1`, then bisection down to `tolerance_s`.
+pub(crate) fn scan_with(
+    law: LawKind,
+    max_latency_s: f64,
+    step_s: f64,
+    tolerance_s: f64,
+    worst: impl Fn(f64) -> (f64, String),
+) -> LawMargin {
     assert!(
         max_latency_s.is_finite() && max_latency_s >= 0.0,
         "max latency {max_latency_s} s must be finite and >= 0"
     );
-    let steps = (max_latency_s / LATENCY_GRID_STEP_S + 1e-9).floor() as usize;
+    let steps = (max_latency_s / step_s + 1e-9).floor() as usize;
     let mut table = Vec::with_capacity(steps + 1);
     for i in 0..=steps {
-        let lat = i as f64 * LATENCY_GRID_STEP_S;
+        let lat = i as f64 * step_s;
         let (rho, name) = worst(lat);
         table.push((lat, rho));
         if rho < 1.0 {
@@ -466,8 +506,8 @@ fn scan(law: LawKind, max_latency_s: f64, worst: impl Fn(f64) -> (f64, String)) 
                 table,
             };
         }
-        let (mut lo, mut hi, mut hi_name) = (lat - LATENCY_GRID_STEP_S, lat, name);
-        while hi - lo > LATENCY_TOLERANCE_S {
+        let (mut lo, mut hi, mut hi_name) = (lat - step_s, lat, name);
+        while hi - lo > tolerance_s {
             let mid = 0.5 * (lo + hi);
             let (rho_mid, name_mid) = worst(mid);
             if rho_mid < 1.0 {
@@ -485,7 +525,7 @@ fn scan(law: LawKind, max_latency_s: f64, worst: impl Fn(f64) -> (f64, String)) 
             table,
         };
     }
-    let lat = steps as f64 * LATENCY_GRID_STEP_S;
+    let lat = steps as f64 * step_s;
     LawMargin {
         law,
         latency_limit_s: Some(lat),
