@@ -2,7 +2,9 @@
 //! them ([`laws`]), motor velocity estimation ([`velocity`]), the sampled closed-loop stability
 //! analysis ([`margin`]), the jitter budget derived from it ([`budget`]), the axis state
 //! machine of one controller cycle ([`axis`]), the one loop of every axis of a machine
-//! ([`machine`]) and the stop of several axes along their path ([`path_stop`]).
+//! ([`machine`]), the stop of several axes along their path ([`path_stop`]) and the
+//! identification of a flexible axis's load mode (stiffness and damping) from a closed-loop
+//! multisine experiment ([`modal_fit`]).
 //!
 //! All of that is pure logic with no IPC, file or clock: the offline simulator and the tests call
 //! the same code. Only [`process`] (the 1 kHz `flexaxis-controller` process) touches iceoryx2,
@@ -10,11 +12,12 @@
 
 pub mod axis;
 pub mod budget;
+pub mod jitter;
 pub mod laws;
 pub mod linalg;
 pub mod machine;
-pub mod jitter;
 pub mod margin;
+pub mod modal_fit;
 pub mod path_stop;
 pub mod process;
 pub mod velocity;
