@@ -55,9 +55,12 @@ impl Jitter {
 pub enum JitterPattern {
     /// Uniform in [0, J], independent per command (splitmix64 from the seed).
     Random,
-    /// A square wave between 0 and J at the loop's critical frequency: the angle / (2 pi Ts) of
-    /// the eigenvalue that leaves the unit circle just past the constant-delay margin of the
-    /// simulated plant at its start position (`margin::critical_angle`), chosen to destabilise.
+    /// A square wave between 0 and J toggling twice per period of the loop's critical mode (the
+    /// eigenvalue that leaves the unit circle just past the constant-delay margin of the
+    /// simulated plant at its start position, `margin::critical_angle`): the delay pumps that
+    /// mode as a parametric resonance. Chosen to destabilise: at the critical frequency itself
+    /// (one toggle per half period) the loop decays even with J at 1.5 x the constant-delay
+    /// margin, at twice it grows from 1.2 x (tests/offline_jitter.rs).
     Switching,
 }
 
@@ -93,9 +96,9 @@ impl JitterSource {
     }
 }
 
-/// The switching pattern's angle, rad per sample, for `spec` started at load position `x0`: the
-/// critical mode of the nominal plant's loop just past its constant-delay margin (at
-/// `spec.latency_s` when that loop has no margin in [0, 0.1 s]).
+/// The switching pattern's angle, rad per sample, for `spec` started at load position `x0`: twice
+/// the angle of the critical mode of the nominal plant's loop just past its constant-delay margin
+/// (at `spec.latency_s` when that loop has no margin in [0, 0.1 s]), at most pi.
 pub fn switching_angle(spec: &SimSpec, x0: f64) -> f64 {
     use flexaxis_controller::margin::{
         critical_angle, latency_limit, MarginQuery, Scenario, LATENCY_TOLERANCE_S,
@@ -116,7 +119,7 @@ pub fn switching_angle(spec: &SimSpec, x0: f64) -> f64 {
         (Some(l), false) => l + LATENCY_TOLERANCE_S,
         _ => spec.latency_s,
     };
-    critical_angle(&q, x0, at)
+    (2.0 * critical_angle(&q, x0, at)).min(std::f64::consts::PI)
 }
 
 impl SimSpec {
