@@ -275,6 +275,9 @@ pub struct ControllerSection {
     pub kd: f64,
     /// Industrial integral gain, N/(m s). Default 0.
     pub ki: f64,
+    /// Drift watch: a move's estimate of m1 or m2 departing from the values above by more
+    /// than this fraction raises `model_drift`. Default 0.1 (10 %).
+    pub drift_warn: f64,
 }
 
 impl Default for ControllerSection {
@@ -290,6 +293,7 @@ impl Default for ControllerSection {
             kp: c.kp,
             kd: c.kd,
             ki: c.ki,
+            drift_warn: c.drift_warn,
         }
     }
 }
@@ -306,6 +310,7 @@ impl ControllerSection {
             kp: self.kp,
             kd: self.kd,
             ki: self.ki,
+            drift_warn: self.drift_warn,
         }
     }
 
@@ -321,6 +326,13 @@ impl ControllerSection {
         positive("controller.kp", self.kp)?;
         positive("controller.kd", self.kd)?;
         non_negative("controller.ki", self.ki)?;
+        if !(self.drift_warn.is_finite() && self.drift_warn > 0.0 && self.drift_warn <= 1.0) {
+            return Err(out_of_range(
+                "controller.drift_warn",
+                self.drift_warn,
+                "a fraction in (0, 1], e.g. 0.1 for 10 %",
+            ));
+        }
         Ok(())
     }
 }

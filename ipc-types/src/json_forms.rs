@@ -252,6 +252,14 @@ pub struct MoveDoneMessage {
     pub plan_id: u32,
     pub samples: u32,
     pub completed: bool,
+    /// The drift watch's mass estimates and their 95 % half-widths, kg (`null`: none).
+    pub m1_est_kg: Option<f64>,
+    pub m2_est_kg: Option<f64>,
+    pub m1_ci95_kg: Option<f64>,
+    pub m2_ci95_kg: Option<f64>,
+    /// The estimate departs from the controller's value by more than `drift_warn`.
+    pub m1_drift: bool,
+    pub m2_drift: bool,
 }
 
 impl MoveDoneMessage {
@@ -276,6 +284,12 @@ impl MoveDoneMessage {
             plan_id: m.plan_id,
             samples: m.samples,
             completed: m.completed == 1,
+            m1_est_kg: reached(m.m1_est_kg),
+            m2_est_kg: reached(m.m2_est_kg),
+            m1_ci95_kg: reached(m.m1_ci95_kg),
+            m2_ci95_kg: reached(m.m2_ci95_kg),
+            m1_drift: m.model_drift & crate::messages::moves::DRIFT_M1 != 0,
+            m2_drift: m.model_drift & crate::messages::moves::DRIFT_M2 != 0,
         }
     }
 }
@@ -297,4 +311,10 @@ pub const MOVE_DONE_FIELDS: &[(&str, Json)] = &[
     ("plan_id", Json::Integer),
     ("samples", Json::Integer),
     ("completed", Json::Boolean),
+    ("m1_est_kg", Json::Number),
+    ("m2_est_kg", Json::Number),
+    ("m1_ci95_kg", Json::Number),
+    ("m2_ci95_kg", Json::Number),
+    ("m1_drift", Json::Boolean),
+    ("m2_drift", Json::Boolean),
 ];

@@ -197,6 +197,18 @@ pub struct ControllerParams {
     pub kd: f64,
     /// Industrial loop integral gain, N/(m s); 0 disables the integrator.
     pub ki: f64,
+    /// Relative departure of a mass estimated from a move (m1 or m2 against the values above)
+    /// beyond which the supervisor's drift watch raises `model_drift`, e.g. 0.1. Not used by
+    /// the laws.
+    #[serde(default = "default_drift_warn")]
+    pub drift_warn: f64,
+}
+
+/// Default of [`ControllerParams::drift_warn`]: 10 %.
+pub const DEFAULT_DRIFT_WARN: f64 = 0.10;
+
+fn default_drift_warn() -> f64 {
+    DEFAULT_DRIFT_WARN
 }
 
 impl ControllerParams {
@@ -225,6 +237,7 @@ impl Default for ControllerParams {
             kp: 5.4e5,
             kd: 1.1e4,
             ki: 0.0,
+            drift_warn: DEFAULT_DRIFT_WARN,
         }
     }
 }

@@ -56,10 +56,15 @@ pub enum EventKind {
     /// The drive reports a fault of its own (its power stage; on EtherCAT the statusword's
     /// fault bit with 0x603F); value = fault flags.
     DriveFault = 20,
+    /// The supervisor's drift watch: a move's estimate of a modal mass departs from the
+    /// controller's by more than `controller.drift_warn`; value = the relative departure,
+    /// limit = `drift_warn`. Raised by the trajectory supervisor (through the move it closed),
+    /// not by the controller: recorded with seq 0.
+    ModelDrift = 21,
 }
 
 impl EventKind {
-    pub const ALL: [EventKind; 20] = [
+    pub const ALL: [EventKind; 21] = [
         EventKind::BudgetMaxExceeded,
         EventKind::BudgetPercentileExceeded,
         EventKind::DeadlineMisses,
@@ -80,6 +85,7 @@ impl EventKind {
         EventKind::EventsDropped,
         EventKind::MachineStop,
         EventKind::DriveFault,
+        EventKind::ModelDrift,
     ];
 
     pub fn from_code(field: &'static str, v: u32) -> Result<Self, Reject> {
@@ -116,6 +122,7 @@ impl EventKind {
             EventKind::EventsDropped => "events_dropped",
             EventKind::MachineStop => "machine_stop",
             EventKind::DriveFault => "drive_fault",
+            EventKind::ModelDrift => "model_drift",
         }
     }
 }

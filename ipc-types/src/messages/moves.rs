@@ -8,7 +8,7 @@ use iceoryx2::prelude::ZeroCopySend;
 /// (never settled) is NaN.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("flexaxis::MoveDone/1")]
+#[type_name("flexaxis::MoveDone/2")]
 pub struct MoveDone {
     /// Strictly increasing from 1.
     pub seq: u64,
@@ -31,6 +31,12 @@ pub struct MoveDone {
     pub e1_max_m: f64,
     /// Largest commanded force, N.
     pub u_max_n: f64,
+    /// The drift watch's estimates of the modal masses from this move's record, kg, and the
+    /// half-widths of their 95 % intervals (NaN: not estimated; the moves file says why).
+    pub m1_est_kg: f64,
+    pub m2_est_kg: f64,
+    pub m1_ci95_kg: f64,
+    pub m2_ci95_kg: f64,
     pub plan_id: u32,
     /// Telemetry records of the move.
     pub samples: u32,
@@ -40,9 +46,17 @@ pub struct MoveDone {
     pub direction: u8,
     /// 1 when the controller reported the end of the plan.
     pub completed: u8,
+    /// [`DRIFT_M1`] | [`DRIFT_M2`]: which estimate departs from the controller's value by
+    /// more than `controller.drift_warn` (0: none, or not estimated).
+    pub model_drift: u8,
     /// Zero.
-    pub _reserved: [u8; 5],
+    pub _reserved: [u8; 4],
 }
+
+/// [`MoveDone::model_drift`] bit: the m1 estimate drifted.
+pub const DRIFT_M1: u8 = 1;
+/// [`MoveDone::model_drift`] bit: the m2 estimate drifted.
+pub const DRIFT_M2: u8 = 2;
 
 impl MoveDone {
     /// The direction's name as the moves file writes it.
@@ -91,6 +105,16 @@ unsafe impl Message for MoveDone {
         check_metric("res_amp_m", self.res_amp_m)?;
         check_metric("e1_max_m", self.e1_max_m)?;
         check_metric("u_max_n", self.u_max_n)?;
+        check_metric("m1_est_kg", self.m1_est_kg)?;
+        check_metric("m2_est_kg", self.m2_est_kg)?;
+        check_metric("m1_ci95_kg", self.m1_ci95_kg)?;
+        check_metric("m2_ci95_kg", self.m2_ci95_kg)?;
+        if self.model_drift & !(DRIFT_M1 | DRIFT_M2) != 0 {
+            return Err(Reject::BadEnum {
+                field: "model_drift",
+                value: self.model_drift as u32,
+            });
+        }
         if self.direction > 2 {
             return Err(Reject::BadEnum {
                 field: "direction",
@@ -165,7 +189,7 @@ mod tests {
             ),
             (
                 MoveDone {
-                    _reserved: [1, 0, 0, 0, 0],
+                    _reserved: [1, 0, 0, 0],
                     ..ok()
                 },
                 "_reserved",

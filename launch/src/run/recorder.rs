@@ -298,6 +298,11 @@ struct Intake<W: Write> {
     new_events: Vec<RecordedEvent>,
     path: PathError,
     mcap: McapSlot,
+    /// Finished moves from the trajectory supervisor (the drift watch's verdicts).
+    move_gate: SeqGate,
+    /// Per axis: the controller's (m1, m2, drift_warn) and its period, ns.
+    drift_reference: Vec<(f64, f64, f64)>,
+    period_ns: f64,
 }
 
 /// The file `run.mcap` is written to.
@@ -412,7 +417,52 @@ impl<W: Write> Intake<W> {
             new_events: Vec::new(),
             path: PathError::default(),
             mcap: McapSlot::Off,
+            move_gate: SeqGate::new(),
+            drift_reference: run
+                .machine
+                .axes
+                .iter()
+                .map(|a| (a.controller.m1, a.controller.m2, a.controller.drift_warn))
+                .collect(),
+            period_ns: 1e9 / run.machine.axes[0].controller.rate_hz,
         })
+    }
+
+    /// A finished move: when the supervisor's drift watch found a modal mass off the
+    /// controller's, a `model_drift` event (seq 0: not the controller's sequence) with the
+    /// larger departure of the drifted masses as its value and `drift_warn` as its limit.
+    fn move_done(&mut self, m: &ipc_types::messages::MoveDone) {
+        use ipc_types::messages::moves::{DRIFT_M1, DRIFT_M2};
+        let limits = self.limits[(m.axis as usize).min(self.limits.len() - 1)];
+        if self.move_gate.check(m, &limits).is_err() || m.model_drift == 0 {
+            return;
+        }
+        let Some(&(m1, m2, warn)) = self.drift_reference.get(m.axis as usize) else {
+            return;
+        };
+        let mut value: f64 = 0.0;
+        for (bit, est, reference) in [(DRIFT_M1, m.m1_est_kg, m1), (DRIFT_M2, m.m2_est_kg, m2)] {
+            let d = est / reference - 1.0;
+            if m.model_drift & bit != 0 && d.abs() > value.abs() {
+                value = d;
+            }
+        }
+        let since_ns = m.t_ns.saturating_sub(self.epoch_ns);
+        let r = RecordedEvent {
+            seq: 0,
+            axis: self
+                .names
+                .get(m.axis as usize)
+                .cloned()
+                .unwrap_or_else(|| format!("axis{}", m.axis)),
+            t_s: since_ns as f64 * 1e-9,
+            cycle: (since_ns as f64 / self.period_ns) as u64,
+            kind: EventKind::ModelDrift,
+            value,
+            limit: warn,
+        };
+        self.mcap.event(&r, m.t_ns);
+        self.new_events.push(r);
     }
 
     fn telemetry(&mut self, t: &Telemetry) {
@@ -600,11 +650,12 @@ impl Recorder {
                     let node = services::create_node(&cfg, "recorder")?;
                     let telemetry = services::subscriber(&services::telemetry_service(&node)?)?;
                     let events = services::subscriber(&services::events_service(&node)?)?;
+                    let moves = services::subscriber(&services::moves_service(&node)?)?;
                     let file = std::fs::File::create(&trace_path)?;
                     let event_file = EventWriter::create(&events_path)?;
-                    Ok((node, telemetry, events, file, event_file))
+                    Ok((node, telemetry, events, moves, file, event_file))
                 })();
-                let (_node, telemetry, events, file, event_file) = match setup {
+                let (_node, telemetry, events, moves, file, event_file) = match setup {
                     Ok(v) => {
                         let _ = tx.send(Ok(()));
                         v
@@ -624,6 +675,9 @@ impl Recorder {
                     }
                     while let Some(s) = events.receive()? {
                         intake.event(s.payload());
+                    }
+                    while let Some(s) = moves.receive()? {
+                        intake.move_done(s.payload());
                     }
                     intake.write()?;
                     if finishing {

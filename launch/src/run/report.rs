@@ -278,6 +278,105 @@ fn moves_table(s: &mut String, moves: &Result<Vec<MoveEntry>, String>) -> std::f
     Ok(())
 }
 
+/// The drift watch of one axis: the line that says whether its modal masses drifted, then
+/// each move's estimates against the controller's values.
+fn drift_section(
+    s: &mut String,
+    name: &str,
+    controller: &ipc_types::ControllerParams,
+    moves: &Result<Vec<MoveEntry>, String>,
+) -> std::fmt::Result {
+    use flexaxis_trajectory::identify::MassVerdict;
+    let Ok(list) = moves else { return Ok(()) };
+    let checked: Vec<(&MoveEntry, &flexaxis_trajectory::identify::MassCheck)> = list
+        .iter()
+        .filter_map(|m| m.masses.as_ref().map(|c| (m, c)))
+        .collect();
+    let failed = list.iter().filter(|m| m.masses_error.is_some()).count();
+    if checked.is_empty() && failed == 0 {
+        return Ok(());
+    }
+    let warn = controller.drift_warn;
+    let drifted: Vec<_> = checked
+        .iter()
+        .filter(|(_, c)| c.verdict == MassVerdict::ModelDrift)
+        .collect();
+    let conclusive = checked
+        .iter()
+        .filter(|(_, c)| c.verdict != MassVerdict::Inconclusive)
+        .count();
+    writeln!(s, "\n### Drift watch, axis `{name}`\n")?;
+    if let Some((m, c)) = drifted.first() {
+        writeln!(
+            s,
+            "**model_drift**: {} of {} moves estimate a modal mass more than {:.0} % off the controller's (first: move {}, {}); the controller has m1 = {} kg, m2 = {} kg. Identify the axis (`flexaxis identify`) and update `[controller]`.\n",
+            drifted.len(),
+            checked.len(),
+            warn * 1e2,
+            m.index,
+            c.drifted
+                .iter()
+                .map(|n| {
+                    let (est, ci, d) = if n == "m1" {
+                        (c.m1_kg, c.m1_ci95_kg, c.m1_departure)
+                    } else {
+                        (c.m2_kg, c.m2_ci95_kg, c.m2_departure)
+                    };
+                    format!("{n} = {est:.1} +- {ci:.1} kg, {:+.1} %", d * 1e2)
+                })
+                .collect::<Vec<_>>()
+                .join(", "),
+            controller.m1,
+            controller.m2
+        )?;
+    } else if conclusive > 0 {
+        writeln!(
+            s,
+            "No model drift: {conclusive} of {} moves estimate both modal masses within {:.0} % of the controller's ({failed} records gave no estimate).\n",
+            checked.len(),
+            warn * 1e2,
+        )?;
+    } else {
+        writeln!(
+            s,
+            "Drift watch inconclusive: no move's estimate was precise enough to tell a {:.0} % departure ({} estimated, {failed} without an estimate).\n",
+            warn * 1e2,
+            checked.len()
+        )?;
+    }
+    writeln!(
+        s,
+        "| # | m1 [kg] | m2 [kg] | m1 off [%] | m2 off [%] | rows | verdict |"
+    )?;
+    writeln!(s, "|---|---|---|---|---|---|---|")?;
+    for m in list {
+        match (&m.masses, &m.masses_error) {
+            (Some(c), _) => writeln!(
+                s,
+                "| {} | {:.1} +- {:.1} | {:.1} +- {:.1} | {:+.1} | {:+.1} | {} | {} |",
+                m.index,
+                c.m1_kg,
+                c.m1_ci95_kg,
+                c.m2_kg,
+                c.m2_ci95_kg,
+                c.m1_departure * 1e2,
+                c.m2_departure * 1e2,
+                c.rows,
+                match c.verdict {
+                    MassVerdict::Ok => "ok",
+                    MassVerdict::ModelDrift => "model_drift",
+                    MassVerdict::Inconclusive => "inconclusive",
+                }
+            )?,
+            (None, Some(e)) => {
+                writeln!(s, "| {} | - | - | - | - | - | no estimate: {e} |", m.index)?
+            }
+            (None, None) => {}
+        }
+    }
+    Ok(())
+}
+
 /// The machine's sections: every axis's law, budget and loop latency, and the path.
 fn machine_sections(
     s: &mut String,
@@ -549,6 +648,16 @@ pub fn write(
 
     writeln!(s, "## Moves\n")?;
     moves_table(&mut s, &moves)?;
+    for (i, a) in run.machine.axes.iter().enumerate() {
+        if a.plant.is_flexible() {
+            let axis_moves = if i == 0 {
+                moves.clone()
+            } else {
+                read_moves(&dir.join(moves_file_name(i, &a.name)))
+            };
+            drift_section(&mut s, &a.name, &a.controller, &axis_moves)?;
+        }
+    }
     if run.axis_count() > 1 {
         machine_sections(&mut s, dir, run, rec)?;
     }

@@ -250,6 +250,85 @@ pub fn fit_masses(c: &BalanceColumns, smooth: usize) -> Result<MassFit, Identify
     })
 }
 
+/// A move's mass estimate judged against the controller's values (the drift watch).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct MassCheck {
+    pub m1_kg: f64,
+    pub m1_ci95_kg: f64,
+    pub m2_kg: f64,
+    pub m2_ci95_kg: f64,
+    /// RMS of the balance's force residual, N.
+    pub residual_rms_n: f64,
+    pub rows: usize,
+    /// Estimate / controller's value - 1.
+    pub m1_departure: f64,
+    pub m2_departure: f64,
+    /// `ok`, `model_drift` (an estimate departs by more than `drift_warn` and its interval is
+    /// narrower than `drift_warn`, so the departure is not noise) or `inconclusive` (an interval
+    /// too wide to tell).
+    pub verdict: MassVerdict,
+    /// The masses that drifted: `m1`, `m2`.
+    pub drifted: Vec<String>,
+}
+
+/// What a move's estimate says of the controller's masses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MassVerdict {
+    Ok,
+    ModelDrift,
+    Inconclusive,
+}
+
+impl MassCheck {
+    /// `fit` against the controller's `m1`, `m2` with the warning threshold `drift_warn`
+    /// (a fraction). A mass drifted when `|estimate / value - 1| > drift_warn` and its 95 %
+    /// half-width is below `drift_warn * value`.
+    pub fn judge(fit: &MassFit, m1: f64, m2: f64, drift_warn: f64) -> Self {
+        let dep = |est: f64, value: f64| est / value - 1.0;
+        let (d1, d2) = (dep(fit.m1, m1), dep(fit.m2, m2));
+        let precise1 = fit.m1_ci95 < drift_warn * m1;
+        let precise2 = fit.m2_ci95 < drift_warn * m2;
+        let mut drifted = Vec::new();
+        if d1.abs() > drift_warn && precise1 {
+            drifted.push("m1".to_string());
+        }
+        if d2.abs() > drift_warn && precise2 {
+            drifted.push("m2".to_string());
+        }
+        let verdict = if !drifted.is_empty() {
+            MassVerdict::ModelDrift
+        } else if precise1 && precise2 {
+            MassVerdict::Ok
+        } else {
+            MassVerdict::Inconclusive
+        };
+        Self {
+            m1_kg: fit.m1,
+            m1_ci95_kg: fit.m1_ci95,
+            m2_kg: fit.m2,
+            m2_ci95_kg: fit.m2_ci95,
+            residual_rms_n: fit.residual_rms_n,
+            rows: fit.rows,
+            m1_departure: d1,
+            m2_departure: d2,
+            verdict,
+            drifted,
+        }
+    }
+
+    /// The larger departure of the masses that drifted (0 when none did).
+    pub fn worst_departure(&self) -> f64 {
+        let mut w: f64 = 0.0;
+        for (name, d) in [("m1", self.m1_departure), ("m2", self.m2_departure)] {
+            if self.drifted.iter().any(|n| n == name) && d.abs() > w.abs() {
+                w = d;
+            }
+        }
+        w
+    }
+}
+
 /// [`balance_columns_sampled`] then [`fit_masses`].
 pub fn identify_masses_sampled(
     x1: &[f64],

@@ -71,14 +71,16 @@
 //! fails validation is refused (`BadRequest`) and counted; a stale or repeated `seq` (a
 //! duplicate) is counted but not answered, so the first answer stands.
 
+use crate::identify::{MassCheck, MassVerdict};
 use crate::path::PathPlan;
 use crate::work_cycle::{
     chunk_count, metrics_json, path_chunk, plan_path, CycleError, Direction, LaserMetrics,
-    MoveRecorder, MoveTiming, Pushed, WorkCycle, STANDARD_RECORD_S,
+    MassEstimate, MoveRecorder, MoveTiming, Pushed, WorkCycle, STANDARD_RECORD_S,
 };
 use ipc_types::config::{Config, RuntimeSection};
 use ipc_types::machine::{AxisPlant, MachineParams, PathParams};
 use ipc_types::machine_config::MachineConfig;
+use ipc_types::messages::moves::{DRIFT_M1, DRIFT_M2};
 use ipc_types::messages::{
     AxisEvent, AxisState, ControlReply, ControlRequest, ControlRequestKind, EventKind, Limits,
     PlanChunk, Reject, ReplyReason, SeqGate, SupervisorCommand, SupervisorCommandKind,
@@ -255,6 +257,12 @@ pub struct MoveEntry {
     pub timing: Option<MoveTiming>,
     /// Telemetry records in the record.
     pub record_samples: usize,
+    /// The drift watch: the modal masses estimated from the record, against the controller's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub masses: Option<crate::identify::MassCheck>,
+    /// Why the record gave no mass estimate (a flexible axis's move).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub masses_error: Option<String>,
     /// Why the move did not run, if it did not.
     pub refused: Option<String>,
 }
@@ -993,6 +1001,8 @@ impl Supervisor {
                 laser: None,
                 timing: None,
                 record_samples: 0,
+                masses: None,
+                masses_error: None,
                 refused: None,
             });
         }
@@ -1248,6 +1258,12 @@ impl Supervisor {
                         let s = &self.settings;
                         let wall_deadline_ns = now_ns + (s.record_s * 1e9) as u64 + RECORD_SLACK_NS;
                         for (i, axis) in s.machine.axes.iter().enumerate() {
+                            let accel_delay = match axis.sensors.model {
+                                ipc_types::SensorModel::Realistic => {
+                                    axis.sensors.accel_delay_samples as usize
+                                }
+                                ipc_types::SensorModel::Ideal => 0,
+                            };
                             let recorder = MoveRecorder::for_axis(
                                 plan_id,
                                 i as u8,
@@ -1255,7 +1271,8 @@ impl Supervisor {
                                 self.moves[i][entry].target,
                                 s.dt,
                                 s.record_s,
-                            );
+                            )
+                            .watch_masses(accel_delay);
                             self.records.push(OpenRecord {
                                 entry,
                                 axis: i,
@@ -1307,6 +1324,39 @@ impl Supervisor {
             samples = report.samples,
             "move done"
         );
+        let controller = &self.settings.machine.axes[r.axis].controller;
+        let check = match &report.masses {
+            MassEstimate::Fit(f) => Some(MassCheck::judge(
+                f,
+                controller.m1,
+                controller.m2,
+                controller.drift_warn,
+            )),
+            MassEstimate::Failed(err) => {
+                e.masses_error = Some(err.to_string());
+                None
+            }
+            MassEstimate::NotWatched => None,
+        };
+        let mut drift_bits = 0u8;
+        if let Some(c) = &check {
+            for d in &c.drifted {
+                drift_bits |= if d == "m1" { DRIFT_M1 } else { DRIFT_M2 };
+            }
+            if c.verdict == MassVerdict::ModelDrift {
+                tracing::warn!(
+                    axis = %name,
+                    index = e.index,
+                    m1_kg = c.m1_kg,
+                    m1_controller_kg = controller.m1,
+                    m2_kg = c.m2_kg,
+                    m2_controller_kg = controller.m2,
+                    drift_warn = controller.drift_warn,
+                    "model drift: a modal mass estimated from the move departs from the controller's"
+                );
+            }
+        }
+        let est = |v: Option<f64>| v.unwrap_or(f64::NAN);
         self.move_seq += 1;
         let metric = |v: Option<f64>| v.unwrap_or(f64::NAN);
         self.pending_moves.push_back(ipc_types::messages::MoveDone {
@@ -1330,8 +1380,14 @@ impl Supervisor {
                 Direction::Approach => 2,
             },
             completed: u8::from(e.completed),
-            _reserved: [0; 5],
+            m1_est_kg: est(check.as_ref().map(|c| c.m1_kg)),
+            m2_est_kg: est(check.as_ref().map(|c| c.m2_kg)),
+            m1_ci95_kg: est(check.as_ref().map(|c| c.m1_ci95_kg)),
+            m2_ci95_kg: est(check.as_ref().map(|c| c.m2_ci95_kg)),
+            model_drift: drift_bits,
+            _reserved: [0; 4],
         });
+        e.masses = check;
         e.metrics = Some(metrics_json(m));
         e.laser = Some(report.laser);
         e.timing = Some(report.timing);

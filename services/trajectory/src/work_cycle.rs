@@ -398,7 +398,26 @@ pub struct MoveReport {
     pub timing: MoveTiming,
     /// Telemetry records in the record.
     pub samples: usize,
+    /// The modal masses from the record (the drift watch).
+    pub masses: MassEstimate,
 }
+
+/// The drift watch's estimate of a move's modal masses.
+#[derive(Debug, Clone, PartialEq)]
+pub enum MassEstimate {
+    /// Not asked for (a rigid axis, or [`MoveRecorder::watch_masses`] not called).
+    NotWatched,
+    Fit(crate::identify::MassFit),
+    /// The record could not give one (too short, not excited, a gap in every stretch).
+    Failed(crate::identify::IdentifyError),
+}
+
+/// The drift watch's columns' moving average, samples (15 ms at 1 kHz: the twice-differenced
+/// encoder's quantisation noise; `tests/offline_identify.rs`).
+pub const MASS_SMOOTH: usize = 15;
+/// Consecutive records whose sample instants are this close to one period apart (relative)
+/// form one stretch of the kernel; a lost record or a stalled sample starts a new stretch.
+pub const MASS_SAMPLE_TOLERANCE: f64 = 0.1;
 
 /// The metrics as a JSON object with the NOTES key names (`m_settle_0.2`, ...); null where a
 /// metric is undefined.
@@ -455,6 +474,11 @@ pub struct MoveRecorder {
     u: Vec<f64>,
     a1_ref: Vec<f64>,
     laser: Vec<f64>,
+    a2: Vec<f64>,
+    sample_ns: Vec<u64>,
+    e2e_ns: Vec<u64>,
+    /// The accelerometer's delay, samples, when the drift watch estimates the masses.
+    mass_watch: Option<usize>,
     timing: MoveTiming,
 }
 
@@ -496,8 +520,21 @@ impl MoveRecorder {
             u: v(),
             a1_ref: v(),
             laser: v(),
+            a2: v(),
+            sample_ns: Vec::with_capacity(capacity),
+            e2e_ns: Vec::with_capacity(capacity),
+            mass_watch: None,
             timing: MoveTiming::default(),
         }
+    }
+
+    /// Also estimates the modal masses from the record ([`MoveReport::masses`]), with the
+    /// accelerometer `accel_delay` samples late. Ignored for a rigid axis.
+    pub fn watch_masses(mut self, accel_delay: usize) -> Self {
+        if !self.rigid {
+            self.mass_watch = Some(accel_delay);
+        }
+        self
     }
 
     pub fn plan_id(&self) -> u32 {
@@ -592,6 +629,9 @@ impl MoveRecorder {
         } else {
             f64::NAN
         });
+        self.a2.push(rec.a2);
+        self.sample_ns.push(rec.sample_ns);
+        self.e2e_ns.push(rec.e2e_ns);
         if k + 1 >= self.capacity as u64 {
             self.closed = true;
             return Pushed::Closed;
@@ -617,6 +657,59 @@ impl MoveRecorder {
             laser,
             timing: self.timing,
             samples: self.len(),
+            masses: self.masses(),
+        }
+    }
+
+    /// Least squares of the centre-of-gravity balance over the record's regular stretches,
+    /// the force delayed by the median end-to-end latency the drive reported.
+    fn masses(&self) -> MassEstimate {
+        use crate::identify::{balance_columns_sampled, fit_masses, BalanceColumns, Sampling};
+        let Some(accel_delay) = self.mass_watch else {
+            return MassEstimate::NotWatched;
+        };
+        let mut e2e: Vec<u64> = self.e2e_ns.iter().copied().filter(|&e| e > 0).collect();
+        e2e.sort_unstable();
+        let force_delay_s = e2e.get(e2e.len() / 2).map_or(0.0, |&e| e as f64 * 1e-9);
+        let sampling = Sampling {
+            dt: self.dt,
+            smooth: MASS_SMOOTH,
+            accel_delay,
+            force_delay_s,
+        };
+        let dt_ns = self.dt * 1e9;
+        let regular = |i: usize| {
+            let step_k = ((self.t[i] - self.t[i - 1]) / self.dt).round();
+            let step_ns = self.sample_ns[i] as f64 - self.sample_ns[i - 1] as f64;
+            step_k == 1.0 && (step_ns - dt_ns).abs() <= MASS_SAMPLE_TOLERANCE * dt_ns
+        };
+        let min_stretch = 4 * MASS_SMOOTH;
+        let mut columns = BalanceColumns::default();
+        let mut first_error = None;
+        let mut start = 0;
+        for end in 1..=self.t.len() {
+            if end < self.t.len() && regular(end) {
+                continue;
+            }
+            if end - start >= min_stretch {
+                let r = start..end;
+                match balance_columns_sampled(
+                    &self.x1[r.clone()],
+                    &self.a2[r.clone()],
+                    &self.u[r],
+                    &sampling,
+                ) {
+                    Ok(c) => columns.append(c),
+                    Err(e) => {
+                        first_error.get_or_insert(e);
+                    }
+                }
+            }
+            start = end;
+        }
+        match fit_masses(&columns, MASS_SMOOTH) {
+            Ok(f) => MassEstimate::Fit(f),
+            Err(e) => MassEstimate::Failed(first_error.unwrap_or(e)),
         }
     }
 }
