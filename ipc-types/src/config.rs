@@ -648,6 +648,8 @@ pub struct Config {
     pub io: IoSection,
     /// `[drive]`: the axis's CiA 402 drive with the ethercat backend.
     pub drive: DriveSection,
+    /// `[identify]`: the sequence of `flexaxis identify`.
+    pub identify: crate::identify::IdentifySection,
 }
 
 impl Config {
@@ -688,6 +690,8 @@ impl Config {
         }
         self.budget.validate()?;
         self.io.validate()?;
+        self.identify
+            .validate(self.controller.rate_hz, &self.plant)?;
         self.axis_io()
             .validate(&self.io, self.plant.force_limit, true)
     }

@@ -13,6 +13,7 @@ pub mod budget;
 pub mod config;
 pub mod ethercat;
 pub mod faults;
+pub mod identify;
 pub mod json_forms;
 pub mod machine;
 pub mod machine_config;

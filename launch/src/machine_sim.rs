@@ -119,9 +119,11 @@ impl MachineLoop {
         self.machine
             .accelerations(&states[..n], &self.acting[..n], &mut acc[..n]);
         let mut forces = [0.0; MAX_AXES];
+        let mut measured = [(0.0, 0.0); MAX_AXES];
         for i in 0..n {
             let a = &mut self.axes[i];
             let reading = a.sensors.sample(&states[i], acc[i].1);
+            measured[i] = (reading.x1, reading.a2);
             let v1 = a.velocity.update(reading.x1, reading.v1, reading.v1_valid);
             let command = a.law.step(
                 &references[i],
@@ -177,6 +179,8 @@ impl MachineLoop {
                 a1: a[i].0,
                 a2: a[i].1,
                 u: forces[i],
+                x1_mes: measured[i].0,
+                a2_mes: measured[i].1,
             };
         }
     }

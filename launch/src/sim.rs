@@ -316,6 +316,8 @@ pub struct ClosedLoop {
     pending: VecDeque<(f64, f64)>,
     /// Force acting on the plant now.
     acting: f64,
+    /// Force added to the law's command (an identification's excitation), N.
+    excitation: f64,
     k: u64,
     pub saturated_samples: usize,
 }
@@ -328,6 +330,9 @@ pub struct Sample {
     pub a1: f64,
     pub a2: f64,
     pub u: f64,
+    /// What the sensors read at t: encoder and accelerometer.
+    pub x1_mes: f64,
+    pub a2_mes: f64,
 }
 
 impl ClosedLoop {
@@ -384,9 +389,16 @@ impl ClosedLoop {
             switching_hz,
             pending: VecDeque::with_capacity(capacity),
             acting: 0.0,
+            excitation: 0.0,
             k: 0,
             saturated_samples: 0,
         })
+    }
+
+    /// Adds `force` (N) to the law's command from the next step on, before the drive's
+    /// saturation: an identification's excitation.
+    pub fn set_excitation(&mut self, force: f64) {
+        self.excitation = force;
     }
 
     /// The switching pattern's frequency, Hz (None for other patterns or no jitter).
@@ -409,7 +421,7 @@ impl ClosedLoop {
             v1,
             a2: reading.a2,
         };
-        let command = self.law.step(reference, &measurement);
+        let command = self.law.step(reference, &measurement) + self.excitation;
         let applied = self.drive.saturate(command);
         if applied.saturated {
             self.saturated_samples += 1;
@@ -453,6 +465,8 @@ impl ClosedLoop {
             a1,
             a2,
             u: applied.applied,
+            x1_mes: reading.x1,
+            a2_mes: reading.a2,
         }
     }
 }
