@@ -18,7 +18,8 @@ pub struct IdentifySection {
     /// The multisine's band, Hz. Default 2 to 30.
     pub f_lo_hz: f64,
     pub f_hi_hz: f64,
-    /// The multisine's RMS force, added to the law's command, N. Default 300.
+    /// The multisine's RMS force, added to the law's command, N. Default 800 (below it, the
+    /// encoder's quantisation of the small motor motion biases m1 beyond its interval).
     pub rms_n: f64,
     /// One period of the multisine, samples (the frequency resolution is rate / this).
     /// Default 4096.
@@ -40,7 +41,7 @@ impl Default for IdentifySection {
             margin: 0.05,
             f_lo_hz: 2.0,
             f_hi_hz: 30.0,
-            rms_n: 300.0,
+            rms_n: 800.0,
             period_samples: 4096,
             periods: 4,
             settle_s: 1.0,

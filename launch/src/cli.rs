@@ -44,6 +44,10 @@ pub enum Command {
     /// state, latencies against the budget, events; optionally record them (MCAP) or send one
     /// authenticated command (--stop, --start-cycles N, --hold, --set-law).
     Monitor(crate::monitor::MonitorArgs),
+    /// Identify the axis's modal model (m1, m2, k along the stroke, zeta0) from an excitation
+    /// sequence on the simulated backend, or the masses of a recorded run (--from RUN_DIR);
+    /// writes identified.toml, identify.json, figures and a report.
+    Identify(crate::identify::command::IdentifyArgs),
     /// Internal: run one of the runtime's processes (started by `flexaxis run`).
     #[command(hide = true)]
     Proc {
@@ -548,6 +552,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Faults(args) => crate::faults::campaign::command(args),
         Command::VirtualDrive(args) => crate::virtual_drive::command(args),
         Command::Monitor(args) => crate::monitor::command(args),
+        Command::Identify(args) => crate::identify::command::run(args),
         Command::Proc { name, args } => {
             let role = crate::run::children::Role::from_name(&name).ok_or_else(|| {
                 anyhow::anyhow!("unknown process `{name}` (io, controller, trajectory, bridge)")

@@ -7,6 +7,7 @@
 
 pub mod cli;
 pub mod faults;
+pub mod identify;
 pub mod interrupt;
 pub mod latency_plot;
 pub mod machine_output;

@@ -264,6 +264,7 @@ mod tests {
             kp: 5.0e5,
             kd: 1.0e4,
             ki: 2.0e6,
+            drift_warn: ipc_types::params::DEFAULT_DRIFT_WARN,
         }
     }
 

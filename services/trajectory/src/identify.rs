@@ -250,6 +250,82 @@ pub fn fit_masses(c: &BalanceColumns, smooth: usize) -> Result<MassFit, Identify
     })
 }
 
+/// Instrumental-variable least squares of `a1 m1 + a2 m2 = u` with the instruments `z1`, `z2`
+/// (one value per row of `c`): `(Z^T X)^-1 Z^T u`. Sensor noise sits in the regressors and, fed
+/// back by the law, in `u` too, which biases the plain least squares towards the controller's
+/// masses; instruments built from an excitation the sensors never see (the identification's
+/// multisine through the same kernel) are uncorrelated with that noise, so the estimate is
+/// not biased by it. Intervals: `sigma^2 (Z^T X)^-1 Z^T Z (X^T Z)^-1`, inflated by `smooth`.
+pub fn fit_masses_iv(
+    c: &BalanceColumns,
+    z1: &[f64],
+    z2: &[f64],
+    smooth: usize,
+) -> Result<MassFit, IdentifyError> {
+    let rows = c.u.len();
+    if z1.len() != rows || z2.len() != rows {
+        return Err(IdentifyError::Lengths {
+            x1: rows,
+            a2: z1.len(),
+            u: z2.len(),
+        });
+    }
+    if rows < MIN_ROWS {
+        return Err(IdentifyError::TooFew {
+            rows,
+            need: MIN_ROWS,
+        });
+    }
+    // A = Z^T X, b = Z^T u, G = Z^T Z.
+    let (mut a, mut b, mut g) = ([[0.0f64; 2]; 2], [0.0f64; 2], [[0.0f64; 2]; 2]);
+    for i in 0..rows {
+        let z = [z1[i], z2[i]];
+        let x = [c.a1[i], c.a2[i]];
+        for r in 0..2 {
+            for k in 0..2 {
+                a[r][k] += z[r] * x[k];
+                g[r][k] += z[r] * z[k];
+            }
+            b[r] += z[r] * c.u[i];
+        }
+    }
+    let det = a[0][0] * a[1][1] - a[0][1] * a[1][0];
+    let scale = (a[0][0].abs() + a[1][1].abs() + a[0][1].abs() + a[1][0].abs()).powi(2);
+    if !(det.abs() > 1e-12 * scale) {
+        return Err(IdentifyError::NotExcited(
+            scale / det.abs().max(f64::MIN_POSITIVE),
+        ));
+    }
+    let inv = [
+        [a[1][1] / det, -a[0][1] / det],
+        [-a[1][0] / det, a[0][0] / det],
+    ];
+    let m1 = inv[0][0] * b[0] + inv[0][1] * b[1];
+    let m2 = inv[1][0] * b[0] + inv[1][1] * b[1];
+    let sse: f64 = (0..rows)
+        .map(|i| (c.u[i] - m1 * c.a1[i] - m2 * c.a2[i]).powi(2))
+        .sum();
+    let sigma2 = sse / (rows - 2) as f64 * smooth.max(1) as f64;
+    // cov = sigma2 inv G inv^T
+    let cov = |r: usize| {
+        let mut v = 0.0;
+        for p in 0..2 {
+            for q in 0..2 {
+                v += inv[r][p] * g[p][q] * inv[r][q];
+            }
+        }
+        sigma2 * v
+    };
+    Ok(MassFit {
+        m1,
+        m2,
+        m1_ci95: 1.96 * cov(0).sqrt(),
+        m2_ci95: 1.96 * cov(1).sqrt(),
+        residual_rms_n: (sse / rows as f64).sqrt(),
+        rows,
+    })
+}
+
 /// A move's mass estimate judged against the controller's values (the drift watch).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MassCheck {
