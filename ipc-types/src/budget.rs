@@ -102,13 +102,17 @@ impl BudgetLimits {
         industrial: [Option<f64>; 2],
         safety_factor: f64,
     ) -> Self {
+        // Any latency sequence below the jitter margin is stable, so it bounds every sample;
+        // a sustained latency is a constant one, so the window's percentile keeps half the
+        // constant-delay budget (as before the jitter bound), never above the maximum.
         let law = |m: [Option<f64>; 2]| {
             let (bound, which) = bounding_margin(m[0], m[1]);
             let max_ns = bound.map_or(0, |m| (m / safety_factor * 1e9) as u64);
+            let sustained_ns = m[0].map_or(0, |m| (m / safety_factor * 1e9) as u64 / 2);
             (
                 LawBudget {
                     max_ns,
-                    percentile_ns: max_ns / 2,
+                    percentile_ns: sustained_ns.min(max_ns),
                 },
                 which,
             )

@@ -306,6 +306,7 @@ pub fn from_margins_and_section(
     b: &ipc_types::config::BudgetSection,
 ) -> Result<BudgetLimits, BudgetError> {
     let mut limits = BudgetLimits::from_all_margins(accfb, industrial, b.safety_factor);
+    let derived = limits;
     let overridden = |key: &'static str,
                       law: LawKind,
                       us: Option<f64>,
@@ -340,7 +341,7 @@ pub fn from_margins_and_section(
         let max_ns = (us * 1e3) as u64;
         Ok(Some(LawBudget {
             max_ns,
-            percentile_ns: max_ns / 2,
+            percentile_ns: derived.for_law(law).percentile_ns.min(max_ns),
         }))
     };
     if let Some(l) = overridden("budget.accfb_max_us", LawKind::Accfb, b.accfb_max_us, accfb)? {
@@ -368,6 +369,46 @@ mod tests {
         let mut l = BudgetLimits::from_margins(Some(2e-3), Some(8e-3), 2.0);
         l.window = 100;
         l
+    }
+
+    #[test]
+    fn the_smaller_margin_bounds_the_maximum_and_the_constant_one_the_percentile() {
+        use ipc_types::budget::MarginBound;
+        // accfb: jitter margin 1.4 ms below the constant 2.7 ms; industrial: constant smaller.
+        let l = BudgetLimits::from_all_margins(
+            [Some(2.7e-3), Some(1.4e-3)],
+            [Some(8e-3), Some(9e-3)],
+            2.0,
+        );
+        assert_eq!(l.accfb.max_ns, 700_000);
+        assert_eq!(l.accfb_bound, MarginBound::Jitter);
+        // Sustained latency: half the constant-delay budget, 675 us, below the maximum.
+        assert_eq!(l.accfb.percentile_ns, 675_000);
+        assert_eq!(l.industrial.max_ns, 4_000_000);
+        assert_eq!(l.industrial_bound, MarginBound::ConstantDelay);
+        assert_eq!(l.industrial.percentile_ns, 2_000_000);
+        // A jitter margin far below the constant one: the percentile never exceeds the maximum.
+        let l = BudgetLimits::from_all_margins([Some(2.7e-3), Some(0.5e-3)], [None, None], 2.0);
+        assert_eq!(l.accfb.percentile_ns, l.accfb.max_ns);
+        assert_eq!(l.industrial.max_ns, 0);
+        // An override above the jitter bound is refused naming that bound.
+        let section = ipc_types::config::BudgetSection {
+            accfb_max_us: Some(900.0),
+            ..Default::default()
+        };
+        let e =
+            from_margins_and_section([Some(2.7e-3), Some(1.4e-3)], [Some(8e-3), None], &section)
+                .unwrap_err()
+                .to_string();
+        assert!(e.contains("jitter") && e.contains("700.0 us"), "{e}");
+        let section = ipc_types::config::BudgetSection {
+            accfb_max_us: Some(600.0),
+            ..Default::default()
+        };
+        let l =
+            from_margins_and_section([Some(2.7e-3), Some(1.4e-3)], [Some(8e-3), None], &section)
+                .unwrap();
+        assert_eq!((l.accfb.max_ns, l.accfb.percentile_ns), (600_000, 600_000));
     }
 
     #[test]

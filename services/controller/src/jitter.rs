@@ -782,6 +782,12 @@ mod tests {
         let kk = [c.kp, c.kd];
         let mut work = vec![];
         let mut out = [0.0; 2];
+        // The response's scale, for an absolute tolerance where it vanishes (at omega = 0).
+        let mut scale: f64 = 0.0;
+        for w in [0.3, 1.0, 2.5, std::f64::consts::PI] {
+            resp.eval(w, &mut work, &mut out);
+            scale = scale.max(out[0]).max(out[1]);
+        }
         for w in [0.0, 1e-3, 0.05, 0.3, 1.0, 2.5, std::f64::consts::PI] {
             let z = Complex::from_polar(1.0, w);
             let gz = [g0[0] + g1[0] / z, g0[1] + g1[1] / z];
@@ -801,7 +807,7 @@ mod tests {
             for i in 0..2 {
                 let want = h[i].norm_sqr();
                 assert!(
-                    (out[i] - want).abs() <= 1e-9 * want.max(1e-30) + 1e-20,
+                    (out[i] - want).abs() <= 1e-9 * want + 1e-12 * scale,
                     "omega {w} column {i}: {} vs {want}",
                     out[i]
                 );
