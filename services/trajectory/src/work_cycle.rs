@@ -477,6 +477,9 @@ pub struct MoveRecorder {
     a2: Vec<f64>,
     sample_ns: Vec<u64>,
     e2e_ns: Vec<u64>,
+    /// The axis was controlling (moving, holding or degraded): the commanded force is the one
+    /// applied. A stop ramps and ends with the power stage off, where it is not.
+    controlling: Vec<bool>,
     /// The accelerometer's delay, samples, when the drift watch estimates the masses.
     mass_watch: Option<usize>,
     timing: MoveTiming,
@@ -523,6 +526,7 @@ impl MoveRecorder {
             a2: v(),
             sample_ns: Vec::with_capacity(capacity),
             e2e_ns: Vec::with_capacity(capacity),
+            controlling: Vec::with_capacity(capacity),
             mass_watch: None,
             timing: MoveTiming::default(),
         }
@@ -632,6 +636,12 @@ impl MoveRecorder {
         self.a2.push(rec.a2);
         self.sample_ns.push(rec.sample_ns);
         self.e2e_ns.push(rec.e2e_ns);
+        self.controlling.push(matches!(
+            ipc_types::messages::AxisState::from_code("axis_state", rec.axis_state),
+            Ok(ipc_types::messages::AxisState::Moving
+                | ipc_types::messages::AxisState::Holding
+                | ipc_types::messages::AxisState::Degraded)
+        ));
         if k + 1 >= self.capacity as u64 {
             self.closed = true;
             return Pushed::Closed;
@@ -661,8 +671,9 @@ impl MoveRecorder {
         }
     }
 
-    /// Least squares of the centre-of-gravity balance over the record's regular stretches,
-    /// the force delayed by the median end-to-end latency the drive reported.
+    /// Least squares of the centre-of-gravity balance over the record's regular stretches
+    /// (consecutive cycles, sample instants one period apart, the axis controlling), the force
+    /// delayed by the median end-to-end latency the drive reported.
     fn masses(&self) -> MassEstimate {
         use crate::identify::{balance_columns_sampled, fit_masses, BalanceColumns, Sampling};
         let Some(accel_delay) = self.mass_watch else {
@@ -679,6 +690,9 @@ impl MoveRecorder {
         };
         let dt_ns = self.dt * 1e9;
         let regular = |i: usize| {
+            if !(self.controlling[i] && self.controlling[i - 1]) {
+                return false;
+            }
             let step_k = ((self.t[i] - self.t[i - 1]) / self.dt).round();
             let step_ns = self.sample_ns[i] as f64 - self.sample_ns[i - 1] as f64;
             step_k == 1.0 && (step_ns - dt_ns).abs() <= MASS_SAMPLE_TOLERANCE * dt_ns
@@ -691,7 +705,7 @@ impl MoveRecorder {
             if end < self.t.len() && regular(end) {
                 continue;
             }
-            if end - start >= min_stretch {
+            if end - start >= min_stretch && self.controlling[start] {
                 let r = start..end;
                 match balance_columns_sampled(
                     &self.x1[r.clone()],
