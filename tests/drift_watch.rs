@@ -51,10 +51,7 @@ fn watch(cfg: &Config, stall_ms: u64) -> MassCheck {
         .iter()
         .find(|t| t.plan_id != 0)
         .expect("the move started");
-    let accel_delay = match cfg.sensors.model {
-        SensorModel::Realistic => cfg.sensors.accel_delay_samples as usize,
-        SensorModel::Ideal => 0,
-    };
+    let accel_delay = cfg.sensors.params().accel_lag_samples();
     let mut recorder = MoveRecorder::new(
         first.plan_id,
         cfg.motion.target,

@@ -780,6 +780,8 @@ mod tests {
             "runtime.controller.priority",
         );
         refused("[budget]\nsafety_factor = 0.5\n", "budget.safety_factor");
+        refused("[controller]\ndrift_warn = 10\n", "controller.drift_warn");
+        refused("[identify]\nrms_n = 2500\n", "identify.rms_n");
         refused("[runtime]\nwatchdog_ms = 0.5\n", "runtime.watchdog_ms");
         refused("[runtime]\nwatchdog_ms = 1500.0\n", "runtime.watchdog_ms");
         refused("[runtime]\ncycles = 0\n", "runtime.cycles");

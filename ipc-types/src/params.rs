@@ -141,6 +141,17 @@ pub struct SensorParams {
     pub seed: u64,
 }
 
+impl SensorParams {
+    /// Samples the accelerometer's reading lags the load (`accel_delay_samples` of the
+    /// realistic model; the ideal one has none).
+    pub fn accel_lag_samples(&self) -> usize {
+        match self.model {
+            SensorModel::Realistic => self.accel_delay_samples as usize,
+            SensorModel::Ideal => 0,
+        }
+    }
+}
+
 impl Default for SensorParams {
     fn default() -> Self {
         Self {

@@ -129,10 +129,7 @@ fn from_run(run_dir: &std::path::Path, out: &std::path::Path) -> anyhow::Result<
     let sampling = Sampling {
         dt,
         smooth: super::MASS_SMOOTH,
-        accel_delay: match cfg.sensors.model {
-            ipc_types::SensorModel::Realistic => cfg.sensors.accel_delay_samples as usize,
-            ipc_types::SensorModel::Ideal => 0,
-        },
+        accel_delay: cfg.sensors.params().accel_lag_samples(),
         force_delay_s: e2e.get(e2e.len() / 2).map_or(0.0, |e| e * 1e-9),
     };
     let mut columns = BalanceColumns::default();

@@ -34,7 +34,7 @@ use flexaxis_trajectory::identify::{
     balance_columns_sampled, fit_masses, fit_masses_iv, BalanceColumns, MassFit, Sampling,
 };
 use flexaxis_trajectory::Plan;
-use ipc_types::{Config, MoveMode, PlantParams, SensorModel};
+use ipc_types::{Config, MoveMode, PlantParams};
 
 use crate::sim::{ClosedLoop, SimSpec};
 
@@ -106,10 +106,18 @@ pub fn simulated_plant(cfg: &Config) -> PlantParams {
 }
 
 fn accel_delay(cfg: &Config) -> usize {
-    match cfg.sensors.model {
-        SensorModel::Realistic => cfg.sensors.accel_delay_samples as usize,
-        SensorModel::Ideal => 0,
-    }
+    cfg.sensors.params().accel_lag_samples()
+}
+
+/// The loop of `spec` at rest at `x`.
+fn at_rest(spec: &SimSpec, x: f64) -> Result<ClosedLoop, IdentifyRunError> {
+    let rest = PlantState {
+        x1: x,
+        v1: 0.0,
+        x2: x,
+        v2: 0.0,
+    };
+    Ok(ClosedLoop::new(spec, rest)?)
 }
 
 /// Runs the sequence of `cfg` (see the module doc).
@@ -130,15 +138,7 @@ pub fn run_sequence(cfg: &Config) -> Result<SequenceRecord, IdentifyRunError> {
     .map_err(IdentifyRunError::Excitation)?;
     let points = id.stroke_points(&cfg.plant);
     let start = cfg.motion.start;
-    let mut closed = ClosedLoop::new(
-        &spec,
-        PlantState {
-            x1: start,
-            v1: 0.0,
-            x2: start,
-            v2: 0.0,
-        },
-    )?;
+    let mut closed = at_rest(&spec, start)?;
     let mut here = start;
     let hold = |x: f64| Reference {
         x1: x,
@@ -391,15 +391,7 @@ pub fn load_move_residual(
     let plan = Plan::build(&spec.motion, &model.plant.params(), dt)?;
     spec.plant = *truth;
     let start = spec.motion.start;
-    let mut closed = ClosedLoop::new(
-        &spec,
-        PlantState {
-            x1: start,
-            v1: 0.0,
-            x2: start,
-            v2: 0.0,
-        },
-    )?;
+    let mut closed = at_rest(&spec, start)?;
     let samples = plan.len() + (1.5 / dt) as usize;
     let mut residual: f64 = 0.0;
     let mut trace = Vec::with_capacity(samples);

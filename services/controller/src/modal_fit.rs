@@ -64,9 +64,8 @@
 //! stricter choice; 1.96 is kept so the intervals read like the per-point ones, and is exact
 //! when the per-point intervals are right (chi2 / dof <= 1 and no scaling).
 
-use crate::linalg;
 use crate::margin::{closed_loop_matrix, MarginQuery};
-use ipc_types::{PlantParams, SensorModel};
+use ipc_types::PlantParams;
 use nalgebra::{DMatrix, DVector};
 use realfft::num_complex::Complex64;
 use realfft::RealFftPlanner;
@@ -427,17 +426,14 @@ impl ExcitedLoop {
         let m = closed_loop_matrix(q, x0, 0.0);
         let n = m.nrows();
         let period_s = q.controller.period();
-        let (a, b) = plant_matrices(&q.plant, x0);
-        let gamma = zoh_input(&a, &b, period_s);
+        let (a, b) = crate::margin::plant_matrices(&q.plant, x0);
+        let (_, gamma) = crate::margin::zoh(&a, &b, period_s);
         let mut input = DVector::zeros(n);
         input.rows_mut(0, 4).copy_from(&gamma);
         input[4] = 1.0;
         let mut output = DVector::zeros(n);
         output.rows_mut(0, 4).copy_from(&a.row(3).transpose());
-        let output_delay_samples = match q.sensors.model {
-            SensorModel::Realistic => q.sensors.accel_delay_samples as usize,
-            SensorModel::Ideal => 0,
-        };
+        let output_delay_samples = q.sensors.accel_lag_samples();
         Self {
             m,
             input,
@@ -469,30 +465,6 @@ impl ExcitedLoop {
 pub fn model_frf(q: &MarginQuery, x0: f64, freq_hz: &[f64]) -> Vec<Complex64> {
     let lp = ExcitedLoop::new(q, x0);
     freq_hz.iter().map(|&f| lp.response(f)).collect()
-}
-
-/// Continuous plant [x1, v1, x2, v2] linearised at rest at `x0`: (A, B) (as `crate::margin`).
-fn plant_matrices(plant: &PlantParams, x0: f64) -> (DMatrix<f64>, DVector<f64>) {
-    let k = plant.stiffness(x0);
-    let (m1, m2, c) = (plant.m1, plant.m2, plant.c);
-    #[rustfmt::skip]
-    let a = DMatrix::from_row_slice(4, 4, &[
-        0.0, 1.0, 0.0, 0.0,
-        -k / m1, -c / m1, k / m1, c / m1,
-        0.0, 0.0, 0.0, 1.0,
-        k / m2, c / m2, -k / m2, -c / m2,
-    ]);
-    let b = DVector::from_column_slice(&[0.0, 1.0 / m1, 0.0, 0.0]);
-    (a, b)
-}
-
-/// int_0^h e^(A s) ds B: the last column of expm([[A h, B h], [0, 0]]).
-fn zoh_input(a: &DMatrix<f64>, b: &DVector<f64>, h: f64) -> DVector<f64> {
-    let n = a.nrows();
-    let mut aug = DMatrix::zeros(n + 1, n + 1);
-    aug.view_mut((0, 0), (n, n)).copy_from(&(a * h));
-    aug.view_mut((0, n), (n, 1)).copy_from(&(b * h));
-    linalg::expm(&aug).column(n).rows(0, n).into_owned()
 }
 
 /// Settings of [`fit_stiffness`].
@@ -952,7 +924,7 @@ mod tests {
 
     fn realistic() -> SensorParams {
         SensorParams {
-            model: SensorModel::Realistic,
+            model: ipc_types::SensorModel::Realistic,
             ..SensorParams::default()
         }
     }
@@ -1277,15 +1249,12 @@ mod tests {
     /// sample.
     fn direct_step_response(q: &MarginQuery, force: f64, samples: usize) -> Vec<f64> {
         let ts = q.controller.period();
-        let (a, b) = plant_matrices(&q.plant, 0.0);
+        let (a, b) = crate::margin::plant_matrices(&q.plant, 0.0);
         let deriv = |p: &DVector<f64>, u: f64| &a * p + &b * u;
         let mut law = Law::new(q.law, &q.controller);
         let mut velocity =
             VelocityEstimator::new(q.sensors.model, q.sensors.velocity_cutoff_hz, ts);
-        let delay = match q.sensors.model {
-            SensorModel::Realistic => q.sensors.accel_delay_samples as usize,
-            SensorModel::Ideal => 0,
-        };
+        let delay = q.sensors.accel_lag_samples();
         let mut line = vec![0.0; delay + 1];
         let mut p = DVector::zeros(4);
         let mut out = Vec::with_capacity(samples);

@@ -1258,12 +1258,7 @@ impl Supervisor {
                         let s = &self.settings;
                         let wall_deadline_ns = now_ns + (s.record_s * 1e9) as u64 + RECORD_SLACK_NS;
                         for (i, axis) in s.machine.axes.iter().enumerate() {
-                            let accel_delay = match axis.sensors.model {
-                                ipc_types::SensorModel::Realistic => {
-                                    axis.sensors.accel_delay_samples as usize
-                                }
-                                ipc_types::SensorModel::Ideal => 0,
-                            };
+                            let accel_delay = axis.sensors.accel_lag_samples();
                             let recorder = MoveRecorder::for_axis(
                                 plan_id,
                                 i as u8,
