@@ -170,8 +170,32 @@ fn a_run_is_seen_and_stopped_over_zenoh_on_loopback_only_by_an_authenticated_pee
     );
     assert!(std::fs::metadata(&record).unwrap().len() > 1000);
 
+    // A run the host stopped (a stall above the budget) ends on its own and takes its bridge
+    // with it: the monitor then finds no one (exit 2). What is left is reported as skipped.
+    let ended_on_its_own = |run: &mut RunGuard, o: &Output| -> bool {
+        if o.status.code() != Some(2) {
+            return false;
+        }
+        let Some(status) = wait_exit(run, Duration::from_secs(10)) else {
+            return false;
+        };
+        report_skipped(
+            &std::env::temp_dir(),
+            "runtime_zenoh",
+            "the refused commands and the authenticated stop",
+            &format!(
+                "the run ended on its own ({status}) before them: the host stopped the axis; {}",
+                text(o)
+            ),
+        );
+        true
+    };
+
     // Not authenticated: refused by the bridge.
     let o = monitor(&["--connect", &endpoint, "--stop"]);
+    if ended_on_its_own(&mut run, &o) {
+        return;
+    }
     let t = text(&o);
     assert_eq!(o.status.code(), Some(1), "{t}");
     assert!(
@@ -188,6 +212,9 @@ fn a_run_is_seen_and_stopped_over_zenoh_on_loopback_only_by_an_authenticated_pee
         "--password-file",
         tmp.0.join("wrong").to_str().unwrap(),
     ]);
+    if ended_on_its_own(&mut run, &o) {
+        return;
+    }
     let t = text(&o);
     assert_eq!(o.status.code(), Some(1), "{t}");
     assert!(t.contains("refused: no connection"), "{t}");

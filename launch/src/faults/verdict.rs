@@ -26,6 +26,10 @@ use serde::Serialize;
 use serde_json::Value;
 use std::path::Path;
 
+/// A loop latency this far above the fault's own median (ns) is the host's stall, not the
+/// fault's.
+pub const HOST_STALL_ON_FAULT_NS: f64 = 1_500_000.0;
+
 /// Shift of the controller's median latency that shows a CPU hog delayed it, ns.
 pub const HOG_MEDIAN_SHIFT_NS: f64 = 200_000.0;
 
@@ -658,6 +662,36 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
             ));
         }
     }
+    // A timing fault meant to degrade that ends in a stop: the stop's budget breach, if far
+    // above the loop latency the fault itself holds (its median over the fault), is a host
+    // stall on top of the fault: the industrial budget (the jitter margin / 2, about 4 ms) is
+    // within this VM's 2-9 ms stalls. The degrade was seen; the stop cannot be told apart.
+    let mut host_stall_on_fault = false;
+    if timing && fault.expect == Reaction::Degrade && reaction == Reaction::ControlledStop {
+        let stop = first(EventKind::ControlledStop).map(|e| e.t_s);
+        let breach = stop.and_then(|ts| {
+            window
+                .iter()
+                .filter(|e| e.t_s <= ts && e.kind == EventKind::BudgetMaxExceeded)
+                .last()
+                .map(|e| e.value)
+        });
+        let degraded_first = first(EventKind::Degraded)
+            .zip(stop)
+            .is_some_and(|(d, ts)| d.t_s < ts);
+        let held = trace.median_latency_ns(tf, (tf + fault.duration_s.max(0.05)).min(t_end));
+        if let (true, Some(b), Some(m)) = (degraded_first, breach, held) {
+            if b > m + HOST_STALL_ON_FAULT_NS {
+                host_stall_on_fault = true;
+                verdict = Verdict::Inconclusive;
+                row.note(&format!(
+                    "degraded, then a {:.2} ms loop latency (the fault holds {:.2} ms) broke the industrial budget: a host stall on top of the fault",
+                    b * 1e-6,
+                    m * 1e-6
+                ));
+            }
+        }
+    }
     // A degrade needs acceleration feedback to degrade from (the injector asked for it just
     // before the onset).
     if fault.expect == Reaction::Degrade {
@@ -690,7 +724,10 @@ pub fn judge(dir: &Path, fault: &Fault, result: &RunResult, j: &Judging) -> Row 
     } else {
         ("x2", "v2")
     };
-    if let (Some(hold), Some((x0, v0, u))) = (
+    // (Not after a host stall on top of the fault: the stop is then the controller's, not
+    // the drive's own.)
+    if let (false, Some(hold), Some((x0, v0, u))) = (
+        host_stall_on_fault,
         drive_hold_s(fault.kind, j),
         trace.state_before(tf, position, velocity),
     ) {

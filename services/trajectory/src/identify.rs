@@ -40,9 +40,17 @@ pub struct MassFit {
     pub m2_ci95: f64,
     /// RMS of the force residual, N.
     pub residual_rms_n: f64,
+    /// RMS of the force column fitted, N (the residual's scale).
+    pub force_rms_n: f64,
     /// Rows used.
     pub rows: usize,
 }
+
+/// A fit whose residual is above this fraction of the force it explains is no estimate: the
+/// record's force or timing is not the plant's (a drive that did not apply the command, samples
+/// stamped off their instants), and the intervals, made from that residual as if it were noise,
+/// do not hold.
+pub const MAX_RESIDUAL_FRACTION: f64 = 0.25;
 
 /// Why no estimate could be made.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -246,6 +254,7 @@ pub fn fit_masses(c: &BalanceColumns, smooth: usize) -> Result<MassFit, Identify
         m1_ci95: 1.96 * se(s22),
         m2_ci95: 1.96 * se(s11),
         residual_rms_n: (sse / rows as f64).sqrt(),
+        force_rms_n: (c.u.iter().map(|u| u * u).sum::<f64>() / rows as f64).sqrt(),
         rows,
     })
 }
@@ -322,6 +331,7 @@ pub fn fit_masses_iv(
         m1_ci95: 1.96 * cov(0).sqrt(),
         m2_ci95: 1.96 * cov(1).sqrt(),
         residual_rms_n: (sse / rows as f64).sqrt(),
+        force_rms_n: (c.u.iter().map(|u| u * u).sum::<f64>() / rows as f64).sqrt(),
         rows,
     })
 }
@@ -341,7 +351,8 @@ pub struct MassCheck {
     pub m2_departure: f64,
     /// `ok`, `model_drift` (an estimate departs by more than `drift_warn` and its interval is
     /// narrower than `drift_warn`, so the departure is not noise) or `inconclusive` (an interval
-    /// too wide to tell).
+    /// too wide to tell, or a residual above [`MAX_RESIDUAL_FRACTION`] of the force: the
+    /// balance does not hold on that record).
     pub verdict: MassVerdict,
     /// The masses that drifted: `m1`, `m2`.
     pub drifted: Vec<String>,
@@ -372,7 +383,13 @@ impl MassCheck {
         if d2.abs() > drift_warn && precise2 {
             drifted.push("m2".to_string());
         }
-        let verdict = if !drifted.is_empty() {
+        let consistent = fit.residual_rms_n <= MAX_RESIDUAL_FRACTION * fit.force_rms_n;
+        if !consistent {
+            drifted.clear();
+        }
+        let verdict = if !consistent {
+            MassVerdict::Inconclusive
+        } else if !drifted.is_empty() {
             MassVerdict::ModelDrift
         } else if precise1 && precise2 {
             MassVerdict::Ok

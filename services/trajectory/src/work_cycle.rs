@@ -477,8 +477,9 @@ pub struct MoveRecorder {
     a2: Vec<f64>,
     sample_ns: Vec<u64>,
     e2e_ns: Vec<u64>,
-    /// The axis was controlling (moving, holding or degraded): the commanded force is the one
-    /// applied. A stop ramps and ends with the power stage off, where it is not.
+    /// The axis was controlling normally (moving or holding): the commanded force is the one
+    /// applied, a period after its sample. A stop ramps and ends with the power stage off, and a
+    /// degraded axis is answering late frames or commands: not used.
     controlling: Vec<bool>,
     /// The accelerometer's delay, samples, when the drift watch estimates the masses.
     mass_watch: Option<usize>,
@@ -638,9 +639,7 @@ impl MoveRecorder {
         self.e2e_ns.push(rec.e2e_ns);
         self.controlling.push(matches!(
             ipc_types::messages::AxisState::from_code("axis_state", rec.axis_state),
-            Ok(ipc_types::messages::AxisState::Moving
-                | ipc_types::messages::AxisState::Holding
-                | ipc_types::messages::AxisState::Degraded)
+            Ok(ipc_types::messages::AxisState::Moving | ipc_types::messages::AxisState::Holding)
         ));
         if k + 1 >= self.capacity as u64 {
             self.closed = true;
@@ -672,8 +671,9 @@ impl MoveRecorder {
     }
 
     /// Least squares of the centre-of-gravity balance over the record's regular stretches
-    /// (consecutive cycles, sample instants one period apart, the axis controlling), the force
-    /// delayed by the median end-to-end latency the drive reported.
+    /// (consecutive cycles, sample instants one period apart, the axis moving or holding, the
+    /// drive's end-to-end latency within half a period of its median), the force delayed by
+    /// that median.
     fn masses(&self) -> MassEstimate {
         use crate::identify::{balance_columns_sampled, fit_masses, BalanceColumns, Sampling};
         let Some(accel_delay) = self.mass_watch else {
@@ -689,8 +689,12 @@ impl MoveRecorder {
             force_delay_s,
         };
         let dt_ns = self.dt * 1e9;
+        // A force applied later or earlier than the median (a late frame, a held command) is
+        // not where the kernel puts it.
+        let aligned =
+            |i: usize| (self.e2e_ns[i] as f64 * 1e-9 - force_delay_s).abs() <= 0.5 * self.dt;
         let regular = |i: usize| {
-            if !(self.controlling[i] && self.controlling[i - 1]) {
+            if !(self.controlling[i] && self.controlling[i - 1] && aligned(i) && aligned(i - 1)) {
                 return false;
             }
             let step_k = ((self.t[i] - self.t[i - 1]) / self.dt).round();
@@ -705,7 +709,7 @@ impl MoveRecorder {
             if end < self.t.len() && regular(end) {
                 continue;
             }
-            if end - start >= min_stretch && self.controlling[start] {
+            if end - start >= min_stretch && self.controlling[start] && aligned(start) {
                 let r = start..end;
                 match balance_columns_sampled(
                     &self.x1[r.clone()],
