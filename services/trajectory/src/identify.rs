@@ -468,6 +468,34 @@ mod tests {
     }
 
     #[test]
+    fn the_drift_verdict_needs_a_precise_estimate_that_explains_the_force() {
+        let fit = |m1: f64, m2: f64, ci: f64, residual: f64| MassFit {
+            m1,
+            m2,
+            m1_ci95: ci,
+            m2_ci95: ci,
+            residual_rms_n: residual,
+            force_rms_n: 1000.0,
+            rows: 1000,
+        };
+        let judge = |f: MassFit| MassCheck::judge(&f, 350.0, 46.0, 0.1);
+        let drift = judge(fit(350.0, 34.5, 1.0, 10.0));
+        assert_eq!(drift.verdict, MassVerdict::ModelDrift);
+        assert_eq!(drift.drifted, vec!["m2".to_string()]);
+        assert!((drift.worst_departure() + 0.25).abs() < 1e-12);
+        assert_eq!(judge(fit(355.0, 47.0, 1.0, 10.0)).verdict, MassVerdict::Ok);
+        // An interval as wide as the threshold cannot tell.
+        assert_eq!(
+            judge(fit(350.0, 34.5, 5.0, 10.0)).verdict,
+            MassVerdict::Inconclusive
+        );
+        // A residual of 30 % of the force: the balance does not hold on that record.
+        let spoiled = judge(fit(33.0, 230.0, 1.0, 300.0));
+        assert_eq!(spoiled.verdict, MassVerdict::Inconclusive);
+        assert!(spoiled.drifted.is_empty());
+    }
+
+    #[test]
     fn bad_records_are_refused_by_name() {
         let v = vec![0.0; 100];
         assert!(matches!(
