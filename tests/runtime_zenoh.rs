@@ -180,7 +180,7 @@ fn a_run_is_seen_and_stopped_over_zenoh_on_loopback_only_by_an_authenticated_pee
             return false;
         };
         report_skipped(
-            &std::env::temp_dir(),
+            std::path::Path::new(env!("CARGO_TARGET_TMPDIR")),
             "runtime_zenoh",
             "the refused commands and the authenticated stop",
             &format!(
@@ -221,7 +221,7 @@ fn a_run_is_seen_and_stopped_over_zenoh_on_loopback_only_by_an_authenticated_pee
 
     if let Some(status) = run.0.try_wait().unwrap() {
         report_skipped(
-            &std::env::temp_dir(),
+            std::path::Path::new(env!("CARGO_TARGET_TMPDIR")),
             "runtime_zenoh",
             "the authenticated stop ends the run",
             &format!(
@@ -246,7 +246,7 @@ fn a_run_is_seen_and_stopped_over_zenoh_on_loopback_only_by_an_authenticated_pee
     let report = std::fs::read_to_string(run_dir.join("report.md")).unwrap();
     if !o.status.success() && !report.contains("stopped by a remote supervisor") {
         report_skipped(
-            &std::env::temp_dir(),
+            std::path::Path::new(env!("CARGO_TARGET_TMPDIR")),
             "runtime_zenoh",
             "the authenticated stop ends the run",
             &format!("the run ended on its own during the stop: {t}"),
