@@ -56,8 +56,8 @@
 
 use crate::linalg;
 use crate::margin::{
-    assemble, plant_matrices, rigid_plant_matrices, rigid_query, split_latency, zoh, MarginQuery,
-    Scenario, MASS_FACTORS,
+    assemble, max_over_scenarios, plant_matrices, rigid_plant_matrices, rigid_query, split_latency,
+    zoh, MarginQuery, Scenario, MASS_FACTORS,
 };
 use ipc_types::{ControllerParams, LawKind, SensorParams};
 use nalgebra::{Complex, DMatrix, DVector};
@@ -426,39 +426,7 @@ fn worst(q: &MarginQuery, scenarios: &[Scenario], jitter_s: f64, hint: usize) ->
     if first >= 1.0 {
         return (first, hint);
     }
-    let one = |offset: usize, part: &[Scenario]| {
-        part.iter()
-            .enumerate()
-            .map(|(i, s)| {
-                let i = offset + i;
-                (if i == hint { first } else { at(s) }, i)
-            })
-            .fold((f64::NEG_INFINITY, 0), |a, b| if b.0 > a.0 { b } else { a })
-    };
-    let threads = std::thread::available_parallelism()
-        .map_or(1, |n| n.get())
-        .min(8);
-    if threads < 2 || scenarios.len() < 16 {
-        return one(0, scenarios);
-    }
-    let chunk = scenarios.len().div_ceil(threads);
-    std::thread::scope(|scope| {
-        let handles: Vec<_> = scenarios
-            .chunks(chunk)
-            .enumerate()
-            .map(|(k, part)| scope.spawn(move || one(k * chunk, part)))
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().expect("jitter worker panicked"))
-            .fold((f64::NEG_INFINITY, 0), |a, b| {
-                if b.0 > a.0 || (b.0 == a.0 && b.1 < a.1) {
-                    b
-                } else {
-                    a
-                }
-            })
-    })
+    max_over_scenarios(scenarios, |i, s| if i == hint { first } else { at(s) })
 }
 
 /// The scan of [`jitter_limit`] over `eval(J, hint) = (largest product, its scenario)`: from 0

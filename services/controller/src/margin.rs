@@ -402,16 +402,25 @@ pub fn scenarios(nominal: &PlantParams, stroke_points: usize) -> Vec<Scenario> {
 /// Scenarios are split over the machine's cores; the maximum does not depend on the split, so
 /// the result is deterministic.
 fn worst(q: &MarginQuery, scenarios: &[Scenario], latency_s: f64) -> (f64, usize) {
+    max_over_scenarios(scenarios, |_, s| {
+        let qs = MarginQuery {
+            plant: s.plant,
+            ..*q
+        };
+        spectral_radius(&qs, s.x0, latency_s)
+    })
+}
+
+/// The largest `value(index, scenario)` over `scenarios` and its index (the first on a tie),
+/// split over the machine's cores: the result does not depend on the split.
+pub(crate) fn max_over_scenarios(
+    scenarios: &[Scenario],
+    value: impl Fn(usize, &Scenario) -> f64 + Sync,
+) -> (f64, usize) {
     let one = |offset: usize, part: &[Scenario]| {
         part.iter()
             .enumerate()
-            .map(|(i, s)| {
-                let qs = MarginQuery {
-                    plant: s.plant,
-                    ..*q
-                };
-                (spectral_radius(&qs, s.x0, latency_s), offset + i)
-            })
+            .map(|(i, s)| (value(offset + i, s), offset + i))
             .fold((f64::NEG_INFINITY, 0), |a, b| if b.0 > a.0 { b } else { a })
     };
     let threads = std::thread::available_parallelism()
@@ -421,6 +430,7 @@ fn worst(q: &MarginQuery, scenarios: &[Scenario], latency_s: f64) -> (f64, usize
         return one(0, scenarios);
     }
     let chunk = scenarios.len().div_ceil(threads);
+    let one = &one;
     std::thread::scope(|scope| {
         let handles: Vec<_> = scenarios
             .chunks(chunk)
